@@ -1,0 +1,1 @@
+"""What the ``filterkit`` subcommands print; ``filterkit.cli`` only parses and dispatches."""

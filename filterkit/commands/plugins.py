@@ -1,0 +1,51 @@
+"""``filterkit plugins``: every group, every registered name, its distribution, and broken entry points."""
+
+from __future__ import annotations
+
+import json
+
+from filterkit.registry import GROUP_PREFIX, GROUPS, Registry, default_registry
+
+
+def plugin_table(registry: Registry, load: bool = True) -> dict:
+    """Every group (also an empty one) with its entries; with ``load``, each plugin is imported to report breakage."""
+    groups = {}
+    for group in GROUPS:
+        rows = []
+        for entry in registry.entries(group):
+            error = registry.load_error(group, entry.name) if load else None
+            rows.append({
+                "name": entry.name,
+                "distribution": entry.distribution,
+                "target": entry.target,
+                "status": "unchecked" if not load else ("broken" if error else "ok"),
+                "error": error,
+            })
+        groups[GROUP_PREFIX + group] = rows
+    return {
+        "autoload": registry.autoload,
+        "groups": groups,
+        "conflicts": [str(c) for c in registry.conflicts()],
+    }
+
+
+def run_plugins(as_json: bool = False, load: bool = True, registry: Registry | None = None) -> int:
+    """Prints the plugin table; exit status 1 when a plugin is broken or two distributions claim one name."""
+    table = plugin_table(registry or default_registry(), load=load)
+    if as_json:
+        print(json.dumps(table, indent=2))
+    else:
+        if not table["autoload"]:
+            print("third-party plugins disabled (FILTERKIT_DISABLE_PLUGIN_AUTOLOAD=1)")
+        for group, rows in table["groups"].items():
+            print(group)
+            if not rows:
+                print("  (none)")
+            width = max((len(r["name"]) for r in rows), default=0)
+            for r in rows:
+                state = f"  BROKEN: {r['error']}" if r["status"] == "broken" else ""
+                print(f"  {r['name']:<{width}}  {r['distribution']}  {r['target']}{state}")
+        for conflict in table["conflicts"]:
+            print(f"CONFLICT: {conflict}")
+    broken = any(r["status"] == "broken" for rows in table["groups"].values() for r in rows)
+    return 1 if broken or table["conflicts"] else 0

@@ -1,0 +1,89 @@
+"""Typed samples that every dataset returns and every training stage consumes.
+
+A dataset yields one :class:`Clip` per item: the frames a stage samples around an anchor frame
+(a triplet ``(t - tau, t, t + tau)`` for stage 1, a pair for stage 2, a clip of ``T`` frames for
+stages 3 and 4), with the intrinsics of the tensors as they are after augmentation and whatever
+ground truth the dataset has. :func:`collate_clips` stacks clips into a batch with a leading
+``B`` dimension; optional ground truth is kept only when every clip of the batch has it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+import torch
+from torch import Tensor
+
+
+@dataclass
+class Clip:
+    """Frames of one video with their intrinsics, labels and optional ground truth.
+
+    Shapes are given for one clip; after :func:`collate_clips` every tensor gains a leading
+    batch dimension ``B``.
+
+    Attributes:
+        images: ``(T, 3, H, W)`` float32 RGB in ``[0, 1]``.
+        K: ``(3, 3)`` float32 intrinsics in pixels of ``images``.
+        labels: ``(T, H, W)`` int64 Cityscapes train ids, ``255`` ignored (all 255 where unlabelled).
+        label_mask: ``(T,)`` bool, True for frames whose labels are annotations.
+        frame_ids: ``(T,)`` int64 index of each frame in its sequence.
+        depth: ``(T, 1, H, W)`` float32 metres, or None.
+        poses: ``(T, 4, 4)`` float32 camera-to-world (OpenCV axes), or None.
+        flow: ``(T, 2, H, W)`` float32 forward optical flow from frame t to frame t+1 of the
+            *sequence* (pixels, ``(dx, dy)``), or None.
+        residual_flow: ``(T, 2, H, W)`` float32 part of ``flow`` due to object motion alone, or None.
+        moving: ``(T, 1, H, W)`` bool mask of independently moving pixels, or None.
+        sequence: name of the sequence the frames come from.
+    """
+
+    images: Tensor
+    K: Tensor
+    labels: Tensor
+    label_mask: Tensor
+    frame_ids: Tensor
+    depth: Tensor | None = None
+    poses: Tensor | None = None
+    flow: Tensor | None = None
+    residual_flow: Tensor | None = None
+    moving: Tensor | None = None
+    sequence: str | list[str] = ""
+
+    @property
+    def num_frames(self) -> int:
+        """Number of frames ``T`` (the second dimension once batched)."""
+        return self.images.shape[-4]
+
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> "Clip":
+        """Returns a copy with every tensor moved to ``device``."""
+        moved = {
+            f.name: getattr(self, f.name).to(device, non_blocking=non_blocking)
+            for f in fields(self)
+            if isinstance(getattr(self, f.name), Tensor)
+        }
+        return replace(self, **moved)
+
+
+OPTIONAL_FIELDS = ("depth", "poses", "flow", "residual_flow", "moving")
+
+
+def collate_clips(clips: list[Clip]) -> Clip:
+    """Stacks clips into a batch (``torch.utils.data.DataLoader``'s ``collate_fn``).
+
+    Required tensors are stacked along a new first dimension. An optional ground-truth field is
+    stacked when every clip has it and dropped (None) otherwise.
+
+    Raises:
+        ValueError: when clips disagree on the number of frames or the image size.
+    """
+    shapes = {tuple(c.images.shape) for c in clips}
+    if len(shapes) != 1:
+        raise ValueError(f"collate_clips: clips of one batch must share (T, 3, H, W); got {sorted(shapes)}")
+    batch = {
+        name: torch.stack([getattr(c, name) for c in clips])
+        for name in ("images", "K", "labels", "label_mask", "frame_ids")
+    }
+    for name in OPTIONAL_FIELDS:
+        values = [getattr(c, name) for c in clips]
+        batch[name] = torch.stack(values) if all(v is not None for v in values) else None
+    return Clip(**batch, sequence=[c.sequence for c in clips])

@@ -1,0 +1,85 @@
+"""Errors that filterkit reports to its users.
+
+Every error a user can cause (a malformed recipe, an unknown component, a corrupt image, a checkpoint of another
+recipe) is a :class:`FilterkitError`. The CLI prints its message and exits with status 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+
+class FilterkitError(Exception):
+    """Base class of the errors filterkit reports to its users."""
+
+
+@dataclass(frozen=True)
+class RecipeIssue:
+    """One problem in a recipe: where it is and what is wrong.
+
+    Attributes:
+        file: the recipe file the offending value comes from (after ``extends``), or None.
+        line: 1-based line in ``file``, or None when the value has no line (a missing field of a mapping
+            whose own line is unknown).
+        loc: dotted field path, e.g. ``model.backbone.args.depth`` or ``stages.1.lr``.
+        message: what is wrong and what was expected.
+    """
+
+    file: Path | None
+    line: int | None
+    loc: str
+    message: str
+
+    def __str__(self) -> str:
+        where = f"{self.file}:{self.line}: " if self.file and self.line else (f"{self.file}: " if self.file else "")
+        return f"{where}{self.loc}: {self.message}" if self.loc else f"{where}{self.message}"
+
+
+class RecipeError(FilterkitError):
+    """A recipe that cannot be used; carries every issue found, each with its location."""
+
+    def __init__(self, issues: Iterable[RecipeIssue]):
+        self.issues = list(issues)
+        super().__init__("\n".join(str(i) for i in self.issues))
+
+
+def close_matches(name: str, choices: Iterable[str]) -> list[str]:
+    """Registered names that look like ``name`` (``difflib``), best first."""
+    return difflib.get_close_matches(name, list(choices), n=3, cutoff=0.5)
+
+
+class ComponentNotFound(FilterkitError, KeyError):
+    """No plugin of a group is registered under a name; suggests close matches."""
+
+    def __init__(self, group: str, name: str, registered: Iterable[str]):
+        self.group, self.name, self.registered = group, name, sorted(registered)
+        self.suggestions = close_matches(name, self.registered)
+        super().__init__(self.describe())
+
+    def describe(self, kind: str | None = None) -> str:
+        """The message, naming the component ``kind`` (e.g. ``backbone``) or the entry-point group."""
+        what = f"unknown {kind} {self.name!r}" if kind else f"No 'filterkit.{self.group}' plugin named {self.name!r}"
+        hint = f"; did you mean {' or '.join(repr(s) for s in self.suggestions)}?" if self.suggestions else ""
+        return f"{what}{hint} Registered: {', '.join(self.registered) or '(none)'}"
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return self.describe()
+
+
+class PluginLoadError(FilterkitError):
+    """A registered plugin could not be imported or does not satisfy the plugin contract."""
+
+
+class PluginConflict(FilterkitError):
+    """Two distributions register the same name in the same entry-point group."""
+
+
+class DataError(FilterkitError):
+    """Input data that cannot be used: a missing or corrupt file, a clip too short, missing calibration."""
+
+
+class CheckpointError(FilterkitError):
+    """A checkpoint that cannot be loaded into the model at hand."""

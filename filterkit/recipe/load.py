@@ -1,0 +1,210 @@
+"""Reading recipes: YAML with line numbers, ``extends``, validation with every error at once.
+
+A recipe may start with ``extends: <other recipe file>`` (relative to itself) and override fields. Mappings merge
+key by key; ``stages`` merge by stage ``name`` (a stage that the child names again is merged into the parent's, a
+new name is appended, ``skip: true`` drops one); every other list, and every scalar, is replaced.
+
+Each value remembers the file and line it came from, so a validation error reads
+``recipe.yaml:5: model.backbone.args.depth: extra inputs are not permitted``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from filterkit.errors import ComponentNotFound, RecipeError, RecipeIssue
+from filterkit.recipe.schema import KINDS, recipe_model
+from filterkit.registry import Registry, default_registry
+
+Where = tuple[Path, int]
+
+#: Recipe keys whose value is a component, and the entry-point group it comes from.
+COMPONENT_KEYS = {
+    "backbone": "backbones",
+    "seg_head": "seg_heads",
+    "depth_head": "depth_heads",
+    "pose_head": "pose_heads",
+    "flow_head": "flow_heads",
+    "predict": "predict_steps",
+    "fusion": "fusions",
+    "flow_teacher": "flow_teachers",
+    "dataset": "datasets",
+}
+
+
+class LocatedDict(dict):
+    """A mapping read from YAML; ``where[key]`` is the (file, line) of each key."""
+
+    def __init__(self, *args: Any, where: dict[Any, Where] | None = None, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self.where: dict[Any, Where] = dict(where or {})
+
+
+class LocatedList(list):
+    """A sequence read from YAML; ``where[i]`` is the (file, line) of each item."""
+
+    def __init__(self, items: Any = (), where: list[Where] | None = None):
+        super().__init__(items)
+        self.where: list[Where] = list(where or [])
+
+
+def _locate(node: yaml.Node, data: Any, loader: yaml.SafeLoader, path: Path) -> Any:
+    if isinstance(node, yaml.MappingNode) and isinstance(data, dict):
+        out = LocatedDict()
+        for key_node, value_node in node.value:
+            key = loader.construct_object(key_node, deep=True)
+            if key in data:
+                out[key] = _locate(value_node, data[key], loader, path)
+                out.where[key] = (path, key_node.start_mark.line + 1)
+        return out
+    if isinstance(node, yaml.SequenceNode) and isinstance(data, list):
+        items = [_locate(n, d, loader, path) for n, d in zip(node.value, data)]
+        return LocatedList(items, [(path, n.start_mark.line + 1) for n in node.value])
+    return data
+
+
+def read_yaml(path: Path) -> Any:
+    """Reads one YAML file safely (``yaml.SafeLoader``), keeping the line of every key and item.
+
+    Raises:
+        RecipeError: the file is missing, unreadable, or not valid YAML (with the line of the problem).
+    """
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise RecipeError([RecipeIssue(path, None, "", f"cannot read recipe: {exc.strerror or exc}")]) from exc
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        data = loader.construct_document(node) if node is not None else None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        problem = getattr(exc, "problem", None) or str(exc)
+        line = mark.line + 1 if mark is not None else None
+        raise RecipeError([RecipeIssue(path, line, "", f"invalid YAML: {problem}")]) from exc
+    finally:
+        loader.dispose()
+    return _locate(node, data, loader, path) if node is not None else None
+
+
+def _merge(base: Any, over: Any, key: Any = None) -> Any:
+    if isinstance(base, dict) and isinstance(over, dict):
+        out = LocatedDict(base, where=getattr(base, "where", {}))
+        for k, v in over.items():
+            out[k] = _merge(base[k], v, k) if k in base else v
+            if k in getattr(over, "where", {}):
+                out.where[k] = over.where[k]
+        return out
+    if key == "stages" and isinstance(base, list) and isinstance(over, list):
+        return _merge_stages(base, over)
+    return over
+
+
+def _merge_stages(base: list, over: list) -> LocatedList:
+    out = LocatedList(base, getattr(base, "where", [None] * len(base)))
+    index = {s.get("name"): i for i, s in enumerate(base) if isinstance(s, dict)}
+    for i, stage in enumerate(over):
+        where = over.where[i] if isinstance(over, LocatedList) else None
+        name = stage.get("name") if isinstance(stage, dict) else None
+        if name in index:
+            out[index[name]] = _merge(base[index[name]], stage)
+            out.where[index[name]] = where
+        else:
+            out.append(stage)
+            out.where.append(where)
+    return out
+
+
+def resolve(path: str | Path, _seen: tuple[Path, ...] = ()) -> LocatedDict:
+    """Reads a recipe file and everything it ``extends``, merged (not yet validated)."""
+    path = Path(path).resolve()
+    if path in _seen:
+        cycle = " -> ".join(str(p) for p in (*_seen, path))
+        raise RecipeError([RecipeIssue(path, None, "extends", f"recipes extend each other in a cycle: {cycle}")])
+    data = read_yaml(path)
+    if data is None:
+        data = LocatedDict()
+    if not isinstance(data, dict):
+        raise RecipeError([RecipeIssue(path, 1, "", f"a recipe is a mapping, got {type(data).__name__}")])
+    parent = data.pop("extends", None)
+    if parent is None:
+        return data
+    if not isinstance(parent, str):
+        raise RecipeError([RecipeIssue(path, data.where.get("extends", (path, None))[1], "extends",
+                                       "expected the path of another recipe file")])
+    return _merge(resolve(path.parent / parent, (*_seen, path)), data)
+
+
+def _plain(data: Any) -> Any:
+    if isinstance(data, dict):
+        return {k: _plain(v) for k, v in data.items()}
+    if isinstance(data, list):
+        return [_plain(v) for v in data]
+    return data
+
+
+def _drop_skipped(data: LocatedDict) -> LocatedDict:
+    stages = data.get("stages")
+    if isinstance(stages, list):
+        kept = [i for i, s in enumerate(stages) if not (isinstance(s, dict) and s.get("skip") is True)]
+        where = getattr(stages, "where", [None] * len(stages))
+        data["stages"] = LocatedList([stages[i] for i in kept], [where[i] for i in kept])
+    return data
+
+
+def _issue(error: dict, data: Any, default_file: Path, registry: Registry) -> RecipeIssue:
+    """Turns one pydantic error into a located issue, dropping union tags from the path."""
+    node, where, loc = data, (default_file, None), []
+    parent_key = None
+    for part in error["loc"]:
+        if isinstance(node, dict) and part not in node and node.get("name") == part:
+            continue  # the discriminated union's tag, not a key of the recipe
+        loc.append(str(part))
+        if isinstance(node, dict) and part in node:
+            where = getattr(node, "where", {}).get(part) or where
+            node = node[part]
+        elif isinstance(node, list) and isinstance(part, int) and part < len(node):
+            item_where = getattr(node, "where", [])
+            where = (item_where[part] if part < len(item_where) else None) or where
+            node = node[part]
+        else:
+            node = None
+        parent_key = part if isinstance(part, str) else parent_key
+    return RecipeIssue(where[0], where[1], ".".join(loc), _message(error, parent_key, registry))
+
+
+def _message(error: dict, key: Any, registry: Registry) -> str:
+    group = COMPONENT_KEYS.get(key)
+    if error["type"] == "union_tag_invalid" and group:
+        return ComponentNotFound(group, error["ctx"]["tag"], registry.names(group)).describe(KINDS[group])
+    if error["type"] == "union_tag_not_found" and group:
+        return f"a {KINDS[group]} needs a `name`; registered: {', '.join(registry.names(group)) or '(none)'}"
+    msg = error["msg"].removeprefix("Value error, ")
+    if error["type"] == "literal_error":
+        msg += f" (got {error['input']!r})"
+    return msg[:1].lower() + msg[1:]
+
+
+def load_recipe(path: str | Path, registry: Registry | None = None) -> BaseModel:
+    """Reads, merges and validates a recipe; nothing is built.
+
+    Raises:
+        RecipeError: every problem at once, each with its file, line and field path.
+    """
+    registry = registry or default_registry()
+    path = Path(path)
+    data = _drop_skipped(resolve(path))
+    try:
+        return recipe_model(registry).model_validate(_plain(data))
+    except ValidationError as exc:
+        issues = [_issue(e, data, path.resolve(), registry) for e in exc.errors()]
+        raise RecipeError(issues) from None
+
+
+def dump_recipe(recipe: BaseModel) -> str:
+    """The fully resolved recipe (after ``extends``, with defaults) as YAML."""
+    return yaml.safe_dump(recipe.model_dump(mode="json"), sort_keys=False)

@@ -1,0 +1,215 @@
+"""The recipe schema: pydantic models, with the component unions built at run time from the registry.
+
+A component is written ``{name: <registered name>, args: {...}}``. Its type is a discriminated union keyed by
+``name`` over every plugin registered in the component's entry-point group, and each member validates ``args`` with
+the plugin's own ``Args`` model, so ``model.backbone.args.<field>`` is checked before anything is built. A recipe
+never names an import path.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
+
+from filterkit.errors import ComponentNotFound, PluginConflict, PluginLoadError
+from filterkit.filter.paper_modules import PAPER_MODULES
+from filterkit.registry import Registry, default_registry
+
+#: What a component of each group is called in messages.
+KINDS = {
+    "backbones": "backbone",
+    "seg_heads": "segmentation head",
+    "depth_heads": "depth head",
+    "pose_heads": "pose head",
+    "flow_heads": "flow head",
+    "predict_steps": "predict step",
+    "fusions": "fusion",
+    "flow_teachers": "flow teacher",
+    "datasets": "dataset",
+}
+
+#: The loss terms a stage may weight (paper, section "Model Training" and the appendix training table).
+LOSS_TERMS = (
+    "segmentation",  # L_Segm, cross entropy on labelled frames
+    "photometric",  # L_Photo of the SSL view synthesis, min-reprojection with auto-masking (eq. 2-3)
+    "smoothness",  # L_Reg, edge-aware disparity smoothness (eq. 4)
+    "residual_flow",  # L_Flow, L1 distillation of the teacher's flow (eq. 5)
+    "ego_photometric",  # L_Ego, photometric loss of the ego-warped state over a clip (eq. 9)
+    "temporal_consistency",  # L_TC between decoded propagated state and prediction (eq. 10)
+)
+
+
+class Strict(BaseModel):
+    """Base of the recipe sections: unknown keys are errors."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class OptimizerSpec(Strict):
+    """The optimiser of a stage."""
+
+    name: Literal["adam", "adamw", "sgd"] = "adam"
+    lr: float = Field(gt=0)
+    weight_decay: float = Field(0.0, ge=0)
+    betas: tuple[float, float] = (0.9, 0.999)
+    momentum: float = Field(0.9, ge=0)
+
+
+class ScheduleSpec(Strict):
+    """The learning-rate schedule of a stage (over its steps)."""
+
+    name: Literal["constant", "cosine", "step"] = "constant"
+    warmup_steps: int = Field(0, ge=0)
+    step_size: int = Field(1000, gt=0)
+    gamma: float = Field(0.1, gt=0)
+    min_lr_ratio: float = Field(0.0, ge=0, le=1)
+
+
+class StageSpec(Strict):
+    """One training stage (paper, appendix table "training stages and hyper-parameters")."""
+
+    name: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$")
+    goal: str = ""
+    frames: list[int] = Field(min_length=1, description="frame offsets around the anchor, e.g. [-1, 0, 1]")
+    losses: dict[Literal[LOSS_TERMS], float] = Field(min_length=1)  # type: ignore[valid-type]
+    trainable: list[Literal[PAPER_MODULES]] = Field(min_length=1)  # type: ignore[valid-type]
+    optimizer: OptimizerSpec
+    schedule: ScheduleSpec = ScheduleSpec()
+    batch_size: int = Field(gt=0)
+    steps: int = Field(gt=0)
+    grad_clip: float | None = Field(None, gt=0)
+    on_nonfinite: Literal["stop", "skip"] = "stop"
+    skip: bool = False
+
+    @field_validator("frames")
+    @classmethod
+    def _distinct_frames(cls, frames: list[int]) -> list[int]:
+        if len(set(frames)) != len(frames):
+            raise ValueError(f"frame offsets must be distinct, got {frames}")
+        return frames
+
+
+class EvalSpec(Strict):
+    """How ``filterkit eval`` measures a model."""
+
+    split: str = "val"
+    tc_occlusion_mask: bool = False
+    etc_compatible: bool = False
+    max_sequences: int | None = Field(None, gt=0)
+    panels: int = Field(4, ge=0)
+
+
+class OutputSpec(Strict):
+    """Where a run writes checkpoints, metrics and pictures."""
+
+    dir: Path = Path("runs/default")
+    log_every: int = Field(10, gt=0)
+    checkpoint_every: int = Field(100, gt=0)
+    tensorboard: bool = False
+
+
+def _component(group: str, registry: Registry) -> Any:
+    """The type of one component of ``group``: a discriminated union over its registered plugins."""
+    members = [_member(group, name, registry) for name in registry.names(group)]
+    if not members:
+        return _unregistered(group, registry)
+    return Annotated[Union[tuple(members)], Field(discriminator="name")]  # noqa: UP007
+
+
+def _member(group: str, name: str, registry: Registry) -> type[BaseModel]:
+    try:
+        args_model: Any = registry.get(group, name).Args
+        default = _default_args(args_model)
+    except (PluginLoadError, PluginConflict) as exc:
+        return _broken(group, name, str(exc))
+    args_field = (args_model, Field(default_factory=args_model)) if default else (args_model, ...)
+    return create_model(
+        f"{KINDS[group]} {name!r}",
+        __config__=ConfigDict(extra="forbid"),
+        name=(Literal[name], ...),
+        args=args_field,
+    )
+
+
+def _default_args(args_model: type[BaseModel]) -> bool:
+    return all(not f.is_required() for f in args_model.model_fields.values())
+
+
+def _broken(group: str, name: str, error: str) -> type[BaseModel]:
+    def refuse(value: Any) -> Any:
+        raise ValueError(error)
+
+    return create_model(
+        f"{KINDS[group]} {name!r} (broken)",
+        __config__=ConfigDict(extra="allow"),
+        __validators__={"refuse": model_validator(mode="before")(refuse)},
+        name=(Literal[name], ...),
+    )
+
+
+def _unregistered(group: str, registry: Registry) -> type[BaseModel]:
+    def refuse(value: Any) -> Any:
+        name = value.get("name") if isinstance(value, dict) else value
+        raise ValueError(ComponentNotFound(group, str(name), registry.names(group)).describe(KINDS[group]))
+
+    return create_model(
+        f"{KINDS[group]} (none registered)",
+        __validators__={"refuse": model_validator(mode="before")(refuse)},
+    )
+
+
+@cache
+def recipe_model(registry: Registry | None = None) -> type[BaseModel]:
+    """Builds the ``Recipe`` model for the plugins of ``registry`` (the default registry when None)."""
+    registry = registry or default_registry()
+    c = {group: _component(group, registry) for group in KINDS}
+
+    model = create_model(
+        "ModelSpec",
+        __base__=Strict,
+        __doc__="The filter: its components, its predict steps and its fusion (DESIGN.md, 'The shape').",
+        num_classes=(int, Field(19, gt=0)),
+        min_depth=(float, Field(0.1, gt=0)),
+        max_depth=(float, Field(100.0, gt=0)),
+        backbone=(c["backbones"], ...),
+        seg_head=(c["seg_heads"], ...),
+        depth_head=(c["depth_heads"] | None, None),
+        pose_head=(c["pose_heads"] | None, None),
+        flow_head=(c["flow_heads"] | None, None),
+        predict=(list[c["predict_steps"]], []),
+        fusion=(c["fusions"], ...),
+    )
+    data = create_model(
+        "DataSpec",
+        __base__=Strict,
+        dataset=(c["datasets"], ...),
+        train_split=(str, "train"),
+        val_split=(str, "val"),
+        num_workers=(int, Field(0, ge=0)),
+    )
+    stage = create_model("Stage", __base__=StageSpec, flow_teacher=(c["flow_teachers"] | None, None))
+    evaluation = create_model("Eval", __base__=EvalSpec, flow_teacher=(c["flow_teachers"] | None, None))
+
+    def unique_stage_names(recipe: Any) -> Any:
+        names = [s.name for s in recipe.stages]
+        if len(set(names)) != len(names):
+            raise ValueError(f"stage names must be unique, got {names}")
+        if recipe.model.max_depth <= recipe.model.min_depth:
+            raise ValueError("model.max_depth must be larger than model.min_depth")
+        return recipe
+
+    return create_model(
+        "Recipe",
+        __base__=Strict,
+        __validators__={"unique_stage_names": model_validator(mode="after")(unique_stage_names)},
+        seed=(int, 0),
+        device=(Literal["auto", "cpu", "cuda"], "auto"),
+        model=(model, ...),
+        data=(data, ...),
+        stages=(list[stage], []),
+        eval=(evaluation, Field(default_factory=evaluation)),
+        output=(OutputSpec, Field(default_factory=OutputSpec)),
+    )

@@ -1,0 +1,214 @@
+"""The plugin registry: components found through Python entry points.
+
+Every concrete component (a backbone, a head, a predict step, a dataset...) is a class registered under one of the
+entry-point groups in :data:`GROUPS`, by filterkit's own ``pyproject.toml`` exactly as by a third-party package::
+
+    [project.entry-points."filterkit.backbones"]
+    my_backbone = "my_package.backbone:MyBackbone"
+
+A plugin class declares its arguments as a pydantic model in the class attribute ``Args`` and is built as
+``cls(args, **context)``, where ``context`` holds what the pipeline knows (channel counts, number of classes...).
+
+Discovery never imports a plugin: listing names reads entry-point metadata only. A plugin is imported when it is first
+asked for; an import that fails is reported with its distribution and error, and the other plugins keep working.
+Setting ``FILTERKIT_DISABLE_PLUGIN_AUTOLOAD=1`` keeps only filterkit's own plugins.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from importlib import metadata
+
+from pydantic import BaseModel, ConfigDict
+
+from filterkit.errors import ComponentNotFound, PluginConflict, PluginLoadError
+
+GROUPS = (
+    "backbones",
+    "seg_heads",
+    "depth_heads",
+    "pose_heads",
+    "flow_heads",
+    "predict_steps",
+    "fusions",
+    "flow_teachers",
+    "datasets",
+)
+GROUP_PREFIX = "filterkit."
+FIRST_PARTY = "filterkit"
+AUTOLOAD_ENV = "FILTERKIT_DISABLE_PLUGIN_AUTOLOAD"
+
+
+class PluginArgs(BaseModel):
+    """Base of every plugin's ``Args`` model: unknown keys are errors."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+@dataclass(frozen=True)
+class PluginEntry:
+    """One registered entry point, not imported.
+
+    Attributes:
+        group: short group name, e.g. ``backbones``.
+        name: registered name, e.g. ``resnet18``.
+        target: ``module:attribute`` the entry point points at.
+        distribution: the distribution (pip package) that registers it.
+    """
+
+    group: str
+    name: str
+    target: str
+    distribution: str
+
+    def describe(self) -> str:
+        return f"{self.name} = {self.target!r} (distribution {self.distribution!r}, group '{GROUP_PREFIX}{self.group}')"
+
+
+def _distribution_name(ep: metadata.EntryPoint) -> str:
+    dist = getattr(ep, "dist", None)
+    return dist.metadata["Name"] if dist is not None else "<unknown distribution>"
+
+
+class Registry:
+    """Entry-point discovery with lazy, cached, failure-tolerant loading.
+
+    Args:
+        entry_points: the discovery function (``importlib.metadata.entry_points``); tests may pass another.
+        autoload: load third-party plugins too; default: unless ``FILTERKIT_DISABLE_PLUGIN_AUTOLOAD=1``.
+    """
+
+    def __init__(self, entry_points: Callable[..., Iterable[metadata.EntryPoint]] | None = None,
+                 autoload: bool | None = None):
+        self._entry_points = entry_points or metadata.entry_points
+        self.autoload = os.environ.get(AUTOLOAD_ENV, "") not in ("1", "true", "yes") if autoload is None else autoload
+        self._entries: dict[str, dict[str, list[PluginEntry]]] | None = None
+        self._eps: dict[PluginEntry, metadata.EntryPoint] = {}
+        self._loaded: dict[tuple[str, str], type] = {}
+        self._errors: dict[tuple[str, str], str] = {}
+
+    def _discover(self) -> dict[str, dict[str, list[PluginEntry]]]:
+        if self._entries is None:
+            self._entries = {}
+            for group in GROUPS:
+                by_name: dict[str, list[PluginEntry]] = {}
+                for ep in self._entry_points(group=GROUP_PREFIX + group):
+                    entry = PluginEntry(group, ep.name, ep.value, _distribution_name(ep))
+                    if not self.autoload and entry.distribution != FIRST_PARTY:
+                        continue
+                    claims = by_name.setdefault(ep.name, [])
+                    if entry not in claims:  # one distribution seen twice on sys.path is one claim
+                        claims.append(entry)
+                        self._eps[entry] = ep
+                self._entries[group] = by_name
+        return self._entries
+
+    def _check_group(self, group: str) -> None:
+        if group not in GROUPS:
+            raise ComponentNotFound("groups", group, GROUPS)
+
+    def names(self, group: str) -> list[str]:
+        """Registered names of a group, sorted; imports nothing."""
+        self._check_group(group)
+        return sorted(self._discover()[group])
+
+    def entries(self, group: str) -> list[PluginEntry]:
+        """Every claim of a group (a conflicting name appears once per claiming distribution); imports nothing."""
+        self._check_group(group)
+        return [e for name in self.names(group) for e in self._discover()[group][name]]
+
+    def conflicts(self) -> list[PluginConflict]:
+        """One error per name that two or more distributions claim in one group."""
+        return [
+            _conflict(claims)
+            for group in GROUPS
+            for claims in self._discover()[group].values()
+            if len(claims) > 1
+        ]
+
+    def entry(self, group: str, name: str) -> PluginEntry:
+        """The single claim of ``name`` in ``group``.
+
+        Raises:
+            ComponentNotFound: nothing is registered under ``name`` (with close matches).
+            PluginConflict: two distributions claim ``name``.
+        """
+        self._check_group(group)
+        claims = self._discover()[group].get(name)
+        if not claims:
+            raise ComponentNotFound(group, name, self.names(group))
+        if len(claims) > 1:
+            raise _conflict(claims)
+        return claims[0]
+
+    def get(self, group: str, name: str) -> type:
+        """Imports (once) and returns the plugin class registered as ``name`` in ``group``.
+
+        Raises:
+            ComponentNotFound, PluginConflict: see :meth:`entry`.
+            PluginLoadError: the import failed or the object is not a plugin class with an ``Args`` model.
+        """
+        entry = self.entry(group, name)
+        key = (group, name)
+        if key in self._errors:
+            raise PluginLoadError(self._errors[key])
+        if key not in self._loaded:
+            try:
+                self._loaded[key] = _validated(entry, self._eps[entry].load())
+            except Exception as exc:  # a broken plugin is a reported row, never a crash of the others
+                reason = exc.args[0] if isinstance(exc, PluginLoadError) else f"{type(exc).__name__}: {exc}"
+                self._errors[key] = f"cannot load plugin {entry.describe()}: {reason}"
+                raise PluginLoadError(self._errors[key]) from exc
+        return self._loaded[key]
+
+    def load_error(self, group: str, name: str) -> str | None:
+        """Tries to load a plugin; returns the error text, or None when it loads."""
+        try:
+            self.get(group, name)
+        except (PluginLoadError, PluginConflict) as exc:
+            return str(exc)
+        return None
+
+
+def _conflict(claims: list[PluginEntry]) -> PluginConflict:
+    first = claims[0]
+    dists = " and ".join(repr(c.distribution) for c in claims)
+    return PluginConflict(
+        f"the name {first.name!r} in group '{GROUP_PREFIX}{first.group}' is registered by {dists}: "
+        f"{'; '.join(c.target for c in claims)}. Uninstall one of them."
+    )
+
+
+def _validated(entry: PluginEntry, obj: object) -> type:
+    args = getattr(obj, "Args", None)
+    if not isinstance(obj, type) or not (isinstance(args, type) and issubclass(args, BaseModel)):
+        raise PluginLoadError(
+            f"{entry.target} is not a plugin class with an `Args` pydantic model (got {type(obj).__name__})"
+        )
+    return obj
+
+
+_default: Registry | None = None
+
+
+def default_registry() -> Registry:
+    """The process-wide registry (created on first use)."""
+    global _default
+    if _default is None:
+        _default = Registry()
+    return _default
+
+
+def get(group: str, name: str) -> type:
+    """Shortcut for ``default_registry().get(group, name)``."""
+    return default_registry().get(group, name)
+
+
+def build(group: str, name: str, args: BaseModel | dict | None = None, **context):
+    """Builds the plugin ``name`` of ``group`` from its (validated or raw) arguments and the pipeline context."""
+    cls = get(group, name)
+    if not isinstance(args, cls.Args):
+        args = cls.Args(**(args or {}))
+    return cls(args, **context)
