@@ -174,6 +174,9 @@ def _issue(error: dict, data: Any, default_file: Path, registry: Registry) -> Re
         else:
             node = None
         parent_key = part if isinstance(part, str) else parent_key
+    if error["type"] == "union_tag_invalid" and isinstance(node, dict) and "name" in node:
+        loc.append("name")  # the offending value is the component's name
+        where = getattr(node, "where", {}).get("name") or where
     return RecipeIssue(where[0], where[1], ".".join(loc), _message(error, parent_key, registry))
 
 

@@ -1,0 +1,177 @@
+"""Recipes: validation through plugin-declared models, located errors, extends."""
+
+from __future__ import annotations
+
+import textwrap
+
+import pytest
+
+from filterkit.errors import RecipeError
+from filterkit.recipe import dump_recipe, load_recipe
+from filterkit.registry import Registry
+from tests.conftest import write_distribution
+
+COMPONENTS = """
+from typing import Literal
+from filterkit.registry import PluginArgs
+
+class Component:
+    def __init__(self, args, **context):
+        self.args = args
+
+class Backbone(Component):
+    class Args(PluginArgs):
+        depth: int = 18
+        channels: int = 64
+
+class Head(Component):
+    class Args(PluginArgs):
+        dropout: float = 0.0
+
+class Fusion(Component):
+    class Args(PluginArgs):
+        kind: Literal["gate", "sum"] = "gate"
+
+class Dataset(Component):
+    class Args(PluginArgs):
+        root: str
+"""
+
+VALID = """\
+seed: 3
+model:
+  backbone:
+    name: toy_backbone
+    args:
+      depth: 10
+  seg_head: {name: toy_head}
+  fusion: {name: toy_fusion}
+data:
+  dataset:
+    name: toy_dataset
+    args: {root: /data}
+stages:
+  - name: first
+    frames: [-1, 0, 1]
+    losses: {segmentation: 1.0, photometric: 2.0}
+    trainable: [image_encoder, segmentation_decoder]
+    optimizer: {lr: 2.0e-4}
+    batch_size: 4
+    steps: 10
+  - name: second
+    frames: [0, 1]
+    losses: {residual_flow: 1.0}
+    trainable: [residual_flow_decoder]
+    optimizer: {lr: 1.0e-4}
+    batch_size: 2
+    steps: 5
+"""
+
+
+@pytest.fixture
+def registry(tmp_path, on_sys_path):
+    write_distribution(tmp_path / "dist", "toy-plugins", {
+        "filterkit.backbones": {"toy_backbone": "toy_components:Backbone", "resnet18": "toy_components:Backbone"},
+        "filterkit.seg_heads": {"toy_head": "toy_components:Head"},
+        "filterkit.fusions": {"toy_fusion": "toy_components:Fusion", "broken_fusion": "toy_nowhere:Fusion"},
+        "filterkit.datasets": {"toy_dataset": "toy_components:Dataset"},
+    }, {"toy_components": COMPONENTS})
+    on_sys_path(tmp_path / "dist")
+    return Registry()
+
+
+def write(tmp_path, name: str, text: str):
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def issues_of(path, registry) -> list[str]:
+    with pytest.raises(RecipeError) as info:
+        load_recipe(path, registry)
+    return [str(i) for i in info.value.issues]
+
+
+def test_valid_recipe_validates_component_args_with_the_plugin_model(tmp_path, registry):
+    recipe = load_recipe(write(tmp_path, "r.yaml", VALID), registry)
+    assert recipe.model.backbone.args.depth == 10 and recipe.model.backbone.args.channels == 64
+    assert type(recipe.model.backbone.args).__name__ == "Args"
+    assert recipe.model.fusion.args.kind == "gate" and recipe.data.dataset.args.root == "/data"
+    assert [s.name for s in recipe.stages] == ["first", "second"]
+    assert recipe.stages[0].optimizer.name == "adam" and recipe.model.predict == []
+    assert "depth: 10" in dump_recipe(recipe)
+
+
+def test_unknown_component_names_field_value_line_and_choices(tmp_path, registry):
+    path = write(tmp_path, "r.yaml", VALID.replace("name: toy_backbone", "name: resnet81"))
+    [issue] = issues_of(path, registry)
+    assert issue.startswith(f"{path}:4: model.backbone.name: unknown backbone 'resnet81'; did you mean 'resnet18'?")
+    assert "Registered: resnet18, toy_backbone" in issue
+
+
+def test_typo_in_a_component_argument_is_located_in_its_args(tmp_path, registry):
+    path = write(tmp_path, "r.yaml", VALID.replace("depth: 10", "dept: 10"))
+    [issue] = issues_of(path, registry)
+    assert issue == f"{path}:6: model.backbone.args.dept: extra inputs are not permitted"
+
+
+def test_every_error_is_reported_at_once_with_its_line(tmp_path, registry):
+    text = VALID.replace("seed: 3", "seed: 3\nmodle: {}").replace("steps: 5", "steps: many")
+    text = text.replace("{name: toy_fusion}", "{name: toy_fusion, args: {kind: product}}")
+    issues = issues_of(write(tmp_path, "r.yaml", text), registry)
+    assert len(issues) == 3
+    assert any(":2: modle: extra inputs are not permitted" in i for i in issues)
+    assert any(":9: model.fusion.args.kind: input should be 'gate' or 'sum' (got 'product')" in i for i in issues)
+    assert any(":28: stages.1.steps: input should be a valid integer" in i for i in issues)
+
+
+def test_yaml_syntax_error_has_a_line(tmp_path, registry):
+    path = write(tmp_path, "r.yaml", "model:\n  backbone: {name: toy_backbone\n  seg_head: x\n")
+    [issue] = issues_of(path, registry)
+    assert issue.startswith(f"{path}:3: invalid YAML")
+
+
+def test_broken_plugin_named_in_a_recipe_says_why(tmp_path, registry):
+    path = write(tmp_path, "r.yaml", VALID.replace("name: toy_fusion", "name: broken_fusion"))
+    [issue] = issues_of(path, registry)
+    assert "model.fusion: cannot load plugin broken_fusion" in issue and "ModuleNotFoundError" in issue
+
+
+def test_extends_overrides_merges_stages_by_name_and_skips(tmp_path, registry):
+    write(tmp_path, "base.yaml", VALID)
+    child = write(tmp_path, "child.yaml", """\
+        extends: base.yaml
+        model:
+          backbone: {args: {channels: 32}}
+        stages:
+          - name: second
+            skip: true
+          - name: first
+            steps: 99
+          - name: third
+            frames: [0, 1, 2, 3]
+            losses: {temporal_consistency: 1.0}
+            trainable: [feature_fusion]
+            optimizer: {lr: 8.0e-5}
+            batch_size: 1
+            steps: 3
+        """)
+    recipe = load_recipe(child, registry)
+    assert recipe.model.backbone.name == "toy_backbone"
+    assert (recipe.model.backbone.args.depth, recipe.model.backbone.args.channels) == (10, 32)
+    assert [(s.name, s.steps) for s in recipe.stages] == [("first", 99), ("third", 3)]
+
+
+def test_errors_are_located_in_the_file_that_holds_the_value(tmp_path, registry):
+    base = write(tmp_path, "base.yaml", VALID.replace("depth: 10", "depth: ten"))
+    child = write(tmp_path, "child.yaml", "extends: base.yaml\nseed: x\n")
+    issues = issues_of(child, registry)
+    assert f"{base.resolve()}:6: model.backbone.args.depth: input should be a valid integer" in issues[1]
+    assert f"{child.resolve()}:2: seed: input should be a valid integer" in issues[0]
+
+
+def test_extends_cycle_is_an_error(tmp_path, registry):
+    write(tmp_path, "a.yaml", "extends: b.yaml\n")
+    write(tmp_path, "b.yaml", "extends: a.yaml\n")
+    [issue] = issues_of(tmp_path / "a.yaml", registry)
+    assert "extend each other in a cycle" in issue

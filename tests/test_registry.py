@@ -1,0 +1,104 @@
+"""The entry-point registry: lazy, never-crash discovery, conflicts, suggestions, the autoload switch."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from filterkit.errors import ComponentNotFound, PluginConflict, PluginLoadError
+from filterkit.registry import Registry, build
+from tests.conftest import write_distribution
+
+COMPONENTS = """
+from filterkit.registry import PluginArgs
+
+class Widget:
+    class Args(PluginArgs):
+        depth: int = 2
+
+    def __init__(self, args, **context):
+        self.args, self.context = args, context
+
+class NotAPlugin:
+    pass
+"""
+
+
+@pytest.fixture
+def acme(tmp_path, on_sys_path):
+    """A third-party distribution 'acme-plugins' with a good, a broken and a contract-breaking backbone."""
+    write_distribution(tmp_path, "acme-plugins", {
+        "filterkit.backbones": {
+            "widget": "acme_components:Widget",
+            "resnet18x": "acme_components:Widget",
+            "broken": "acme_missing_module:Thing",
+            "noargs": "acme_components:NotAPlugin",
+        },
+    }, {"acme_components": COMPONENTS})
+    return on_sys_path(tmp_path)
+
+
+def test_listing_imports_no_plugin(acme):
+    registry = Registry()
+    assert {"widget", "broken", "noargs", "resnet18x"} <= set(registry.names("backbones"))
+    assert "acme_components" not in sys.modules
+    entry = registry.entry("backbones", "widget")
+    assert entry.distribution == "acme-plugins"
+    assert entry.target == "acme_components:Widget"
+
+
+def test_broken_plugin_is_reported_and_others_still_load(acme):
+    registry = Registry()
+    with pytest.raises(PluginLoadError, match=r"acme-plugins.*ModuleNotFoundError.*acme_missing_module"):
+        registry.get("backbones", "broken")
+    assert registry.get("backbones", "widget").__name__ == "Widget"
+    assert "ModuleNotFoundError" in registry.load_error("backbones", "broken")
+    assert registry.load_error("backbones", "widget") is None
+
+
+def test_plugin_without_args_model_is_a_load_error(acme):
+    with pytest.raises(PluginLoadError, match="not a plugin class with an `Args` pydantic model"):
+        Registry().get("backbones", "noargs")
+
+
+def test_unknown_name_suggests_close_matches(acme):
+    with pytest.raises(ComponentNotFound) as info:
+        Registry().get("backbones", "widgit")
+    message = str(info.value)
+    assert "No 'filterkit.backbones' plugin named 'widgit'; did you mean 'widget'?" in message
+    assert "Registered: " in message and "resnet18x" in message
+
+
+def test_two_distributions_claiming_one_name_is_an_error_naming_both(acme, tmp_path, on_sys_path):
+    other = tmp_path / "other"
+    write_distribution(other, "bolt-plugins", {"filterkit.backbones": {"widget": "bolt_components:Widget"}},
+                       {"bolt_components": COMPONENTS})
+    on_sys_path(other)
+    registry = Registry()
+    with pytest.raises(PluginConflict) as info:
+        registry.get("backbones", "widget")
+    assert "'acme-plugins'" in str(info.value) and "'bolt-plugins'" in str(info.value)
+    assert len(registry.conflicts()) == 1
+    assert registry.get("backbones", "resnet18x").__name__ == "Widget"  # the rest keeps working
+
+
+def test_disable_autoload_keeps_first_party_only(acme, monkeypatch):
+    monkeypatch.setenv("FILTERKIT_DISABLE_PLUGIN_AUTOLOAD", "1")
+    registry = Registry()
+    assert not registry.autoload
+    assert "widget" not in registry.names("backbones")
+    assert all(e.distribution == "filterkit" for g in ("backbones", "fusions") for e in registry.entries(g))
+
+
+def test_unknown_group_is_reported():
+    with pytest.raises(ComponentNotFound, match="did you mean 'backbones'"):
+        Registry().names("backbone")
+
+
+def test_build_validates_args_and_passes_context(acme, monkeypatch):
+    import filterkit.registry as registry_module
+
+    monkeypatch.setattr(registry_module, "_default", Registry())
+    widget = build("backbones", "widget", {"depth": 5}, in_channels=3)
+    assert widget.args.depth == 5 and widget.context == {"in_channels": 3}
