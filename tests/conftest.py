@@ -8,7 +8,6 @@ from pathlib import Path
 
 import pytest
 
-from filterkit.registry import Registry
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -29,6 +28,63 @@ def write_distribution(root: Path, name: str, entry_points: dict[str, dict[str, 
     return root
 
 
+TOY_COMPONENTS = """
+from typing import Literal
+from filterkit.registry import PluginArgs
+
+class Component:
+    def __init__(self, args, **context):
+        self.args = args
+
+class Backbone(Component):
+    class Args(PluginArgs):
+        depth: int = 18
+        channels: int = 64
+
+class Head(Component):
+    class Args(PluginArgs):
+        dropout: float = 0.0
+
+class Fusion(Component):
+    class Args(PluginArgs):
+        kind: Literal["gate", "sum"] = "gate"
+
+class Dataset(Component):
+    class Args(PluginArgs):
+        root: str
+"""
+
+TOY_RECIPE = """\
+seed: 3
+model:
+  backbone:
+    name: toy_backbone
+    args:
+      depth: 10
+  seg_head: {name: toy_head}
+  fusion: {name: toy_fusion}
+data:
+  dataset:
+    name: toy_dataset
+    args: {root: /data}
+stages:
+  - name: first
+    frames: [-1, 0, 1]
+    losses: {segmentation: 1.0, photometric: 2.0}
+    trainable: [image_encoder, segmentation_decoder]
+    optimizer: {lr: 2.0e-4}
+    batch_size: 4
+    steps: 10
+  - name: second
+    frames: [0, 1]
+    losses: {residual_flow: 1.0}
+    trainable: [residual_flow_decoder]
+    optimizer: {lr: 1.0e-4}
+    batch_size: 2
+    steps: 5
+"""
+
+
 @pytest.fixture
 def on_sys_path(monkeypatch):
     """Puts a folder on sys.path for one test."""
@@ -40,7 +96,15 @@ def on_sys_path(monkeypatch):
     return add
 
 
+
+
 @pytest.fixture
-def fresh_registry():
-    """A registry that discovers entry points anew (after a test changed sys.path)."""
-    return lambda **kw: Registry(**kw)
+def toy_plugins(tmp_path, on_sys_path) -> Path:
+    """A distribution 'toy-plugins' of pure-Python components (no torch), on sys.path; returns its folder."""
+    root = write_distribution(tmp_path / "toy_dist", "toy-plugins", {
+        "filterkit.backbones": {"toy_backbone": "toy_components:Backbone", "resnet18": "toy_components:Backbone"},
+        "filterkit.seg_heads": {"toy_head": "toy_components:Head"},
+        "filterkit.fusions": {"toy_fusion": "toy_components:Fusion", "broken_fusion": "toy_nowhere:Fusion"},
+        "filterkit.datasets": {"toy_dataset": "toy_components:Dataset"},
+    }, {"toy_components": TOY_COMPONENTS})
+    return on_sys_path(root)

@@ -9,74 +9,10 @@ import pytest
 from filterkit.errors import RecipeError
 from filterkit.recipe import dump_recipe, load_recipe
 from filterkit.registry import Registry
-from tests.conftest import write_distribution
-
-COMPONENTS = """
-from typing import Literal
-from filterkit.registry import PluginArgs
-
-class Component:
-    def __init__(self, args, **context):
-        self.args = args
-
-class Backbone(Component):
-    class Args(PluginArgs):
-        depth: int = 18
-        channels: int = 64
-
-class Head(Component):
-    class Args(PluginArgs):
-        dropout: float = 0.0
-
-class Fusion(Component):
-    class Args(PluginArgs):
-        kind: Literal["gate", "sum"] = "gate"
-
-class Dataset(Component):
-    class Args(PluginArgs):
-        root: str
-"""
-
-VALID = """\
-seed: 3
-model:
-  backbone:
-    name: toy_backbone
-    args:
-      depth: 10
-  seg_head: {name: toy_head}
-  fusion: {name: toy_fusion}
-data:
-  dataset:
-    name: toy_dataset
-    args: {root: /data}
-stages:
-  - name: first
-    frames: [-1, 0, 1]
-    losses: {segmentation: 1.0, photometric: 2.0}
-    trainable: [image_encoder, segmentation_decoder]
-    optimizer: {lr: 2.0e-4}
-    batch_size: 4
-    steps: 10
-  - name: second
-    frames: [0, 1]
-    losses: {residual_flow: 1.0}
-    trainable: [residual_flow_decoder]
-    optimizer: {lr: 1.0e-4}
-    batch_size: 2
-    steps: 5
-"""
-
+from tests.conftest import TOY_RECIPE as VALID
 
 @pytest.fixture
-def registry(tmp_path, on_sys_path):
-    write_distribution(tmp_path / "dist", "toy-plugins", {
-        "filterkit.backbones": {"toy_backbone": "toy_components:Backbone", "resnet18": "toy_components:Backbone"},
-        "filterkit.seg_heads": {"toy_head": "toy_components:Head"},
-        "filterkit.fusions": {"toy_fusion": "toy_components:Fusion", "broken_fusion": "toy_nowhere:Fusion"},
-        "filterkit.datasets": {"toy_dataset": "toy_components:Dataset"},
-    }, {"toy_components": COMPONENTS})
-    on_sys_path(tmp_path / "dist")
+def registry(toy_plugins):
     return Registry()
 
 

@@ -1,0 +1,72 @@
+"""The command line: located recipe errors with exit status 2 and no traceback; the plugin listing."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from filterkit.cli import main
+from tests.conftest import REPO, TOY_RECIPE
+
+
+def run_cli(*args: str, pythonpath: str = "") -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (pythonpath, str(REPO)) if p))
+    return subprocess.run([sys.executable, "-m", "filterkit", *args], capture_output=True, text=True, env=env,
+                          timeout=120)
+
+
+CASES = {
+    "unknown_backbone": (TOY_RECIPE.replace("name: toy_backbone", "name: resnet81"),
+                         ":4: model.backbone.name: unknown backbone 'resnet81'; did you mean 'resnet18'? "
+                         "Registered: resnet18, toy_backbone"),
+    "unknown_top_level_key": (TOY_RECIPE + "evaluation: {}\n", ":28: evaluation: extra inputs are not permitted"),
+    "wrong_type": (TOY_RECIPE.replace("batch_size: 4", "batch_size: four"),
+                   ":19: stages.0.batch_size: input should be a valid integer"),
+    "yaml_syntax": (TOY_RECIPE.replace("frames: [0, 1]", "frames: [0, 1"), ":23: invalid YAML"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_recipe_check_reports_located_errors_without_traceback(case, toy_plugins, tmp_path):
+    text, expected = CASES[case]
+    path = tmp_path / "recipe.yaml"
+    path.write_text(text)
+    result = run_cli("recipe", "check", str(path), pythonpath=str(toy_plugins))
+    assert result.returncode == 2, result.stderr
+    assert f"{path}{expected}" in result.stderr
+    assert "Traceback" not in result.stderr + result.stdout
+
+
+def test_recipe_check_and_show_a_valid_recipe(toy_plugins, tmp_path, capsys):
+    path = tmp_path / "recipe.yaml"
+    path.write_text(TOY_RECIPE)
+    assert main(["recipe", "check", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert out.strip() == (f"{path}: valid: backbone toy_backbone, predict [none (per-frame)], fusion toy_fusion; "
+                           "dataset toy_dataset; 2 stage(s): first, second")
+    assert main(["recipe", "show", str(path)]) == 0
+    assert "channels: 64" in capsys.readouterr().out  # defaults are shown
+
+
+def test_plugins_json_lists_every_group_and_broken_entries(toy_plugins):
+    result = run_cli("plugins", "--json", pythonpath=str(toy_plugins))
+    table = json.loads(result.stdout)
+    assert set(table["groups"]) == {f"filterkit.{g}" for g in (
+        "backbones", "seg_heads", "depth_heads", "pose_heads", "flow_heads", "predict_steps", "fusions",
+        "flow_teachers", "datasets")}
+    rows = {r["name"]: r for r in table["groups"]["filterkit.fusions"]}
+    assert rows["toy_fusion"]["status"] == "ok" and rows["toy_fusion"]["distribution"] == "toy-plugins"
+    assert rows["broken_fusion"]["status"] == "broken" and "ModuleNotFoundError" in rows["broken_fusion"]["error"]
+    assert result.returncode == 1  # a broken plugin is worth a non-zero status, not a crash
+
+
+def test_every_subcommand_has_help_with_an_example(capsys):
+    for command in (["plugins"], ["recipe", "check"], ["recipe", "show"]):
+        with pytest.raises(SystemExit) as info:
+            main([*command, "--help"])
+        assert info.value.code == 0
+        assert "Example:\n  filterkit " in capsys.readouterr().out
