@@ -1,0 +1,229 @@
+"""Reading images, label maps, intrinsics and video frames, with errors that name the file.
+
+Every reader raises :class:`filterkit.errors.DataError` naming the path when a file is missing, cannot be decoded or
+does not hold what it should, so that a broken download fails with the file to look at, not with a shape error deep
+in a training step.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+from filterkit.errors import DataError
+
+
+def _read_bytes(path: Path, what: str) -> bytes:
+    try:
+        return Path(path).read_bytes()
+    except FileNotFoundError:
+        raise DataError(f"missing {what}: {path}") from None
+    except OSError as exc:
+        raise DataError(f"cannot read {what} {path}: {exc}") from None
+
+
+def _decode(path: Path, what: str, flags: int) -> np.ndarray:
+    data = np.frombuffer(_read_bytes(path, what), dtype=np.uint8)
+    array = cv2.imdecode(data, flags) if data.size else None
+    if array is None:
+        raise DataError(f"cannot decode {what} (corrupt or not an image): {path}")
+    return array
+
+
+def read_image(path: Path) -> Tensor:
+    """Reads an 8-bit image file (PNG, JPEG, ...) as RGB.
+
+    Args:
+        path: image file.
+
+    Returns:
+        ``(3, H, W)`` float32 RGB in ``[0, 1]``.
+
+    Raises:
+        DataError: the file is missing or cannot be decoded (message names ``path``).
+    """
+    bgr = _decode(path, "image", cv2.IMREAD_COLOR)
+    return torch.from_numpy(np.ascontiguousarray(bgr[..., ::-1])).permute(2, 0, 1).float().div_(255.0)
+
+
+def read_images(paths: list[Path]) -> Tensor:
+    """Reads the frames of a clip, which must all have one size.
+
+    Returns:
+        ``(T, 3, H, W)`` float32 RGB in ``[0, 1]``.
+
+    Raises:
+        DataError: a file is missing, cannot be decoded, or differs in size from the first frame (names the file).
+    """
+    images = [read_image(paths[0])]
+    for path in paths[1:]:
+        images.append(read_image(path))
+        if images[-1].shape != images[0].shape:
+            raise DataError(f"frame of size {tuple(images[-1].shape[1:])} in a clip of {tuple(images[0].shape[1:])} "
+                            f"frames (first {paths[0]}): {path}")
+    return torch.stack(images)
+
+
+def read_label(path: Path, size: tuple[int, int] | None = None) -> Tensor:
+    """Reads a single-channel 8-bit label image (train ids or label ids) without conversion.
+
+    Args:
+        path: PNG holding one id per pixel.
+        size: the ``(H, W)`` the label image must have (that of its frame), or None.
+
+    Returns:
+        ``(H, W)`` int64 ids as stored.
+
+    Raises:
+        DataError: the file is missing, cannot be decoded, is not a single-channel 8-bit image or is not ``size``.
+    """
+    array = _decode(path, "label image", cv2.IMREAD_UNCHANGED)
+    if array.ndim != 2 or array.dtype != np.uint8:
+        raise DataError(
+            f"expected a single-channel 8-bit label image (one id per pixel), got shape {array.shape} "
+            f"{array.dtype}: {path}"
+        )
+    if size is not None and array.shape != tuple(size):
+        raise DataError(f"label image of size {array.shape} for a frame of size {tuple(size)}: {path}")
+    return torch.from_numpy(array).long()
+
+
+def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float) -> Tensor:
+    """The pinhole intrinsics ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` as a ``(3, 3)`` float32 tensor (pixels)."""
+    return torch.tensor([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=torch.float32)
+
+
+def read_camera_json(path: Path) -> Tensor:
+    """Reads pinhole intrinsics from a camera JSON file.
+
+    Two layouts are understood: Cityscapes' ``{"intrinsic": {"fx", "fy", "u0", "v0"}, "extrinsic": ...}`` and
+    filterkit's ``{"K": [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], ...}`` (the format ``filterkit synth`` writes).
+
+    Args:
+        path: the JSON file.
+
+    Returns:
+        ``(3, 3)`` float32 intrinsics in pixels of the images the file belongs to.
+
+    Raises:
+        DataError: the file is missing, is not JSON, or has neither layout (the message names the field).
+    """
+    text = _read_bytes(path, "camera file")
+    try:
+        data = json.loads(text)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"camera file is not valid JSON ({exc}): {path}") from None
+    if isinstance(data, dict) and "K" in data:
+        K = torch.tensor(data["K"], dtype=torch.float32) if _is_3x3(data["K"]) else None
+        if K is None:
+            raise DataError(f"camera file field 'K' must be a 3x3 matrix of numbers: {path}")
+        return K
+    intrinsic = data.get("intrinsic") if isinstance(data, dict) else None
+    if not isinstance(intrinsic, dict):
+        raise DataError(f"camera file has neither 'intrinsic' {{fx, fy, u0, v0}} nor 'K' (3x3): {path}")
+    missing = [k for k in ("fx", "fy", "u0", "v0") if not isinstance(intrinsic.get(k), int | float)]
+    if missing:
+        raise DataError(f"camera file field 'intrinsic' lacks numeric {', '.join(missing)}: {path}")
+    return intrinsics_matrix(intrinsic["fx"], intrinsic["fy"], intrinsic["u0"], intrinsic["v0"])
+
+
+def _is_3x3(value: object) -> bool:
+    return (
+        isinstance(value, list)
+        and len(value) == 3
+        and all(isinstance(row, list) and len(row) == 3 for row in value)
+        and all(isinstance(v, int | float) for row in value for v in row)
+    )
+
+
+def read_kitti_intrinsics(calib_path: Path, camera: int = 2) -> Tensor:
+    """Reads the rectified intrinsics of one KITTI raw camera from ``calib_cam_to_cam.txt``.
+
+    The rectified projection matrix ``P_rect_0{camera}`` (3x4, Geiger et al., "Vision meets Robotics: The KITTI
+    Dataset", IJRR 2013) gives ``fx = P[0, 0]``, ``fy = P[1, 1]``, ``cx = P[0, 2]``, ``cy = P[1, 2]`` for the
+    rectified images of ``image_0{camera}/data``; its fourth column (the stereo baseline) is not needed.
+
+    Args:
+        calib_path: the ``calib_cam_to_cam.txt`` of a recording day.
+        camera: camera index, 0..3 (2 is the left colour camera).
+
+    Returns:
+        ``(3, 3)`` float32 intrinsics in pixels of the rectified images.
+
+    Raises:
+        DataError: the file is missing or has no well-formed ``P_rect_0{camera}`` line.
+    """
+    key = f"P_rect_{camera:02d}"
+    text = _read_bytes(calib_path, "KITTI calibration file").decode("utf-8", errors="replace")
+    match = re.search(rf"^{key}:(.*)$", text, flags=re.MULTILINE)
+    try:
+        P = np.array(match.group(1).split(), dtype=np.float64).reshape(3, 4) if match else None
+    except ValueError:
+        P = None
+    if P is None:
+        raise DataError(f"KITTI calibration file has no line '{key}: <12 numbers>': {calib_path}")
+    return intrinsics_matrix(P[0, 0], P[1, 1], P[0, 2], P[1, 2])
+
+
+class VideoFile:
+    """Random access to the frames of a video file through OpenCV (FFmpeg backend).
+
+    The capture is opened per :meth:`read` so that a dataset holding a ``VideoFile`` can be sent to DataLoader
+    worker processes.
+
+    Args:
+        path: the video file (any container/codec OpenCV's FFmpeg backend decodes: mp4, avi, mkv, mov...).
+
+    Raises:
+        DataError: the file is missing or OpenCV cannot open it or report its frame count.
+    """
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise DataError(f"missing video file: {self.path}")
+        capture = self._open()
+        self.num_frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+        capture.release()
+        if self.num_frames <= 0:
+            raise DataError(f"cannot tell the number of frames of video file (unsupported container?): {self.path}")
+
+    def _open(self) -> cv2.VideoCapture:
+        capture = cv2.VideoCapture(str(self.path))
+        if not capture.isOpened():
+            raise DataError(f"cannot open video file (corrupt or unsupported codec): {self.path}")
+        return capture
+
+    def __len__(self) -> int:
+        return self.num_frames
+
+    def read(self, indices: list[int]) -> Tensor:
+        """Decodes frames ``indices`` (sorted or not), seeking once to the first and reading forward.
+
+        Returns:
+            ``(len(indices), 3, H, W)`` float32 RGB in ``[0, 1]``.
+
+        Raises:
+            DataError: a frame cannot be decoded (the message names the file and the frame index).
+        """
+        first, last = min(indices), max(indices)
+        capture = self._open()
+        try:
+            capture.set(cv2.CAP_PROP_POS_FRAMES, first)
+            decoded = {}
+            for index in range(first, last + 1):
+                ok, bgr = capture.read()
+                if not ok:
+                    raise DataError(f"cannot decode frame {index} of video file ({self.num_frames} frames): "
+                                    f"{self.path}")
+                decoded[index] = bgr
+        finally:
+            capture.release()
+        frames = np.stack([decoded[i][..., ::-1] for i in indices])
+        return torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).float().div_(255.0)
