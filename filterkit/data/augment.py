@@ -62,7 +62,7 @@ class AugmentArgs(PluginArgs):
     color_jitter: ColorJitterArgs | None = ColorJitterArgs()
 
     @model_validator(mode="after")
-    def _check_crop_scale(self) -> "AugmentArgs":
+    def _check_crop_scale(self) -> AugmentArgs:
         low, high = self.crop_scale
         if not 0.0 < low <= high <= 1.0:
             raise ValueError(f"crop_scale must satisfy 0 < low <= high <= 1, got {self.crop_scale}")

@@ -1,0 +1,249 @@
+"""Cityscapes video snippets in the official layout (dataset plugin ``cityscapes``).
+
+Cityscapes (Cordts et al., "The Cityscapes Dataset for Semantic Urban Scene Understanding", CVPR 2016) records
+30-frame snippets at 17 Hz, 1024x2048, of which the 20th frame (index 19) is annotated. The files read are::
+
+    leftImg8bit_sequence/{split}/{city}/{city}_{seq:06d}_{frame:06d}_leftImg8bit.png   every frame of every snippet
+    gtFine/{split}/{city}/{city}_{seq:06d}_{frame:06d}_gtFine_labelTrainIds.png        annotated frames (train ids)
+    gtFine/{split}/{city}/{city}_{seq:06d}_{frame:06d}_gtFine_labelIds.png             (label ids, converted)
+    camera/{split}/{city}/{city}_{seq:06d}_{frame:06d}_camera.json                     annotated frames' intrinsics
+
+``frame`` is the frame's number in its recording: the snippet of the annotated frame ``a`` is frames
+``a - 19 .. a + 10``. Snippets are named by their annotated frame (``aachen_000000_000019``), and the annotated frames
+are those that have a camera file or a fine annotation (every annotated frame needs its camera file).
+
+A dataset item is a :class:`~filterkit.data.sample.Clip` of the frames ``anchor + offset`` for the given offsets
+(``(-tau, 0, tau)`` triplets for stage 1, ``(0, 1)`` pairs for stage 2, ``(-5, ..., 0)`` clips of six for stages 3
+and 4; MCDS-VSS, Sec. 4.3). The anchors of each snippet are chosen by ``CityscapesArgs.anchors``:
+
+* ``annotated``: one item per snippet, anchored at the annotated frame (offset 0 is the annotated frame: the
+  triplet's target, the pair's first frame, the last frame of a ``(-5..0)`` clip);
+* ``containing``: every anchor whose clip contains the annotated frame and lies inside the snippet;
+* ``all``: every anchor whose clip lies inside the snippet (for self-supervised stages, which need no labels).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import torch
+from pydantic import Field, PositiveInt
+
+from filterkit.data.augment import AugmentArgs, item_generator, prepare_clip
+from filterkit.data.io import read_camera_json, read_images, read_label
+from filterkit.data.labels import IGNORE_INDEX, label_ids_to_train_ids
+from filterkit.data.sample import Clip
+from filterkit.errors import DataError
+from filterkit.registry import PluginArgs
+
+SNIPPET_LENGTH = 30
+"""Frames per Cityscapes snippet."""
+
+ANNOTATED_INDEX = 19
+"""Index of the annotated frame in its snippet (the 20th frame)."""
+
+_STEM = re.compile(r"^(?P<city>.+)_(?P<seq>\d{6})_(?P<frame>\d{6})_")
+
+
+class CityscapesArgs(PluginArgs):
+    """Arguments of the ``cityscapes`` dataset.
+
+    Attributes:
+        root: folder holding ``leftImg8bit_sequence/``, ``camera/`` and (unless ``labels="none"``) ``gtFine/``.
+        size: ``(H, W)`` of the clips after the hood crop and resizing (``K`` follows), or None for the file size.
+        tau: the stage-1 distance between target and source frames; the stage asks for offsets
+            ``(-tau, 0, tau)`` (:meth:`triplet_offsets`).
+        hood_crop: bottom rows of the 1024-row files to drop (the ego-vehicle's hood), before resizing.
+        labels: ``trainIds`` reads ``*_gtFine_labelTrainIds.png`` and converts ``*_gtFine_labelIds.png`` with the
+            official table where the former is absent; ``labelIds`` always converts; ``none`` reads no labels.
+        anchors: which anchors of each snippet are items (module docstring).
+        augmentation: what training augmentation does (used when the dataset is built with ``augment=True``).
+    """
+
+    root: Path
+    size: tuple[PositiveInt, PositiveInt] | None = None
+    tau: int = Field(1, ge=1)
+    hood_crop: int = Field(0, ge=0)
+    labels: Literal["trainIds", "labelIds", "none"] = "trainIds"
+    anchors: Literal["annotated", "containing", "all"] = "annotated"
+    augmentation: AugmentArgs = AugmentArgs()
+
+    def triplet_offsets(self) -> tuple[int, int, int]:
+        """The stage-1 offsets ``(-tau, 0, tau)``."""
+        return (-self.tau, 0, self.tau)
+
+
+@dataclass(frozen=True)
+class Snippet:
+    """One 30-frame snippet, named by its annotated frame.
+
+    Attributes:
+        city: city name as in the file names.
+        seq: recording number.
+        annotated: number of the annotated frame in the recording.
+    """
+
+    city: str
+    seq: int
+    annotated: int
+
+    @property
+    def name(self) -> str:
+        return self.stem(self.annotated)
+
+    @property
+    def frames(self) -> range:
+        """Frame numbers of the snippet."""
+        first = self.annotated - ANNOTATED_INDEX
+        return range(first, first + SNIPPET_LENGTH)
+
+    def stem(self, frame: int) -> str:
+        return f"{self.city}_{self.seq:06d}_{frame:06d}"
+
+
+class CityscapesSequences(torch.utils.data.Dataset):
+    """Clips of Cityscapes snippets: triplets, pairs or clips around the annotated frame.
+
+    Every file an item needs (frames, camera file, annotation) is checked when the dataset is built, so that a
+    broken download fails at once, naming the file.
+
+    Args:
+        args: the dataset arguments.
+        split: ``train``, ``val``, ``test`` (or ``train_extra`` with ``labels="none"``).
+        offsets: frame offsets of a clip relative to its anchor, e.g. ``(-1, 0, 1)``, in the order of the clip.
+        seed: seed of the augmentation (see :meth:`set_epoch`).
+        augment: apply ``args.augmentation`` (training) or only the hood crop and resize (evaluation).
+
+    Raises:
+        DataError: a folder, frame, camera file or annotation is missing, or a clip does not fit in a snippet
+            (the message names the path).
+
+    Example:
+        >>> data = CityscapesSequences(CityscapesArgs(root="/data/cityscapes", size=(512, 1024)),
+        ...                            split="train", offsets=range(-5, 1), augment=True)  # doctest: +SKIP
+        >>> data[0].images.shape  # doctest: +SKIP
+        torch.Size([6, 3, 512, 1024])
+    """
+
+    Args = CityscapesArgs
+
+    def __init__(self, args: CityscapesArgs, *, split: str, offsets: Sequence[int], seed: int = 0,
+                 augment: bool = False):
+        self.args, self.split, self.seed, self.augment = args, split, seed, augment
+        self.offsets = tuple(int(o) for o in offsets)
+        if not self.offsets or len(set(self.offsets)) != len(self.offsets):
+            raise ValueError(f"offsets must be distinct frame offsets, got {self.offsets}")
+        self.epoch = 0
+        self.snippets = self._find_snippets()
+        self.items = [(s, anchor) for s in self.snippets for anchor in self._anchors(s)]
+        self._check_files()
+
+    def set_epoch(self, epoch: int) -> None:
+        """Draws other augmentations in each epoch; item ``i`` of epoch ``e`` depends on ``(seed, e, i)`` only."""
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, index: int) -> Clip:
+        snippet, anchor = self.items[index]
+        frames = [anchor + o for o in self.offsets]
+        images = read_images([self.frame_path(snippet, f) for f in frames])
+        T, _, H, W = images.shape
+        labels = torch.full((T, H, W), IGNORE_INDEX, dtype=torch.int64)
+        label_mask = torch.zeros(T, dtype=torch.bool)
+        if self.args.labels != "none" and snippet.annotated in frames:
+            i = frames.index(snippet.annotated)
+            labels[i], label_mask[i] = self._read_labels(snippet, (H, W)), True
+        clip = Clip(images=images, K=read_camera_json(self.camera_path(snippet)), labels=labels,
+                    label_mask=label_mask, frame_ids=torch.tensor(frames), sequence=snippet.name)
+        return prepare_clip(clip, hood_crop=self.args.hood_crop, size=self.args.size,
+                            augmentation=self.args.augmentation if self.augment else None,
+                            generator=item_generator(self.seed, self.epoch, index))
+
+    def _folder(self, kind: str, city: str | None = None) -> Path:
+        folder = self.args.root / kind / self.split
+        return folder / city if city else folder
+
+    def frame_path(self, snippet: Snippet, frame: int) -> Path:
+        return self._folder("leftImg8bit_sequence", snippet.city) / f"{snippet.stem(frame)}_leftImg8bit.png"
+
+    def camera_path(self, snippet: Snippet) -> Path:
+        return self._folder("camera", snippet.city) / f"{snippet.name}_camera.json"
+
+    def label_path(self, snippet: Snippet, kind: Literal["labelTrainIds", "labelIds"]) -> Path:
+        return self._folder("gtFine", snippet.city) / f"{snippet.name}_gtFine_{kind}.png"
+
+    def _read_labels(self, snippet: Snippet, size: tuple[int, int]) -> torch.Tensor:
+        train_ids = self.label_path(snippet, "labelTrainIds")
+        if self.args.labels == "trainIds" and train_ids.is_file():
+            return read_label(train_ids, size)
+        return label_ids_to_train_ids(read_label(self.label_path(snippet, "labelIds"), size))
+
+    def _find_snippets(self) -> list[Snippet]:
+        kinds = {"camera": "*_camera.json"}
+        if self.args.labels != "none":
+            kinds["gtFine"] = "*_gtFine_label*Ids.png"
+        snippets = set()
+        for kind, pattern in kinds.items():
+            for path in self._folder(kind).glob(f"*/{pattern}"):
+                match = _STEM.match(path.name)
+                if match:
+                    snippets.add(Snippet(match["city"], int(match["seq"]), int(match["frame"])))
+        if not snippets:
+            looked = " and ".join(str(self._folder(kind) / "*" / pattern) for kind, pattern in kinds.items())
+            raise DataError(f"no Cityscapes snippets of split {self.split!r}: nothing matches {looked}")
+        return sorted(snippets, key=lambda s: (s.city, s.seq, s.annotated))
+
+    def _anchors(self, snippet: Snippet) -> list[int]:
+        frames = snippet.frames
+        if self.args.anchors == "annotated":
+            anchors = [snippet.annotated]
+        else:
+            anchors = list(range(frames.start - min(self.offsets), frames.stop - max(self.offsets)))
+            if self.args.anchors == "containing":
+                anchors = [a for a in anchors if snippet.annotated - a in self.offsets]
+        anchors = [a for a in anchors if a + min(self.offsets) in frames and a + max(self.offsets) in frames]
+        if not anchors:
+            raise DataError(
+                f"a clip with offsets {self.offsets} (anchors={self.args.anchors!r}) does not fit in snippet "
+                f"{snippet.name}, whose {SNIPPET_LENGTH} frames are {frames.start}..{frames.stop - 1} with the "
+                f"annotated frame at index {ANNOTATED_INDEX}: {self.frame_path(snippet, frames.start)}"
+            )
+        return anchors
+
+    def _check_files(self) -> None:
+        on_disk: dict[str, set[str]] = {}
+        needed: dict[Snippet, set[int]] = {}
+        for snippet, anchor in self.items:
+            needed.setdefault(snippet, set()).update(anchor + o for o in self.offsets)
+        for snippet, frames in needed.items():
+            city = self._folder("leftImg8bit_sequence", snippet.city)
+            if snippet.city not in on_disk:
+                on_disk[snippet.city] = set(os.listdir(city)) if city.is_dir() else set()
+            present = {f for f in snippet.frames if self.frame_path(snippet, f).name in on_disk[snippet.city]}
+            missing = sorted(frames - present)
+            if missing:
+                raise DataError(
+                    f"missing frame {self.frame_path(snippet, missing[0])}: snippet {snippet.name} has "
+                    f"{len(present)} of its {SNIPPET_LENGTH} frames on disk, the clips with offsets {self.offsets} "
+                    f"(anchors={self.args.anchors!r}) need frames {min(frames)}..{max(frames)}"
+                )
+            if not self.camera_path(snippet).is_file():
+                raise DataError(f"missing camera file of snippet {snippet.name}: {self.camera_path(snippet)}")
+            self._check_labels(snippet)
+
+    def _check_labels(self, snippet: Snippet) -> None:
+        label_ids = self.label_path(snippet, "labelIds")
+        if self.args.labels == "none" or label_ids.is_file():
+            return
+        train_ids = self.label_path(snippet, "labelTrainIds")
+        if self.args.labels == "trainIds" and not train_ids.is_file():
+            raise DataError(f"missing annotation of snippet {snippet.name}: neither {train_ids} nor {label_ids}")
+        if self.args.labels == "labelIds":
+            raise DataError(f"missing annotation of snippet {snippet.name} (labels='labelIds'): {label_ids}")
