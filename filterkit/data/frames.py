@@ -1,0 +1,177 @@
+"""A user's own video: a folder of frames or a video file (dataset plugin ``frames``).
+
+This is what ``filterkit infer`` and self-supervised fine-tuning on one's own footage read. The frames are a folder
+of images (``.png``, ``.jpg``, ... in natural order: ``frame_2`` before ``frame_10``) or any video file OpenCV
+decodes. The intrinsics, in pixels of the frames as stored, come from the recipe (``intrinsics: [fx, fy, cx, cy]``),
+from a camera JSON file (Cityscapes' or filterkit's layout, :func:`~filterkit.data.io.read_camera_json`), from a
+KITTI ``calib_cam_to_cam.txt`` (:func:`~filterkit.data.io.read_kitti_intrinsics`), or by default from a
+``camera.json`` inside the frames folder (beside a video file). Labels are optional: a folder of 8-bit PNGs named
+like the frames (``labels/<frame stem>.png``; for a video ``labels/<frame index:06d>.png``); frames without one are
+unlabelled (all 255, ``label_mask`` False).
+
+Every anchor from which all ``offsets`` fall inside the video is an item, every ``anchor_stride``-th of them;
+``frame_ids`` are positions in the video (0 = first frame). The frames are one sequence whatever the ``split``.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Literal
+
+import torch
+from pydantic import Field, PositiveInt, model_validator
+
+from filterkit.data.augment import AugmentArgs, item_generator, prepare_clip
+from filterkit.data.io import (
+    VideoFile,
+    intrinsics_matrix,
+    read_camera_json,
+    read_images,
+    read_kitti_intrinsics,
+    read_label,
+)
+from filterkit.data.labels import IGNORE_INDEX, label_ids_to_train_ids
+from filterkit.data.sample import Clip
+from filterkit.errors import DataError
+from filterkit.registry import PluginArgs
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+
+
+class FramesArgs(PluginArgs):
+    """Arguments of the ``frames`` dataset.
+
+    Attributes:
+        path: folder of frames or video file.
+        intrinsics: ``(fx, fy, cx, cy)`` in pixels of the stored frames.
+        camera_json: camera JSON file with the intrinsics (instead of ``intrinsics``).
+        kitti_calib: KITTI ``calib_cam_to_cam.txt`` (instead of ``intrinsics``); its ``P_rect_0{kitti_camera}``.
+        kitti_camera: KITTI camera index (2: left colour camera, ``image_02``).
+        labels: folder of label PNGs, or None.
+        label_format: ``trainIds`` (stored as train ids) or ``labelIds`` (Cityscapes label ids, converted).
+        size: ``(H, W)`` of the clips after the hood crop and resizing, or None for the file size.
+        hood_crop: bottom rows of the stored frames to drop (the ego-vehicle's hood), before resizing.
+        anchor_stride: keep every n-th anchor (``len(offsets)`` gives non-overlapping clips).
+        augmentation: what training augmentation does (used when built with ``augment=True``).
+    """
+
+    path: Path
+    intrinsics: tuple[float, float, float, float] | None = None
+    camera_json: Path | None = None
+    kitti_calib: Path | None = None
+    kitti_camera: int = Field(2, ge=0, le=3)
+    labels: Path | None = None
+    label_format: Literal["trainIds", "labelIds"] = "trainIds"
+    size: tuple[PositiveInt, PositiveInt] | None = None
+    hood_crop: int = Field(0, ge=0)
+    anchor_stride: PositiveInt = 1
+    augmentation: AugmentArgs = AugmentArgs()
+
+    @model_validator(mode="after")
+    def _one_source_of_intrinsics(self) -> FramesArgs:
+        given = [k for k in ("intrinsics", "camera_json", "kitti_calib") if getattr(self, k) is not None]
+        if len(given) > 1:
+            raise ValueError(f"give the intrinsics one way, not {' and '.join(given)}")
+        return self
+
+
+def _natural_key(path: Path) -> list:
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+
+
+class FramesDataset(torch.utils.data.Dataset):
+    """Clips of one video given as a folder of frames or a video file.
+
+    Args:
+        args: the dataset arguments.
+        split: accepted for the dataset contract; every split sees the same frames.
+        offsets: frame offsets of a clip relative to its anchor, e.g. ``(0,)`` or ``(-1, 0, 1)``.
+        seed: seed of the augmentation (see :meth:`set_epoch`).
+        augment: apply ``args.augmentation`` (training) or only the hood crop and resize.
+
+    Raises:
+        DataError: the frames, the intrinsics or the labels folder cannot be found or read, or the video is
+            shorter than a clip (the message names the path).
+    """
+
+    Args = FramesArgs
+
+    def __init__(self, args: FramesArgs, *, split: str, offsets: Sequence[int], seed: int = 0,
+                 augment: bool = False):
+        self.args, self.split, self.seed, self.augment = args, split, seed, augment
+        self.offsets = tuple(int(o) for o in offsets)
+        if not self.offsets or len(set(self.offsets)) != len(self.offsets):
+            raise ValueError(f"offsets must be distinct frame offsets, got {self.offsets}")
+        self.epoch = 0
+        self.video = VideoFile(args.path) if args.path.is_file() else None
+        self.frame_paths = [] if self.video else self._find_frames()
+        self.num_frames = len(self.video) if self.video else len(self.frame_paths)
+        self.K = self._read_intrinsics()
+        self.label_paths = self._find_labels()
+        lo, hi = min(self.offsets), max(self.offsets)
+        self.anchors = list(range(-lo, self.num_frames - hi, args.anchor_stride))
+        if not self.anchors:
+            raise DataError(f"a clip with offsets {self.offsets} spans {hi - lo + 1} frames, more than the "
+                            f"{self.num_frames} frames of {args.path}")
+
+    def set_epoch(self, epoch: int) -> None:
+        """Draws other augmentations in each epoch; item ``i`` of epoch ``e`` depends on ``(seed, e, i)`` only."""
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.anchors)
+
+    def __getitem__(self, index: int) -> Clip:
+        frames = [self.anchors[index] + o for o in self.offsets]
+        images = self.video.read(frames) if self.video else read_images([self.frame_paths[f] for f in frames])
+        T, _, H, W = images.shape
+        labels = torch.full((T, H, W), IGNORE_INDEX, dtype=torch.int64)
+        label_mask = torch.zeros(T, dtype=torch.bool)
+        for i, frame in enumerate(frames):
+            if frame in self.label_paths:
+                ids = read_label(self.label_paths[frame], (H, W))
+                labels[i] = label_ids_to_train_ids(ids) if self.args.label_format == "labelIds" else ids
+                label_mask[i] = True
+        clip = Clip(images=images, K=self.K.clone(), labels=labels, label_mask=label_mask,
+                    frame_ids=torch.tensor(frames), sequence=self.args.path.stem)
+        return prepare_clip(clip, hood_crop=self.args.hood_crop, size=self.args.size,
+                            augmentation=self.args.augmentation if self.augment else None,
+                            generator=item_generator(self.seed, self.epoch, index))
+
+    def _find_frames(self) -> list[Path]:
+        folder = self.args.path
+        if not folder.is_dir():
+            raise DataError(f"missing frames: no folder or video file at {folder}")
+        frames = sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES), key=_natural_key)
+        if not frames:
+            raise DataError(f"no image files ({', '.join(IMAGE_SUFFIXES)}) in the frames folder {folder}")
+        return frames
+
+    def _frame_stem(self, frame: int) -> str:
+        return f"{frame:06d}" if self.video else self.frame_paths[frame].stem
+
+    def _find_labels(self) -> dict[int, Path]:
+        folder = self.args.labels
+        if folder is None:
+            return {}
+        if not folder.is_dir():
+            raise DataError(f"missing labels folder: {folder}")
+        names = {p.name for p in folder.iterdir()}
+        return {f: folder / f"{self._frame_stem(f)}.png" for f in range(self.num_frames)
+                if f"{self._frame_stem(f)}.png" in names}
+
+    def _read_intrinsics(self) -> torch.Tensor:
+        args = self.args
+        if args.intrinsics is not None:
+            return intrinsics_matrix(*args.intrinsics)
+        if args.kitti_calib is not None:
+            return read_kitti_intrinsics(args.kitti_calib, args.kitti_camera)
+        if args.camera_json is not None:
+            return read_camera_json(args.camera_json)
+        default = (args.path.parent if self.video else args.path) / "camera.json"
+        if not default.is_file():
+            raise DataError(f"no intrinsics for {args.path}: give `intrinsics: [fx, fy, cx, cy]`, `camera_json` or "
+                            f"`kitti_calib` in the recipe, or put a camera.json at {default}")
+        return read_camera_json(default)

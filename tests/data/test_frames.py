@@ -1,0 +1,172 @@
+"""The frames dataset: a folder of frames or a video file, with intrinsics from the recipe, JSON or KITTI."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pydantic
+import pytest
+import torch
+
+from filterkit.data.frames import FramesArgs, FramesDataset
+from filterkit.data.io import intrinsics_matrix, read_camera_json, read_kitti_intrinsics
+from filterkit.errors import DataError
+
+H, W = 32, 64
+INTRINSICS = (60.0, 62.0, 30.0, 14.0)
+
+# Rectified projections of KITTI raw 2011_09_26 (cameras 02 and 03 share K; the 4th column holds the baseline).
+P_RECT_02 = ((721.5377, 0.0, 609.5593, 44.85728), (0.0, 721.5377, 172.854, 0.2163791), (0.0, 0.0, 1.0, 0.002745884))
+P_RECT_03 = ((721.5377, 0.0, 609.5593, -339.5242), (0.0, 721.5377, 172.854, 2.199936), (0.0, 0.0, 1.0, 0.002729905))
+
+
+def write_kitti_calib(path: Path) -> Path:
+    """A calib_cam_to_cam.txt in KITTI's format: ``key: values`` lines, numbers in %e."""
+
+    def line(key, values):
+        return f"{key}: {' '.join(f'{v:e}' for v in np.ravel(values))}"
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join([
+        "calib_time: 09-Jan-2012 13:57:47",
+        line("corner_dist", [0.0995]),
+        line("S_02", [1392, 512]),
+        line("K_02", [959.791, 0, 696.0217, 0, 956.9251, 224.1806, 0, 0, 1]),
+        line("S_rect_02", [1242, 375]),
+        line("P_rect_02", P_RECT_02),
+        line("P_rect_03", P_RECT_03),
+    ]) + "\n")
+    return path
+
+
+def frame_image(index: int) -> np.ndarray:
+    """BGR frame, flat at grey level 10 * index (distinct after video compression)."""
+    return np.full((H, W, 3), 10 * index, np.uint8)
+
+
+def make_folder(root: Path, n: int = 12, name: str = "frame_{}.png") -> Path:
+    root.mkdir(parents=True, exist_ok=True)
+    for i in range(n):
+        assert cv2.imwrite(str(root / name.format(i)), frame_image(i))
+    return root
+
+
+def grey_levels(images: torch.Tensor) -> list[float]:
+    return (images.mean(dim=(1, 2, 3)) * 255).tolist()
+
+
+def frames(path: Path, offsets=(0,), augment: bool = False, **args) -> FramesDataset:
+    return FramesDataset(FramesArgs(path=path, **args), split="train", offsets=offsets, augment=augment)
+
+
+def test_folder_frames_in_natural_order_with_recipe_intrinsics(tmp_path):
+    data = frames(make_folder(tmp_path / "video"), offsets=(-1, 0, 1), intrinsics=INTRINSICS)
+    assert len(data) == 10  # anchors 1..10 of 12 frames
+    clip = data[8]  # anchor 9: frame_9.png comes before frame_10.png
+    assert clip.frame_ids.tolist() == [8, 9, 10]
+    assert grey_levels(clip.images) == pytest.approx([80.0, 90.0, 100.0], abs=1e-3)
+    torch.testing.assert_close(clip.K, intrinsics_matrix(*INTRINSICS))
+    assert not clip.label_mask.any() and (clip.labels == 255).all()
+    assert clip.images.shape == (3, 3, H, W)
+
+
+def test_anchor_stride_gives_non_overlapping_clips(tmp_path):
+    data = frames(make_folder(tmp_path / "video"), offsets=(0, 1, 2), intrinsics=INTRINSICS, anchor_stride=3)
+    assert [data[i].frame_ids.tolist() for i in range(len(data))] == [[0, 1, 2], [3, 4, 5], [6, 7, 8], [9, 10, 11]]
+
+
+def test_camera_json_default_and_explicit(tmp_path):
+    folder = make_folder(tmp_path / "video", n=3)
+    with pytest.raises(DataError, match=f"no intrinsics .*camera.json at {re.escape(str(folder / 'camera.json'))}"):
+        frames(folder)
+    (folder / "camera.json").write_text(json.dumps({"intrinsic": {"fx": 1.0, "fy": 2.0, "u0": 3.0, "v0": 4.0}}))
+    torch.testing.assert_close(frames(folder)[0].K, intrinsics_matrix(1.0, 2.0, 3.0, 4.0))
+    K = [[5.0, 0.0, 6.0], [0.0, 7.0, 8.0], [0.0, 0.0, 1.0]]
+    (tmp_path / "synth.json").write_text(json.dumps({"K": K, "poses": []}))
+    torch.testing.assert_close(frames(folder, camera_json=tmp_path / "synth.json")[0].K, torch.tensor(K))
+    with pytest.raises(pydantic.ValidationError, match="intrinsics and camera_json"):
+        FramesArgs(path=folder, intrinsics=INTRINSICS, camera_json=tmp_path / "synth.json")
+
+
+def test_camera_json_errors_name_the_file_and_field(tmp_path):
+    bad = tmp_path / "camera.json"
+    bad.write_text(json.dumps({"intrinsic": {"fx": 1.0, "fy": 2.0}}))
+    with pytest.raises(DataError, match=f"lacks numeric u0, v0: {re.escape(str(bad))}"):
+        read_camera_json(bad)
+    bad.write_text("{not json")
+    with pytest.raises(DataError, match="not valid JSON"):
+        read_camera_json(bad)
+    with pytest.raises(DataError, match=f"missing camera file: {re.escape(str(tmp_path / 'none.json'))}"):
+        read_camera_json(tmp_path / "none.json")
+
+
+def test_kitti_calibration_gives_the_rectified_intrinsics(tmp_path):
+    calib = write_kitti_calib(tmp_path / "2011_09_26" / "calib_cam_to_cam.txt")
+    expected = intrinsics_matrix(721.5377, 721.5377, 609.5593, 172.854)
+    torch.testing.assert_close(read_kitti_intrinsics(calib), expected)
+    torch.testing.assert_close(read_kitti_intrinsics(calib, camera=3), expected)
+    folder = make_folder(tmp_path / "2011_09_26_drive_0001_sync" / "image_02" / "data", n=3, name="{:010d}.png")
+    torch.testing.assert_close(frames(folder, kitti_calib=calib)[0].K, expected)
+    with pytest.raises(DataError, match=f"no line 'P_rect_01: <12 numbers>': {re.escape(str(calib))}"):
+        read_kitti_intrinsics(calib, camera=1)
+
+
+def test_video_file_is_read_with_seeking(tmp_path):
+    path = tmp_path / "drive.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
+    for i in range(16):
+        writer.write(frame_image(i))
+    writer.release()
+    (tmp_path / "camera.json").write_text(json.dumps({"intrinsic": dict(zip(("fx", "fy", "u0", "v0"), INTRINSICS))}))
+    data = frames(path, offsets=(0, 1))
+    assert len(data) == 15
+    clip = data[9]
+    assert clip.frame_ids.tolist() == [9, 10] and clip.sequence == "drive"
+    assert grey_levels(clip.images) == pytest.approx([90.0, 100.0], abs=3.0)  # MJPG is lossy
+    with pytest.raises(DataError, match=f"spans 17 frames, more than the 16 frames of {re.escape(str(path))}"):
+        frames(path, offsets=range(17))
+
+
+def test_labels_folder_marks_labelled_frames_and_converts_label_ids(tmp_path):
+    folder = make_folder(tmp_path / "video", n=4)
+    labels = tmp_path / "labels"
+    labels.mkdir()
+    cv2.imwrite(str(labels / "frame_2.png"), np.full((H, W), 26, np.uint8))
+    clip = frames(folder, offsets=(-1, 0, 1), intrinsics=INTRINSICS, labels=labels, label_format="labelIds")[1]
+    assert clip.frame_ids.tolist() == [1, 2, 3]
+    assert clip.label_mask.tolist() == [False, True, False]
+    assert (clip.labels[1] == 13).all() and (clip.labels[[0, 2]] == 255).all()  # label id 26 is car, train id 13
+    clip = frames(folder, offsets=(0,), intrinsics=INTRINSICS, labels=labels)[2]
+    assert (clip.labels == 26).all()
+    cv2.imwrite(str(labels / "frame_2.png"), np.zeros((H // 2, W), np.uint8))
+    with pytest.raises(DataError, match=f"label image of size .*{re.escape(str(labels / 'frame_2.png'))}"):
+        frames(folder, offsets=(0,), intrinsics=INTRINSICS, labels=labels)[2]
+
+
+def test_resize_and_augment_keep_K_with_the_frames(tmp_path):
+    data = frames(make_folder(tmp_path / "video", n=3), offsets=(0, 1), intrinsics=INTRINSICS, size=(16, 32),
+                  hood_crop=0, augment=True)
+    clip = data[0]
+    assert clip.images.shape == (2, 3, 16, 32)
+    assert clip.K[0, 0].item() == pytest.approx(30.0) and clip.K[1, 1].item() == pytest.approx(31.0)
+    torch.testing.assert_close(data[0].images, clip.images)
+
+
+def test_bad_frames_name_the_file(tmp_path):
+    folder = make_folder(tmp_path / "video", n=3)
+    with pytest.raises(DataError, match=f"missing frames: no folder or video file at {re.escape(str(tmp_path))}"):
+        frames(tmp_path / "nothing", intrinsics=INTRINSICS)
+    (folder / "frame_1.png").write_bytes(b"\x89PNG\r\n\x1a\n garbage")
+    with pytest.raises(DataError, match=f"cannot decode image .*{re.escape(str(folder / 'frame_1.png'))}"):
+        frames(folder, intrinsics=INTRINSICS)[1]
+    cv2.imwrite(str(folder / "frame_1.png"), np.zeros((H, W + 2, 3), np.uint8))
+    with pytest.raises(DataError, match=f"frame of size \\(32, 66\\) .*{re.escape(str(folder / 'frame_1.png'))}"):
+        frames(folder, offsets=(-1, 0), intrinsics=INTRINSICS)[0]
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(DataError, match="no image files"):
+        frames(empty, intrinsics=INTRINSICS)
