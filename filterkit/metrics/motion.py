@@ -1,0 +1,179 @@
+"""Ego-motion and object-motion accuracy on data with ground truth.
+
+Ego-motion: the relative pose error of each frame pair (Sturm et al., "A Benchmark for the Evaluation of RGB-D SLAM
+Systems", IROS 2012): for a predicted ``T_{t-1 -> t}`` and the true one, the translation error
+``|s t_pred - t_gt|`` (metres) and the rotation error, the angle of ``R_gt^T R_pred`` (degrees). A monocular model
+knows translation only up to scale, so one scale ``s`` per clip aligns the predicted translations with the true ones
+in the least-squares sense, ``s = sum t_gt . t_pred / sum |t_pred|^2`` (the alignment of monodepth2's
+``compute_ate``, applied to the pairs of a clip). The trivial reference (:func:`trivial_poses`) is the identity
+rotation with a constant forward translation, which the scale alignment turns into the clip's mean forward motion.
+
+Object motion: the end-point error of the residual flow, on the pixels of independently moving objects and on the
+static scene apart (a zero residual flow is the trivial reference).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from filterkit.geometry import compose, invert_pose
+from filterkit.geometry.shapes import check_same, check_shape
+
+
+def relative_poses(cam_to_world: Tensor) -> Tensor:
+    """The camera motions between neighbouring frames of a clip.
+
+    Args:
+        cam_to_world: ``(B, T, 4, 4)`` camera-to-world poses of ``T`` frames.
+
+    Returns:
+        ``(B, T - 1, 4, 4)`` poses ``T_{t-1 -> t} = P_t^-1 P_{t-1}`` mapping camera ``t - 1`` to camera ``t`` coordinates.
+    """
+    B, T, _, _ = check_shape("cam_to_world", cam_to_world, "B T 4 4")
+    prev = cam_to_world[:, :-1].reshape(-1, 4, 4)
+    world_to_cur = invert_pose(cam_to_world[:, 1:].reshape(-1, 4, 4))
+    return compose(prev, world_to_cur).view(B, T - 1, 4, 4)
+
+
+def rotation_angle_deg(R: Tensor) -> Tensor:
+    """The rotation angle of rotation matrices ``(..., 3, 3)``, degrees in ``[0, 180]``.
+
+    ``atan2(|R - R^T| / (2 sqrt 2), (tr R - 1) / 2)``: the sine and cosine of the angle, which stays accurate for the
+    small angles of frame-to-frame errors where ``acos((tr R - 1) / 2)`` loses half its digits.
+    """
+    cos = (R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    sin = (R - R.transpose(-1, -2)).flatten(-2).norm(dim=-1) / (2 * math.sqrt(2))
+    return torch.rad2deg(torch.atan2(sin, cos))
+
+
+def pose_errors(pred: Tensor, gt: Tensor) -> tuple[Tensor, Tensor]:
+    """Relative pose errors of the frame pairs of clips, with one translation scale per clip.
+
+    Args:
+        pred: ``(B, N, 4, 4)`` predicted ``T_{t-1 -> t}`` of the ``N`` pairs of ``B`` clips.
+        gt: ``(B, N, 4, 4)`` true poses of the same pairs.
+
+    Returns:
+        ``t_err`` ``(B, N)`` metres after scale alignment and ``r_err`` ``(B, N)`` degrees.
+
+    Example:
+        >>> gt = torch.eye(4).repeat(1, 2, 1, 1)
+        >>> gt[0, :, 2, 3] = torch.tensor([1.0, 3.0])  # forward 1 m then 3 m
+        >>> pred = gt.clone()
+        >>> pred[0, :, 2, 3] = 0.5  # right direction, wrong scale and no change of speed
+        >>> pose_errors(pred, gt)[0].tolist()  # s = 4 scales both to 2 m, 1 m off each
+        [[1.0, 1.0]]
+    """
+    check_same("pred and gt shape", pred=check_shape("pred", pred, "B N 4 4"), gt=check_shape("gt", gt, "B N 4 4"))
+    t_pred, t_gt = pred[..., :3, 3].double(), gt[..., :3, 3].double()
+    scale = (t_gt * t_pred).sum((1, 2)) / t_pred.square().sum((1, 2)).clamp(min=1e-12)
+    t_err = (scale[:, None, None] * t_pred - t_gt).norm(dim=-1)
+    r_err = rotation_angle_deg(gt[..., :3, :3].double().transpose(-1, -2) @ pred[..., :3, :3].double())
+    return t_err, r_err
+
+
+def trivial_poses(gt: Tensor) -> Tensor:
+    """The trivial ego-motion: identity rotation and a unit forward translation ``(0, 0, 1)`` for every pair.
+
+    With the per-clip scale alignment of :func:`pose_errors` the translation becomes the clip's mean forward motion
+    (``s = mean t_z``), so this scores both trivial references at once: identity rotation for ``r_err`` and constant
+    mean forward translation for ``t_err``.
+
+    Args:
+        gt: ``(B, N, 4, 4)`` poses whose shape, dtype and device to take.
+
+    Returns:
+        ``(B, N, 4, 4)`` poses.
+    """
+    poses = torch.eye(4, dtype=gt.dtype, device=gt.device).expand(gt.shape).clone()
+    poses[..., 2, 3] = 1.0
+    return poses
+
+
+class RelativePoseError:
+    """Mean relative pose error over the frame pairs of many clips (translation scale-aligned per clip).
+
+    Example:
+        >>> meter = RelativePoseError()
+        >>> gt = torch.eye(4).repeat(1, 3, 1, 1)
+        >>> gt[0, :, 2, 3] = 2.0
+        >>> meter.update(trivial_poses(gt), gt)
+        >>> meter.compute()
+        {'t_err': 0.0, 'r_err': 0.0, 'pairs': 3}
+    """
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Forgets every pair seen so far."""
+        self.t_sum = self.r_sum = 0.0
+        self.pairs = 0
+
+    @torch.no_grad()
+    def update(self, pred: Tensor, gt: Tensor) -> None:
+        """Adds clips: ``pred`` and ``gt`` ``(B, N, 4, 4)`` poses ``T_{t-1 -> t}`` of the ``N`` pairs of each clip."""
+        t_err, r_err = pose_errors(pred, gt)
+        self.t_sum += float(t_err.sum())
+        self.r_sum += float(r_err.sum())
+        self.pairs += t_err.numel()
+
+    def compute(self) -> dict[str, float | int]:
+        """``{"t_err": metres, "r_err": degrees, "pairs": count}``, the means over pairs (NaN before any pair)."""
+        n = self.pairs
+        return {"t_err": self.t_sum / n if n else math.nan, "r_err": self.r_sum / n if n else math.nan, "pairs": n}
+
+
+class FlowEPE:
+    """Mean end-point error of a flow field on moving and on static pixels (e.g. the residual flow).
+
+    Example:
+        >>> meter = FlowEPE()
+        >>> gt = torch.zeros(1, 2, 1, 2)
+        >>> gt[0, 0, 0, 1] = 3.0  # pixel 1 moves 3 px right
+        >>> meter.update(torch.zeros_like(gt), gt, moving=torch.tensor([[[[False, True]]]]))
+        >>> meter.compute()
+        {'epe_moving': 3.0, 'epe_static': 0.0, 'epe': 1.5, 'moving_pixels': 1, 'static_pixels': 1}
+    """
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Forgets every pixel seen so far."""
+        self.sums = {"moving": 0.0, "static": 0.0}
+        self.counts = {"moving": 0, "static": 0}
+
+    @torch.no_grad()
+    def update(self, pred: Tensor, gt: Tensor, moving: Tensor, valid: Tensor | None = None) -> None:
+        """Adds a batch of flow fields.
+
+        Args:
+            pred: ``(B, 2, H, W)`` predicted flow, pixels.
+            gt: ``(B, 2, H, W)`` true flow on the same grid and in the same convention, pixels.
+            moving: ``(B, 1, H, W)`` bool, True on independently moving pixels.
+            valid: optional ``(B, 1, H, W)`` bool, False for pixels without ground truth.
+        """
+        shape = check_shape("pred", pred, "B 2 H W")
+        check_same("pred and gt shape", pred=shape, gt=check_shape("gt", gt, "B 2 H W"))
+        b, _, h, w = shape
+        check_same("moving and flow size", moving=check_shape("moving", moving, "B 1 H W"), flow=(b, 1, h, w))
+        epe = (pred.double() - gt.double()).norm(dim=1, keepdim=True)
+        keep = torch.ones_like(moving, dtype=torch.bool) if valid is None else valid.bool()
+        for name, mask in (("moving", keep & moving.bool()), ("static", keep & ~moving.bool())):
+            self.sums[name] += float(epe[mask].sum())
+            self.counts[name] += int(mask.sum())
+
+    def compute(self) -> dict[str, float | int]:
+        """``{"epe_moving", "epe_static", "epe"}`` in pixels (NaN where no pixel) and the pixel counts."""
+        m, s = self.counts["moving"], self.counts["static"]
+        return {
+            "epe_moving": self.sums["moving"] / m if m else math.nan,
+            "epe_static": self.sums["static"] / s if s else math.nan,
+            "epe": (self.sums["moving"] + self.sums["static"]) / (m + s) if m + s else math.nan,
+            "moving_pixels": m,
+            "static_pixels": s,
+        }
