@@ -9,7 +9,7 @@ colours) or one per frame.
 
 :func:`augment_clip` draws every random choice from a ``torch.Generator``: the same generator state gives the same
 clip, whatever the DataLoader worker that runs it. The paper augments with "color jittering, mirroring and random
-cropping" (MCDS-VSS, Sec. 5.1).
+cropping" (MCDS-VSS, "Experiment Setup").
 """
 
 from __future__ import annotations

@@ -12,9 +12,10 @@ Cityscapes (Cordts et al., "The Cityscapes Dataset for Semantic Urban Scene Unde
 ``a - 19 .. a + 10``. Snippets are named by their annotated frame (``aachen_000000_000019``), and the annotated frames
 are those that have a camera file or a fine annotation (every annotated frame needs its camera file).
 
-A dataset item is a :class:`~filterkit.data.sample.Clip` of the frames ``anchor + offset`` for the given offsets
-(``(-tau, 0, tau)`` triplets for stage 1, ``(0, 1)`` pairs for stage 2, ``(-5, ..., 0)`` clips of six for stages 3
-and 4; MCDS-VSS, Sec. 4.3). The anchors of each snippet are chosen by ``CityscapesArgs.anchors``:
+A dataset item is a :class:`~filterkit.data.sample.Clip` of the frames ``anchor + offset`` for the offsets of the
+stage's ``frames`` (``(-tau, 0, tau)`` triplets for stage 1, ``(0, 1)`` pairs for stage 2, ``(-5, ..., 0)`` clips of
+six for stages 3 and 4; MCDS-VSS, "Model Training" and the appendix table of training stages). The anchors of
+each snippet are chosen by ``CityscapesArgs.anchors``:
 
 * ``annotated``: one item per snippet, anchored at the annotated frame (offset 0 is the annotated frame: the
   triplet's target, the pair's first frame, the last frame of a ``(-5..0)`` clip);
@@ -56,8 +57,6 @@ class CityscapesArgs(PluginArgs):
     Attributes:
         root: folder holding ``leftImg8bit_sequence/``, ``camera/`` and (unless ``labels="none"``) ``gtFine/``.
         size: ``(H, W)`` of the clips after the hood crop and resizing (``K`` follows), or None for the file size.
-        tau: the stage-1 distance between target and source frames; the stage asks for offsets
-            ``(-tau, 0, tau)`` (:meth:`triplet_offsets`).
         hood_crop: bottom rows of the 1024-row files to drop (the ego-vehicle's hood), before resizing.
         labels: ``trainIds`` reads ``*_gtFine_labelTrainIds.png`` and converts ``*_gtFine_labelIds.png`` with the
             official table where the former is absent; ``labelIds`` always converts; ``none`` reads no labels.
@@ -67,15 +66,10 @@ class CityscapesArgs(PluginArgs):
 
     root: Path
     size: tuple[PositiveInt, PositiveInt] | None = None
-    tau: int = Field(1, ge=1)
     hood_crop: int = Field(0, ge=0)
     labels: Literal["trainIds", "labelIds", "none"] = "trainIds"
     anchors: Literal["annotated", "containing", "all"] = "annotated"
     augmentation: AugmentArgs = AugmentArgs()
-
-    def triplet_offsets(self) -> tuple[int, int, int]:
-        """The stage-1 offsets ``(-tau, 0, tau)``."""
-        return (-self.tau, 0, self.tau)
 
 
 @dataclass(frozen=True)
@@ -239,11 +233,10 @@ class CityscapesSequences(torch.utils.data.Dataset):
             self._check_labels(snippet)
 
     def _check_labels(self, snippet: Snippet) -> None:
-        label_ids = self.label_path(snippet, "labelIds")
-        if self.args.labels == "none" or label_ids.is_file():
+        if self.args.labels == "none":
             return
-        train_ids = self.label_path(snippet, "labelTrainIds")
-        if self.args.labels == "trainIds" and not train_ids.is_file():
-            raise DataError(f"missing annotation of snippet {snippet.name}: neither {train_ids} nor {label_ids}")
-        if self.args.labels == "labelIds":
-            raise DataError(f"missing annotation of snippet {snippet.name} (labels='labelIds'): {label_ids}")
+        kinds = ("labelIds",) if self.args.labels == "labelIds" else ("labelTrainIds", "labelIds")
+        candidates = [self.label_path(snippet, kind) for kind in kinds]
+        if not any(path.is_file() for path in candidates):
+            raise DataError(f"missing annotation of snippet {snippet.name} (labels={self.args.labels!r}): "
+                            f"{' or '.join(str(path) for path in candidates)}")
