@@ -1,0 +1,210 @@
+"""Training checkpoints that survive a kill: atomic writes, newest-complete resume, module-wise compatibility.
+
+A checkpoint is one ``torch.save`` file of plain containers and tensors, so ``torch.load(path, weights_only=True)``
+reads it without running any pickled code::
+
+    {"format": "filterkit-checkpoint/1",
+     "stage": "ssl_geometry", "stage_index": 0, "step": 200, "steps": 2000, "complete": False,
+     "model": model.state_dict(), "module_prefixes": {"image_encoder": "encoder", ...},
+     "optimizer": ..., "scheduler": ..., "rng": [one RNG state per rank], "world_size": 2,
+     "recipe": "<the resolved recipe as YAML>", "recipe_hash": "<sha256 of it>"}
+
+It is written to a temporary file in the same folder, flushed and ``fsync``-ed, then renamed over the target with
+``os.replace`` (atomic on POSIX), and the folder is ``fsync``-ed: a kill at any moment leaves either the previous
+file or the new one, never half of one. :func:`find_resumable` still tries every candidate, newest first, and skips
+files that do not load (a disk that filled up, a copy cut short).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import random
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from filterkit.errors import CheckpointError
+
+FORMAT = "filterkit-checkpoint/1"
+STEP_NAME = "step_{step:07d}.pt"
+FINAL_NAME = "final.pt"
+_STEP_RE = re.compile(r"^step_(\d+)\.pt$")
+#: Keys every checkpoint has; a file without them is not a filterkit checkpoint.
+REQUIRED = ("format", "stage", "stage_index", "step", "steps", "complete", "model", "module_prefixes", "recipe_hash")
+
+
+def recipe_hash(recipe_yaml: str) -> str:
+    """SHA-256 (hex) of the resolved recipe text, stored with every checkpoint."""
+    return hashlib.sha256(recipe_yaml.encode("utf-8")).hexdigest()
+
+
+def module_prefixes(model: nn.Module) -> dict[str, str]:
+    """State-dict prefix of each paper module of a filter, e.g. ``{"image_encoder": "encoder"}``.
+
+    Args:
+        model: a filter with ``paper_modules() -> dict[str, nn.Module]`` (``filterkit/filter``).
+    """
+    names = {id(m): name for name, m in model.named_modules()}
+    return {paper: names[id(m)] for paper, m in model.paper_modules().items()}
+
+
+def rng_state() -> dict[str, Any]:
+    """The state of every random number generator the training step draws from (python, numpy, torch, CUDA)."""
+    np_state = np.random.get_state(legacy=False)
+    return {
+        "python": random.getstate(),
+        "numpy": {"key": torch.from_numpy(np_state["state"]["key"].astype(np.int64)), "pos": np_state["state"]["pos"],
+                  "has_gauss": np_state["has_gauss"], "gauss": np_state["gauss"]},
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() and torch.cuda.is_initialized() else [],
+    }
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    """Restores what :func:`rng_state` returned."""
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+    n = state["numpy"]
+    np.random.set_state({"bit_generator": "MT19937", "state": {"key": n["key"].numpy().astype(np.uint32),
+                                                               "pos": n["pos"]},
+                         "has_gauss": n["has_gauss"], "gauss": n["gauss"]})
+    torch.set_rng_state(state["torch"])
+    if state["cuda"] and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _fsync_dir(folder: Path) -> None:
+    if sys.platform == "win32":
+        return
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def save_atomic(payload: dict[str, Any], path: Path) -> Path:
+    """Writes ``payload`` with ``torch.save`` to ``path`` atomically (temp file, fsync, ``os.replace``, dir fsync)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    _fsync_dir(path.parent)
+    return path
+
+
+def read_checkpoint(path: Path) -> dict[str, Any]:
+    """Loads a checkpoint on the CPU with ``weights_only=True``.
+
+    Raises:
+        CheckpointError: the file is missing, truncated or corrupt, or not a filterkit checkpoint (names the path).
+    """
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no such checkpoint") from None
+    except Exception as exc:  # torch raises RuntimeError, EOFError, UnpicklingError... for a damaged file
+        raise CheckpointError(f"{path}: cannot read checkpoint ({type(exc).__name__}: {exc})") from exc
+    missing = [k for k in REQUIRED if not isinstance(payload, dict) or k not in payload]
+    if missing or payload.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a {FORMAT} file (missing {', '.join(missing) or 'format tag'})")
+    return payload
+
+
+def step_checkpoints(folder: Path) -> list[tuple[int, Path]]:
+    """``(step, path)`` of the step checkpoints in a stage folder, newest first."""
+    found = [(int(m.group(1)), p) for p in folder.glob("step_*.pt") if (m := _STEP_RE.match(p.name))]
+    return sorted(found, reverse=True)
+
+
+def find_resumable(folder: Path, log=print) -> dict[str, Any] | None:
+    """The newest checkpoint of a stage folder that loads completely (``final.pt`` first), or None.
+
+    Files that do not load are reported through ``log`` and skipped, so a truncated file is never resumed from.
+    """
+    candidates = [folder / FINAL_NAME] if (folder / FINAL_NAME).exists() else []
+    candidates += [p for _, p in step_checkpoints(folder)]
+    for path in candidates:
+        try:
+            payload = read_checkpoint(path)
+        except CheckpointError as exc:
+            log(f"skipping damaged checkpoint: {exc}")
+            continue
+        payload["path"] = str(path)
+        return payload
+    return None
+
+
+def prune_step_checkpoints(folder: Path, keep: int) -> None:
+    """Deletes all but the ``keep`` newest step checkpoints of a stage folder."""
+    for _, path in step_checkpoints(folder)[keep:]:
+        path.unlink(missing_ok=True)
+
+
+def _owner(key: str, prefixes: dict[str, str]) -> str:
+    """The paper module whose state-dict prefix is the longest prefix of ``key``."""
+    matches = [(len(p), m) for m, p in prefixes.items() if key == p or key.startswith(p + ".")]
+    return max(matches)[1] if matches else "(outside the paper modules)"
+
+
+def check_compatible(model: nn.Module, checkpoint: dict[str, Any]) -> None:
+    """Checks that a checkpoint's weights fit a model, tensor by tensor, and reports misfits per paper module.
+
+    Raises:
+        CheckpointError: naming each paper module with missing, unexpected or differently shaped tensors, the
+            checkpoint's path, stage and recipe hash.
+    """
+    own = model.state_dict()
+    theirs = checkpoint["model"]
+    ours_p, theirs_p = module_prefixes(model), checkpoint["module_prefixes"]
+    problems: dict[str, list[str]] = {}
+    for key in own.keys() - theirs.keys():
+        problems.setdefault(_owner(key, ours_p), []).append(f"{key!r} missing from the checkpoint")
+    for key in theirs.keys() - own.keys():
+        problems.setdefault(_owner(key, theirs_p), []).append(f"{key!r} not in this model")
+    for key in own.keys() & theirs.keys():
+        if tuple(own[key].shape) != tuple(theirs[key].shape):
+            problems.setdefault(_owner(key, ours_p), []).append(
+                f"{key!r} has shape {tuple(theirs[key].shape)} in the checkpoint, {tuple(own[key].shape)} here")
+    for paper in set(theirs_p) ^ set(ours_p):
+        where = "the checkpoint" if paper in theirs_p else "this model"
+        problems.setdefault(paper, []).insert(0, f"present only in {where}")
+    if problems:
+        lines = [f"  {m}: {len(p)} problem(s), e.g. {'; '.join(sorted(p)[:2])}" for m, p in sorted(problems.items())]
+        raise CheckpointError(
+            f"{checkpoint.get('path', 'checkpoint')} (stage {checkpoint['stage']!r}, recipe "
+            f"{checkpoint['recipe_hash'][:12]}) does not fit this model; mismatching paper modules: "
+            f"{', '.join(sorted(problems))}\n" + "\n".join(lines))
+
+
+def load_weights(model: nn.Module, path: str | Path) -> dict[str, Any]:
+    """Loads the model weights of a checkpoint (for evaluation, inference, or the next training stage).
+
+    Args:
+        model: the filter built from the recipe.
+        path: a checkpoint written by ``filterkit train`` (``OUTPUT/<stage>/final.pt`` or a step checkpoint).
+
+    Returns:
+        The checkpoint (its ``model`` entry already loaded into ``model``).
+
+    Raises:
+        CheckpointError: the file is damaged, or it was written for a model of another recipe (naming the paper
+            modules that differ).
+    """
+    checkpoint = read_checkpoint(Path(path))
+    checkpoint.setdefault("path", str(path))
+    check_compatible(model, checkpoint)
+    model.load_state_dict(checkpoint["model"])
+    return checkpoint

@@ -1,0 +1,100 @@
+"""The clips a stage trains on: the recipe's dataset with the stage's frames, in an order that a resumed run repeats.
+
+The order is a pure function of ``(seed, epoch, position)``: the :class:`~torch.utils.data.DistributedSampler`
+permutation of each epoch, read from the position a run starts at, epochs following each other without a gap (a
+batch may hold the last clips of one epoch and the first of the next). Each item is fetched as ``(epoch, index)``
+so the dataset draws the augmentation of that epoch inside the DataLoader worker (``set_epoch`` of the datasets),
+and one DataLoader iterator serves the whole stage.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Iterator
+
+import torch
+from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
+
+from filterkit.data.sample import Clip, collate_clips
+from filterkit.errors import DataError
+from filterkit.registry import get
+
+
+def build_dataset(data_spec, split: str, frames: list[int], seed: int, augment: bool) -> Dataset:
+    """The recipe's dataset plugin for one split and one stage's frame offsets.
+
+    Args:
+        data_spec: the recipe's ``data`` section.
+        split: e.g. ``data.train_split``.
+        frames: the stage's frame offsets around the anchor.
+        seed: the augmentation seed (the recipe's ``seed``).
+        augment: augment the clips (training); passed to datasets that take an ``augment`` argument.
+    """
+    component = data_spec.dataset
+    cls = get("datasets", component.name)
+    kwargs = {"split": split, "offsets": list(frames), "seed": seed}
+    if "augment" in inspect.signature(cls).parameters:
+        kwargs["augment"] = augment
+    return cls(component.args, **kwargs)
+
+
+class EpochItems(Dataset):
+    """A dataset indexed by ``(epoch, index)``: sets the epoch of the wrapped dataset, then fetches the item."""
+
+    def __init__(self, dataset: Dataset):
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, item: tuple[int, int]) -> Clip:
+        epoch, index = item
+        if hasattr(self.dataset, "set_epoch"):
+            self.dataset.set_epoch(epoch)
+        return self.dataset[index]
+
+
+class StageSampler(Sampler):
+    """Endless ``(epoch, index)`` items of one rank, starting at item ``start`` of the rank's stream.
+
+    Args:
+        sampler: this rank's :class:`DistributedSampler` (``set_epoch`` reshuffles it).
+        start: position in the stream (steps done times the per-rank batch).
+    """
+
+    def __init__(self, sampler: DistributedSampler, start: int = 0):
+        self.sampler, self.start = sampler, start
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        per_epoch = len(self.sampler)
+        epoch, offset = divmod(self.start, per_epoch)
+        while True:
+            self.sampler.set_epoch(epoch)
+            for index in list(self.sampler)[offset:]:
+                yield epoch, index
+            epoch, offset = epoch + 1, 0
+
+
+def stage_batches(dataset: Dataset, sampler: DistributedSampler, batch_size: int, start_step: int,
+                  num_workers: int, seed: int, pin_memory: bool = False) -> Iterator[Clip]:
+    """Endless batches of one rank from step ``start_step`` on.
+
+    Args:
+        dataset: the stage's training dataset.
+        sampler: this rank's sampler.
+        batch_size: clips per rank and step.
+        start_step: the steps already done (a resumed run continues the stream there).
+        num_workers: DataLoader workers (the recipe's ``data.num_workers``).
+        seed: seeds the workers' RNGs, so that they do not draw from the global generator.
+        pin_memory: pin host memory (GPU training).
+
+    Raises:
+        DataError: the dataset has fewer clips per rank than one batch.
+    """
+    if len(sampler) < batch_size:
+        raise DataError(f"the training data has {len(dataset)} clips, {len(sampler)} per process: fewer than the "
+                        f"{batch_size} clips of one batch per process")
+    loader = DataLoader(EpochItems(dataset), batch_size=batch_size, sampler=StageSampler(sampler, start_step *
+                        batch_size), num_workers=num_workers, collate_fn=collate_clips, pin_memory=pin_memory,
+                        generator=torch.Generator().manual_seed(seed), persistent_workers=False)
+    return iter(loader)

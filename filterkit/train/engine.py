@@ -1,0 +1,132 @@
+"""``filterkit train``: the recipe's stages in order, each from the previous stage's final checkpoint.
+
+Output layout (``OUTPUT`` = ``--output`` or the recipe's ``output.dir``)::
+
+    OUTPUT/recipe.yaml               the resolved recipe
+    OUTPUT/metrics.jsonl             one line per logged step of every stage
+    OUTPUT/<stage>/step_0000200.pt   the newest step checkpoints of a stage (two are kept)
+    OUTPUT/<stage>/final.pt          the stage's last step; the next stage starts from its weights
+    OUTPUT/<stage>/summary.json      wall time, samples/s, last losses, validation numbers
+
+``--stage N`` (1-based index or name) runs one stage, starting from the previous stage's ``final.pt``. ``--resume``
+continues every stage that is not finished from its newest complete checkpoint and passes over finished ones.
+Without ``--resume``, a stage whose folder already holds checkpoints is an error rather than overwritten.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from filterkit.errors import CheckpointError
+from filterkit.recipe.load import dump_recipe
+from filterkit.train import checkpoint as ckpt
+from filterkit.train import distributed as dist
+from filterkit.train.loop import Run, run_stage
+from filterkit.train.stages import select_stages
+
+
+def _with_output(recipe: Any, output: str | Path | None) -> Any:
+    if output is None:
+        return recipe
+    return recipe.model_copy(update={"output": recipe.output.model_copy(update={"dir": Path(output)})})
+
+
+def _build_model(recipe: Any, device: torch.device) -> nn.Module:
+    from filterkit.filter.build import build_filter
+
+    torch.manual_seed(recipe.seed)
+    model = build_filter(recipe.model).to(device)
+    return model.to(memory_format=torch.channels_last) if device.type == "cuda" else model
+
+
+def _has_checkpoints(folder: Path) -> bool:
+    return (folder / ckpt.FINAL_NAME).exists() or bool(ckpt.step_checkpoints(folder))
+
+
+def _start_weights(run: Run, model: nn.Module, index: int, in_memory: int | None) -> None:
+    """Loads the final weights of the stage before ``index`` unless the model already holds them."""
+    if index == 0 or in_memory == index - 1:
+        return
+    previous = run.recipe.stages[index - 1]
+    path = run.stage_folder(index - 1) / ckpt.FINAL_NAME
+    if not path.exists():
+        raise CheckpointError(f"stage {index + 1} {run.recipe.stages[index].name!r} starts from the final checkpoint "
+                              f"of stage {index} {previous.name!r}, {path}, which does not exist; run that stage "
+                              f"first (filterkit train RECIPE --stage {index})")
+    ckpt.load_weights(model, path)
+
+
+def _deterministic(device: torch.device) -> bool:
+    """Turns on deterministic algorithms on the CPU (bitwise resume); returns the previous setting."""
+    previous = torch.are_deterministic_algorithms_enabled()
+    if device.type == "cpu":
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    else:
+        torch.backends.cudnn.benchmark = True
+        torch.backends.cuda.matmul.allow_tf32 = True
+        torch.backends.cudnn.allow_tf32 = True
+    return previous
+
+
+def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | None = None, resume: bool = False,
+          output: str | Path | None = None) -> dict[str, Any]:
+    """Trains a recipe's stages (the CLI's ``filterkit train RECIPE [--stage N] [--resume] [--output DIR]``).
+
+    Runs alone or under ``torchrun`` (see :mod:`filterkit.train.distributed`).
+
+    Args:
+        recipe: the validated recipe (``filterkit.recipe.load_recipe``).
+        recipe_path: the recipe file, for messages (may be None).
+        stage: run only this stage: 1-based index or name; None runs all.
+        resume: continue unfinished stages from their newest complete checkpoint, pass over finished ones.
+        output: the output folder; default the recipe's ``output.dir``.
+
+    Returns:
+        ``{"output": str, "final_checkpoint": str, "stages": {name: summary}}``, each summary as
+        :func:`~filterkit.train.loop.run_stage` returns it (``{"resumed_complete": True, ...}`` for a finished stage
+        passed over).
+
+    Raises:
+        RecipeError: a stage does not fit the model (frames, trainable modules, loss terms, batch size).
+        CheckpointError: a checkpoint of another recipe; a stage folder with checkpoints and no ``resume``; the
+            previous stage's final checkpoint is missing.
+        FilterkitError: a non-finite loss with ``on_nonfinite: stop``.
+    """
+    recipe = _with_output(recipe, output)
+    out = Path(recipe.output.dir)
+    recipe_yaml = dump_recipe(recipe)
+    ctx = dist.setup(recipe.device)
+    previous_determinism = _deterministic(ctx.device)
+    try:
+        run = Run(recipe, recipe_yaml, ckpt.recipe_hash(recipe_yaml), out, ctx)
+        indices = select_stages(recipe.stages, stage)
+        if ctx.is_main:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "recipe.yaml").write_text(recipe_yaml)
+        model = _build_model(recipe, ctx.device)
+        summaries: dict[str, Any] = {}
+        in_memory: int | None = None
+        for index in indices:
+            folder = run.stage_folder(index)
+            payload = ckpt.find_resumable(folder, log=print if ctx.is_main else lambda _: None) if resume else None
+            if not resume and _has_checkpoints(folder):
+                raise CheckpointError(f"{folder} already holds checkpoints of stage {index + 1}; pass --resume to "
+                                      "continue it, or choose another --output")
+            if payload is not None and payload["complete"]:
+                ckpt.load_weights(model, payload["path"])
+                summaries[recipe.stages[index].name] = {"resumed_complete": True, "checkpoint": payload["path"]}
+                in_memory = index
+                continue
+            if payload is None:
+                _start_weights(run, model, index, in_memory)
+            summaries[recipe.stages[index].name] = run_stage(run, model, index, resume_from=payload)
+            in_memory = index
+        final = str(run.stage_folder(indices[-1]) / ckpt.FINAL_NAME)
+        return {"output": str(out), "final_checkpoint": final, "stages": summaries}
+    finally:
+        torch.use_deterministic_algorithms(previous_determinism)
+        dist.teardown(ctx)

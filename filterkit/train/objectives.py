@@ -1,0 +1,145 @@
+"""The loss terms of the training stages (``LOSS_TERMS`` of the recipe schema), from the filter's outputs and the
+functions of :mod:`filterkit.losses` (paper, sections "Learning of Geometry & Motion" and "Model Training").
+
+Each term is a function of a :class:`~filterkit.train.rollout.Rollout`; a stage's objective is the weighted sum of
+the terms its recipe lists. :class:`StageObjective` is the ``nn.Module`` whose ``forward`` computes them, so that
+``DistributedDataParallel`` can wrap it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from filterkit.data.sample import Clip
+from filterkit.losses import (
+    edge_aware_smoothness,
+    flow_distillation_loss,
+    min_reprojection_loss,
+    segmentation_loss,
+    temporal_consistency_loss,
+)
+from filterkit.recipe.schema import StageSpec
+from filterkit.train.rollout import FULL_RES, Rollout, full_precision
+
+
+def _labelled_ce(logits: Tensor, labels: Tensor, labelled: Tensor) -> Tensor:
+    """Cross entropy over the labelled maps of ``logits`` ``(N, K, H, W)``, labels ``(N, H, W)``, ``labelled``
+    ``(N,)``; a batch without labels gives a zero that keeps the graph (every rank of DDP backpropagates alike)."""
+    if not bool(labelled.any()):
+        return logits.sum() * 0.0
+    with full_precision(logits):
+        return segmentation_loss(logits[labelled].float(), labels[labelled])
+
+
+def segmentation(r: Rollout) -> Tensor:
+    """``L_Segm``: cross entropy on the labelled frames.
+
+    Per frame (stage 1): the anchor's own segmentation. Unrolled (stage 4, eq. 10): the filter's output ``y_t`` of
+    every labelled frame of the clip.
+    """
+    clip = r.clip
+    if not r.causal:
+        a = r.anchor
+        return _labelled_ce(r.frame_logits(a), clip.labels[:, a], clip.label_mask[:, a])
+    return _labelled_ce(r.unrolled_logits().flatten(0, 1), clip.labels.flatten(0, 1), clip.label_mask.flatten())
+
+
+def photometric(r: Rollout) -> Tensor:
+    """``L_Photo`` of the view synthesis (eq. 2-3): per-pixel minimum over the sources of the reprojection error of
+    ``x^_t = F_fwd(x_s, D_s, T_{s -> t}, K)``, with monodepth2's auto-masking."""
+    warped, valid = zip(*(r.synthesised_anchor(s) for s in r.sources))
+    sources = [r.clip.images[:, s] for s in r.sources]
+    with full_precision(warped[0]):
+        return min_reprojection_loss(list(warped), list(valid), sources, r.clip.images[:, r.anchor])
+
+
+def smoothness(r: Rollout) -> Tensor:
+    """``L_Reg`` (eq. 4): edge-aware smoothness of each source's mean-normalised disparity ``d_s^-1`` (the
+    disparity that the view synthesis warps with), averaged over the sources."""
+    terms = []
+    for s in r.sources:
+        disp = r.frame_depth(s).disp[FULL_RES]
+        with full_precision(disp):
+            terms.append(edge_aware_smoothness(disp.float(), r.clip.images[:, s]))
+    return torch.stack(terms).mean()
+
+
+def residual_flow(r: Rollout) -> Tensor:
+    """``L_Flow`` (eq. 5): L1 between the residual flow ``Delta_t`` decoded from ``(s_ego, h_t)``, upsampled to the
+    image, and the teacher's flow from the ego-warped image ``x^_t`` to ``x_t``, on the pixels the warp covers;
+    averaged over the steps of the clip."""
+    terms = []
+    for t in range(1, r.T):
+        valid = r.ego_warped_image(t, "residual_flow")[1]
+        target = r.teacher_flow(t, "residual_flow")
+        with full_precision(target):
+            terms.append(flow_distillation_loss(r.residual_flow(t, "residual_flow"), target, valid=valid))
+    return torch.stack(terms).mean()
+
+
+def ego_photometric(r: Rollout) -> Tensor:
+    """``L_Ego`` (eq. 9): ``1/T sum_t L_Photo(x^_t, x_t)`` of the ego-warped images of the unrolled filter, whose
+    poses come from the recurrent camera state; with the auto-masking of stage 1 against the unwarped ``x_{t-1}``."""
+    images, terms = r.clip.images, []
+    for t in range(1, r.T):
+        warped, valid = r.ego_warped_image(t, "ego_photometric")
+        with full_precision(warped):
+            terms.append(min_reprojection_loss([warped], [valid], [images[:, t - 1]], images[:, t]))
+    return torch.stack(terms).mean()
+
+
+def temporal_consistency(r: Rollout) -> Tensor:
+    """``L_TC`` (eq. 10): consistency of the segmentation ``y~_t`` decoded from the propagated state with the
+    prediction ``y_t``, on the pixels the ego warp covers, averaged over the steps of the clip."""
+    terms = []
+    for t in range(1, r.T):
+        out = r.outputs[t]
+        propagated = r.require(out.logits_propagated, "the propagated segmentation (StepOutputs.logits_propagated)",
+                               "temporal_consistency")
+        valid = None if out.ego_valid is None else F.interpolate(out.ego_valid.float(), size=r.size, mode="nearest")
+        with full_precision(propagated):
+            terms.append(temporal_consistency_loss(propagated.float(), out.logits.float(), valid=valid))
+    return torch.stack(terms).mean()
+
+
+#: Loss term name (``LOSS_TERMS``) -> its function of a rollout.
+TERMS: dict[str, Callable[[Rollout], Tensor]] = {
+    "segmentation": segmentation,
+    "photometric": photometric,
+    "smoothness": smoothness,
+    "residual_flow": residual_flow,
+    "ego_photometric": ego_photometric,
+    "temporal_consistency": temporal_consistency,
+}
+
+
+class StageObjective(nn.Module):
+    """The loss terms of one stage as a module: ``forward(clip) -> {term: unweighted scalar}``.
+
+    The flow teacher is held outside the module tree: it is not checkpointed, and DDP does not broadcast it.
+
+    Args:
+        model: the filter.
+        spec: the stage (its ``frames`` and ``losses``).
+        teacher: the stage's flow teacher, or None.
+        loc: the stage's place in the recipe, e.g. ``stages.1``.
+    """
+
+    def __init__(self, model: nn.Module, spec: StageSpec, teacher: nn.Module | None = None, loc: str = "stages"):
+        super().__init__()
+        self.model = model
+        self.frames, self.terms, self.loc = list(spec.frames), tuple(spec.losses), loc
+        self._teacher = (teacher,)
+
+    def rollout(self, clip: Clip) -> Rollout:
+        """A rollout of the model over ``clip`` with this stage's frames and teacher."""
+        return Rollout(self.model, clip, self.frames, self._teacher[0], self.loc,
+                       decode_propagated="temporal_consistency" in self.terms)
+
+    def forward(self, clip: Clip) -> dict[str, Tensor]:
+        r = self.rollout(clip)
+        return {term: TERMS[term](r) for term in self.terms}

@@ -1,0 +1,182 @@
+"""The model run over one batch of clips, with each intermediate a loss term or a validation measure reads computed
+once, when first asked for.
+
+Two ways of running the filter over a clip, chosen by the stage's frames:
+
+* **per frame** (frames after the anchor, stage 1's triplet ``(t-1, t, t+1)``): each frame is encoded on its own,
+  the anchor is segmented from its own features, and each other frame is a *source* of the self-supervised view
+  synthesis (paper eq. 1): ``x^_t = F_fwd(x_s, D_s, T_{s -> t}, K)``, with the source's own depth ``D_s`` and the
+  camera motion from the source to the anchor;
+* **unrolled** (a causal clip ending at the anchor: pairs ``(t-1, t)``, clips of six): the filter runs
+  ``init`` + ``step`` over the frames, exactly as at inference, and the ego-warped image of each step
+  ``x^_t = F_fwd(x_{t-1}, D(s_{t-1}), T_{t-1 -> t}, K)`` uses the depth of the state it warps and the pose of the
+  (recurrent) ego-motion filter.
+
+Geometry runs in float32 even under mixed precision.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from filterkit.data.sample import Clip
+from filterkit.errors import RecipeError, RecipeIssue
+from filterkit.filter.state import Depth, Features, StepOutputs
+from filterkit.geometry import forward_warp, invert_pose
+
+FULL_RES = 1  # stride of the full-resolution depth the image warps use
+
+
+def upsample_flow(flow: Tensor, size: tuple[int, int]) -> Tensor:
+    """Resizes a flow field bilinearly and rescales its vectors to pixels of the new grid.
+
+    Args:
+        flow: ``(B, 2, h, w)`` flow ``(dx, dy)`` in pixels of the ``h x w`` grid.
+        size: ``(H, W)`` of the output grid.
+
+    Returns:
+        ``(B, 2, H, W)`` flow in pixels of the ``H x W`` grid (``dx * W / w``, ``dy * H / h``).
+    """
+    h, w = flow.shape[-2:]
+    if (h, w) == tuple(size):
+        return flow
+    scale = flow.new_tensor([size[1] / w, size[0] / h]).view(1, 2, 1, 1)
+    return F.interpolate(flow, size=size, mode="bilinear", align_corners=False) * scale
+
+
+def full_precision(like: Tensor):
+    """A context in which autocast is off (the geometry and the losses run in float32)."""
+    return torch.autocast(device_type=like.device.type, enabled=False)
+
+
+def is_causal(frames: list[int]) -> bool:
+    """True when a stage's frames form a clip that ends at the anchor (the filter is unrolled over it)."""
+    return max(frames) == 0
+
+
+class Rollout:
+    """Lazily computed intermediates of a filter over one batch of clips.
+
+    Args:
+        model: the filter (``filterkit.filter``'s ``StructuredFilter`` API).
+        clip: the batch, images ``(B, T, 3, H, W)``.
+        frames: the stage's frame offsets; offset 0 is the anchor (the target of the view synthesis, the labelled
+            frame in Cityscapes).
+        teacher: the stage's flow teacher, or None.
+        loc: the stage's place in the recipe (``stages.1``), for error messages.
+        decode_propagated: the unrolled filter also decodes its propagated states (``L_TC`` needs them).
+    """
+
+    def __init__(self, model: nn.Module, clip: Clip, frames: list[int], teacher: nn.Module | None = None,
+                 loc: str = "stages", decode_propagated: bool = True):
+        self.model, self.clip, self.teacher, self.loc = model, clip, teacher, loc
+        self.decode_propagated = decode_propagated
+        self.anchor = frames.index(0)
+        self.causal = is_causal(frames)
+        self.T = clip.images.shape[1]
+        self.size = tuple(clip.images.shape[-2:])
+        self._cache: dict[tuple, Any] = {}
+
+    def _cached(self, key: tuple, compute):
+        if key not in self._cache:
+            self._cache[key] = compute()
+        return self._cache[key]
+
+    def require(self, value: Any, what: str, term: str) -> Any:
+        """``value``, or a recipe error naming the loss term that needs what the model did not compute."""
+        if value is None:
+            raise RecipeError([RecipeIssue(None, None, f"{self.loc}.losses.{term}",
+                                           f"needs {what}, which this filter does not compute (check model.predict "
+                                           "and the stage's frames)")])
+        return value
+
+    # ---- per frame: stage 1's view synthesis -------------------------------------------------------------------
+
+    @property
+    def sources(self) -> list[int]:
+        """Clip indices of the frames other than the anchor."""
+        return [i for i in range(self.T) if i != self.anchor]
+
+    def features(self, i: int) -> Features:
+        """``h_i = E(x_i)`` of clip frame ``i`` alone."""
+        return self._cached(("features", i), lambda: self.model.encode(self.clip.images[:, i]))
+
+    def frame_depth(self, i: int) -> Depth:
+        """Depth of frame ``i`` from its own features (the scene state of a single frame is ``s = h``)."""
+        return self._cached(("frame_depth", i), lambda: self.model.estimate_depth(self.features(i).h, (FULL_RES,)))
+
+    def frame_logits(self, i: int) -> Tensor:
+        """``(B, K, H, W)`` per-frame segmentation of frame ``i``."""
+        return self._cached(("frame_logits", i),
+                            lambda: self.model.decode_segmentation(self.features(i).h, self.features(i)))
+
+    def pose_to_anchor(self, s: int) -> Tensor:
+        """``(B, 4, 4)`` ``T_{s -> anchor}``; the ego-motion decoder always sees the two frames in time order and the
+        pose of a later source is the inverse (as monodepth2 does)."""
+
+        def compute() -> Tensor:
+            a = self.anchor
+            if s < a:
+                return self.model.estimate_ego_motion(self.features(s).h, self.features(a).h).T
+            return invert_pose(self.model.estimate_ego_motion(self.features(a).h, self.features(s).h).T.float())
+
+        return self._cached(("pose_to_anchor", s), compute)
+
+    def synthesised_anchor(self, s: int) -> tuple[Tensor, Tensor]:
+        """Paper eq. 1 for source ``s``: ``(warped, valid)``, ``(B, 3, H, W)`` and ``(B, 1, H, W)``."""
+
+        def compute() -> tuple[Tensor, Tensor]:
+            depth, pose = self.frame_depth(s).depth[FULL_RES], self.pose_to_anchor(s)
+            with full_precision(depth):
+                return forward_warp(self.clip.images[:, s], depth.float(), pose.float(), self.clip.K)
+
+        return self._cached(("synthesised", s), compute)
+
+    # ---- unrolled: stages 2 to 4 -------------------------------------------------------------------------------
+
+    @cached_property
+    def outputs(self) -> list[StepOutputs]:
+        """The filter's outputs of every frame: ``init`` on the first, ``step`` on each next one."""
+        return self.model(self.clip.images, self.clip.K, decode_propagated=self.decode_propagated)
+
+    def state_depth(self, t: int) -> Tensor:
+        """``(B, 1, H, W)`` full-resolution depth of the fused state ``s_t``."""
+        return self._cached(("state_depth", t),
+                            lambda: self.model.estimate_depth(self.outputs[t].state, (FULL_RES,)).depth[FULL_RES])
+
+    def ego_warped_image(self, t: int, term: str) -> tuple[Tensor, Tensor]:
+        """The ego-warped image ``x^_t = F_fwd(x_{t-1}, D(s_{t-1}), T_{t-1 -> t}, K)`` and its validity, ``t >= 1``."""
+
+        def compute() -> tuple[Tensor, Tensor]:
+            pose = self.require(self.outputs[t].pose, "the ego-motion T_{t-1 -> t} (StepOutputs.pose)", term)
+            depth = self.state_depth(t - 1)
+            with full_precision(depth):
+                return forward_warp(self.clip.images[:, t - 1], depth.float(), pose.float(), self.clip.K)
+
+        return self._cached(("ego_warped", t), compute)
+
+    def teacher_flow(self, t: int, term: str) -> Tensor:
+        """``(B, 2, H, W)`` the teacher's flow from the ego-warped image ``x^_t`` to the frame ``x_t`` (no gradient)."""
+
+        def compute() -> Tensor:
+            teacher = self.require(self.teacher, "a flow teacher (the stage's flow_teacher)", term)
+            source = self.ego_warped_image(t, term)[0].detach()
+            extra = {"clip": self.clip, "pair": (t - 1, t)} if getattr(teacher, "needs_clip", False) else {}
+            with torch.no_grad(), full_precision(source):
+                return teacher(source, self.clip.images[:, t], **extra).float()
+
+        return self._cached(("teacher_flow", t), compute)
+
+    def residual_flow(self, t: int, term: str) -> Tensor:
+        """``(B, 2, H, W)`` the filter's residual flow of step ``t``, resized to the image and in its pixels."""
+        flow = self.require(self.outputs[t].residual_flow, "the residual flow (StepOutputs.residual_flow)", term)
+        return upsample_flow(flow.float(), self.size)
+
+    def unrolled_logits(self) -> Tensor:
+        """``(B, T, K, H, W)`` the filter's segmentation of every frame."""
+        return torch.stack([o.logits for o in self.outputs], dim=1)

@@ -1,0 +1,158 @@
+"""A training stage's set-up from its recipe entry: which stages run, what trains, the optimiser and the schedule.
+
+The paper trains MCDS-VSS in four stages (section "Model Training", appendix table "training stages and
+hyper-parameters"), each with its own trainable modules. A frozen paper module is in eval mode (BatchNorm keeps
+its running statistics, dropout is off), its parameters have ``requires_grad = False``, and they are not given to
+the optimiser; the trainable ones are in train mode.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from filterkit.errors import RecipeError, RecipeIssue
+from filterkit.recipe.schema import OptimizerSpec, StageSpec
+
+
+def select_stages(stages: Sequence[StageSpec], which: int | str | None) -> list[int]:
+    """Indices (0-based) of the stages to run: all of them, or the one named by ``--stage``.
+
+    Args:
+        stages: the recipe's stages.
+        which: None for all, a 1-based index (``2`` or ``"2"``) or a stage name.
+
+    Raises:
+        RecipeError: the recipe has no stages, or ``which`` names none of them.
+    """
+    if not stages:
+        raise RecipeError([RecipeIssue(None, None, "stages", "the recipe has no training stages")])
+    if which is None:
+        return list(range(len(stages)))
+    names = [s.name for s in stages]
+    if isinstance(which, int) or str(which).isdigit():
+        index = int(which)
+        if 1 <= index <= len(stages):
+            return [index - 1]
+    elif which in names:
+        return [names.index(which)]
+    listed = ", ".join(f"{i + 1} ({n})" for i, n in enumerate(names))
+    raise RecipeError([RecipeIssue(None, None, "stages", f"no stage {which!r}; the recipe has {listed}")])
+
+
+@dataclass(frozen=True)
+class Freezing:
+    """What trains in a stage.
+
+    Attributes:
+        trainable: names of the trainable paper modules.
+        frozen: names of the frozen paper modules.
+        parameters: the trainable parameters, in model order (what the optimiser gets).
+    """
+
+    trainable: tuple[str, ...]
+    frozen: tuple[str, ...]
+    parameters: tuple[nn.Parameter, ...]
+
+
+def freeze(model: nn.Module, spec: StageSpec, loc: str) -> Freezing:
+    """Sets ``requires_grad`` and train/eval mode of every paper module for a stage.
+
+    Parameters outside the paper modules (there should be none) are frozen.
+
+    Args:
+        model: the filter; ``model.paper_modules()`` names its learnable modules.
+        spec: the stage.
+        loc: the stage's location in the recipe for messages, e.g. ``stages.1``.
+
+    Raises:
+        RecipeError: ``spec.trainable`` names a module this model does not have.
+    """
+    modules = model.paper_modules()
+    absent = [m for m in spec.trainable if m not in modules]
+    if absent:
+        raise RecipeError([RecipeIssue(None, None, f"{loc}.trainable",
+                                       f"{', '.join(absent)} not in this model; it has {', '.join(modules)}")])
+    model.requires_grad_(False)
+    for name in spec.trainable:
+        modules[name].requires_grad_(True)
+    set_modes(model, spec)
+    trainable = {id(p) for name in spec.trainable for p in modules[name].parameters()}
+    parameters = tuple(p for p in model.parameters() if id(p) in trainable)
+    frozen = tuple(m for m in modules if m not in spec.trainable)
+    return Freezing(tuple(m for m in modules if m in spec.trainable), frozen, parameters)
+
+
+def set_modes(model: nn.Module, spec: StageSpec) -> None:
+    """Trainable paper modules in train mode, frozen ones (and the rest of the model) in eval mode."""
+    model.eval()
+    modules = model.paper_modules()
+    for name in spec.trainable:
+        modules[name].train()
+
+
+def build_optimizer(parameters: Sequence[nn.Parameter], spec: OptimizerSpec) -> torch.optim.Optimizer:
+    """The stage's optimiser over its trainable parameters (``adam`` | ``adamw`` | ``sgd``)."""
+    params = list(parameters)
+    if spec.name == "sgd":
+        return torch.optim.SGD(params, lr=spec.lr, momentum=spec.momentum, weight_decay=spec.weight_decay)
+    cls = torch.optim.AdamW if spec.name == "adamw" else torch.optim.Adam
+    return cls(params, lr=spec.lr, betas=spec.betas, weight_decay=spec.weight_decay)
+
+
+def lr_factor(spec: StageSpec) -> Callable[[int], float]:
+    """The multiplier of the base learning rate at each step (0-based) of a stage.
+
+    Linear warm-up over ``warmup_steps``, then ``constant``, ``cosine`` (from 1 down to ``min_lr_ratio`` at the
+    last step) or ``step`` (times ``gamma`` every ``step_size`` steps).
+    """
+    s, steps = spec.schedule, spec.steps
+
+    def factor(step: int) -> float:
+        if step < s.warmup_steps:
+            return (step + 1) / s.warmup_steps
+        if s.name == "cosine":
+            progress = (step - s.warmup_steps) / max(1, steps - 1 - s.warmup_steps)
+            return s.min_lr_ratio + (1.0 - s.min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+        if s.name == "step":
+            return s.gamma ** ((step - s.warmup_steps) // s.step_size)
+        return 1.0
+
+    return factor
+
+
+def build_scheduler(optimizer: torch.optim.Optimizer, spec: StageSpec) -> torch.optim.lr_scheduler.LambdaLR:
+    """The stage's learning-rate schedule (stepped once per optimiser step), see :func:`lr_factor`."""
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, lr_factor(spec))
+
+
+#: Terms computed on the unrolled filter, which needs a causal clip ending at the anchor.
+UNROLLED_TERMS = ("residual_flow", "ego_photometric", "temporal_consistency")
+#: Terms of the view synthesis, which need a source frame besides the anchor.
+VIEW_SYNTHESIS_TERMS = ("photometric", "smoothness")
+
+
+def check_frames(spec: StageSpec, loc: str) -> None:
+    """Checks that a stage's frames suit its loss terms.
+
+    Raises:
+        RecipeError: no anchor (offset 0); a term of the unrolled filter on frames that are not a time-ordered clip
+            ending at the anchor; a view-synthesis term with the anchor alone.
+    """
+    frames, issues = spec.frames, []
+    if 0 not in frames:
+        issues.append(f"needs the anchor frame, offset 0, got {frames}")
+    unrolled = [t for t in spec.losses if t in UNROLLED_TERMS]
+    if unrolled and (sorted(frames) != frames or max(frames) != 0):
+        issues.append(f"{', '.join(unrolled)} run(s) the causal filter over the clip, so the frames must be in time "
+                      f"order and end at the anchor (e.g. [-5, -4, -3, -2, -1, 0]), got {frames}")
+    synthesis = [t for t in spec.losses if t in VIEW_SYNTHESIS_TERMS]
+    if synthesis and len(frames) < 2:
+        issues.append(f"{', '.join(synthesis)} warp(s) a source frame into the anchor, so it needs two frames or "
+                      f"more, got {frames}")
+    if issues:
+        raise RecipeError([RecipeIssue(None, None, f"{loc}.frames", i) for i in issues])

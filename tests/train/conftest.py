@@ -1,0 +1,60 @@
+"""Fixtures of the training tests: a two-module stand-in for a filter, and tiny recipes on the synthetic data."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+from torch import nn
+
+REPO = Path(__file__).resolve().parents[2]
+TINY = REPO / "recipes" / "synthetic" / "tiny.yaml"
+
+
+class TwoModuleFilter(nn.Module):
+    """Has ``paper_modules()`` like a filter: an encoder (with BatchNorm) and a segmentation decoder."""
+
+    def __init__(self, width: int = 4):
+        super().__init__()
+        self.encoder = nn.Sequential(nn.Conv2d(3, width, 3), nn.BatchNorm2d(width))
+        self.decoder = nn.Conv2d(width, 2, 1)
+
+    def paper_modules(self) -> dict[str, nn.Module]:
+        return {"image_encoder": self.encoder, "segmentation_decoder": self.decoder}
+
+
+@pytest.fixture
+def two_module_filter() -> type[TwoModuleFilter]:
+    return TwoModuleFilter
+
+
+@pytest.fixture
+def tiny_recipe(tmp_path):
+    """Writes a recipe that extends ``recipes/synthetic/tiny.yaml`` with overrides; returns its path.
+
+    ``steps`` and ``checkpoint_every`` apply to every stage; ``stages`` merges per stage name.
+    """
+    if not TINY.exists():
+        pytest.skip("recipes/synthetic/tiny.yaml is not there yet")
+
+    def write(name: str = "recipe.yaml", *, steps: int = 2, output: Path | None = None, **overrides) -> Path:
+        base = yaml.safe_load(TINY.read_text())
+        stages = [{"name": s["name"], "steps": steps} for s in base.get("stages", [])]
+        data = {"extends": str(TINY), "stages": stages,
+                "output": {"dir": str(output or tmp_path / "out"), "log_every": 1, "checkpoint_every": 1000}}
+        for key, value in overrides.items():
+            if key == "stages":
+                by_name = {s["name"]: s for s in data["stages"]}
+                for stage in value:
+                    by_name.setdefault(stage["name"], {"name": stage["name"]}).update(stage)
+                data["stages"] = list(by_name.values())
+            elif isinstance(value, dict) and isinstance(data.get(key), dict):
+                data[key] = {**data[key], **value}
+            else:
+                data[key] = value
+        path = tmp_path / name
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+        return path
+
+    return write

@@ -1,0 +1,107 @@
+"""Checkpoints: atomic files read with weights_only, newest complete one found, mismatches named per module."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import pytest
+import torch
+
+from filterkit.errors import CheckpointError
+from filterkit.train import checkpoint as ckpt
+
+
+def payload(model, step: int, complete: bool = False) -> dict:
+    return {"format": ckpt.FORMAT, "stage": "s", "stage_index": 0, "step": step, "steps": 10, "complete": complete,
+            "model": model.state_dict(), "module_prefixes": ckpt.module_prefixes(model), "recipe_hash": "ab" * 32,
+            "rng": [ckpt.rng_state()]}
+
+
+def test_roundtrip_with_weights_only(tmp_path, two_module_filter):
+    model = two_module_filter()
+    path = ckpt.save_atomic(payload(model, 3), tmp_path / "s" / "step_0000003.pt")
+    raw = torch.load(path, weights_only=True)  # the plain torch call a user makes
+    assert raw["step"] == 3 and torch.equal(raw["model"]["decoder.weight"], model.decoder.weight)
+    assert raw["module_prefixes"] == {"image_encoder": "encoder", "segmentation_decoder": "decoder"}
+    assert [p.name for p in (tmp_path / "s").iterdir()] == ["step_0000003.pt"]  # no temporary file left
+
+
+def test_truncated_newest_is_skipped(tmp_path, two_module_filter):
+    model, folder = two_module_filter(), tmp_path / "s"
+    for step in (2, 4):
+        ckpt.save_atomic(payload(model, step), folder / ckpt.STEP_NAME.format(step=step))
+    newest = folder / ckpt.STEP_NAME.format(step=4)
+    newest.write_bytes(newest.read_bytes()[: newest.stat().st_size // 2])  # cut short mid-write
+    (folder / ".step_0000006.pt.123.tmp").write_bytes(b"partial")  # a temporary file of a killed writer
+    seen = []
+    found = ckpt.find_resumable(folder, log=seen.append)
+    assert found["step"] == 2 and found["path"].endswith("step_0000002.pt")
+    assert len(seen) == 1 and "step_0000004.pt: cannot read checkpoint" in seen[0]
+    with pytest.raises(CheckpointError, match="step_0000004.pt: cannot read checkpoint"):
+        ckpt.read_checkpoint(newest)
+
+
+def test_final_is_preferred_and_empty_folder_has_none(tmp_path, two_module_filter):
+    model, folder = two_module_filter(), tmp_path / "s"
+    assert ckpt.find_resumable(folder) is None
+    ckpt.save_atomic(payload(model, 8), folder / ckpt.STEP_NAME.format(step=8))
+    ckpt.save_atomic(payload(model, 10, complete=True), folder / ckpt.FINAL_NAME)
+    assert ckpt.find_resumable(folder)["complete"] is True
+
+
+def test_not_a_checkpoint(tmp_path):
+    path = tmp_path / "x.pt"
+    torch.save({"weights": torch.zeros(1)}, path)
+    with pytest.raises(CheckpointError, match=r"x.pt: not a filterkit-checkpoint/1 file \(missing format"):
+        ckpt.read_checkpoint(path)
+
+
+def test_prune_keeps_newest(tmp_path, two_module_filter):
+    model, folder = two_module_filter(), tmp_path / "s"
+    for step in (1, 2, 3, 4):
+        ckpt.save_atomic(payload(model, step), folder / ckpt.STEP_NAME.format(step=step))
+    ckpt.prune_step_checkpoints(folder, keep=2)
+    assert [s for s, _ in ckpt.step_checkpoints(folder)] == [4, 3]
+
+
+def test_mismatch_names_the_paper_modules(tmp_path, two_module_filter):
+    path = ckpt.save_atomic(payload(two_module_filter(width=4), 1), tmp_path / "a.pt")
+    other = two_module_filter(width=6)  # both modules change shape
+    with pytest.raises(CheckpointError) as err:
+        ckpt.load_weights(other, path)
+    text = str(err.value)
+    assert "mismatching paper modules: image_encoder, segmentation_decoder" in text
+    assert "'encoder.0.weight' has shape (4, 3, 3, 3) in the checkpoint, (6, 3, 3, 3) here" in text
+    same = two_module_filter(width=4)
+    ckpt.load_weights(same, path)  # fits: loads
+
+
+def test_mismatch_of_a_missing_module(tmp_path, two_module_filter):
+    class WithDepth(two_module_filter):
+        def __init__(self):
+            super().__init__()
+            self.depth = torch.nn.Conv2d(4, 1, 1)
+
+        def paper_modules(self):
+            return {**super().paper_modules(), "depth_decoder": self.depth}
+
+    path = ckpt.save_atomic(payload(WithDepth(), 1), tmp_path / "a.pt")
+    with pytest.raises(CheckpointError, match=r"mismatching paper modules: depth_decoder\n  depth_decoder: 3 "
+                                              r"problem\(s\), e.g. 'depth.bias' not in this model"):
+        ckpt.load_weights(two_module_filter(), path)
+
+
+def test_rng_state_roundtrip():
+    state = ckpt.rng_state()
+    first = (random.random(), float(np.random.rand()), float(torch.rand(1)))
+    ckpt.set_rng_state(state)
+    assert (random.random(), float(np.random.rand()), float(torch.rand(1))) == first
+
+
+def test_rng_state_survives_weights_only(tmp_path):
+    torch.save({"rng": ckpt.rng_state()}, tmp_path / "r.pt")
+    state = torch.load(tmp_path / "r.pt", weights_only=True)["rng"]
+    draws = float(torch.rand(1)), float(np.random.rand())
+    ckpt.set_rng_state(state)
+    assert (float(torch.rand(1)), float(np.random.rand())) == draws

@@ -1,0 +1,68 @@
+"""The order of a stage's clips: a resumed run continues it, two processes split it as one would see it."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+import torch
+from torch.utils.data import Dataset, DistributedSampler
+
+from filterkit.data.sample import Clip
+from filterkit.errors import DataError
+from filterkit.train.data import EpochItems, StageSampler, stage_batches
+
+
+class Numbered(Dataset):
+    """Clip ``i`` holds the number ``i`` (and the epoch it was fetched for) in its frame ids."""
+
+    def __init__(self, n: int):
+        self.n, self.epoch = n, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i: int) -> Clip:
+        return Clip(images=torch.zeros(1, 3, 2, 2), K=torch.eye(3), labels=torch.zeros(1, 2, 2, dtype=torch.long),
+                    label_mask=torch.ones(1, dtype=torch.bool), frame_ids=torch.tensor([i * 100 + self.epoch]))
+
+
+def items(n: int, world: int, rank: int, start: int, count: int) -> list[tuple[int, int]]:
+    sampler = DistributedSampler(range(n), num_replicas=world, rank=rank, shuffle=True, seed=7, drop_last=True)
+    return list(itertools.islice(StageSampler(sampler, start), count))
+
+
+def test_stream_crosses_epochs_and_resumes_where_it_stopped():
+    stream = items(6, 1, 0, 0, 15)
+    assert [e for e, _ in stream] == [0] * 6 + [1] * 6 + [2] * 3
+    assert sorted(i for e, i in stream if e == 1) == list(range(6))
+    assert [i for _, i in stream[:6]] != [i for _, i in stream[6:12]]  # reshuffled per epoch
+    assert items(6, 1, 0, 8, 7) == stream[8:]
+
+
+def test_two_ranks_split_each_global_batch():
+    n, batch = 8, 4  # global batch 4 = 2 per rank
+    single = items(n, 1, 0, 0, 3 * batch)
+    r0, r1 = items(n, 2, 0, 0, 3 * batch // 2), items(n, 2, 1, 0, 3 * batch // 2)
+    for step in range(3):
+        ranks = r0[2 * step:2 * step + 2] + r1[2 * step:2 * step + 2]
+        assert sorted(ranks) == sorted(single[batch * step:batch * (step + 1)])
+
+
+def test_batches_carry_the_epoch_to_the_dataset():
+    data = Numbered(3)
+    sampler = DistributedSampler(data, num_replicas=1, rank=0, shuffle=False, drop_last=True)
+    batches = stage_batches(data, sampler, batch_size=2, start_step=1, num_workers=0, seed=0)
+    ids = [next(batches).frame_ids[:, 0].tolist() for _ in range(2)]
+    assert ids == [[200, 1], [101, 201]]  # item 2 of epoch 0, then items 0, 1, 2 of epoch 1
+    assert EpochItems(data)[(5, 1)].frame_ids.item() == 105
+
+
+def test_too_few_clips_for_a_batch():
+    data = Numbered(3)
+    sampler = DistributedSampler(data, num_replicas=1, rank=0, drop_last=True)
+    with pytest.raises(DataError, match="the training data has 3 clips, 3 per process: fewer than the 4 clips"):
+        stage_batches(data, sampler, batch_size=4, start_step=0, num_workers=0, seed=0)

@@ -1,0 +1,94 @@
+"""Stage set-up: stage selection, freezing, schedules and the frame checks."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from filterkit.errors import RecipeError
+from filterkit.recipe.schema import StageSpec
+from filterkit.train.stages import build_optimizer, check_frames, freeze, lr_factor, select_stages
+
+
+def spec(**kw) -> StageSpec:
+    base = {"name": "s", "frames": [-1, 0, 1], "losses": {"segmentation": 1.0}, "trainable": ["segmentation_decoder"],
+            "optimizer": {"lr": 1e-3}, "batch_size": 2, "steps": 10}
+    return StageSpec(**{**base, **kw})
+
+
+def test_select_stages_by_index_and_name():
+    stages = [spec(name="a"), spec(name="b"), spec(name="c")]
+    assert select_stages(stages, None) == [0, 1, 2]
+    assert select_stages(stages, 2) == [1]
+    assert select_stages(stages, "3") == [2]
+    assert select_stages(stages, "b") == [1]
+    with pytest.raises(RecipeError, match=r"no stage 4; the recipe has 1 \(a\), 2 \(b\), 3 \(c\)"):
+        select_stages(stages, 4)
+    with pytest.raises(RecipeError, match="no stage 'd'"):
+        select_stages(stages, "d")
+
+
+def test_freeze_sets_flags_modes_and_optimiser_params(two_module_filter):
+    model = two_module_filter()
+    f = freeze(model, spec(trainable=["segmentation_decoder"]), "stages.0")
+    assert f.trainable == ("segmentation_decoder",) and f.frozen == ("image_encoder",)
+    assert [p.requires_grad for p in model.encoder.parameters()] == [False] * 4
+    assert all(p.requires_grad for p in model.decoder.parameters())
+    assert not model.encoder.training and not model.encoder[1].training and model.decoder.training
+    assert {id(p) for p in f.parameters} == {id(p) for p in model.decoder.parameters()}
+    opt = build_optimizer(f.parameters, spec().optimizer)
+    assert sum(len(g["params"]) for g in opt.param_groups) == 2
+
+
+def test_freeze_rejects_a_module_the_model_lacks(two_module_filter):
+    with pytest.raises(RecipeError, match=r"stages.2.trainable: depth_decoder not in this model; it has "
+                                          r"image_encoder, segmentation_decoder"):
+        freeze(two_module_filter(), spec(trainable=["depth_decoder"]), "stages.2")
+
+
+def test_lr_factor_warmup_cosine_and_step():
+    f = lr_factor(spec(steps=6, schedule={"name": "cosine", "warmup_steps": 1, "min_lr_ratio": 0.1}))
+    assert f(0) == 1.0  # warm-up: (0 + 1) / 1
+    assert f(1) == pytest.approx(1.0)  # the cosine runs from step 1 (factor 1) to step 5 (min_lr_ratio)
+    assert f(3) == pytest.approx(0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * 0.5)))
+    assert f(5) == pytest.approx(0.1)
+    w = lr_factor(spec(schedule={"name": "constant", "warmup_steps": 4}))
+    assert [w(i) for i in range(5)] == [0.25, 0.5, 0.75, 1.0, 1.0]
+    s = lr_factor(spec(schedule={"name": "step", "step_size": 3, "gamma": 0.5}))
+    assert [s(i) for i in (0, 2, 3, 6)] == [1.0, 1.0, 0.5, 0.25]
+
+
+def test_scheduler_follows_lr_factor(two_module_filter):
+    from filterkit.train.stages import build_scheduler
+
+    model = two_module_filter()
+    s = spec(schedule={"name": "constant", "warmup_steps": 2})
+    opt = build_optimizer(list(model.parameters()), s.optimizer)
+    sched = build_scheduler(opt, s)
+    lrs = []
+    for _ in range(3):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert lrs == pytest.approx([5e-4, 1e-3, 1e-3])
+
+
+def test_check_frames():
+    check_frames(spec(), "stages.0")
+    check_frames(spec(frames=[-5, -4, -3, -2, -1, 0], losses={"ego_photometric": 1.0}), "stages.2")
+    with pytest.raises(RecipeError, match=r"stages.0.frames: needs the anchor frame, offset 0"):
+        check_frames(spec(frames=[-1, 1]), "stages.0")
+    with pytest.raises(RecipeError, match=r"stages.3.frames: temporal_consistency run\(s\) the causal filter"):
+        check_frames(spec(frames=[-1, 0, 1], losses={"temporal_consistency": 1.0}), "stages.3")
+    with pytest.raises(RecipeError, match=r"photometric warp\(s\) a source frame"):
+        check_frames(spec(frames=[0], losses={"photometric": 1.0}), "stages.0")
+
+
+def test_adam_and_sgd_options(two_module_filter):
+    params = list(two_module_filter().parameters())
+    sgd = build_optimizer(params, spec(optimizer={"name": "sgd", "lr": 0.1, "momentum": 0.5}).optimizer)
+    assert isinstance(sgd, torch.optim.SGD) and sgd.param_groups[0]["momentum"] == 0.5
+    adamw = build_optimizer(params, spec(optimizer={"name": "adamw", "lr": 0.1, "weight_decay": 0.01}).optimizer)
+    assert isinstance(adamw, torch.optim.AdamW) and adamw.param_groups[0]["weight_decay"] == 0.01
