@@ -15,13 +15,14 @@ Without ``--resume``, a stage whose folder already holds checkpoints is an error
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
 
-from filterkit.errors import CheckpointError
+from filterkit.errors import CheckpointError, RecipeError
 from filterkit.recipe.load import dump_recipe
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
@@ -127,6 +128,10 @@ def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | Non
             in_memory = index
         final = str(run.stage_folder(indices[-1]) / ckpt.FINAL_NAME)
         return {"output": str(out), "final_checkpoint": final, "stages": summaries}
+    except RecipeError as exc:  # the stage checks know the field, the caller knows the file
+        if recipe_path is None:
+            raise
+        raise RecipeError([replace(i, file=i.file or Path(recipe_path)) for i in exc.issues]) from None
     finally:
         torch.use_deterministic_algorithms(previous_determinism)
         dist.teardown(ctx)

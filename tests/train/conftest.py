@@ -58,3 +58,14 @@ def tiny_recipe(tmp_path):
         return path
 
     return write
+
+
+def owner_of(prefixes: dict[str, str], key: str) -> str | None:
+    """The paper module a state-dict key belongs to."""
+    matches = [(len(p), m) for m, p in prefixes.items() if key.startswith(p + ".")]
+    return max(matches)[1] if matches else None
+
+
+@pytest.fixture
+def module_of():
+    return owner_of

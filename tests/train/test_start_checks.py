@@ -1,0 +1,61 @@
+"""Checks before the first step: a loss term that can train nothing, a non-finite loss, the layout of a run."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from filterkit.errors import FilterkitError, RecipeError
+from filterkit.recipe.load import load_recipe
+from filterkit.train import objectives
+from filterkit.train.engine import train
+
+
+def first_stage(recipe_path):
+    return load_recipe(recipe_path).stages[0]
+
+
+def test_freezing_what_a_term_needs_is_an_error_at_start(tiny_recipe, tmp_path):
+    base = first_stage(tiny_recipe("base.yaml"))
+    if "photometric" not in base.losses:
+        pytest.skip("the tiny recipe's first stage has no photometric term")
+    path = tiny_recipe(stages=[{"name": base.name, "trainable": ["segmentation_decoder"]}])
+    with pytest.raises(RecipeError) as err:
+        train(load_recipe(path), path, stage=1)
+    text = str(err.value)
+    assert f"{path}: stages.0.losses.photometric: reaches only frozen modules (" in text
+    assert "depth_decoder" in text and "make one of them trainable in stages.0.trainable" in text
+    assert "stages.0.losses.segmentation" not in text  # segmentation reaches the trainable decoder
+    assert not (tmp_path / "out" / base.name).exists()  # nothing was trained or written
+
+
+
+def test_nonfinite_loss_stops_with_step_stage_and_terms(tiny_recipe, monkeypatch):
+    path = tiny_recipe()
+    stage = first_stage(path)
+    real = objectives.TERMS["segmentation"]
+    monkeypatch.setitem(objectives.TERMS, "segmentation", lambda r: real(r) * math.nan)
+    with pytest.raises(FilterkitError, match=rf"stage 1 '{stage.name}', step 1: the loss is not finite "
+                                             r"\(.*segmentation=nan.*\); set stages.0.on_nonfinite: skip"):
+        train(load_recipe(path), path, stage=1)
+
+
+def test_nonfinite_loss_skipped_and_counted(tiny_recipe, monkeypatch):
+    path = tiny_recipe(steps=3)
+    stage = first_stage(path)
+    path = tiny_recipe("skip.yaml", steps=3, stages=[{"name": stage.name, "on_nonfinite": "skip"}])
+    real, calls = objectives.TERMS["segmentation"], []
+
+    def nan_on_second_step(r):
+        calls.append(1)
+        value = real(r)
+        return value * math.nan if len(calls) == 3 else value  # call 1 is the start check, call 3 is step 2
+
+    monkeypatch.setitem(objectives.TERMS, "segmentation", nan_on_second_step)
+    result = train(load_recipe(path), path, stage=1)
+    assert result["stages"][stage.name]["skipped"] == 1
+    final = torch.load(result["final_checkpoint"], weights_only=True)
+    assert final["step"] == 3 and all(torch.isfinite(v).all() for v in final["model"].values()
+                                      if v.is_floating_point())

@@ -1,0 +1,73 @@
+"""``train()`` end to end on the tiny recipe: the output layout, the chain of stages, refusals and resume."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+
+from filterkit.errors import CheckpointError
+from filterkit.filter.build import build_filter
+from filterkit.recipe.load import load_recipe
+from filterkit.train import checkpoint as ckpt
+from filterkit.train.engine import train
+
+
+def test_all_stages_chain_and_lay_out_the_output(tiny_recipe, tmp_path):
+    path = tiny_recipe(steps=2)
+    recipe = load_recipe(path)
+    out = tmp_path / "out"
+    result = train(recipe, path)
+    names = [s.name for s in recipe.stages]
+    assert list(result["stages"]) == names
+    assert result["final_checkpoint"] == str(out / names[-1] / "final.pt")
+    assert (out / "recipe.yaml").read_text().startswith("seed:")
+
+    lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [(x["stage_index"], x["step"]) for x in lines] == [(i + 1, s) for i in range(len(names)) for s in (1, 2)]
+    for line, spec in zip(lines, [s for s in recipe.stages for _ in (1, 2)]):
+        assert set(spec.losses) | {"loss", "lr", "samples_per_s", "skipped"} <= set(line)
+        assert line["loss"] == pytest.approx(sum(w * line[k] for k, w in spec.losses.items()))
+        assert line["samples_per_s"] > 0 and math.isfinite(line["loss"])
+
+    for i, spec in enumerate(recipe.stages):
+        final = torch.load(out / spec.name / "final.pt", weights_only=True)
+        assert (final["stage"], final["stage_index"], final["step"], final["complete"]) == (spec.name, i, 2, True)
+        assert final["recipe_hash"] == ckpt.recipe_hash(final["recipe"])
+        summary = json.loads((out / spec.name / "summary.json").read_text())
+        assert summary["wall_s"] > 0 and summary["steps"] == 2
+        if i:  # each stage starts from the previous final: its frozen modules hold the previous weights
+            before = torch.load(out / recipe.stages[i - 1].name / "final.pt", weights_only=True)["model"]
+            frozen = [m for m in final["module_prefixes"] if m not in spec.trainable]
+            prefix = final["module_prefixes"][frozen[0]] + "."
+            keys = [k for k in before if k.startswith(prefix)]
+            assert keys and all(torch.equal(before[k], final["model"][k]) for k in keys)
+
+    with pytest.raises(CheckpointError, match="already holds checkpoints of stage 1; pass --resume"):
+        train(recipe, path)
+    again = train(recipe, path, resume=True)
+    assert all(s.get("resumed_complete") for s in again["stages"].values())
+
+
+def test_a_later_stage_needs_the_previous_final(tiny_recipe, tmp_path):
+    path = tiny_recipe()
+    recipe = load_recipe(path)
+    if len(recipe.stages) < 2:
+        pytest.skip("needs two stages")
+    with pytest.raises(CheckpointError, match=rf"stage 2 '{recipe.stages[1].name}' starts from the final checkpoint"
+                                              rf" of stage 1 '{recipe.stages[0].name}', .*final.pt, which does not "
+                                              r"exist; run that stage first \(filterkit train RECIPE --stage 1\)"):
+        train(recipe, path, stage=2)
+
+
+def test_weights_do_not_load_into_another_recipes_model(tiny_recipe, tmp_path):
+    path = tiny_recipe(steps=1)
+    recipe = load_recipe(path)
+    result = train(recipe, path, stage=1)
+    per_frame = load_recipe(tiny_recipe("per_frame.yaml", model={"pose_head": None, "predict": [],
+                                                                  "fusion": {"name": "replace"}}, stages=[]))
+    with pytest.raises(CheckpointError, match=r"does not fit this model; mismatching paper modules: "
+                                              r".*ego_motion_decoder.*motion_encoder"):
+        ckpt.load_weights(build_filter(per_frame.model), result["final_checkpoint"])
