@@ -1,0 +1,62 @@
+"""Building a :class:`StructuredFilter` from a recipe's ``model`` section, with every part from the registry."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel
+
+from filterkit.errors import PluginLoadError
+from filterkit.filter.fuse import Fusion
+from filterkit.filter.interfaces import DepthHead, FlowHead, ImageEncoder, PoseHead, SegmentationHead
+from filterkit.filter.predict import PredictStep
+from filterkit.filter.structured import StructuredFilter
+from filterkit.registry import Registry, default_registry
+
+
+def _build(registry: Registry, group: str, where: str, component: Any, interface: type, **context: Any) -> Any:
+    """Builds one component ``{name, args}`` of ``group`` and checks that it implements ``interface``."""
+    cls = registry.get(group, component.name)
+    args = component.args if isinstance(component.args, cls.Args) else cls.Args.model_validate(component.args)
+    built = cls(args, **context)
+    if not isinstance(built, interface):
+        raise PluginLoadError(f"{where}: plugin {component.name!r} of group 'filterkit.{group}' built a "
+                              f"{type(built).__name__}, which is not a {interface.__module__}.{interface.__name__}")
+    return built
+
+
+def build_filter(spec: BaseModel, registry: Registry | None = None) -> StructuredFilter:
+    """The filter a recipe's ``model`` section describes (``load_recipe(path).model``).
+
+    Every head is sized from the encoder's declared :class:`~filterkit.filter.interfaces.FeatureInfo`.
+
+    Args:
+        spec: the validated ``model`` section.
+        registry: where plugins are looked up (the default registry when None).
+
+    Raises:
+        PluginLoadError: a plugin cannot be loaded or does not implement its interface.
+        FilterkitError: a predict step needs a part the recipe does not give (e.g. ``ego`` without a depth head).
+    """
+    registry = registry or default_registry()
+    encoder = _build(registry, "backbones", "model.backbone", spec.backbone, ImageEncoder)
+    info = encoder.feature_info
+    optional = {
+        "depth_decoder": ("depth_heads", "model.depth_head", spec.depth_head, DepthHead),
+        "pose_head": ("pose_heads", "model.pose_head", spec.pose_head, PoseHead),
+        "residual_flow_decoder": ("flow_heads", "model.flow_head", spec.flow_head, FlowHead),
+    }
+    parts = {key: None if c is None else _build(registry, g, w, c, i, feature_info=info)
+             for key, (g, w, c, i) in optional.items()}
+    return StructuredFilter(
+        image_encoder=encoder,
+        segmentation_decoder=_build(registry, "seg_heads", "model.seg_head", spec.seg_head, SegmentationHead,
+                                    feature_info=info, num_classes=spec.num_classes),
+        feature_fusion=_build(registry, "fusions", "model.fusion", spec.fusion, Fusion, feature_info=info),
+        predict_steps=[_build(registry, "predict_steps", f"model.predict.{i}", s, PredictStep)
+                       for i, s in enumerate(spec.predict)],
+        num_classes=spec.num_classes,
+        min_depth=spec.min_depth,
+        max_depth=spec.max_depth,
+        **parts,
+    )

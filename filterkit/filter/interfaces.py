@@ -1,0 +1,169 @@
+"""The interfaces a component plugin implements (DESIGN.md, "Core and plugins").
+
+A plugin is an ``nn.Module`` subclass of one of these classes with a pydantic ``Args`` model (a
+:class:`filterkit.registry.PluginArgs`). :func:`filterkit.filter.build.build_filter` builds it as
+``cls(args, **context)``; the context is given per interface below. The image encoder *declares* its output
+(:class:`FeatureInfo`, like timm's ``feature_info``) and every head sizes itself from that declaration, so any
+encoder fits any head.
+
+Paper modules (appendix tables): image encoder ``E``, segmentation decoder ``D_seg``, depth decoder ``D_depth``,
+pose head = motion encoder ``E_mot`` + motion update (ConvGRU) + ego-motion decoder ``D_ego``, residual flow
+decoder ``D_flow``.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from torch import Tensor, nn
+
+from filterkit.filter.state import Features
+
+
+@dataclass(frozen=True)
+class FeatureInfo:
+    """What an image encoder outputs, declared before anything runs.
+
+    Attributes:
+        channels: ``C`` of ``h`` (and of the scene state).
+        stride: stride of ``h`` w.r.t. the input frame.
+        skip_channels: channels of each ``Features.skips`` entry.
+        skip_strides: stride of each ``Features.skips`` entry.
+    """
+
+    channels: int
+    stride: int
+    skip_channels: tuple[int, ...] = ()
+    skip_strides: tuple[int, ...] = ()
+
+
+class ImageEncoder(nn.Module, ABC):
+    """``h_t = E(x_t)``. Built as ``cls(args)``.
+
+    Attributes:
+        feature_info: the declared shape of the output; the contract test over the registry checks it.
+    """
+
+    feature_info: FeatureInfo
+
+    @abstractmethod
+    def forward(self, images: Tensor) -> Features:
+        """Encodes frames.
+
+        Args:
+            images: ``(B, 3, H, W)`` RGB in ``[0, 1]``; ``H`` and ``W`` divisible by ``feature_info.stride``.
+
+        Returns:
+            ``Features`` with ``h`` ``(B, C, H/stride, W/stride)`` and the declared skips.
+        """
+
+
+class SegmentationHead(nn.Module, ABC):
+    """``y = D_seg(s, skips)``. Built as ``cls(args, feature_info=..., num_classes=...)``."""
+
+    @abstractmethod
+    def forward(self, scene: Tensor, skips: tuple[Tensor, ...]) -> Tensor:
+        """Decodes a scene state.
+
+        Args:
+            scene: ``(B, C, h, w)`` scene state (or features).
+            skips: the current frame's ``Features.skips``.
+
+        Returns:
+            ``(B, K, H/r, W/r)`` logits at the head's own output stride ``r``; the filter resizes them.
+        """
+
+
+class DepthHead(nn.Module, ABC):
+    """Sigmoid disparity of a scene state at several strides. Built as ``cls(args, feature_info=...)``.
+
+    Attributes:
+        strides: the strides it can output, e.g. ``(8, 4, 2, 1)``.
+    """
+
+    strides: tuple[int, ...]
+
+    @abstractmethod
+    def forward(self, scene: Tensor, strides: Iterable[int]) -> dict[int, Tensor]:
+        """Disparity at the requested strides, computing no finer level than the finest one asked for.
+
+        Args:
+            scene: ``(B, C, h, w)``.
+            strides: a subset of :attr:`strides`.
+
+        Returns:
+            stride -> ``(B, 1, H/stride, W/stride)`` disparity in ``[0, 1]``.
+        """
+
+
+class PoseHead(nn.Module, ABC):
+    """The ego-motion filter: ``c_t = U(E_mot(h_{t-1}, h_t), c_{t-1})``, ``T_{t-1 -> t} = D_ego(c_t)`` (eq. 8).
+
+    Built as ``cls(args, feature_info=...)``. Its three parts are the paper modules of the same names.
+
+    Attributes:
+        motion_encoder: ``E_mot``.
+        motion_update: the ConvGRU over the camera state.
+        ego_motion_decoder: ``D_ego``.
+        camera_channels: channels ``C_c`` of the camera state.
+    """
+
+    motion_encoder: nn.Module
+    motion_update: nn.Module
+    ego_motion_decoder: nn.Module
+    camera_channels: int
+
+    @abstractmethod
+    def forward(self, h_prev: Tensor, h_cur: Tensor, camera: Tensor | None) -> tuple[Tensor, Tensor]:
+        """One step of the ego-motion filter.
+
+        Args:
+            h_prev: ``(B, C, h, w)`` features of frame ``t-1``.
+            h_cur: ``(B, C, h, w)`` features of frame ``t``.
+            camera: ``(B, C_c, h, w)`` camera state ``c_{t-1}``, or None for zeros.
+
+        Returns:
+            ``(B, 6)`` pose vector of ``T_{t-1 -> t}`` and the camera state ``c_t``.
+        """
+
+
+class FlowHead(nn.Module, ABC):
+    """The residual flow decoder ``D_flow``. Built as ``cls(args, feature_info=...)``."""
+
+    @abstractmethod
+    def forward(self, source: Tensor, target: Tensor) -> Tensor:
+        """Flow that aligns ``source`` to ``target``: ``backward_warp(source, flow) ~ target``.
+
+        Args:
+            source: ``(B, C, h, w)`` the state to be moved (``s_ego``, or ``h_{t-1}`` for flow-only).
+            target: ``(B, C, h, w)`` the current features ``h_t``.
+
+        Returns:
+            ``(B, 2, h, w)`` flow in pixels of the input grid, at the pixels of ``target``.
+        """
+
+
+class FlowTeacher(nn.Module, ABC):
+    """A flow the residual flow decoder is distilled from (``F_{t-1 -> t}`` of eq. 5). Built as ``cls(args)``.
+
+    Attributes:
+        needs_clip: True when the teacher reads ground truth from the clip and is called as
+            ``teacher(source, target, clip=clip, pair=(i, j))`` with ``i``, ``j`` the frame indices of
+            ``source`` and ``target`` in the clip.
+    """
+
+    needs_clip: bool = False
+
+    @abstractmethod
+    def forward(self, source: Tensor, target: Tensor, **clip_info) -> Tensor:
+        """Flow at the target's pixels pointing into the source: ``backward_warp(source, flow) ~ target``.
+
+        Args:
+            source: ``(B, 3, H, W)`` image in ``[0, 1]``.
+            target: ``(B, 3, H, W)`` image in ``[0, 1]``.
+
+        Returns:
+            ``(B, 2, H, W)`` flow in pixels, no gradient.
+        """

@@ -1,0 +1,101 @@
+"""Predict steps: move the previous scene state into the present (DESIGN.md, "The shape").
+
+A filter's predict steps are a list in its recipe, run in order; each gets what the previous ones produced. The
+paper's filter is ``[ego, object]``; its ablations are ``[]`` (per-frame), ``[flow]`` (flow-only) and ``[ego]``
+(geom-only). A step holds no parameters of its own: it calls the filter's heads (``estimate_depth``,
+``estimate_ego_motion``, ``estimate_residual_flow``) and the geometry functions, and reports its intermediates
+under the names of :class:`~filterkit.filter.state.StepOutputs` fields.
+
+Writing a step: subclass :class:`PredictStep`, give it an ``Args`` model, list the filter parts it needs in
+``requires``, and register it in the ``filterkit.predict_steps`` entry-point group (``docs/model.md``).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+from torch import Tensor, nn
+
+from filterkit.filter.state import INTERMEDIATES, Features, FilterState
+
+if TYPE_CHECKING:
+    from filterkit.filter.structured import StructuredFilter
+
+
+@dataclass
+class Prediction:
+    """What a predict step sees at time ``t``.
+
+    Attributes:
+        previous: the filter state after frame ``t-1`` (``s_{t-1}``, ``h_{t-1}``, ``c_{t-1}``).
+        features: ``h_t``.
+        K: ``(B, 3, 3)`` intrinsics of the state grid.
+        scene: ``(B, C, h, w)`` the state as the steps before this one left it (``s_{t-1}`` for the first step).
+        camera: the camera state as the steps before this one left it (``c_{t-1}``, None for zeros).
+    """
+
+    previous: FilterState
+    features: Features
+    K: Tensor
+    scene: Tensor
+    camera: Tensor | None = None
+
+
+@dataclass
+class PredictResult:
+    """What a predict step returns.
+
+    Attributes:
+        scene: ``(B, C, h, w)`` the moved state.
+        camera: the new camera state, or None to leave it as it was.
+        intermediates: ``StepOutputs`` field name -> tensor, e.g. ``{"ego_warped": s_ego, "pose": T}``.
+    """
+
+    scene: Tensor
+    camera: Tensor | None = None
+    intermediates: dict[str, Tensor] = field(default_factory=dict)
+
+
+class PredictStep(nn.Module, ABC):
+    """One predict step. Built as ``cls(args)``.
+
+    Attributes:
+        requires: the filter parts the step calls (``depth_decoder``, ``pose_head``, ``residual_flow_decoder``);
+            building a filter without them is an error that names the step.
+    """
+
+    requires: tuple[str, ...] = ()
+
+    @abstractmethod
+    def forward(self, model: StructuredFilter, p: Prediction) -> PredictResult:
+        """Moves ``p.scene`` one step towards time ``t``."""
+
+
+def run_predict_steps(
+    steps: Sequence[PredictStep], model: StructuredFilter, p: Prediction
+) -> tuple[Prediction, dict[str, Tensor]]:
+    """Runs the predict steps in order, collecting their intermediates.
+
+    Args:
+        steps: the recipe's ``model.predict`` list, built.
+        model: the filter whose heads the steps call.
+        p: the prediction before any step (``p.scene = s_{t-1}``).
+
+    Returns:
+        The prediction after the last step, and what every step reported (a later step's value wins when two
+        report the same name).
+    """
+    intermediates: dict[str, Tensor] = {}
+    for step in steps:
+        result = step(model, p)
+        unknown = set(result.intermediates) - INTERMEDIATES
+        if unknown:
+            raise ValueError(f"predict step {type(step).__name__} reported unknown intermediates {sorted(unknown)}; "
+                             f"known: {sorted(INTERMEDIATES)}")
+        intermediates.update(result.intermediates)
+        camera = p.camera if result.camera is None else result.camera
+        p = Prediction(p.previous, p.features, p.K, result.scene, camera)
+    return p, intermediates

@@ -1,0 +1,61 @@
+"""DeepLabV3+ encoder: a timm backbone at output stride 8 with torchvision's ASPP (Chen et al., 2018).
+
+The paper's small variant (appendix "Image Encoder & Segmentation Decoder"): ResNet18 with dilated last stages, so
+its stride-32 features stay at stride 8, followed by atrous spatial pyramid pooling. ``h_t`` is the ASPP output
+(256 channels at stride 8 for ResNet18, 15.3M parameters with the ASPP); the stride-4 features are the skip of the
+DeepLabV3+ decoder. Any timm model that supports ``output_stride`` works (``resnet10t`` for the synthetic recipes).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+from torch import Tensor
+from torchvision.models.segmentation.deeplabv3 import ASPP
+
+from filterkit.filter.interfaces import FeatureInfo, ImageEncoder
+from filterkit.filter.state import Features
+from filterkit.registry import PluginArgs
+
+from ._timm import TimmModel, create_features
+
+
+class DeepLabV3PlusEncoder(ImageEncoder):
+    """``h = ASPP(backbone(x))`` at output stride 8 or 16, with the stride-4 features as skip."""
+
+    class Args(PluginArgs):
+        """Arguments of ``deeplabv3plus``.
+
+        Attributes:
+            model: timm backbone name.
+            output_stride: stride of ``h`` (the backbone's last stages are dilated).
+            out_index: the timm feature level that feeds the ASPP (-1: the last one).
+            low_level_index: the timm feature level of the decoder's skip (1: stride 4 for ResNets).
+            aspp_channels: channels of the ASPP, hence of ``h`` and of the scene state.
+            atrous_rates: ASPP dilation rates (12, 24, 36 at output stride 8; 6, 12, 18 at 16).
+            weights: local timm weights file of ``model`` (ImageNet, as in the paper), or None.
+        """
+
+        model: TimmModel = "resnet18"
+        output_stride: Literal[8, 16] = 8
+        out_index: int = -1
+        low_level_index: int = 1
+        aspp_channels: int = Field(256, gt=0)
+        atrous_rates: tuple[int, int, int] = (12, 24, 36)
+        weights: Path | None = None
+
+    def __init__(self, args: Args):
+        super().__init__()
+        self.backbone = create_features(args.model, args.weights, field="model.backbone.args.weights",
+                                        out_indices=(args.low_level_index, args.out_index),
+                                        output_stride=args.output_stride)
+        (low_channels, channels), (low_stride, stride) = (self.backbone.feature_info.channels(),
+                                                          self.backbone.feature_info.reduction())
+        self.aspp = ASPP(channels, list(args.atrous_rates), args.aspp_channels)
+        self.feature_info = FeatureInfo(args.aspp_channels, stride, (low_channels,), (low_stride,))
+
+    def forward(self, images: Tensor) -> Features:
+        low, deep = self.backbone(images)
+        return Features(h=self.aspp(deep), skips=(low,))

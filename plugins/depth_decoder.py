@@ -1,0 +1,78 @@
+"""The depth decoder of MCDS-VSS (appendix table "depth decoder"; Godard et al., 2017 and 2019).
+
+Five blocks of two 3x3 convolutions with reflection padding and ELU (256, 128, 64, 32, 16 channels); each of the
+last ``log2(stride)`` blocks upsamples by two (nearest) after its first convolution, so a stride-8 state is decoded
+to full resolution by blocks 3-5. A 3x3 convolution + sigmoid after the last block at each stride predicts the
+disparity ``sigma`` there (monodepth2's multi-scale outputs): strides 8, 4, 2, 1 for a stride-8 state. The filter
+needs only the state's own stride, which costs blocks 1-2.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+from pydantic import Field
+from torch import Tensor, nn
+
+from filterkit.filter.interfaces import DepthHead, FeatureInfo
+from filterkit.registry import PluginArgs
+
+
+def conv_elu(in_channels: int, out_channels: int) -> nn.Sequential:
+    """3x3 convolution with reflection padding, then ELU (monodepth2's ``ConvBlock``)."""
+    return nn.Sequential(nn.ReflectionPad2d(1), nn.Conv2d(in_channels, out_channels, 3), nn.ELU(inplace=True))
+
+
+class DepthDecoder(DepthHead):
+    """Sigmoid disparity at strides ``stride, ..., 2, 1`` from a scene state at ``stride``."""
+
+    class Args(PluginArgs):
+        """Arguments of ``mcds_vss``.
+
+        Attributes:
+            channels: output channels of the five blocks (appendix table).
+        """
+
+        channels: tuple[int, ...] = Field((256, 128, 64, 32, 16), min_length=1)
+
+    def __init__(self, args: Args, *, feature_info: FeatureInfo):
+        super().__init__()
+        stride, channels = feature_info.stride, args.channels
+        ups = stride.bit_length() - 1
+        if stride != 2**ups or ups > len(channels):
+            raise ValueError(f"depth_head mcds_vss: the state's stride must be a power of two of at most "
+                             f"2**{len(channels)} (one upsampling per block), got {stride}")
+        self.blocks = nn.ModuleList()
+        self.block_strides: list[int] = []
+        in_ch = feature_info.channels
+        for i, out_ch in enumerate(channels):
+            upsample = i >= len(channels) - ups
+            stride //= 2 if upsample else 1
+            first = [conv_elu(in_ch, out_ch)] + ([nn.Upsample(scale_factor=2, mode="nearest")] if upsample else [])
+            self.blocks.append(nn.Sequential(*first, conv_elu(out_ch, out_ch)))
+            self.block_strides.append(stride)
+            in_ch = out_ch
+        # the disparity of a stride is predicted from the last block at that stride
+        last = {s: i for i, s in enumerate(self.block_strides)}
+        self.strides = tuple(sorted(last, reverse=True))
+        self.disp_convs = nn.ModuleDict({
+            str(s): nn.Sequential(nn.ReflectionPad2d(1), nn.Conv2d(channels[i], 1, 3), nn.Sigmoid())
+            for s, i in last.items()
+        })
+        self._last_block = last
+
+    def forward(self, scene: Tensor, strides: Iterable[int]) -> dict[int, Tensor]:
+        wanted = sorted(set(strides), reverse=True)
+        if not wanted or any(s not in self.strides for s in wanted):
+            raise ValueError(f"depth_head mcds_vss: strides must be a non-empty subset of {self.strides}, "
+                             f"got {tuple(strides)}")
+        stop = self._last_block[wanted[-1]]
+        disp: dict[int, Tensor] = {}
+        x = scene
+        for i, block in enumerate(self.blocks[: stop + 1]):
+            x = block(x)
+            s = self.block_strides[i]
+            if s in wanted and self._last_block[s] == i:
+                disp[s] = self.disp_convs[str(s)](x)
+        return disp
+

@@ -1,0 +1,48 @@
+"""Flow teacher ``opencv_dis``: OpenCV's DIS optical flow (Kroeger et al., 2016), a real teacher without weights.
+
+``cv2.DISOpticalFlow.calc(I0, I1)`` returns ``f`` with ``I0(x) ~ I1(x + f(x))``, so ``calc(target, source)`` is
+the teacher's flow. Runs on the CPU, one image pair at a time, on grey values.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+from filterkit.filter.interfaces import FlowTeacher
+from filterkit.registry import PluginArgs
+
+PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
+           "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}
+
+
+def _grey(image: Tensor) -> np.ndarray:
+    rgb = (image.clamp(0, 1) * 255).round().byte().permute(1, 2, 0).cpu().numpy()
+    return cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+
+
+class DISFlow(FlowTeacher):
+    """Dense inverse search flow, target -> source."""
+
+    class Args(PluginArgs):
+        """Arguments of ``opencv_dis``.
+
+        Attributes:
+            preset: OpenCV's speed/quality preset.
+        """
+
+        preset: Literal["ultrafast", "fast", "medium"] = "medium"
+
+    def __init__(self, args: Args):
+        super().__init__()
+        self.preset = PRESETS[args.preset]
+
+    @torch.no_grad()
+    def forward(self, source: Tensor, target: Tensor) -> Tensor:
+        dis = cv2.DISOpticalFlow_create(self.preset)
+        flows = [torch.from_numpy(dis.calc(_grey(t), _grey(s), None)) for s, t in zip(source, target)]
+        return torch.stack(flows).permute(0, 3, 1, 2).to(device=target.device, dtype=target.dtype)

@@ -1,0 +1,112 @@
+"""The residual flow decoder of MCDS-VSS: a lightweight RAFT over feature maps (appendix "Residual Flow Decoder").
+
+torchvision's ``raft_small`` with its feature and context encoders replaced by one 3x3 convolution over
+``concat(h_t, s_ego)``, whose output is split into the two correlation feature maps, the initial hidden state
+and the context. The correlation pyramid (4 levels, radius 3), the update block (motion encoder, ConvGRU, flow
+head) and the 12 refinement iterations are torchvision's: ``F^{k+1} = F^k + Delta F^k`` (Teed & Deng, 2020).
+
+torchvision's ``RAFT.forward`` takes images and works on their stride-8 grid (it checks ``H/8``, ``W/8`` and
+upsamples the flow x8); :meth:`LiteRAFT.forward` works on the feature maps' own grid instead, optionally pooled to
+``flow_stride`` (the HRNet variant's stride-4 state is matched at stride 8, as an all-pairs correlation volume at
+stride 4 would not fit in memory). Parameters: 2.8M over 2 x 256 channels, 2.9M over 2 x 270 (paper 2.7M / 2.9M).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from pydantic import Field
+from torch import Tensor, nn
+from torchvision.models.optical_flow._utils import make_coords_grid
+from torchvision.models.optical_flow.raft import (
+    RAFT,
+    CorrBlock,
+    FlowHead,
+    MotionEncoder,
+    RecurrentBlock,
+    UpdateBlock,
+)
+
+from filterkit.filter.interfaces import FeatureInfo
+from filterkit.filter.interfaces import FlowHead as FlowHeadInterface
+from filterkit.registry import PluginArgs
+
+
+class LiteRAFT(RAFT, FlowHeadInterface):
+    """RAFT-small refinement on the state grid; ``backward_warp(source, flow) ~ target``."""
+
+    class Args(PluginArgs):
+        """Arguments of ``lite_raft`` (defaults: torchvision's ``raft_small``).
+
+        Attributes:
+            feature_channels: channels of each correlation feature map.
+            hidden_channels: channels of the update block's ConvGRU state.
+            context_channels: channels of the context.
+            corr_levels: levels of the correlation pyramid; the coarsest must keep >= 2 pixels per side.
+            corr_radius: lookup radius per level.
+            iterations: refinement iterations (12 in the paper).
+            flow_stride: stride (w.r.t. the frame) at which the flow is estimated; the inputs are average-pooled
+                to it and the flow upsampled back. None: the state's own stride.
+        """
+
+        feature_channels: int = Field(128, gt=0)
+        hidden_channels: int = Field(96, gt=0)
+        context_channels: int = Field(64, gt=0)
+        corr_levels: int = Field(4, ge=1)
+        corr_radius: int = Field(3, ge=1)
+        iterations: int = Field(12, ge=1)
+        flow_stride: int | None = Field(None, gt=0)
+
+    def __init__(self, args: Args, *, feature_info: FeatureInfo):
+        flow_stride = args.flow_stride or feature_info.stride
+        if flow_stride % feature_info.stride:
+            raise ValueError(f"flow_head lite_raft: flow_stride {flow_stride} must be a multiple of the state's "
+                             f"stride {feature_info.stride}")
+        corr_block = CorrBlock(num_levels=args.corr_levels, radius=args.corr_radius)
+        motion_encoder = MotionEncoder(in_channels_corr=corr_block.out_channels, corr_layers=(96,),
+                                       flow_layers=(64, 32), out_channels=82)
+        update_block = UpdateBlock(
+            motion_encoder=motion_encoder,
+            recurrent_block=RecurrentBlock(input_size=motion_encoder.out_channels + args.context_channels,
+                                           hidden_size=args.hidden_channels, kernel_size=(3,), padding=(1,)),
+            flow_head=FlowHead(in_channels=args.hidden_channels, hidden_size=128),
+        )
+        inputs = 2 * feature_info.channels  # the "single convolutional block" over concat(h_t, s_ego)
+        super().__init__(
+            feature_encoder=nn.Conv2d(inputs, 2 * args.feature_channels, 3, padding=1),
+            context_encoder=nn.Conv2d(inputs, args.hidden_channels + args.context_channels, 3, padding=1),
+            corr_block=corr_block,
+            update_block=update_block,
+        )
+        self.iterations = args.iterations
+        self.pool = flow_stride // feature_info.stride
+
+    def forward(self, source: Tensor, target: Tensor) -> Tensor:  # type: ignore[override]
+        """Flow ``(B, 2, h, w)`` at ``target``'s pixels pointing into ``source``, in pixels of their grid."""
+        x = torch.cat([target, source], dim=1)  # RAFT's image1 is the frame the flow is defined at
+        if self.pool > 1:
+            x = F.avg_pool2d(x, self.pool)
+        B, _, h, w = x.shape
+        side = 2 * 2 ** (self.corr_block.num_levels - 1)
+        if min(h, w) < side:
+            raise ValueError(f"flow_head lite_raft: a {h}x{w} grid is too small for corr_levels="
+                             f"{self.corr_block.num_levels} (each level halves it and the coarsest needs >= 2 px "
+                             f"per side, so >= {side} px); use fewer corr_levels or larger frames")
+        fmap1, fmap2 = self.feature_encoder(x).chunk(2, dim=1)
+        self.corr_block.build_pyramid(fmap1, fmap2)
+        hidden, context = self.context_encoder(x).split(
+            [self.update_block.hidden_state_size, self.context_encoder.out_channels
+             - self.update_block.hidden_state_size], dim=1)
+        hidden, context = torch.tanh(hidden), F.relu(context)
+
+        coords0 = make_coords_grid(B, h, w, device=x.device).to(x.dtype)
+        coords1 = coords0
+        for _ in range(self.iterations):
+            coords1 = coords1.detach()  # as RAFT: no gradient through the lookup coordinates
+            corr = self.corr_block.index_pyramid(centroids_coords=coords1)
+            hidden, delta = self.update_block(hidden, context, corr, coords1 - coords0)
+            coords1 = coords1 + delta  # F^{k+1} = F^k + Delta F^k
+        flow = coords1 - coords0
+        if self.pool > 1:
+            flow = self.pool * F.interpolate(flow, scale_factor=self.pool, mode="bilinear", align_corners=False)
+        return flow

@@ -1,0 +1,40 @@
+"""Predict step ``object``: object-motion compensation (paper, "Residual Flow Estimation and Object Motion
+Compensation").
+
+``Delta_t = D_flow(s_ego, h_t)`` and ``s_full = warp(s_ego, Delta_t)`` with bilinear sampling: moves the features of
+independently moving objects and corrects residual misalignment of the ego warp.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from torch import Tensor
+
+from filterkit.filter.predict import Prediction, PredictResult, PredictStep
+from filterkit.geometry import backward_warp
+from filterkit.registry import PluginArgs
+
+if TYPE_CHECKING:
+    from filterkit.filter.structured import StructuredFilter
+
+
+class ObjectCompensation(PredictStep):
+    """``s_full = warp(s, D_flow(s, h_t))``."""
+
+    requires = ("residual_flow_decoder",)
+
+    class Args(PluginArgs):
+        """``object`` has no arguments."""
+
+    def __init__(self, args: Args):
+        super().__init__()
+
+    def flow_source(self, p: Prediction) -> Tensor:
+        """What the flow decoder compares with ``h_t``: the state as the previous steps left it (``s_ego``)."""
+        return p.scene
+
+    def forward(self, model: StructuredFilter, p: Prediction) -> PredictResult:
+        flow = model.estimate_residual_flow(self.flow_source(p), p.features.h)
+        s_full, valid = backward_warp(p.scene, flow)
+        return PredictResult(s_full, None, {"residual_flow": flow, "object_warped": s_full, "object_valid": valid})

@@ -1,0 +1,14 @@
+# Ablation "+ Geom-Only" (paper table "filter designs"; Wagner et al., 2018): only the static scene is modelled,
+# the state is moved by depth and ego-motion (predict: [ego]); no residual flow decoder.
+extends: ../mcds_vss_r18.yaml
+
+model:
+  flow_head: null
+  predict:
+    - {name: ego}
+
+stages:
+  - {name: residual_flow, skip: true}
+
+output:
+  dir: runs/cityscapes/ablations/geom_only

@@ -1,0 +1,96 @@
+# MCDS-VSS with a DeepLabV3+ (ResNet18) image encoder and segmentation decoder on Cityscapes sequences.
+# Model: paper appendix "Network Details" and the DeepLabV3+ parameter table (`filterkit summary` compares).
+# Training: paper table "training stages and hyper-parameters" (lr, batch, images per sequence) with
+# lambda_D = 2, lambda_Reg = 1e-5 (photometric 2, smoothness 2 * 1e-5), lambda_TC = 1.
+# Not in the paper, our choices: Adam, constant learning rates, the stage-1 frame spacing (1 frame) and the number
+# of steps (estimated from the reported training times: 40 h, 18 h, 8 h, 12 h on two A100).
+seed: 0
+device: auto
+
+model:
+  num_classes: 19
+  min_depth: 0.1          # D_min, metres (appendix "Depth Decoder")
+  max_depth: 100.0        # D_max
+  # Components whose arguments are left out use their defaults, which are the paper's (so that a recipe extending
+  # this one can swap the component by name): deeplabv3plus = resnet18 at output stride 8 with a 256-channel ASPP
+  # (rates 12, 24, 36); its decoder projects the stride-4 skip to 48 channels and fuses at 256; gate = Conv_s and
+  # Conv_h of two 3x3 convolutions. The paper starts the encoder from ImageNet: add
+  # `args: {weights: <local timm resnet18 weights file>}` to the backbone.
+  backbone: {name: deeplabv3plus}
+  seg_head: {name: deeplabv3plus}
+  depth_head:
+    name: mcds_vss
+    args: {channels: [256, 128, 64, 32, 16]}
+  pose_head:
+    name: mcds_vss
+    args:
+      motion_channels: [512, 512, 128]
+      motion_kernels: [3, 3, 1]
+      camera_channels: 256
+      decoder_channels: [256, 256, 128, 128]
+      output_scale: 0.01
+  flow_head:
+    name: lite_raft
+    args: {feature_channels: 128, hidden_channels: 96, context_channels: 64, corr_levels: 4, corr_radius: 3,
+           iterations: 12}
+  predict:
+    - {name: ego}
+    - {name: object}
+  fusion: {name: gate}
+
+data:
+  dataset:
+    name: cityscapes
+    args:
+      root: data/cityscapes
+      augmentation: {crop_scale: [0.5, 1.0], hflip: true}   # paper: colour jitter, mirroring, random crops
+  train_split: train
+  val_split: val
+  num_workers: 8
+
+stages:
+  - name: geometry
+    goal: segmentation and self-supervised depth and ego-motion (eqs. 2-4)
+    frames: [-1, 0, 1]
+    losses: {segmentation: 1.0, photometric: 2.0, smoothness: 2.0e-5}
+    trainable: [image_encoder, motion_encoder, motion_update, ego_motion_decoder, depth_decoder,
+                segmentation_decoder]
+    optimizer: {name: adam, lr: 2.0e-4}
+    batch_size: 12
+    steps: 40000
+  - name: residual_flow
+    goal: distillation of object motion from RAFT (eq. 5)
+    frames: [-1, 0]
+    losses: {residual_flow: 1.0}
+    trainable: [residual_flow_decoder]
+    optimizer: {name: adam, lr: 1.0e-4}
+    batch_size: 4
+    steps: 60000
+    flow_teacher:
+      name: raft
+      args: {model: raft_large, weights: weights/raft_large_C_T_SKHT_V2-ff5fadd5.pth}
+  - name: ego_filter
+    goal: ego-motion filter over clips (eq. 9)
+    frames: [-5, -4, -3, -2, -1, 0]
+    losses: {ego_photometric: 1.0}
+    trainable: [motion_encoder, motion_update, ego_motion_decoder]
+    optimizer: {name: adam, lr: 8.0e-5}
+    batch_size: 8
+    steps: 10000
+  - name: temporal
+    goal: feature fusion and segmentation decoder, temporal integration (eq. 10)
+    frames: [-5, -4, -3, -2, -1, 0]
+    losses: {segmentation: 1.0, temporal_consistency: 1.0}
+    trainable: [feature_fusion, segmentation_decoder]
+    optimizer: {name: adam, lr: 8.0e-5}
+    batch_size: 4
+    steps: 20000
+
+eval:
+  split: val
+  flow_teacher:
+    name: raft
+    args: {model: raft_large, weights: weights/raft_large_C_T_SKHT_V2-ff5fadd5.pth}
+
+output:
+  dir: runs/cityscapes/mcds_vss_r18
