@@ -1,0 +1,269 @@
+"""Warps: the forward rendering of the ego-motion compensation, the backward warp of the object-motion
+compensation, and the rigid flow of a static scene.
+
+``forward_warp`` is the paper's ``F_fwd`` (eq. ``warp``; Lee et al. 2021): source pixels are lifted with their depth,
+moved by the camera motion and splatted into the target view, nearer points hiding farther ones. It is built as
+"z-buffer splat of depth, then backward sampling" (``docs/geometry.md`` explains the choice):
+
+1. every source pixel is moved into the target camera and its new depth is splatted to the nearest target pixel
+   with a hard z-buffer (``scatter_reduce(..., "amin")``), which keeps the nearest surface; one-pixel cracks
+   between splatted points (a magnified surface) are filled; target pixels that nothing lands on are holes;
+2. each covered target pixel is lifted with the splatted depth, moved back into the source camera and ``src`` is
+   sampled there bilinearly.
+
+Only one channel (depth) is splatted, so the cost over a ``C``-channel map is one ``grid_sample``, as for
+``backward_warp``. Step 2 samples ``src`` bilinearly at the true correspondence wherever the depth is locally
+constant (elsewhere the splatted depth is that of a point up to half a pixel away), and the result is differentiable with respect to ``src`` (sampling), ``depth`` and the
+pose (the splatted depth is the winning point's transformed depth, a differentiable function of both, and the pose
+also enters the back-transform). Lee et al.'s code detaches both; we do not.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from filterkit.geometry.camera import backproject, pixel_grid, project
+from filterkit.geometry.shapes import check_same, check_shape
+
+
+def _affine_in_pixels(P: torch.Tensor, H: int, W: int) -> torch.Tensor:
+    """``P @ [u, v, 1]`` at every pixel of an ``H x W`` image, by broadcasting, without materialising the grid.
+
+    Args:
+        P: ``(B, k, 3)`` matrices.
+
+    Returns:
+        ``(B, k, H, W)``.
+    """
+    u = torch.arange(W, dtype=P.dtype, device=P.device)
+    v = torch.arange(H, dtype=P.dtype, device=P.device).view(H, 1)
+    cols = P[..., None, None]  # (B, k, 3, 1, 1)
+    return torch.addcmul(torch.addcmul(cols[:, :, 2], v, cols[:, :, 1]), u, cols[:, :, 0])
+
+
+def _grid_coords(H: int, W: int, like: torch.Tensor) -> torch.Tensor:
+    """Matrix from pixel coordinates to ``grid_sample``'s ``[-1, 1]`` coordinates with ``align_corners=False``.
+
+    It maps the image's pixel area ``[-0.5, W - 0.5] x [-0.5, H - 0.5]`` onto ``[-1, 1]^2``, so a sample is inside
+    the image exactly when both its grid coordinates are in ``[-1, 1]``.
+    """
+    return like.new_tensor([[2.0 / W, 0.0, 1.0 / W - 1.0], [0.0, 2.0 / H, 1.0 / H - 1.0], [0.0, 0.0, 1.0]])
+
+
+# A z-buffer entry is the key (float32 bits of the depth << 32) | source pixel index: for positive depths the
+# bits order like the depths, so the smallest key is the nearest point, ties going to the lowest index. EMPTY is
+# above every finite depth's key and its low bits (index 0) are a valid index.
+_EMPTY = 0x7FFFFFFF << 32
+_LOW_BITS = 0xFFFFFFFF
+
+
+def _zbuffer(depth: torch.Tensor, M: torch.Tensor, e: torch.Tensor, min_depth: float) -> tuple[torch.Tensor, ...]:
+    """Hard z-buffer of the source points seen from the target camera.
+
+    Each source pixel's point has homogeneous target pixel ``h = depth * M [u, v, 1] + e`` (``M = K R K^-1``,
+    ``e = K t``) and depth ``z = h_z``; it is splatted to the nearest target pixel, where the nearest point wins
+    (``scatter_reduce(..., "amin")`` of the keys above).
+
+    Returns:
+        ``z`` ``(B, 1, H, W)``, every source point's depth in the target camera (differentiable), and ``keys``
+        ``(B, H + 2, W + 2)``, the z-buffer with a one-pixel ring of ``_EMPTY`` around the image.
+    """
+    B, _, H, W = depth.shape
+    z = torch.addcmul(e[:, 2:, :, None], _affine_in_pixels(M[:, 2:], H, W), depth)
+    with torch.no_grad():  # the target pixel, rounded, so without gradient; in place to save memory traffic
+        # Pixels are counted from the top-left of the ring, and rounding is floor(x + 0.5): the shift S adds 1.5 to
+        # both coordinates. Clamping then sends points that land off the image onto the ring, emptied afterwards.
+        S = M.new_tensor([[1.0, 0.0, 1.5], [0.0, 1.0, 1.5]])
+        uv = torch.addcmul((S @ e)[..., None], _affine_in_pixels(S @ M, H, W), depth)
+        uv.div_(z.clamp(min=min_depth))
+        uv[:, 0].clamp_(0, W + 1)
+        uv[:, 1].clamp_(0, H + 1).floor_()
+        target = torch.add(uv[:, 0], uv[:, 1], alpha=W + 2).view(B, H * W).long()  # truncation floors u >= 0
+        target.masked_fill_(z.view(B, H * W) <= min_depth, 0)  # behind the camera: onto the ring's corner
+        depth_bits = z.view(B, H * W).float().view(torch.int32).long()
+        key = torch.add(torch.arange(H * W, device=z.device), depth_bits, alpha=1 << 32)
+        keys = torch.full((B, (H + 2) * (W + 2)), _EMPTY, dtype=torch.long, device=z.device)
+        keys = keys.scatter_reduce_(1, target, key, reduce="amin").view(B, H + 2, W + 2)
+        for ring in (keys[:, 0], keys[:, -1], keys[:, :, 0], keys[:, :, -1]):
+            ring.fill_(_EMPTY)
+    return z, keys
+
+
+def _fill_cracks(keys: torch.Tensor) -> torch.Tensor:
+    """Fill the one-pixel cracks of a z-buffer with the nearest of their 8 neighbours.
+
+    Where the camera moves towards a surface, its image is magnified and neighbouring source pixels land up to two
+    pixels apart, leaving empty pixels between covered ones. An empty pixel whose two opposite neighbours (left and
+    right, above and below, or along a diagonal) are both covered is such a crack; a disocclusion two or more
+    pixels wide is covered on one side only and stays a hole. A crack takes the nearest point among its 8
+    neighbours, the z-buffer's own rule.
+
+    Args:
+        keys: ``(B, H + 2, W + 2)`` z-buffer keys with an empty one-pixel ring (see :func:`_zbuffer`).
+
+    Returns:
+        ``(B, H, W)`` keys of the image, cracks filled.
+    """
+    hit = keys != _EMPTY
+    c = slice(1, -1)
+    crack = ~hit[:, c, c] & (
+        (hit[:, c, :-2] & hit[:, c, 2:]) | (hit[:, :-2, c] & hit[:, 2:, c])
+        | (hit[:, :-2, :-2] & hit[:, 2:, 2:]) | (hit[:, :-2, 2:] & hit[:, 2:, :-2])
+    )
+    rows = torch.minimum(torch.minimum(keys[..., :-2], keys[..., 1:-1]), keys[..., 2:])  # 3x3 minimum, separably
+    nearest = torch.minimum(torch.minimum(rows[:, :-2], rows[:, 1:-1]), rows[:, 2:])
+    return torch.where(crack, nearest, keys[:, c, c])
+
+
+def forward_warp(
+    src: torch.Tensor,
+    depth: torch.Tensor,
+    T_src_to_tgt: torch.Tensor,
+    K: torch.Tensor,
+    *,
+    fill_cracks: bool = True,
+    min_depth: float = 1e-3,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Render ``src`` as the target camera sees it, given the source depth and the camera motion (forward warp).
+
+    Implements ``F_fwd(I_{t-1}, D_{t-1}, T_{t-1 -> t}, K)`` of the paper (eq. ``warp``) for images and for feature
+    maps of any channel count and stride (with ``K`` scaled to that stride, :func:`scale_intrinsics`).
+    Occlusions are resolved by a hard z-buffer: where several source points land on one target pixel, the nearest
+    wins. Pixels nothing lands on (disocclusions, the image border) are holes: ``valid = 0`` and ``warped = 0``.
+
+    Args:
+        src: ``(B, C, H, W)`` image or features in the source view.
+        depth: ``(B, 1, H, W)`` depth of the source view, metres.
+        T_src_to_tgt: ``(B, 4, 4)`` pose mapping source-camera to target-camera coordinates.
+        K: ``(B, 3, 3)`` intrinsics of ``src`` (both views share them).
+        fill_cracks: fill the one-pixel cracks that a surface magnified up to 2x leaves between splatted points
+            (see :func:`_fill_cracks`); Lee et al. splat an upsampled depth map for the same purpose, at four times
+            the cost.
+        min_depth: points closer than this to either camera are dropped.
+
+    Returns:
+        ``warped`` ``(B, C, H, W)`` and ``valid`` ``(B, 1, H, W)`` (1.0 where a source point landed and its sample
+        lies in the source image, 0.0 in holes), both of ``src``'s dtype.
+
+    Example:
+        >>> K = torch.tensor([[[10.0, 0.0, 3.5], [0.0, 10.0, 3.5], [0.0, 0.0, 1.0]]])
+        >>> src, depth, T = torch.rand(1, 3, 8, 8), torch.full((1, 1, 8, 8), 5.0), torch.eye(4)[None]
+        >>> T[0, 0, 3] = -1.0  # the camera moves 1 m right, so the scene moves 10 * 1 / 5 = 2 px left
+        >>> warped, valid = forward_warp(src, depth, T, K)
+        >>> torch.allclose(warped[..., :6], src[..., 2:]), valid[0, 0, 0].tolist()
+        (True, [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0])
+    """
+    B, C, H, W = check_shape("src", src, "B C H W")
+    check_shape("depth", depth, "B 1 H W")
+    check_shape("T_src_to_tgt", T_src_to_tgt, "B 4 4")
+    check_shape("K", K, "B 3 3")
+    check_same("batch size", src=B, depth=depth.shape[0], T_src_to_tgt=T_src_to_tgt.shape[0], K=K.shape[0])
+    check_same("height", src=H, depth=depth.shape[2])
+    check_same("width", src=W, depth=depth.shape[3])
+    R, t = T_src_to_tgt[:, :3, :3], T_src_to_tgt[:, :3, 3:]
+    K_inv = torch.linalg.inv(K)
+
+    # 1. Splat the source depth into the target view, nearest point first (hard z-buffer); each covered target
+    #    pixel takes the depth of its winning source point (a gather, differentiable).
+    z, keys = _zbuffer(depth, K @ R @ K_inv, K @ t, min_depth)
+    keys = _fill_cracks(keys) if fill_cracks else keys[:, 1:-1, 1:-1]
+    hit = (keys != _EMPTY).unsqueeze(1)
+    winner = (keys & _LOW_BITS).view(B, H * W)
+    z_tgt = torch.where(hit, z.view(B, H * W).gather(1, winner).view(B, 1, H, W), 1.0)
+
+    # 2. Lift each covered target pixel with its splatted depth, move it back to the source camera
+    #    (X_src = R^T (X_tgt - t)) and sample src there, in grid_sample coordinates A = G K.
+    A = _grid_coords(H, W, src) @ K
+    A_R_inv = A @ R.transpose(1, 2)
+    g = torch.addcmul(-(A_R_inv @ t)[..., None], _affine_in_pixels(A_R_inv @ K_inv, H, W), z_tgt)  # (B, 3, H, W)
+    z_src = g[:, 2:]
+    grid = g[:, :2] / z_src.clamp(min=min_depth)
+    warped = F.grid_sample(src, grid.permute(0, 2, 3, 1), mode="bilinear", padding_mode="border", align_corners=False)
+    with torch.no_grad():
+        valid = (hit & (z_src > min_depth) & (grid.abs().amax(1, keepdim=True) <= 1.0)).to(src.dtype)
+    return warped.mul_(valid), valid
+
+
+def backward_warp(
+    src: torch.Tensor, flow: torch.Tensor, mode: str = "bilinear"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sample ``src`` at ``p + flow(p)`` for every target pixel ``p`` (backward warp).
+
+    The object-motion compensation of the paper (section "Structured Filter": the ego-warped features are moved by
+    the residual flow with bilinear interpolation), and the warp of the TC metric (predictions of ``t - 1`` into
+    ``t``, ``mode="nearest"``).
+
+    A sample is valid when it falls in the source image's pixel area ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``;
+    bilinear samples within half a pixel of the border replicate the border pixel. Invalid pixels are 0.
+
+    Args:
+        src: ``(B, C, H, W)`` float image or features; for ``mode="nearest"`` also a label map of any dtype,
+            ``(B, H, W)`` or ``(B, 1, H, W)`` (e.g. ``long`` train ids).
+        flow: ``(B, 2, H, W)`` displacement ``(dx, dy)`` in pixels from each target pixel to its source position.
+        mode: ``"bilinear"`` or ``"nearest"`` (the nearest source pixel, exact for labels).
+
+    Returns:
+        ``warped`` of ``src``'s shape and dtype, and ``valid`` ``(B, 1, H, W)`` (1.0 or 0.0, of ``flow``'s dtype).
+
+    Example:
+        >>> labels = torch.arange(4).view(1, 1, 1, 4)
+        >>> flow = torch.zeros(1, 2, 1, 4)
+        >>> flow[:, 0] = 1.0
+        >>> warped, valid = backward_warp(labels, flow, mode="nearest")
+        >>> warped.tolist(), valid.tolist()
+        ([[[[1, 2, 3, 0]]]], [[[[1.0, 1.0, 1.0, 0.0]]]])
+    """
+    B, _, H, W = check_shape("flow", flow, "B 2 H W")
+    if mode not in ("bilinear", "nearest"):
+        raise ValueError(f"mode: expected 'bilinear' or 'nearest', got {mode!r}")
+    labels = src.dim() == 3
+    if labels:
+        src = src.unsqueeze(1)
+    check_shape("src", src, "B C H W")
+    check_same("batch size", src=src.shape[0], flow=B)
+    check_same("height", src=src.shape[2], flow=H)
+    check_same("width", src=src.shape[3], flow=W)
+    if mode == "bilinear" and not src.is_floating_point():
+        raise ValueError(f"src: bilinear backward_warp needs a floating-point tensor, got {src.dtype}; "
+                         "use mode='nearest' for label maps")
+
+    G = _grid_coords(H, W, flow)
+    grid = torch.addcmul(_affine_in_pixels(G[None, :2], H, W), flow, G.diagonal()[:2, None, None])  # (B, 2, H, W)
+    with torch.no_grad():
+        inside = grid.abs().amax(1, keepdim=True) <= 1.0
+    if mode == "bilinear":
+        warped = F.grid_sample(src, grid.permute(0, 2, 3, 1), mode="bilinear", padding_mode="border",
+                               align_corners=False)
+        warped = warped * inside
+    else:
+        with torch.no_grad():
+            u = grid[:, 0].add(1.0).mul_(W / 2).sub_(0.5).round_().clamp_(0, W - 1)
+            v = grid[:, 1].add(1.0).mul_(H / 2).sub_(0.5).round_().clamp_(0, H - 1)
+            index = torch.add(u, v, alpha=W).long().view(B, 1, H * W).expand(-1, src.shape[1], -1)
+        warped = src.reshape(B, src.shape[1], H * W).gather(2, index).view_as(src).masked_fill(~inside, 0)
+    return (warped.squeeze(1) if labels else warped), inside.to(flow.dtype)
+
+
+def rigid_flow(depth: torch.Tensor, T: torch.Tensor, K: torch.Tensor, min_depth: float = 1e-3) -> torch.Tensor:
+    """Optical flow that a static scene with this depth induces under the camera motion ``T``.
+
+    For each pixel ``p`` of the view holding ``depth``: ``flow(p) = project(K, T backproject(p, depth)) - p``.
+    With ``depth`` of the target view and ``T = T_tgt_to_src``, ``backward_warp(src, flow)`` renders the target
+    view (the classic inverse warp of SfMLearner / monodepth2).
+
+    Args:
+        depth: ``(B, 1, H, W)`` depth, metres.
+        T: ``(B, 4, 4)`` pose from the depth's camera to the other camera.
+        K: ``(B, 3, 3)`` intrinsics.
+        min_depth: depth clamp of the projection (see :func:`project`).
+
+    Returns:
+        ``(B, 2, H, W)`` flow ``(dx, dy)`` in pixels.
+    """
+    B, _, H, W = check_shape("depth", depth, "B 1 H W")
+    check_shape("T", T, "B 4 4")
+    points = backproject(depth, K).reshape(B, 3, H * W)
+    moved = (T[:, :3, :3] @ points + T[:, :3, 3:]).view(B, 3, H, W)
+    pixels, _ = project(moved, K, min_depth)
+    return pixels - pixel_grid(H, W, depth)[:2].view(1, 2, H, W)
