@@ -1,0 +1,51 @@
+"""``filterkit synth``: render synthetic sequences and write them in the on-disk format (``disk.py``)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from filterkit.data.synthetic.disk import README, write_camera, write_frames
+from filterkit.data.synthetic.nuisance import Nuisance
+from filterkit.data.synthetic.sequence import RenderedSequence, cityscapes_intrinsics
+
+
+def write_dataset(out: Path, sequences: int, frames: int, size: tuple[int, int], seed: int,
+                  nuisance: Nuisance | None = None, frame_rate: float = 17.0) -> float:
+    """Renders ``sequences`` sequences of ``frames`` frames and writes them under ``out``, with a README.txt.
+
+    Sequence ``i`` is the scene of seed ``seed + i``, in folder ``out/<seed + i, seven digits>``; its split is the
+    seed's range (train below 1000000, val below 2000000, test below 3000000). The camera is the Cityscapes camera
+    scaled to ``size`` (:func:`cityscapes_intrinsics`).
+
+    Args:
+        out: output folder (created).
+        sequences: number of sequences.
+        frames: frames per sequence.
+        size: ``(H, W)``.
+        seed: seed of the first sequence.
+        nuisance: camera nuisance (default: :class:`Nuisance`'s defaults).
+        frame_rate: frames per second of the drive.
+
+    Returns:
+        The rate at which frames were rendered and written (frames/s), which is also printed.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "README.txt").write_text(README)
+    K = cityscapes_intrinsics(size)
+    start = time.perf_counter()
+    with tqdm(total=sequences * frames, unit="frame", desc="filterkit synth") as bar:
+        for i in range(sequences):
+            sequence = RenderedSequence(seed + i, frames, size, K, nuisance or Nuisance(), frame_rate)
+            folder = out / sequence.name
+            write_camera(folder, K, sequence.scene.camera[:frames])
+            for t in range(frames):
+                write_frames(folder, sequence.frames([t]))
+                bar.update()
+    rate = sequences * frames / (time.perf_counter() - start)
+    print(f"filterkit synth: wrote {sequences} sequences x {frames} frames of {size[0]}x{size[1]} to {out} "
+          f"at {rate:.1f} frames/s")
+    return rate
