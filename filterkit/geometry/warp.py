@@ -95,9 +95,10 @@ def _fill_cracks(keys: torch.Tensor) -> torch.Tensor:
 
     Where the camera moves towards a surface, its image is magnified and neighbouring source pixels land up to two
     pixels apart, leaving empty pixels between covered ones. An empty pixel whose two opposite neighbours (left and
-    right, above and below, or along a diagonal) are both covered is such a crack; a disocclusion two or more
-    pixels wide is covered on one side only and stays a hole. A crack takes the nearest point among its 8
-    neighbours, the z-buffer's own rule.
+    right, or above and below) are both covered, or whose four diagonal neighbours are, is such a crack; a
+    disocclusion two or more pixels wide is covered on one side only and stays a hole (the corners of such a hole
+    have one covered diagonal pair, not two). A crack takes the nearest point among its 8 neighbours, the
+    z-buffer's own rule. Cracks on the image's outermost pixels, which have no neighbour beyond, stay holes.
 
     Args:
         keys: ``(B, H + 2, W + 2)`` z-buffer keys with an empty one-pixel ring (see :func:`_zbuffer`).
@@ -109,7 +110,7 @@ def _fill_cracks(keys: torch.Tensor) -> torch.Tensor:
     c = slice(1, -1)
     crack = ~hit[:, c, c] & (
         (hit[:, c, :-2] & hit[:, c, 2:]) | (hit[:, :-2, c] & hit[:, 2:, c])
-        | (hit[:, :-2, :-2] & hit[:, 2:, 2:]) | (hit[:, :-2, 2:] & hit[:, 2:, :-2])
+        | (hit[:, :-2, :-2] & hit[:, 2:, 2:] & hit[:, :-2, 2:] & hit[:, 2:, :-2])
     )
     rows = torch.minimum(torch.minimum(keys[..., :-2], keys[..., 1:-1]), keys[..., 2:])  # 3x3 minimum, separably
     nearest = torch.minimum(torch.minimum(rows[:, :-2], rows[:, 1:-1]), rows[:, 2:])
