@@ -32,7 +32,31 @@ _EXPORTS = {
     "module_parameters": "summary",
 }
 
-__all__ = sorted(_EXPORTS)
+__all__ = [
+    "PAPER_MODULES",
+    "PAPER_PARAMETERS",
+    "Depth",
+    "DepthHead",
+    "EgoMotion",
+    "FeatureInfo",
+    "Features",
+    "FilterState",
+    "FlowHead",
+    "FlowTeacher",
+    "Fusion",
+    "FusionResult",
+    "ImageEncoder",
+    "PoseHead",
+    "PredictResult",
+    "PredictStep",
+    "Prediction",
+    "SegmentationHead",
+    "StepOutputs",
+    "StructuredFilter",
+    "build_filter",
+    "format_parameters",
+    "module_parameters",
+]
 
 
 def __getattr__(name: str):

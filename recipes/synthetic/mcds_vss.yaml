@@ -1,0 +1,87 @@
+# MCDS-VSS on the synthetic street scenes, small enough to train on a CPU.
+# The paper's model families at 96x192: a DeepLabV3+ encoder with a ResNet10-T backbone (timm `resnet10t` up to
+# its stride-16 stage, dilated to output stride 8; 1.25M parameters; docs/model.md has the backbone timings that
+# chose it) and a 64-channel state on a 12x24 grid; the paper's depth decoder, ego-motion filter, lite RAFT and
+# update gate, narrower.
+# Stages: the paper's four, with its loss weights (lambda_D = 2, lambda_Reg = 1e-5, lambda_TC = 1) and frames;
+# learning rates, batch sizes and steps are a first guess for CPU training. The flow teacher is the data's
+# ground-truth residual flow.
+seed: 0
+device: auto
+
+model:
+  num_classes: 19
+  min_depth: 0.1
+  max_depth: 100.0
+  backbone:
+    name: deeplabv3plus
+    args: {model: resnet10t, out_index: 3, output_stride: 8, aspp_channels: 64, atrous_rates: [2, 4, 6]}
+  seg_head:
+    name: deeplabv3plus
+    args: {low_level_channels: 24, channels: 64}
+  depth_head:
+    name: mcds_vss
+    args: {channels: [64, 48, 32, 16, 16]}
+  pose_head:
+    name: mcds_vss
+    args: {motion_channels: [128, 128, 64], motion_kernels: [3, 3, 1], camera_channels: 64,
+           decoder_channels: [64, 64, 32, 32], output_scale: 0.01}
+  flow_head:
+    name: lite_raft
+    args: {feature_channels: 64, hidden_channels: 48, context_channels: 32, corr_levels: 3, corr_radius: 3,
+           iterations: 8}
+  predict:
+    - {name: ego}
+    - {name: object}
+  fusion: {name: gate}
+
+data:
+  dataset:
+    name: synthetic
+    args: {size: [96, 192]}
+  train_split: train
+  val_split: val
+  num_workers: 0
+
+stages:
+  - name: geometry
+    goal: segmentation and self-supervised depth and ego-motion (eqs. 2-4)
+    frames: [-1, 0, 1]
+    losses: {segmentation: 1.0, photometric: 2.0, smoothness: 2.0e-5}
+    trainable: [image_encoder, motion_encoder, motion_update, ego_motion_decoder, depth_decoder,
+                segmentation_decoder]
+    optimizer: {name: adam, lr: 5.0e-4}
+    batch_size: 8
+    steps: 3000
+  - name: residual_flow
+    goal: distillation of object motion (eq. 5)
+    frames: [-1, 0]
+    losses: {residual_flow: 1.0}
+    trainable: [residual_flow_decoder]
+    optimizer: {name: adam, lr: 3.0e-4}
+    batch_size: 8
+    steps: 1500
+    flow_teacher: {name: ground_truth, args: {kind: residual_flow}}
+  - name: ego_filter
+    goal: ego-motion filter over clips (eq. 9)
+    frames: [-5, -4, -3, -2, -1, 0]
+    losses: {ego_photometric: 1.0}
+    trainable: [motion_encoder, motion_update, ego_motion_decoder]
+    optimizer: {name: adam, lr: 1.0e-4}
+    batch_size: 4
+    steps: 800
+  - name: temporal
+    goal: feature fusion and segmentation decoder, temporal integration (eq. 10)
+    frames: [-5, -4, -3, -2, -1, 0]
+    losses: {segmentation: 1.0, temporal_consistency: 1.0}
+    trainable: [feature_fusion, segmentation_decoder]
+    optimizer: {name: adam, lr: 1.0e-4}
+    batch_size: 4
+    steps: 1500
+
+eval:
+  split: val
+  flow_teacher: {name: ground_truth, args: {kind: flow}}
+
+output:
+  dir: runs/synthetic/mcds_vss

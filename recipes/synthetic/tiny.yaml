@@ -1,0 +1,29 @@
+# A tiny MCDS-VSS for tests and smoke runs: every module of the synthetic recipe, a few thousand parameters each
+# (resnet10t up to its stride-8 stage, 16-channel state), 64x128 frames (8x16 state grid: 2 correlation levels),
+# a few steps per stage.
+extends: mcds_vss.yaml
+
+model:
+  backbone:
+    args: {model: resnet10t, out_index: 2, aspp_channels: 16, atrous_rates: [1, 2, 3]}
+  seg_head:
+    args: {low_level_channels: 8, channels: 16}
+  depth_head:
+    args: {channels: [16, 16, 8, 8, 8]}
+  pose_head:
+    args: {motion_channels: [16, 16, 8], camera_channels: 8, decoder_channels: [8, 8, 8, 8]}
+  flow_head:
+    args: {feature_channels: 8, hidden_channels: 8, context_channels: 8, corr_levels: 2, iterations: 2}
+
+data:
+  dataset:
+    args: {size: [64, 128], sequences: {train: 2, val: 1, test: 1}, frames_per_sequence: 8}
+
+stages:
+  - {name: geometry, batch_size: 2, steps: 2}
+  - {name: residual_flow, batch_size: 2, steps: 2}
+  - {name: ego_filter, batch_size: 2, steps: 2}
+  - {name: temporal, batch_size: 2, steps: 2}
+
+output:
+  dir: runs/synthetic/tiny

@@ -1,0 +1,142 @@
+"""The structured filter: first frame, identity motion, stage order, decoding flags, gradients per stage."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tiny_recipes import REPO, tiny_recipe
+
+from filterkit.filter.build import build_filter
+from filterkit.filter.state import INTERMEDIATES
+
+R18 = REPO / "recipes/cityscapes/mcds_vss_r18.yaml"
+H, W = 64, 128
+
+
+@pytest.fixture(scope="module")
+def recipe(tmp_path_factory):
+    return tiny_recipe(R18, tmp_path_factory.mktemp("tiny"))
+
+
+@pytest.fixture
+def model(recipe):
+    torch.manual_seed(0)
+    return build_filter(recipe.model).eval()
+
+
+def intrinsics(B: int = 2) -> torch.Tensor:
+    return torch.tensor([[60.0, 0.0, W / 2 - 0.5], [0.0, 60.0, H / 2 - 0.5], [0.0, 0.0, 1.0]]).expand(B, 3, 3)
+
+
+def frames(B: int = 2, T: int = 2) -> torch.Tensor:
+    return torch.rand(B, T, 3, H, W, generator=torch.Generator().manual_seed(1))
+
+
+@torch.no_grad()
+def test_first_frame_is_segmented_directly_and_initialises_the_state(model):
+    calls = []
+    for step in model.predict_steps:
+        step.register_forward_hook(lambda *a: calls.append(1))
+    x = frames()[:, 0]
+    out, state = model.init(x, intrinsics())
+    h = model.encode(x)
+    assert calls == []
+    assert torch.equal(state.scene, h.h) and torch.equal(out.state, h.h)  # s_1 = h_1
+    assert state.camera is None  # c_1 = 0
+    assert torch.allclose(out.logits, model.decode_segmentation(h.h, h))
+    assert all(getattr(out, name) is None for name in INTERMEDIATES | {"logits_propagated", "logits_ego"})
+    model.step(x, intrinsics(), state)
+    assert len(calls) == len(model.predict_steps) == 2
+
+
+@torch.no_grad()
+def test_identity_motion_and_zero_flow_predict_the_previous_state(model):
+    # the ego-motion decoder's and the flow head's last convolutions at zero: T = I and Delta = 0
+    for conv in (model.pose_head.ego_motion_decoder.layers[-1], model.residual_flow_decoder.update_block.flow_head.conv2):
+        conv.weight.zero_()
+        conv.bias.zero_()
+    x = frames()
+    _, state = model.init(x[:, 0], intrinsics())
+    out, _ = model.step(x[:, 1], intrinsics(), state)
+    assert torch.equal(out.pose, torch.eye(4).expand(2, 4, 4))
+    assert torch.equal(out.residual_flow, torch.zeros_like(out.residual_flow))
+    inner = (..., slice(1, -1), slice(1, -1))
+    assert torch.allclose(out.ego_warped[inner], state.scene[inner], atol=1e-5)
+    assert torch.allclose(out.object_warped[inner], state.scene[inner], atol=1e-5)
+    assert out.ego_valid[inner].min() == 1.0
+
+
+@torch.no_grad()
+def test_depth_of_the_ego_step_is_the_state_stride_level_only(model):
+    x = frames()
+    _, state = model.init(x[:, 0], intrinsics())
+    ran = []
+    for block in model.depth_decoder.blocks:
+        block.register_forward_hook(lambda *a: ran.append(1))
+    out, _ = model.step(x[:, 1], intrinsics(), state)
+    assert len(ran) == 2  # blocks 1-2 of 5: the stride-8 level, no full-resolution decoding
+    assert out.depth.shape == (2, 1, H // 8, W // 8)
+    full = model.estimate_depth(state.scene)
+    assert sorted(full.disp) == [1, 2, 4, 8] and full.depth[1].shape == (2, 1, H, W)
+    assert torch.allclose(full.depth[8], out.depth)
+    # paper: 1/D = 1/D_min + (1/D_max - 1/D_min) sigma
+    sigma = full.disp[8]
+    assert torch.allclose(1 / full.depth[8], 1 / 0.1 + (1 / 100 - 1 / 0.1) * sigma, rtol=1e-4)
+
+
+@torch.no_grad()
+def test_decoding_flags(model):
+    x = frames()
+    _, state = model.init(x[:, 0], intrinsics())
+    out, _ = model.step(x[:, 1], intrinsics(), state, decode_propagated=False)
+    assert out.logits_propagated is None and out.logits_ego is None
+    out, _ = model.step(x[:, 1], intrinsics(), state, decode_ego=True)
+    assert torch.allclose(out.logits_propagated, model.decode_segmentation(out.object_warped, out.features))
+    assert torch.allclose(out.logits_ego, model.decode_segmentation(out.ego_warped, out.features))
+
+
+@torch.no_grad()
+def test_camera_state_is_carried_between_steps(model):
+    x = frames(T=3)
+    _, state = model.init(x[:, 0], intrinsics())
+    _, state = model.step(x[:, 1], intrinsics(), state)
+    assert state.camera.shape == (2, 8, H // 8, W // 8)
+    again = model.estimate_ego_motion(state.features.h, model.encode(x[:, 2]).h, state.camera)
+    out, _ = model.step(x[:, 2], intrinsics(), state)
+    assert torch.allclose(out.pose_vec, again.vec, atol=1e-6)
+    zero = model.estimate_ego_motion(state.features.h, model.encode(x[:, 2]).h, torch.zeros_like(state.camera))
+    assert torch.allclose(zero.vec, model.estimate_ego_motion(state.features.h, model.encode(x[:, 2]).h).vec)
+
+
+def test_paper_modules_partition_the_parameters(model):
+    owners = {}
+    for name, module in model.paper_modules().items():
+        for p in module.parameters():
+            assert id(p) not in owners, f"parameter in {owners.get(id(p))} and {name}"
+            owners[id(p)] = name
+    assert set(owners) == {id(p) for p in model.parameters()}
+
+
+def test_gradients_reach_exactly_the_trainable_modules_of_each_stage(recipe):
+    torch.manual_seed(0)
+    model = build_filter(recipe.model).train()
+    modules = model.paper_modules()
+    for stage in recipe.stages:
+        model.zero_grad(set_to_none=True)
+        for name, module in modules.items():
+            module.requires_grad_(name in stage.trainable)
+        outs = model(frames(T=3), intrinsics())
+        loss = sum(o.logits.mean() for o in outs)
+        loss = loss + sum(getattr(o, f).mean() for o in outs[1:]
+                          for f in ("logits_propagated", "depth", "pose_vec", "residual_flow"))
+        loss.backward()
+        for name, module in modules.items():
+            got = any(p.grad is not None and p.grad.abs().sum() > 0 for p in module.parameters())
+            assert got == (name in stage.trainable), (stage.name, name)
+
+
+def test_bad_frames_are_reported(model):
+    with pytest.raises(ValueError, match="divisible by the filter's stride 8"):
+        model.encode(torch.rand(1, 3, 60, 128))
+    with pytest.raises(ValueError, match=r"images: expected shape \(B, T, 3, H, W\)"):
+        model(torch.rand(1, 3, H, W), intrinsics(1))

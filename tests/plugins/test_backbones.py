@@ -1,0 +1,68 @@
+"""Image encoders: the declared output of every registered backbone is its real output; local weights only."""
+
+from __future__ import annotations
+
+import pytest
+import timm
+import torch
+from pydantic import ValidationError
+
+from filterkit.errors import CheckpointError
+from filterkit.filter.interfaces import ImageEncoder
+from filterkit.registry import build, default_registry
+
+#: Arguments for backbones whose Args have required fields (every other one is built with its defaults).
+EXAMPLE_ARGS = {"timm": {"model": "resnet10t", "skip_indices": [1], "out_index": 2, "channels": 12}}
+
+
+def _example(name: str):
+    cls = default_registry().get("backbones", name)
+    if name in EXAMPLE_ARGS:
+        return cls.Args(**EXAMPLE_ARGS[name])
+    try:
+        return cls.Args()
+    except ValidationError:
+        pytest.skip(f"backbone {name!r} has required arguments and no example here")
+
+
+@pytest.mark.parametrize("name", default_registry().names("backbones"))
+@torch.no_grad()
+def test_declared_channels_and_strides_are_the_real_ones(name):
+    encoder = build("backbones", name, _example(name)).eval()
+    assert isinstance(encoder, ImageEncoder)
+    info = encoder.feature_info
+    x = torch.rand(1, 3, 64, 96)
+    features = encoder(x)
+    assert features.h.shape == (1, info.channels, 64 // info.stride, 96 // info.stride)
+    assert len(features.skips) == len(info.skip_channels) == len(info.skip_strides)
+    for skip, c, s in zip(features.skips, info.skip_channels, info.skip_strides):
+        assert skip.shape == (1, c, 64 // s, 96 // s)
+
+
+def test_the_paper_encoders_declare_the_paper_shapes():
+    deeplab = build("backbones", "deeplabv3plus", {}).feature_info
+    assert (deeplab.channels, deeplab.stride, deeplab.skip_channels, deeplab.skip_strides) == (256, 8, (64,), (4,))
+    hrnet = build("backbones", "hrnetv2", {})
+    assert (hrnet.feature_info.channels, hrnet.feature_info.stride) == (18 + 36 + 72 + 144, 4)
+    assert abs(sum(p.numel() for p in hrnet.parameters()) - 9.56e6) < 0.01e6
+
+
+def test_weights_come_from_a_local_file(tmp_path):
+    reference = timm.create_model("resnet10t", pretrained=False)
+    path = tmp_path / "resnet10t.pth"
+    torch.save(reference.state_dict(), path)
+    encoder = build("backbones", "deeplabv3plus", {"model": "resnet10t", "weights": path, "aspp_channels": 8})
+    assert torch.equal(encoder.backbone.conv1[0].weight, reference.conv1[0].weight)
+    fresh = build("backbones", "deeplabv3plus", {"model": "resnet10t", "aspp_channels": 8})
+    assert not torch.equal(fresh.backbone.conv1[0].weight, reference.conv1[0].weight)
+
+
+def test_a_missing_weights_file_is_a_clear_error(tmp_path):
+    with pytest.raises(CheckpointError, match=r"model.backbone.args.weights: weights file '.*nowhere.pth' does not "
+                                              r"exist"):
+        build("backbones", "hrnetv2", {"weights": tmp_path / "nowhere.pth"})
+
+
+def test_an_unknown_timm_model_suggests_close_names():
+    with pytest.raises(ValidationError, match="unknown timm model 'resnet81'; did you mean 'resnet18'"):
+        default_registry().get("backbones", "deeplabv3plus").Args(model="resnet81")

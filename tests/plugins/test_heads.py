@@ -1,0 +1,88 @@
+"""Segmentation, depth and pose heads: shapes from the declared features, the paper's sizes, their invariants."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from filterkit.filter.interfaces import FeatureInfo
+from filterkit.registry import build
+
+INFO = FeatureInfo(channels=16, stride=8, skip_channels=(6,), skip_strides=(4,))
+
+
+def test_deeplabv3plus_decoder_fuses_the_skip_at_stride_4():
+    head = build("seg_heads", "deeplabv3plus", {"low_level_channels": 4, "channels": 8}, feature_info=INFO,
+                 num_classes=5)
+    logits = head(torch.rand(2, 16, 4, 8), (torch.rand(2, 6, 8, 16),))
+    assert logits.shape == (2, 5, 8, 16)
+    with pytest.raises(ValueError, match="needs a low-level skip"):
+        build("seg_heads", "deeplabv3plus", {}, feature_info=FeatureInfo(16, 8), num_classes=5)
+
+
+def test_hrnetv2_head_is_two_1x1_convolutions_of_the_paper_size():
+    head = build("seg_heads", "hrnetv2", {}, feature_info=FeatureInfo(270, 4), num_classes=19)
+    assert sum(p.numel() for p in head.parameters()) == 270 * 270 + 2 * 270 + 270 * 19 + 19  # 78.6K (paper 78.8K)
+    assert head(torch.rand(1, 270, 3, 5), ()).shape == (1, 19, 3, 5)
+
+
+def test_depth_decoder_levels_follow_the_state_stride():
+    depth = build("depth_heads", "mcds_vss", {"channels": [8, 8, 4, 4, 4]}, feature_info=INFO)
+    assert depth.strides == (8, 4, 2, 1)
+    disp = depth(torch.rand(2, 16, 4, 8), depth.strides)
+    assert {s: tuple(d.shape) for s, d in disp.items()} == {8: (2, 1, 4, 8), 4: (2, 1, 8, 16), 2: (2, 1, 16, 32),
+                                                           1: (2, 1, 32, 64)}
+    assert all(0 <= d.min() and d.max() <= 1 for d in disp.values())
+    hr = build("depth_heads", "mcds_vss", {"channels": [8, 8, 4, 4, 4]}, feature_info=FeatureInfo(16, 4))
+    assert hr.strides == (4, 2, 1)
+    with pytest.raises(ValueError, match=r"strides must be a non-empty subset of \(4, 2, 1\), got \(8,\)"):
+        hr(torch.rand(1, 16, 4, 4), (8,))
+    with pytest.raises(ValueError, match="power of two"):
+        build("depth_heads", "mcds_vss", {}, feature_info=FeatureInfo(16, 6))
+
+
+def test_depth_decoder_runs_only_the_blocks_a_stride_needs():
+    depth = build("depth_heads", "mcds_vss", {"channels": [8, 8, 4, 4, 4]}, feature_info=INFO)
+    ran = []
+    for i, block in enumerate(depth.blocks):
+        block.register_forward_hook(lambda *a, i=i: ran.append(i))
+    coarse = depth(torch.rand(1, 16, 4, 8), (8,))
+    assert ran == [0, 1] and list(coarse) == [8]
+    ran.clear()
+    fine = depth(torch.rand(1, 16, 4, 8), (1,))
+    assert ran == [0, 1, 2, 3, 4] and list(fine) == [1]
+
+
+def pose_head(**args):
+    args = {"motion_channels": [8, 8, 4], "camera_channels": 6, "decoder_channels": [6, 6, 4, 4], **args}
+    return build("pose_heads", "mcds_vss", args, feature_info=INFO)
+
+
+def test_pose_head_starts_near_identity_and_carries_a_camera_state():
+    torch.manual_seed(0)
+    head = pose_head()
+    h0, h1 = torch.rand(2, 16, 5, 7), torch.rand(2, 16, 5, 7)
+    vec, camera = head(h0, h1, None)
+    assert vec.shape == (2, 6) and camera.shape == (2, 6, 5, 7)
+    assert torch.allclose(head(h0, h1, torch.zeros_like(camera))[0], vec)  # None is the zero state c_1
+    unscaled = pose_head(output_scale=1.0)
+    unscaled.load_state_dict(head.state_dict())
+    assert torch.allclose(unscaled(h0, h1, None)[0] * 0.01, vec, atol=1e-7)  # the 0.01 output scale
+    assert not torch.allclose(head(h0, h1, camera)[0], vec)  # the previous camera state is used
+
+
+def test_pose_head_normalises_its_inputs():
+    torch.manual_seed(0)
+    head = pose_head().train()
+    h0, h1 = torch.rand(4, 16, 5, 7), torch.rand(4, 16, 5, 7)
+    vec, _ = head(h0, h1, None)
+    vec_scaled, _ = head(100 * h0 - 3, 100 * h1 - 3, None)  # batch norm of the inputs: scale and offset free
+    assert torch.allclose(vec, vec_scaled, atol=1e-5)
+
+
+def test_pose_head_of_the_paper_has_the_paper_sizes():
+    head = build("pose_heads", "mcds_vss", {}, feature_info=FeatureInfo(256, 8))
+    sizes = {name: sum(p.numel() for p in getattr(head, name).parameters()) / 1e6
+             for name in ("motion_encoder", "motion_update", "ego_motion_decoder")}
+    for name, paper in {"motion_encoder": 4.8, "motion_update": 2.8, "ego_motion_decoder": 1.6}.items():
+        assert 0.8 < sizes[name] / paper < 1.2, (name, sizes[name])
