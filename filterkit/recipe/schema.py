@@ -96,10 +96,19 @@ class EvalSpec(Strict):
     """How ``filterkit eval`` measures a model."""
 
     split: str = "val"
+    frames: list[int] = Field(default_factory=lambda: list(range(6)), min_length=2,
+                              description="consecutive frame offsets of one evaluation sequence around the anchor")
     tc_occlusion_mask: bool = False
     etc_compatible: bool = False
     max_sequences: int | None = Field(None, gt=0)
     panels: int = Field(4, ge=0)
+
+    @field_validator("frames")
+    @classmethod
+    def _consecutive_frames(cls, frames: list[int]) -> list[int]:
+        if frames != list(range(frames[0], frames[0] + len(frames))):
+            raise ValueError(f"evaluation frames must be consecutive increasing offsets, got {frames}")
+        return frames
 
 
 class OutputSpec(Strict):
