@@ -1,0 +1,67 @@
+"""Depth regularisation and the depth decoder's disparity-to-depth mapping (paper eq. ``geom loss``, appendix).
+
+``L_Reg = |d_x D*| exp(-|d_x I|) + |d_y D*| exp(-|d_y I|)`` on the mean-normalised disparity ``D* = D / mean(D)``,
+the edge-aware smoothness of Godard et al. 2017 as monodepth2 (``layers.get_smooth_loss``) computes it.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from filterkit.geometry.shapes import check_same, check_shape
+
+
+def edge_aware_smoothness(disp: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
+    """Edge-aware smoothness of the mean-normalised disparity (the paper's ``L_Reg``).
+
+    Disparity gradients are penalised except where the image has edges: ``|d_x D*|`` is weighted by
+    ``exp(-|d_x I|)`` with the image gradient averaged over colour channels, and likewise in y; each term is
+    averaged over its pixels and the two are summed. Dividing by the mean disparity of each image makes the term
+    blind to the scale of the disparity, which self-supervision does not fix.
+
+    Args:
+        disp: ``(B, 1, H, W)`` disparity (inverse depth ``1 / D`` in the paper's words).
+        image: ``(B, C, H, W)`` image the disparity belongs to.
+
+    Returns:
+        Scalar loss.
+
+    Example:
+        >>> disp = torch.tensor([[[[1.0, 3.0], [1.0, 3.0]]]])  # mean 2: normalised [0.5, 1.5], x gradient 1
+        >>> edge_aware_smoothness(disp, torch.zeros(1, 3, 2, 2))  # a flat image: no edge lowers the penalty
+        tensor(1.)
+    """
+    B, _, H, W = check_shape("disp", disp, "B 1 H W")
+    check_shape("image", image, "B C H W")
+    check_same("batch size", disp=B, image=image.shape[0])
+    check_same("size", disp=(H, W), image=tuple(image.shape[2:]))
+    norm = disp / (disp.mean((2, 3), keepdim=True) + 1e-7)
+    dx = (norm[..., :, 1:] - norm[..., :, :-1]).abs() * torch.exp(-(image[..., :, 1:] - image[..., :, :-1])
+                                                                   .abs().mean(1, keepdim=True))
+    dy = (norm[..., 1:, :] - norm[..., :-1, :]).abs() * torch.exp(-(image[..., 1:, :] - image[..., :-1, :])
+                                                                   .abs().mean(1, keepdim=True))
+    return dx.mean() + dy.mean()
+
+
+def disp_to_depth(disp: torch.Tensor, d_min: float, d_max: float) -> torch.Tensor:
+    """Depth from the depth decoder's sigmoid output, by the paper's equation (appendix, "Depth Decoder").
+
+    ``1 / D = 1 / D_min + (1 / D_max - 1 / D_min) * disp``: ``disp = 0`` gives ``D_min`` and ``disp = 1`` gives
+    ``D_max``, and ``1 / D`` is affine in ``disp``. (monodepth2's ``disp_to_depth`` runs the other way,
+    ``disp = 1`` at ``D_min``; the network learns either.) ``D_min = 0.1``, ``D_max = 100`` m for Cityscapes.
+
+    Args:
+        disp: sigmoid output in ``[0, 1]``, any shape (usually ``(B, 1, H, W)``).
+        d_min: nearest depth, metres, ``> 0``.
+        d_max: farthest depth, metres, ``> d_min``.
+
+    Returns:
+        Depth in metres, of ``disp``'s shape.
+
+    Example:
+        >>> disp_to_depth(torch.tensor([0.0, 1.0]), 0.1, 100.0)
+        tensor([  0.1000, 100.0000])
+    """
+    if not 0 < d_min < d_max:
+        raise ValueError(f"d_min, d_max: expected 0 < d_min < d_max, got d_min={d_min}, d_max={d_max}")
+    return 1.0 / ((1.0 - disp) / d_min + disp / d_max)  # the same affine map, without cancellation at disp = 1
