@@ -25,6 +25,7 @@ from filterkit.data.synthetic.textures import SHADERS, Surface, sky, street
 NEAR = 0.05  # metres: hits nearer than this are ignored
 FAR = 250.0  # metres: boxes entirely farther than this are not cast
 AMBIENT, DIFFUSE = 0.55, 0.55
+SOFTNESS = 2.0  # textures are filtered over this many pixels, so that warping them by bilinear sampling is accurate
 CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float64)  # (8, 3)
 EDGES = np.array([(i, j) for i in range(8) for j in range(i + 1, 8) if np.abs(CORNERS[i] - CORNERS[j]).sum() == 2])
 
@@ -91,7 +92,7 @@ class Renderer:
         semantic = np.full(H * W, TrainId.SKY, np.uint8)
         instance = np.zeros(H * W, np.uint16)
         owner = np.zeros(H * W, np.int64)
-        reach = depth * np.linalg.norm(d, axis=0) / float(self.K[0, 0])  # size of a pixel at the hit (metres)
+        reach = SOFTNESS * depth * np.linalg.norm(d, axis=0) / float(self.K[0, 0])  # filter width at the hit
         g = np.flatnonzero(hit == -1)
         fx, fz = footprints(reach[g], d[:, g], np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0]),
                             np.array([0.0, -1.0, 0.0]))

@@ -239,8 +239,9 @@ def street(x: np.ndarray, z: np.ndarray, fx: np.ndarray, fz: np.ndarray, grid: G
     paving = mix(paving, np.full_like(paving, 0.72), band(inside, 0.0, 0.25, fp))
     bare = noise(x * 0.5 + 7.0, z * 0.5, 0.5, 0.5 * fp)
     terrain = mix(look.grass, look.soil, np.clip(2.5 * bare - 1.0, 0.0, 1.0)) * (0.55 + 0.9 * grain)
-    rgb = np.where((label == TrainId.ROAD)[:, None], road,
-                   np.where((label == TrainId.SIDEWALK)[:, None], paving, terrain))
+    fi = np.maximum(fx, fz)  # footprint across the curb lines (which run along x or z)
+    on_road, on_sidewalk = band(inside, -np.inf, 0.0, fi), band(inside, 0.0, grid.sidewalk, fi)
+    rgb = mix(mix(terrain, paving, on_sidewalk / np.maximum(1.0 - on_road, 1e-6)), road, on_road)
     return rgb.astype(np.float32), label.astype(np.uint8)
 
 

@@ -1,0 +1,108 @@
+"""The synthetic ground truth is self-consistent: flow, residual flow, depth, poses and images agree.
+
+Measured on noise-free renders of scene 3 at 128 x 256 (a gentle curve, cars moving ahead), frames 0 to 3.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from filterkit.data.synthetic import Renderer, cityscapes_intrinsics, make_scene
+from filterkit.data.synthetic.primitives import TrainId
+from filterkit.geometry import backward_warp, rigid_flow
+
+SIZE = (128, 256)
+FRAMES = 4
+
+
+@pytest.fixture(scope="module")
+def rendered():
+    scene = make_scene(3, FRAMES)
+    K = cityscapes_intrinsics(SIZE)
+    frames = [Renderer(scene, K, SIZE).frame(t) for t in range(FRAMES)]
+    return scene, K, frames
+
+
+def tensor(a: np.ndarray) -> torch.Tensor:
+    """``(H, W)`` -> ``(1, 1, H, W)``, ``(H, W, C)`` -> ``(1, C, H, W)``."""
+    t = torch.from_numpy(np.ascontiguousarray(a)).float()
+    return t[None, None] if t.dim() == 2 else t.permute(2, 0, 1)[None]
+
+
+def relative_pose(scene, t: int) -> torch.Tensor:
+    """``T_t_to_{t+1} = inv(P_{t+1}) P_t`` of camera-to-world poses."""
+    return torch.from_numpy(np.linalg.inv(scene.camera[t + 1]) @ scene.camera[t]).float()[None]
+
+
+def visible_next(frame, next_frame) -> np.ndarray:
+    """Pixels whose point lands inside the next frame unoccluded: its disparity there is the next frame's.
+
+    Disparity is compared rather than depth because it is affine in the pixel coordinates on a plane, so its
+    bilinear samples are exact away from depth edges.
+    """
+    there, valid = backward_warp(tensor(1.0 / next_frame.depth), tensor(frame.flow))
+    there, valid = there[0, 0].numpy(), valid[0, 0].numpy() > 0
+    return valid & (np.abs(1.0 / frame.next_depth - there) < 0.01 * there)
+
+
+def test_rigid_flow_equals_gt_flow_on_static_pixels_and_differs_by_the_residual_on_moving_ones(rendered):
+    scene, K, frames = rendered
+    Kt = torch.from_numpy(K).float()[None]
+    for t in range(FRAMES - 1):
+        f = frames[t]
+        rigid = rigid_flow(tensor(f.depth), relative_pose(scene, t), Kt)[0].permute(1, 2, 0).numpy()
+        static, moving = ~f.moving, f.moving
+        assert moving.mean() > 0.02  # measured 9 %
+        assert np.abs(f.flow - rigid)[static].max() < 2e-3  # pixels; measured 4e-4
+        assert np.abs(f.residual_flow[static]).max() == 0.0
+        assert np.abs(f.flow - rigid - f.residual_flow)[moving].max() < 2e-3
+        residual = np.linalg.norm(f.residual_flow[moving], axis=-1)
+        assert residual.mean() > 0.3  # the agents really move (measured about 1 px per frame)
+        assert set(np.unique(f.instance[moving] // 1000)) <= {int(c) for c in TrainId if c >= TrainId.PERSON}
+
+
+def test_warping_the_next_frame_back_by_the_gt_flow_reproduces_the_frame(rendered):
+    scene, K, frames = rendered
+    for t in range(FRAMES - 1):
+        f, g = frames[t], frames[t + 1]
+        warped, valid = backward_warp(tensor(g.rgb), tensor(f.flow))
+        mask = visible_next(f, g) & (valid[0, 0].numpy() > 0)
+        error = np.abs(warped[0].permute(1, 2, 0).numpy() - f.rgb).mean(-1)[mask]
+        unwarped = np.abs(g.rgb - f.rgb).mean(-1)[mask]
+        # measured for t = 0, 1, 2: visible 0.91; mean L1 (per channel, on [0, 1]) 0.0036-0.0040 against
+        # 0.024-0.035 unwarped (ratio 0.10-0.17); median 0.0010-0.0014 against 0.008-0.017 (ratio 0.06-0.17)
+        assert mask.mean() > 0.85
+        assert error.mean() < 0.006
+        assert error.mean() < 0.25 * unwarped.mean()
+        assert np.median(error) < 0.25 * np.median(unwarped)
+
+
+def test_road_points_lifted_with_depth_and_pose_lie_on_the_ground_plane(rendered):
+    scene, K, frames = rendered
+    H, W = SIZE
+    v, u = np.mgrid[0:H, 0:W]
+    rays = np.linalg.inv(K) @ np.stack((u.ravel(), v.ravel(), np.ones(H * W)))
+    for t, f in enumerate(frames):
+        road = (f.semantic == TrainId.ROAD).ravel()
+        points = scene.camera[t][:3, :3] @ (rays * f.depth.ravel()) + scene.camera[t][:3, 3:]
+        assert road.mean() > 0.2
+        assert np.abs(points[1, road]).max() < 1e-3  # metres off the plane y = 0
+
+
+def test_depth_moved_by_the_pose_is_the_next_frames_depth(rendered):
+    scene, K, frames = rendered
+    H, W = SIZE
+    v, u = np.mgrid[0:H, 0:W]
+    rays = np.linalg.inv(K) @ np.stack((u.ravel(), v.ravel(), np.ones(H * W)))
+    for t in range(FRAMES - 1):
+        f, g = frames[t], frames[t + 1]
+        static = ~f.moving & (f.semantic != TrainId.SKY)
+        T = np.linalg.inv(scene.camera[t + 1]) @ scene.camera[t]
+        z_next = (T[2, :3] @ (rays * f.depth.ravel()) + T[2, 3]).reshape(H, W)  # z of each point in camera t + 1
+        moved = rigid_flow(tensor(f.depth), relative_pose(scene, t), torch.from_numpy(K).float()[None])
+        there, valid = backward_warp(tensor(1.0 / g.depth), moved)  # the next frame's disparity where it lands
+        relative = np.abs(there[0, 0].numpy() * z_next - 1.0)[static & (valid[0, 0].numpy() > 0)]
+        assert np.median(relative) < 1e-4  # measured about 1e-5
+        assert np.mean(relative < 0.01) > 0.9  # the rest: occluded in the next frame or at depth edges
