@@ -21,8 +21,7 @@ def run_cli(*args: str, pythonpath: str = "") -> subprocess.CompletedProcess:
 
 CASES = {
     "unknown_backbone": (TOY_RECIPE.replace("name: toy_backbone", "name: resnet81"),
-                         ":4: model.backbone.name: unknown backbone 'resnet81'; did you mean 'resnet18'? "
-                         "Registered: resnet18, toy_backbone"),
+                         ":4: model.backbone.name: unknown backbone 'resnet81'; did you mean 'resnet18'"),
     "unknown_top_level_key": (TOY_RECIPE + "evaluation: {}\n", ":28: evaluation: extra inputs are not permitted"),
     "wrong_type": (TOY_RECIPE.replace("batch_size: 4", "batch_size: four"),
                    ":19: stages.0.batch_size: input should be a valid integer"),

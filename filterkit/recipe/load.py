@@ -1,7 +1,7 @@
 """Reading recipes: YAML with line numbers, ``extends``, validation with every error at once.
 
 A recipe may start with ``extends: <other recipe file>`` (relative to itself) and override fields. Mappings merge
-key by key; ``stages`` merge by stage ``name`` (a stage that the child names again is merged into the parent's, a
+key by key, except that a component given another ``name`` replaces the parent's component with its arguments; ``stages`` merge by stage ``name`` (a stage that the child names again is merged into the parent's, a
 new name is appended, ``skip: true`` drops one); every other list, and every scalar, is replaced.
 
 Each value remembers the file and line it came from, so a validation error reads
@@ -92,6 +92,9 @@ def read_yaml(path: Path) -> Any:
 
 
 def _merge(base: Any, over: Any, key: Any = None) -> Any:
+    if isinstance(base, dict) and isinstance(over, dict) and base.get("name", over.get("name")) != over.get("name",
+                                                                                                      base.get("name")):
+        return over  # another component: its arguments are not the parent component's
     if isinstance(base, dict) and isinstance(over, dict):
         out = LocatedDict(base, where=getattr(base, "where", {}))
         for k, v in over.items():
