@@ -96,30 +96,38 @@ def train_step(warp: Callable[..., tuple[torch.Tensor, torch.Tensor]], *inputs: 
     return step
 
 
+def time_case(C: int, H: int, W: int, repeats: int) -> tuple[dict[str, float], dict[str, float]]:
+    """Inference and training-step times (ms) of each design on the street scene at ``C x H x W``."""
+    src, depth, T, K = street_scene(C, H, W)
+    flow = rigid_flow(depth, T, K)
+    with torch.no_grad():
+        infer = best_times({
+            "backward_warp": lambda: backward_warp(src, flow),
+            "forward_warp": lambda: forward_warp(src, depth, T, K),
+            "forward_warp, fill_cracks=False": lambda: forward_warp(src, depth, T, K, fill_cracks=False),
+            "softmax splatting (rejected)": lambda: softmax_splat(src, depth, T, K),
+        }, repeats)  # fmt: skip
+    train = best_times({
+        "backward_warp": train_step(backward_warp, src, flow),
+        "forward_warp": train_step(lambda s, d, p: forward_warp(s, d, p, K), src, depth, T),
+        "forward_warp, fill_cracks=False": train_step(
+            lambda s, d, p: forward_warp(s, d, p, K, fill_cracks=False), src, depth, T),
+        "softmax splatting (rejected)": train_step(lambda s, d, p: softmax_splat(s, d, p, K), src, depth, T),
+    }, max(1, repeats // 2))  # fmt: skip
+    return infer, train
+
+
 def timing_table(repeats: int) -> None:
     print("| tensor | op | inference ms | ratio | training step ms | ratio |")
     print("|---|---|---:|---:|---:|---:|")
     for label, C, H, W in CASES:
-        src, depth, T, K = street_scene(C, H, W)
-        flow = rigid_flow(depth, T, K)
-        with torch.no_grad():
-            infer = best_times({
-                "backward_warp": lambda: backward_warp(src, flow),
-                "forward_warp": lambda: forward_warp(src, depth, T, K),
-                "forward_warp, fill_cracks=False": lambda: forward_warp(src, depth, T, K, fill_cracks=False),
-                "softmax splatting (rejected)": lambda: softmax_splat(src, depth, T, K),
-            }, repeats)  # fmt: skip
-        train = best_times({
-            "backward_warp": train_step(backward_warp, src, flow),
-            "forward_warp": train_step(lambda s, d, p: forward_warp(s, d, p, K), src, depth, T),
-            "forward_warp, fill_cracks=False": train_step(
-                lambda s, d, p: forward_warp(s, d, p, K, fill_cracks=False), src, depth, T),
-            "softmax splatting (rejected)": train_step(lambda s, d, p: softmax_splat(s, d, p, K), src, depth, T),
-        }, max(1, repeats // 2))  # fmt: skip
+        infer, train = time_case(C, H, W, repeats)
         base_i, base_t = infer["backward_warp"], train["backward_warp"]
         for name in infer:
-            print(f"| {label} | {name} | {infer[name]:.1f} | {infer[name] / base_i:.2f}x "
-                  f"| {train[name]:.1f} | {train[name] / base_t:.2f}x |")
+            print(
+                f"| {label} | {name} | {infer[name]:.1f} | {infer[name] / base_i:.2f}x "
+                f"| {train[name]:.1f} | {train[name] / base_t:.2f}x |"
+            )
 
 
 def accuracy_table() -> None:

@@ -23,7 +23,8 @@ def check_shape(name: str, tensor: torch.Tensor, spec: str) -> tuple[int, ...]:
         ``tuple(tensor.shape)``.
 
     Raises:
-        ValueError: if ``tensor`` is not a tensor or its shape does not fit ``spec``.
+        TypeError: if ``tensor`` is not a tensor.
+        ValueError: if its shape does not fit ``spec``.
 
     Example:
         >>> check_shape("K", torch.eye(3)[None], "B 3 3")
@@ -31,7 +32,7 @@ def check_shape(name: str, tensor: torch.Tensor, spec: str) -> tuple[int, ...]:
     """
     dims = spec.split()
     if not isinstance(tensor, torch.Tensor):
-        raise ValueError(f"{name}: expected a tensor of shape ({', '.join(dims)}), got {type(tensor).__name__}")
+        raise TypeError(f"{name}: expected a tensor of shape ({', '.join(dims)}), got {type(tensor).__name__}")
     shape = tuple(tensor.shape)
     fits = len(shape) == len(dims) and all(not d.isdigit() or int(d) == s for d, s in zip(dims, shape))
     if not fits:

@@ -109,7 +109,8 @@ def _fill_cracks(keys: torch.Tensor) -> torch.Tensor:
     hit = keys != _EMPTY
     c = slice(1, -1)
     crack = ~hit[:, c, c] & (
-        (hit[:, c, :-2] & hit[:, c, 2:]) | (hit[:, :-2, c] & hit[:, 2:, c])
+        (hit[:, c, :-2] & hit[:, c, 2:])
+        | (hit[:, :-2, c] & hit[:, 2:, c])
         | (hit[:, :-2, :-2] & hit[:, 2:, 2:] & hit[:, :-2, 2:] & hit[:, 2:, :-2])
     )
     rows = torch.minimum(torch.minimum(keys[..., :-2], keys[..., 1:-1]), keys[..., 2:])  # 3x3 minimum, separably
@@ -155,7 +156,7 @@ def forward_warp(
         >>> torch.allclose(warped[..., :6], src[..., 2:]), valid[0, 0, 0].tolist()
         (True, [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0])
     """
-    B, C, H, W = check_shape("src", src, "B C H W")
+    B, _, H, W = check_shape("src", src, "B C H W")
     check_shape("depth", depth, "B 1 H W")
     check_shape("T_src_to_tgt", T_src_to_tgt, "B 4 4")
     check_shape("K", K, "B 3 3")
@@ -186,9 +187,7 @@ def forward_warp(
     return warped.mul_(valid), valid
 
 
-def backward_warp(
-    src: torch.Tensor, flow: torch.Tensor, mode: str = "bilinear"
-) -> tuple[torch.Tensor, torch.Tensor]:
+def backward_warp(src: torch.Tensor, flow: torch.Tensor, mode: str = "bilinear") -> tuple[torch.Tensor, torch.Tensor]:
     """Sample ``src`` at ``p + flow(p)`` for every target pixel ``p`` (backward warp).
 
     The object-motion compensation of the paper (section "Structured Filter": the ego-warped features are moved by
@@ -226,16 +225,19 @@ def backward_warp(
     check_same("height", src=src.shape[2], flow=H)
     check_same("width", src=src.shape[3], flow=W)
     if mode == "bilinear" and not src.is_floating_point():
-        raise ValueError(f"src: bilinear backward_warp needs a floating-point tensor, got {src.dtype}; "
-                         "use mode='nearest' for label maps")
+        raise ValueError(
+            f"src: bilinear backward_warp needs a floating-point tensor, got {src.dtype}; "
+            "use mode='nearest' for label maps"
+        )
 
     G = _grid_coords(H, W, flow)
     grid = torch.addcmul(_affine_in_pixels(G[None, :2], H, W), flow, G.diagonal()[:2, None, None])  # (B, 2, H, W)
     with torch.no_grad():
         inside = grid.abs().amax(1, keepdim=True) <= 1.0
     if mode == "bilinear":
-        warped = F.grid_sample(src, grid.permute(0, 2, 3, 1), mode="bilinear", padding_mode="border",
-                               align_corners=False)
+        warped = F.grid_sample(
+            src, grid.permute(0, 2, 3, 1), mode="bilinear", padding_mode="border", align_corners=False
+        )
         warped = warped * inside
     else:
         with torch.no_grad():

@@ -37,7 +37,7 @@ def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         >>> torch.allclose(ssim(x, x), torch.ones(1, 3, 4, 4))
         True
     """
-    B, C, H, W = check_shape("x", x, "B C H W")
+    C = check_shape("x", x, "B C H W")[1]
     check_shape("y", y, "B C H W")
     check_same("shape", x=tuple(x.shape), y=tuple(y.shape))
     moments = F.avg_pool2d(F.pad(torch.cat((x, y, x * x, y * y, x * y), 1), (1, 1, 1, 1), mode="reflect"), 3, 1)
@@ -102,8 +102,10 @@ def min_reprojection_error(
         warped source gave the minimum (the pixel trains depth and pose), 0.0 where an unwarped one did.
     """
     if not (len(warped) == len(valid) == len(sources) >= 1):
-        raise ValueError(f"warped, valid, sources: expected equally long non-empty lists, got lengths "
-                         f"{len(warped)}, {len(valid)}, {len(sources)}")
+        raise ValueError(
+            f"warped, valid, sources: expected equally long non-empty lists, got lengths "
+            f"{len(warped)}, {len(valid)}, {len(sources)}"
+        )
     B, C, H, W = check_shape("target", target, "B C H W")
     for i, (w, v, s) in enumerate(zip(warped, valid, sources)):
         check_same(f"shape of target and warped[{i}]", target=(B, C, H, W), **{f"warped[{i}]": tuple(w.shape)})

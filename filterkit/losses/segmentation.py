@@ -38,8 +38,10 @@ def segmentation_loss(logits: torch.Tensor, labels: torch.Tensor, ignore_index: 
     labelled = labels != ignore_index
     bad = labelled & ((labels < 0) | (labels >= K))
     if bad.any():
-        raise ValueError(f"labels: expected class ids in [0, {K}) or {ignore_index} (ignored), "
-                         f"got {sorted(labels[bad].unique().tolist())[:10]}")
+        raise ValueError(
+            f"labels: expected class ids in [0, {K}) or {ignore_index} (ignored), "
+            f"got {sorted(labels[bad].unique().tolist())[:10]}"
+        )
     if not labelled.any():
         return logits.sum() * 0.0
     return F.cross_entropy(logits, labels, ignore_index=ignore_index)

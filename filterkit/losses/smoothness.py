@@ -36,10 +36,12 @@ def edge_aware_smoothness(disp: torch.Tensor, image: torch.Tensor) -> torch.Tens
     check_same("batch size", disp=B, image=image.shape[0])
     check_same("size", disp=(H, W), image=tuple(image.shape[2:]))
     norm = disp / (disp.mean((2, 3), keepdim=True) + 1e-7)
-    dx = (norm[..., :, 1:] - norm[..., :, :-1]).abs() * torch.exp(-(image[..., :, 1:] - image[..., :, :-1])
-                                                                   .abs().mean(1, keepdim=True))
-    dy = (norm[..., 1:, :] - norm[..., :-1, :]).abs() * torch.exp(-(image[..., 1:, :] - image[..., :-1, :])
-                                                                   .abs().mean(1, keepdim=True))
+    dx = (norm[..., :, 1:] - norm[..., :, :-1]).abs() * torch.exp(
+        -(image[..., :, 1:] - image[..., :, :-1]).abs().mean(1, keepdim=True)
+    )
+    dy = (norm[..., 1:, :] - norm[..., :-1, :]).abs() * torch.exp(
+        -(image[..., 1:, :] - image[..., :-1, :]).abs().mean(1, keepdim=True)
+    )
     return dx.mean() + dy.mean()
 
 

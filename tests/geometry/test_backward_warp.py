@@ -86,14 +86,16 @@ def test_rigid_flow_and_backward_warp_match_kornia_warp_frame_depth():
     g = torch.Generator().manual_seed(0)
     src = torch.rand(2, 3, 12, 16, generator=g, dtype=torch.float64)
     depth_tgt = 3 + torch.rand(2, 1, 12, 16, generator=g, dtype=torch.float64)
-    T_src_to_tgt = pose_vec_to_mat(torch.tensor([[0.1, 0.0, -0.2, 0.0, 0.02, 0.01], [-0.1, 0.05, 0.1, 0.01, 0, 0]],
-                                                dtype=torch.float64))
+    T_src_to_tgt = pose_vec_to_mat(
+        torch.tensor([[0.1, 0.0, -0.2, 0.0, 0.02, 0.01], [-0.1, 0.05, 0.1, 0.01, 0, 0]], dtype=torch.float64)
+    )
     K = pinhole(12, 16, 14.0, torch.float64).repeat(2, 1, 1)
     flow = rigid_flow(depth_tgt, invert_pose(T_src_to_tgt), K)
     ours, _ = backward_warp(src, flow)
     theirs = warp_frame_depth(src, depth_tgt, invert_pose(T_src_to_tgt), K)
-    v, u = torch.meshgrid(torch.arange(12.0, dtype=torch.float64), torch.arange(16.0, dtype=torch.float64),
-                          indexing="ij")
+    v, u = torch.meshgrid(
+        torch.arange(12.0, dtype=torch.float64), torch.arange(16.0, dtype=torch.float64), indexing="ij"
+    )
     x, y = u + flow[:, 0], v + flow[:, 1]
     inner = ((x >= 0) & (x <= 15) & (y >= 0) & (y <= 11)).unsqueeze(1)  # kornia pads with zeros beyond the centres
     torch.testing.assert_close(ours * inner, theirs * inner, atol=1e-10, rtol=0)

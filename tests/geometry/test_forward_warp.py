@@ -31,8 +31,9 @@ def test_identity_pose_returns_src(dtype, atol):
     g = torch.Generator().manual_seed(0)
     src = torch.rand(2, 4, 9, 12, generator=g, dtype=dtype)
     depth = 1 + 9 * torch.rand(2, 1, 9, 12, generator=g, dtype=dtype)  # any depth: nothing moves
-    warped, valid = forward_warp(src, depth, torch.eye(4, dtype=dtype).repeat(2, 1, 1), pinhole(9, 12, 10.0, dtype)
-                                 .repeat(2, 1, 1))
+    warped, valid = forward_warp(
+        src, depth, torch.eye(4, dtype=dtype).repeat(2, 1, 1), pinhole(9, 12, 10.0, dtype).repeat(2, 1, 1)
+    )
     assert warped.dtype == valid.dtype == dtype
     assert valid[..., 1:-1, 1:-1].eq(1).all()  # at most a one-pixel border may be lost to rounding
     torch.testing.assert_close(warped * valid, src * valid, atol=atol, rtol=0)
@@ -138,7 +139,9 @@ def test_features_at_stride_8_warp_like_the_image_at_stride_1(t):
     rgb = BilinearTexture().image(H, W)
     mix = torch.randn(64, 3, generator=torch.Generator().manual_seed(0))
     features = torch.einsum("kc,bchw->bkhw", mix, F.avg_pool2d(rgb, s))  # 64 channels at stride 8
-    coarse, coarse_valid = forward_warp(features, depth[..., ::s, ::s], translation(*t), scale_intrinsics(K, 1 / s, 1 / s))
+    coarse, coarse_valid = forward_warp(
+        features, depth[..., ::s, ::s], translation(*t), scale_intrinsics(K, 1 / s, 1 / s)
+    )
     fine, fine_valid = forward_warp(rgb, depth, translation(*t), K)
     expected = torch.einsum("kc,bchw->bkhw", mix, F.avg_pool2d(fine, s))
     both = coarse_valid * (F.avg_pool2d(fine_valid, s) == 1)
@@ -159,8 +162,9 @@ def test_batch_elements_are_warped_independently():
 
 
 def test_points_behind_the_camera_are_dropped():
-    warped, valid = forward_warp(torch.rand(1, 3, 8, 8), torch.full((1, 1, 8, 8), 2.0), translation(0, 0, -3.0),
-                                 pinhole(8, 8, 8.0))
+    warped, valid = forward_warp(
+        torch.rand(1, 3, 8, 8), torch.full((1, 1, 8, 8), 2.0), translation(0, 0, -3.0), pinhole(8, 8, 8.0)
+    )
     assert valid.eq(0).all() and warped.eq(0).all()
 
 

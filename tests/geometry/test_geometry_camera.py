@@ -44,8 +44,7 @@ def test_project_inverts_backproject():
     depth = torch.rand(2, 1, 6, 8, dtype=torch.float64) + 1
     K = random_camera()
     pixels, z = project(backproject(depth, K), K)
-    v, u = torch.meshgrid(torch.arange(6.0, dtype=torch.float64), torch.arange(8.0, dtype=torch.float64),
-                          indexing="ij")
+    v, u = torch.meshgrid(torch.arange(6.0, dtype=torch.float64), torch.arange(8.0, dtype=torch.float64), indexing="ij")
     torch.testing.assert_close(pixels, torch.stack((u, v)).expand(2, 2, 6, 8), atol=1e-12, rtol=0)
     torch.testing.assert_close(z, depth)
 

@@ -33,8 +33,12 @@ def test_rotation_order_is_rz_ry_rx_as_kornia():
 
 def test_quarter_turn_about_z_maps_x_to_y():
     R = euler_to_rotation(torch.tensor([[0.0, 0.0, math.pi / 2]], dtype=torch.float64))[0]
-    torch.testing.assert_close(R @ torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64),
-                               torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64), atol=1e-15, rtol=0)
+    torch.testing.assert_close(
+        R @ torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64),
+        torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64),
+        atol=1e-15,
+        rtol=0,
+    )
 
 
 def test_pose_vec_to_mat_layout_and_rigidity():

@@ -38,7 +38,9 @@ def test_segmentation_loss_is_cross_entropy_ignoring_255():
     assert segmentation_loss(logits, labels).item() == pytest.approx(expected, abs=1e-6)
     logits, labels = torch.randn(2, 19, 5, 6), torch.randint(0, 19, (2, 1, 5, 6))
     labels[0, 0, :2] = 255
-    torch.testing.assert_close(segmentation_loss(logits, labels), F.cross_entropy(logits, labels[:, 0], ignore_index=255))
+    torch.testing.assert_close(
+        segmentation_loss(logits, labels), F.cross_entropy(logits, labels[:, 0], ignore_index=255)
+    )
 
 
 def test_segmentation_loss_of_an_unlabelled_batch_is_zero_not_nan():
@@ -49,7 +51,9 @@ def test_segmentation_loss_of_an_unlabelled_batch_is_zero_not_nan():
 
 
 def test_segmentation_loss_reports_bad_labels():
-    with pytest.raises(ValueError, match=r"^labels: expected class ids in \[0, 19\) or 255 \(ignored\), got \[19, 40\]"):
+    with pytest.raises(
+        ValueError, match=r"^labels: expected class ids in \[0, 19\) or 255 \(ignored\), got \[19, 40\]"
+    ):
         segmentation_loss(torch.randn(1, 19, 2, 2), torch.tensor([[[0, 19], [40, 255]]]))
     with pytest.raises(ValueError, match=r"^shape of logits \(B, H, W\) and labels must agree"):
         segmentation_loss(torch.randn(1, 19, 4, 4), torch.zeros(1, 2, 2, dtype=torch.long))

@@ -31,8 +31,9 @@ def test_ssim_reflects_at_the_border():
     b = [0.3, 0.2, 0.25, 0.1, 0.6, 0.4, 0.8, 0.5, 0.7]
     x, y = (torch.tensor(v, dtype=torch.float64).view(1, 1, 3, 3) for v in (a, b))
     corner = [4, 3, 4, 1, 0, 1, 4, 3, 4]  # the 3x3 window of pixel (0, 0) under reflection padding: rows 1 0 1
-    assert ssim(x, y)[0, 0, 0, 0].item() == pytest.approx(ssim_by_hand([a[i] for i in corner],
-                                                                       [b[i] for i in corner]), abs=1e-12)
+    assert ssim(x, y)[0, 0, 0, 0].item() == pytest.approx(
+        ssim_by_hand([a[i] for i in corner], [b[i] for i in corner]), abs=1e-12
+    )
 
 
 def test_ssim_of_an_image_with_itself_is_one_and_it_is_symmetric():
