@@ -39,6 +39,36 @@ def _recipe_show(args: argparse.Namespace) -> int:
     return show(args.recipe)
 
 
+def _train(args: argparse.Namespace) -> int:
+    from filterkit.recipe import load_recipe
+    from filterkit.train.engine import train
+
+    stage = int(args.stage) if args.stage and args.stage.isdigit() else args.stage
+    train(load_recipe(args.recipe), args.recipe, stage=stage, resume=args.resume, output=args.output)
+    return 0
+
+
+def _synth(args: argparse.Namespace) -> int:
+    from filterkit.data.synthetic.writer import write_dataset
+
+    write_dataset(args.out, args.sequences, args.frames, args.size, args.seed)
+    return 0
+
+
+def _summary(args: argparse.Namespace) -> int:
+    from filterkit.commands.summary import run_summary
+
+    return run_summary(args.recipe, as_json=args.json)
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        height, width = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected HxW such as 128x256, got {text!r}") from None
+    return height, width
+
+
 def _not_built(name: str) -> Handler:
     def handler(args: argparse.Namespace) -> int:
         print(f"filterkit {name}: not built yet in this version of filterkit", file=sys.stderr)
@@ -70,12 +100,29 @@ def build_parser() -> argparse.ArgumentParser:
                 "filterkit recipe show recipes/synthetic/convgru.yaml", _recipe_show)
     p.add_argument("recipe")
 
+    p = _parser(sub, "train", "Train the recipe's stages, each from the previous stage's checkpoint.",
+                "filterkit train recipes/synthetic/mcds_vss.yaml --resume", _train)
+    p.add_argument("recipe")
+    p.add_argument("--stage", help="run (or resume) only this stage: its 1-based index or its name")
+    p.add_argument("--resume", action="store_true", help="continue from the newest complete checkpoint")
+    p.add_argument("--output", help="output folder (default: the recipe's output.dir)")
+
+    p = _parser(sub, "synth", "Render synthetic moving-camera scenes with full ground truth to a folder.",
+                "filterkit synth --out data/synth --sequences 8 --frames 30 --size 128x256 --seed 0", _synth)
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--sequences", type=int, default=4)
+    p.add_argument("--frames", type=int, default=30, help="frames per sequence")
+    p.add_argument("--size", type=_size, default=(128, 256), help="HxW, default 128x256")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first sequence (val: 1000000+, test: 2000000+)")
+
+    p = _parser(sub, "summary", "Build the recipe's model (no data) and count the parameters of each paper module.",
+                "filterkit summary recipes/cityscapes/mcds_vss_r18.yaml --json", _summary)
+    p.add_argument("recipe")
+    p.add_argument("--json", action="store_true", help="one JSON object with the module names and total")
+
     for name, help, example in (
-        ("train", "Train the recipe's stages.", "filterkit train recipes/synthetic/mcds_vss.yaml"),
         ("eval", "Evaluate checkpoints.", "filterkit eval RECIPE --checkpoint CKPT"),
         ("infer", "Run a trained filter online on a video.", "filterkit infer --checkpoint CKPT video.mp4 --out DIR"),
-        ("synth", "Render synthetic scenes.", "filterkit synth --out data/synth --sequences 8 --frames 30"),
-        ("summary", "Parameters of each paper module.", "filterkit summary recipes/cityscapes/mcds_vss_r18.yaml"),
         ("bench", "Time every module.", "filterkit bench recipes/cityscapes/mcds_vss_r18.yaml --size 256x512"),
     ):
         p = _parser(sub, name, help, example, _not_built(name))
