@@ -1,7 +1,7 @@
 """Predict step ``ego``: ego-motion compensation of the scene state (paper, "Depth Estimation and Ego-Motion
 Compensation").
 
-``D = D_depth(s)`` at the state's stride, ``c_t, T_{t-1 -> t}`` from the ego-motion filter (eq. 8), and
+``D = D_depth(s)`` at the state's stride, ``c_t, T_{t-1 -> t}`` from the ego-motion filter (eq. 6), and
 ``s_ego = F_fwd(s, D, T_{t-1 -> t}, K)`` (eq. 1 applied to the state): the forward warp that moves the static
 scene's features to where the camera sees them now. Only the state-stride disparity is computed; the finer levels
 of the depth decoder are never run here.

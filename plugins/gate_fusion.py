@@ -1,4 +1,4 @@
-"""Fusion ``gate``: the update gate of MCDS-VSS (paper, "Feature Fusion", eqs. 11-12).
+"""Fusion ``gate``: the update gate of MCDS-VSS (paper, "Feature Fusion", eqs. 7-8).
 
 ``u = sigmoid(Conv_s(s_full) + Conv_h(h_t) + b)``, ``s_t = u * s_full + (1 - u) * h_t``, with ``Conv_s`` and
 ``Conv_h`` blocks of two 3x3 convolutions (Conv + BN + ReLU, Conv) and a learned per-channel bias ``b``:

@@ -1,4 +1,4 @@
-"""The ego-motion filter of MCDS-VSS: motion encoder, motion update and ego-motion decoder (paper eq. 8, appendix).
+"""The ego-motion filter of MCDS-VSS: motion encoder, motion update and ego-motion decoder (paper eq. 6, appendix).
 
 ``c_t = ConvGRU(E_mot(h_{t-1}, h_t), c_{t-1})``, ``T_{t-1 -> t} = D_ego(c_t)``.
 

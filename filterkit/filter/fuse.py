@@ -1,7 +1,7 @@
 """Fusions: combine the predicted scene state with the current observation (paper, "Feature Fusion").
 
 The paper's fusion is the update gate (``gate``): ``u = sigmoid(Conv_s(s_full) + Conv_h(h_t) + b)``,
-``s_t = u * s_full + (1 - u) * h_t`` (eqs. 11-12). The ablations use ``convgru`` (an unstructured ConvGRU over
+``s_t = u * s_full + (1 - u) * h_t`` (eqs. 7-8). The ablations use ``convgru`` (an unstructured ConvGRU over
 ``h_t`` and ``s_{t-1}``) and ``replace`` (``s_t = h_t``: no memory, the per-frame model).
 
 Writing a fusion: subclass :class:`Fusion`, give it an ``Args`` model and register it in the ``filterkit.fusions``

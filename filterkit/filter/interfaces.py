@@ -99,7 +99,7 @@ class DepthHead(nn.Module, ABC):
 
 
 class PoseHead(nn.Module, ABC):
-    """The ego-motion filter: ``c_t = U(E_mot(h_{t-1}, h_t), c_{t-1})``, ``T_{t-1 -> t} = D_ego(c_t)`` (eq. 8).
+    """The ego-motion filter: ``c_t = U(E_mot(h_{t-1}, h_t), c_{t-1})``, ``T_{t-1 -> t} = D_ego(c_t)`` (eq. 6).
 
     Built as ``cls(args, feature_info=...)``. Its three parts are the paper modules of the same names.
 

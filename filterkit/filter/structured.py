@@ -3,10 +3,10 @@
 Per frame ``x_t``, with scene state ``s``, camera state ``c`` and image features ``h``::
 
     h_t = E(x_t)                                                    image encoder
-    c_t = U(E_mot(h_{t-1}, h_t), c_{t-1});  T_{t-1->t} = D_ego(c_t)  ego-motion filter (eq. 8)       } predict
+    c_t = U(E_mot(h_{t-1}, h_t), c_{t-1});  T_{t-1->t} = D_ego(c_t)  ego-motion filter (eq. 6)       } predict
     s_ego = F_fwd(s_{t-1}, D(s_{t-1}), T_{t-1->t}, K)                ego-motion compensation (eq. 1)  } step ego
     Delta_t = D_flow(s_ego, h_t);  s_full = warp(s_ego, Delta_t)     object-motion compensation       } step object
-    u = sigmoid(Conv_s(s_full) + Conv_h(h_t) + b)                    feature fusion (eqs. 11-12)
+    u = sigmoid(Conv_s(s_full) + Conv_h(h_t) + b)                    feature fusion (eqs. 7-8)
     s_t = u * s_full + (1 - u) * h_t
     y_t = D_seg(s_t)                                                 segmentation decoder
 
@@ -28,8 +28,9 @@ from filterkit.filter.fuse import Fusion
 from filterkit.filter.interfaces import DepthHead, FlowHead, ImageEncoder, PoseHead, SegmentationHead
 from filterkit.filter.predict import Prediction, PredictStep, run_predict_steps
 from filterkit.filter.state import INTERMEDIATES, Depth, EgoMotion, Features, FilterState, StepOutputs
-from filterkit.geometry import disp_to_depth, pose_vec_to_mat, scale_intrinsics
+from filterkit.geometry import pose_vec_to_mat, scale_intrinsics
 from filterkit.geometry.shapes import check_shape
+from filterkit.losses import disp_to_depth
 
 #: Recipe key of each optional filter part, for the messages of a filter that lacks one.
 RECIPE_KEYS = {"depth_decoder": "depth_head", "pose_head": "pose_head", "residual_flow_decoder": "flow_head"}
@@ -145,7 +146,7 @@ class StructuredFilter(nn.Module):
         return Depth(disp, {s: disp_to_depth(d, self.min_depth, self.max_depth) for s, d in disp.items()})
 
     def estimate_ego_motion(self, h_prev: Tensor, h_cur: Tensor, camera_state: Tensor | None = None) -> EgoMotion:
-        """``c_t = U(E_mot(h_{t-1}, h_t), c_{t-1})``, ``T_{t-1 -> t} = D_ego(c_t)`` (eq. 8); ``c = None`` is zeros."""
+        """``c_t = U(E_mot(h_{t-1}, h_t), c_{t-1})``, ``T_{t-1 -> t} = D_ego(c_t)`` (eq. 6); ``c = None`` is zeros."""
         vec, camera = self._part("pose_head")(h_prev, h_cur, camera_state)
         return EgoMotion(vec, pose_vec_to_mat(vec), camera)
 

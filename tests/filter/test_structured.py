@@ -52,7 +52,8 @@ def test_first_frame_is_segmented_directly_and_initialises_the_state(model):
 @torch.no_grad()
 def test_identity_motion_and_zero_flow_predict_the_previous_state(model):
     # the ego-motion decoder's and the flow head's last convolutions at zero: T = I and Delta = 0
-    for conv in (model.pose_head.ego_motion_decoder.layers[-1], model.residual_flow_decoder.update_block.flow_head.conv2):
+    last = (model.pose_head.ego_motion_decoder.layers[-1], model.residual_flow_decoder.update_block.flow_head.conv2)
+    for conv in last:
         conv.weight.zero_()
         conv.bias.zero_()
     x = frames()
