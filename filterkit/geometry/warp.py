@@ -51,9 +51,10 @@ def _grid_coords(H: int, W: int, like: torch.Tensor) -> torch.Tensor:
     return like.new_tensor([[2.0 / W, 0.0, 1.0 / W - 1.0], [0.0, 2.0 / H, 1.0 / H - 1.0], [0.0, 0.0, 1.0]])
 
 
-# A z-buffer entry is the key (float32 bits of the depth << 32) | source pixel index: for positive depths the
-# bits order like the depths, so the smallest key is the nearest point, ties going to the lowest index. EMPTY is
-# above every finite depth's key and its low bits (index 0) are a valid index.
+# When gradients are needed, a z-buffer entry is a key (float32 bits of the depth << 32) | source pixel index: for
+# positive depths the bits order like the depths, so the smallest key is the nearest point (ties going to the lowest
+# index) and names the point whose depth to gather. _EMPTY is above every finite depth's key and its low bits
+# (index 0) are a valid index. Without gradients the entry is the depth itself, inf when empty.
 _EMPTY = 0x7FFFFFFF << 32
 _LOW_BITS = 0xFFFFFFFF
 
@@ -63,11 +64,12 @@ def _zbuffer(depth: torch.Tensor, M: torch.Tensor, e: torch.Tensor, min_depth: f
 
     Each source pixel's point has homogeneous target pixel ``h = depth * M [u, v, 1] + e`` (``M = K R K^-1``,
     ``e = K t``) and depth ``z = h_z``; it is splatted to the nearest target pixel, where the nearest point wins
-    (``scatter_reduce(..., "amin")`` of the keys above).
+    (``scatter_reduce(..., "amin")``).
 
     Returns:
-        ``z`` ``(B, 1, H, W)``, every source point's depth in the target camera (differentiable), and ``keys``
-        ``(B, H + 2, W + 2)``, the z-buffer with a one-pixel ring of ``_EMPTY`` around the image.
+        ``z`` ``(B, 1, H, W)``, every source point's depth in the target camera, and the z-buffer
+        ``(B, H + 2, W + 2)`` with an empty one-pixel ring around the image: keys (``int64``, see above) if ``z``
+        requires a gradient, else depths.
     """
     B, _, H, W = depth.shape
     z = torch.addcmul(e[:, 2:, :, None], _affine_in_pixels(M[:, 2:], H, W), depth)
@@ -81,16 +83,19 @@ def _zbuffer(depth: torch.Tensor, M: torch.Tensor, e: torch.Tensor, min_depth: f
         uv[:, 1].clamp_(0, H + 1).floor_()
         target = torch.add(uv[:, 0], uv[:, 1], alpha=W + 2).view(B, H * W).long()  # truncation floors u >= 0
         target.masked_fill_(z.view(B, H * W) <= min_depth, 0)  # behind the camera: onto the ring's corner
-        depth_bits = z.view(B, H * W).float().view(torch.int32).long()
-        key = torch.add(torch.arange(H * W, device=z.device), depth_bits, alpha=1 << 32)
-        keys = torch.full((B, (H + 2) * (W + 2)), _EMPTY, dtype=torch.long, device=z.device)
-        keys = keys.scatter_reduce_(1, target, key, reduce="amin").view(B, H + 2, W + 2)
-        for ring in (keys[:, 0], keys[:, -1], keys[:, :, 0], keys[:, :, -1]):
-            ring.fill_(_EMPTY)
-    return z, keys
+        if z.requires_grad:
+            depth_bits = z.view(B, H * W).float().view(torch.int32).long()
+            entry, empty = torch.add(torch.arange(H * W, device=z.device), depth_bits, alpha=1 << 32), _EMPTY
+        else:
+            entry, empty = z.view(B, H * W), torch.inf
+        zbuf = entry.new_full((B, (H + 2) * (W + 2)), empty).scatter_reduce_(1, target, entry, reduce="amin")
+        zbuf = zbuf.view(B, H + 2, W + 2)
+        for ring in (zbuf[:, 0], zbuf[:, -1], zbuf[:, :, 0], zbuf[:, :, -1]):
+            ring.fill_(empty)
+    return z, zbuf
 
 
-def _fill_cracks(keys: torch.Tensor) -> torch.Tensor:
+def _fill_cracks(zbuf: torch.Tensor, empty: float) -> torch.Tensor:
     """Fill the one-pixel cracks of a z-buffer with the nearest of their 8 neighbours.
 
     Where the camera moves towards a surface, its image is magnified and neighbouring source pixels land up to two
@@ -101,21 +106,22 @@ def _fill_cracks(keys: torch.Tensor) -> torch.Tensor:
     z-buffer's own rule. Cracks on the image's outermost pixels, which have no neighbour beyond, stay holes.
 
     Args:
-        keys: ``(B, H + 2, W + 2)`` z-buffer keys with an empty one-pixel ring (see :func:`_zbuffer`).
+        zbuf: ``(B, H + 2, W + 2)`` z-buffer with an empty one-pixel ring (see :func:`_zbuffer`).
+        empty: its value for an empty pixel.
 
     Returns:
-        ``(B, H, W)`` keys of the image, cracks filled.
+        ``(B, H, W)`` z-buffer of the image, cracks filled.
     """
-    hit = keys != _EMPTY
+    hit = zbuf != empty
     c = slice(1, -1)
     crack = ~hit[:, c, c] & (
         (hit[:, c, :-2] & hit[:, c, 2:])
         | (hit[:, :-2, c] & hit[:, 2:, c])
         | (hit[:, :-2, :-2] & hit[:, 2:, 2:] & hit[:, :-2, 2:] & hit[:, 2:, :-2])
     )
-    rows = torch.minimum(torch.minimum(keys[..., :-2], keys[..., 1:-1]), keys[..., 2:])  # 3x3 minimum, separably
+    rows = torch.minimum(torch.minimum(zbuf[..., :-2], zbuf[..., 1:-1]), zbuf[..., 2:])  # 3x3 minimum, separably
     nearest = torch.minimum(torch.minimum(rows[:, :-2], rows[:, 1:-1]), rows[:, 2:])
-    return torch.where(crack, nearest, keys[:, c, c])
+    return torch.where(crack, nearest, zbuf[:, c, c])
 
 
 def forward_warp(
@@ -166,13 +172,15 @@ def forward_warp(
     R, t = T_src_to_tgt[:, :3, :3], T_src_to_tgt[:, :3, 3:]
     K_inv = torch.linalg.inv(K)
 
-    # 1. Splat the source depth into the target view, nearest point first (hard z-buffer); each covered target
-    #    pixel takes the depth of its winning source point (a gather, differentiable).
-    z, keys = _zbuffer(depth, K @ R @ K_inv, K @ t, min_depth)
-    keys = _fill_cracks(keys) if fill_cracks else keys[:, 1:-1, 1:-1]
-    hit = (keys != _EMPTY).unsqueeze(1)
-    winner = (keys & _LOW_BITS).view(B, H * W)
-    z_tgt = torch.where(hit, z.view(B, H * W).gather(1, winner).view(B, 1, H, W), 1.0)
+    # 1. Splat the source depth into the target view, nearest point first (hard z-buffer). With gradients, each
+    #    covered target pixel takes the depth of its winning source point by a gather, through which they flow.
+    z, zbuf = _zbuffer(depth, K @ R @ K_inv, K @ t, min_depth)
+    empty = _EMPTY if z.requires_grad else torch.inf
+    zbuf = _fill_cracks(zbuf, empty) if fill_cracks else zbuf[:, 1:-1, 1:-1]
+    hit = (zbuf != empty).unsqueeze(1)
+    if z.requires_grad:
+        zbuf = z.view(B, H * W).gather(1, (zbuf & _LOW_BITS).view(B, H * W))
+    z_tgt = torch.where(hit, zbuf.view(B, 1, H, W), 1.0)
 
     # 2. Lift each covered target pixel with its splatted depth, move it back to the source camera
     #    (X_src = R^T (X_tgt - t)) and sample src there, in grid_sample coordinates A = G K.

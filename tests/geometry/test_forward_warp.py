@@ -236,3 +236,15 @@ def test_shape_errors_name_the_tensor():
         forward_warp(src, depth, T[:, :3], K)
     with pytest.raises(ValueError, match=r"^width must agree: src=8, depth=7"):
         forward_warp(src, depth[..., :7], T, K)
+
+
+def test_the_gradient_free_path_gives_the_same_warp():
+    """Without gradients the z-buffer holds depths, with them keys naming the winning points: the same result."""
+    src, depth, T, K = occlusion_scene(shift=1.84)
+    T = T @ pose_vec_to_mat(torch.tensor([[0.0, 0.1, -2.0, 0.01, 0.02, 0.0]]))  # magnified: cracks to fill
+    with torch.no_grad():
+        expected = forward_warp(src, depth, T, K)
+    warped, valid = forward_warp(src, depth.requires_grad_(True), T, K)
+    assert warped.requires_grad
+    torch.testing.assert_close(warped, expected[0], atol=0, rtol=0)
+    torch.testing.assert_close(valid, expected[1], atol=0, rtol=0)
