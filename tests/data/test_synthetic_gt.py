@@ -1,6 +1,7 @@
 """The synthetic ground truth is self-consistent: flow, residual flow, depth, poses and images agree.
 
-Measured on noise-free renders of scene 3 at 128 x 256 (a gentle curve, cars moving ahead), frames 0 to 3.
+Measured on noise-free renders of scene 5 at 128 x 256 (the camera drives at 5.6 m/s, 9 % of the pixels belong to
+moving road users), frames 0 to 3.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ FRAMES = 4
 
 @pytest.fixture(scope="module")
 def rendered():
-    scene = make_scene(3, FRAMES)
+    scene = make_scene(5, FRAMES)
     K = cityscapes_intrinsics(SIZE)
     frames = [Renderer(scene, K, SIZE).frame(t) for t in range(FRAMES)]
     return scene, K, frames
@@ -54,25 +55,25 @@ def test_rigid_flow_equals_gt_flow_on_static_pixels_and_differs_by_the_residual_
         f = frames[t]
         rigid = rigid_flow(tensor(f.depth), relative_pose(scene, t), Kt)[0].permute(1, 2, 0).numpy()
         static, moving = ~f.moving, f.moving
-        assert moving.mean() > 0.02  # measured 9 %
-        assert np.abs(f.flow - rigid)[static].max() < 2e-3  # pixels; measured 4e-4
+        assert moving.mean() > 0.05  # measured 9 %
+        assert np.abs(f.flow - rigid)[static].max() < 1e-3  # pixels; measured 6e-5
         assert np.abs(f.residual_flow[static]).max() == 0.0
-        assert np.abs(f.flow - rigid - f.residual_flow)[moving].max() < 2e-3
+        assert np.abs(f.flow - rigid - f.residual_flow)[moving].max() < 1e-3  # measured 6e-5
         residual = np.linalg.norm(f.residual_flow[moving], axis=-1)
-        assert residual.mean() > 0.3  # the agents really move (measured about 1 px per frame)
+        assert residual.mean() > 1.0  # the agents really move (measured 6-7 px per frame)
         assert set(np.unique(f.instance[moving] // 1000)) <= {int(c) for c in TrainId if c >= TrainId.PERSON}
 
 
 def test_warping_the_next_frame_back_by_the_gt_flow_reproduces_the_frame(rendered):
-    scene, K, frames = rendered
+    _, _, frames = rendered
     for t in range(FRAMES - 1):
         f, g = frames[t], frames[t + 1]
         warped, valid = backward_warp(tensor(g.rgb), tensor(f.flow))
         mask = visible_next(f, g) & (valid[0, 0].numpy() > 0)
         error = np.abs(warped[0].permute(1, 2, 0).numpy() - f.rgb).mean(-1)[mask]
         unwarped = np.abs(g.rgb - f.rgb).mean(-1)[mask]
-        # measured for t = 0, 1, 2: visible 0.91; mean L1 (per channel, on [0, 1]) 0.0036-0.0040 against
-        # 0.024-0.035 unwarped (ratio 0.10-0.17); median 0.0010-0.0014 against 0.008-0.017 (ratio 0.06-0.17)
+        # measured for t = 0, 1, 2: visible 0.90; mean L1 (per channel, on [0, 1]) 0.0035-0.0044 against
+        # 0.024-0.032 unwarped (ratio 0.11-0.18); median 0.0008-0.0014 against 0.011-0.013 (ratio 0.06-0.13)
         assert mask.mean() > 0.85
         assert error.mean() < 0.006
         assert error.mean() < 0.25 * unwarped.mean()
@@ -88,7 +89,7 @@ def test_road_points_lifted_with_depth_and_pose_lie_on_the_ground_plane(rendered
         road = (f.semantic == TrainId.ROAD).ravel()
         points = scene.camera[t][:3, :3] @ (rays * f.depth.ravel()) + scene.camera[t][:3, 3:]
         assert road.mean() > 0.2
-        assert np.abs(points[1, road]).max() < 1e-3  # metres off the plane y = 0
+        assert np.abs(points[1, road]).max() < 1e-4  # metres off the plane y = 0; measured 4e-7
 
 
 def test_depth_moved_by_the_pose_is_the_next_frames_depth(rendered):
@@ -104,5 +105,5 @@ def test_depth_moved_by_the_pose_is_the_next_frames_depth(rendered):
         moved = rigid_flow(tensor(f.depth), relative_pose(scene, t), torch.from_numpy(K).float()[None])
         there, valid = backward_warp(tensor(1.0 / g.depth), moved)  # the next frame's disparity where it lands
         relative = np.abs(there[0, 0].numpy() * z_next - 1.0)[static & (valid[0, 0].numpy() > 0)]
-        assert np.median(relative) < 1e-4  # measured about 1e-5
-        assert np.mean(relative < 0.01) > 0.9  # the rest: occluded in the next frame or at depth edges
+        assert np.median(relative) < 1e-5  # measured 1e-7 (float32)
+        assert np.mean(relative < 0.01) > 0.9  # measured 0.95; the rest: occluded in the next frame or at depth edges

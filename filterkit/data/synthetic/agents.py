@@ -157,10 +157,15 @@ class Track:
 
     def clear_of(self, discs: np.ndarray, margin: float) -> bool:
         """Whether this footprint stays ``margin`` away from ``discs`` (``(n, m, 3)`` per frame or ``(m, 3)``)."""
+        if discs.ndim == 2:  # static discs: only those near the track matter
+            reach = self.discs[..., 2].max() + discs[:, 2].max() + margin
+            lo, hi = self.discs[..., :2].min((0, 1)) - reach, self.discs[..., :2].max((0, 1)) + reach
+            discs = discs[((discs[:, :2] > lo) & (discs[:, :2] < hi)).all(1)]
         if discs.size == 0:
             return True
         other = np.broadcast_to(discs, (len(self.discs),) + discs.shape[-2:])
-        gap = np.linalg.norm(self.discs[:, :, None, :2] - other[:, None, :, :2], axis=-1)
+        offset = self.discs[:, :, None, :2] - other[:, None, :, :2]
+        gap = np.sqrt((offset**2).sum(-1))
         return bool((gap - self.discs[:, :, None, 2] - other[:, None, :, 2] > margin).all())
 
 

@@ -82,6 +82,9 @@ class Path:
     yaw: np.ndarray
     curvature: np.ndarray
 
+    def __post_init__(self) -> None:
+        self.bends = np.abs(self.curvature)
+
     @property
     def length(self) -> float:
         """Arc length of the path."""
@@ -98,7 +101,7 @@ class Path:
     def max_curvature_ahead(self, s: float, lookahead: float) -> float:
         """Largest ``|curvature|`` between arc lengths ``s`` and ``s + lookahead``."""
         i = int(s / STEP)
-        return float(np.abs(self.curvature[i : i + int(lookahead / STEP) + 1]).max(initial=0.0))
+        return float(self.bends[i : i + int(lookahead / STEP) + 1].max(initial=0.0))
 
 
 def _straight(start: np.ndarray, yaw: float, length: float, offsets: tuple[float, float], change: tuple[float, float]

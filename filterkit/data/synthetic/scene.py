@@ -89,17 +89,23 @@ class Instances:
 
 
 def ego_drive(grid: Grid, rng: np.random.Generator, times: np.ndarray):
-    """The ego vehicle's path, driving behaviour and camera mount."""
+    """The ego vehicle's path, driving behaviour, camera mount and the intersections near its route.
+
+    Half of the drives start within 15 m of a turn's start, so that short sequences often turn; a drive cruises
+    (80 %), brakes to a stop (12 %) or starts from a standstill (8 %); a third change lanes early on.
+    """
     heading, a = int(rng.integers(4)), grid.turn_start
-    before = rng.uniform(a + 1.0, grid.block_length(heading) - a - 1.0)
-    actions = [int(a) for a in rng.choice((0, 1, -1), size=4, p=(0.4, 0.3, 0.3))]
+    free = grid.block_length(heading) - 2 * a - 1.0
+    before = a + (rng.uniform(1.0, 15.0) if rng.random() < 0.5 else rng.uniform(1.0, free))
+    actions = [int(action) for action in rng.choice((0, 1, -1), size=4, p=(0.4, 0.3, 0.3))]
     lanes = (grid.lane_width / 2, 1.5 * grid.lane_width)
     lane = int(rng.integers(2))
-    change = (rng.uniform(-15.0, 20.0), rng.uniform(25.0, 40.0), lanes[1 - lane]) if rng.random() < 0.35 else None
-    stops = ((rng.uniform(0.1, 0.6) * times[-1], rng.uniform(0.5, 2.5)),) if rng.random() < 0.25 else ()
+    change = (rng.uniform(-12.0, 6.0), rng.uniform(20.0, 35.0), lanes[1 - lane]) if rng.random() < 0.35 else None
     cruise = rng.uniform(5.0, 11.0)
-    how = Driving(cruise, 0.0 if rng.random() < 0.1 else cruise, stops, brake=rng.uniform(2.5, 4.5), wobble=0.1,
-                  phase=rng.uniform(0, 2 * np.pi))
+    mode = rng.choice(3, p=(0.8, 0.12, 0.08))
+    start = (cruise, min(cruise, rng.uniform(3.0, 7.0)), 0.0)[mode]
+    stops = ((), ((rng.uniform(0.0, 0.3) * times[-1], rng.uniform(1.0, 3.0)),), ((0.0, rng.uniform(0.3, 1.5)),))[mode]
+    how = Driving(cruise, start, stops, brake=rng.uniform(2.5, 4.5), wobble=0.1, phase=rng.uniform(0, 2 * np.pi))
     path = lane_path(grid, (0, 0), heading, before, lanes[lane], actions, change, min_length=1.3 * cruise * times[-1])
     mount = Mount(height=rng.uniform(1.25, 1.6), pitch=rng.uniform(-0.03, 0.01),
                   phases=tuple(rng.uniform(0, 2 * np.pi, 3)))

@@ -146,10 +146,12 @@ def paint(f: Surface) -> np.ndarray:
     rgb = mix(rgb, DARK * 2, band(f.v, 0.0, low * f.height, f.fv) * f.side)
     panels = stripes(f.u, 0.6, 0.06, f.fu) * (variant == 1) * f.side
     rgb = mix(rgb, rgb * 0.7, panels)
-    windows = band(f.v, 0.55 * f.height, 0.85 * f.height, f.fv) * stripes(f.u, 1.3, 0.82, f.fu) * (variant == 2) * f.side
+    band_of_windows = band(f.v, 0.55 * f.height, 0.85 * f.height, f.fv) * (variant == 2) * f.side
+    windows = band_of_windows * stripes(f.u, 1.3, 0.82, f.fu)
     rgb = mix(rgb, GLASS * (0.8 + 0.4 * f.grain(0.3)), windows)
     wheel_u = np.minimum(np.abs(f.u - 0.18 * f.width), np.abs(f.u - 0.82 * f.width))
-    wheels = band(np.hypot(wheel_u, f.v - 0.25), 0.0, 0.33, np.maximum(f.fu, f.fv)) * (f.side & ~f.front) * (variant != 3)
+    wheels = band(np.hypot(wheel_u, f.v - 0.25), 0.0, 0.33, np.maximum(f.fu, f.fv)) * (f.side & ~f.front)
+    wheels *= variant != 3
     frame = np.maximum(stripes(f.u, 0.35, 0.3, f.fu), stripes(f.v, 0.5, 0.25, f.fv)) * (variant == 3)
     rgb = mix(rgb, DARK, np.maximum(wheels, 1.0 - frame - (variant != 3)))
     return np.where(f.side[:, None], rgb, f.color * (0.55 + 0.6 * f.grain(0.05)))

@@ -3,8 +3,8 @@
 A vehicle drives at a cruise speed, slows down for curves so that its lateral acceleration stays below a limit
 (it looks ahead as far as it needs to brake), stops in given time windows, and reaches its target speed with a
 proportional controller whose acceleration is bounded and changes with bounded jerk (so the pitch that follows
-the acceleration is smooth). The camera rides on such a vehicle: its yaw follows the path, it pitches with the longitudinal
-acceleration (nose down when braking), rolls with the lateral acceleration and oscillates a little on the road.
+the acceleration is smooth). The camera rides on such a vehicle: its yaw follows the path, it pitches with the
+longitudinal acceleration (nose down when braking), rolls with the lateral acceleration and oscillates a little.
 """
 
 from __future__ import annotations
@@ -60,15 +60,19 @@ def drive(path: Path, times: np.ndarray, how: Driving) -> tuple[np.ndarray, np.n
     steps = int(np.ceil(times[-1] / SUBSTEP)) + 1
     s, v, a = np.zeros(steps), np.zeros(steps), np.zeros(steps)
     v[0] = how.start_speed
+    wobble = how.cruise * (1.0 + how.wobble * np.sin(2 * np.pi * np.arange(steps) * SUBSTEP / 6.0 + how.phase))
+    stopped = np.zeros(steps, bool)
+    for t0, duration in how.stops:
+        stopped[int(np.ceil(t0 / SUBSTEP)) : int(np.ceil((t0 + duration) / SUBSTEP))] = True
+    step_jerk = how.jerk * SUBSTEP
     for k in range(1, steps):
-        t = k * SUBSTEP
-        target = how.cruise * (1.0 + how.wobble * np.sin(2 * np.pi * t / 6.0 + how.phase))
-        lookahead = v[k - 1] ** 2 / (2 * how.brake) + v[k - 1] + 4.0
-        target = min(target, np.sqrt(how.lateral_accel / max(path.max_curvature_ahead(s[k - 1], lookahead), 1e-6)))
-        if any(t0 <= t < t0 + d for t0, d in how.stops) or s[k - 1] >= path.length - 1.0:
-            target = 0.0
-        wanted = np.clip(2.0 * (target - v[k - 1]), -how.brake, how.accel)
-        a[k] = a[k - 1] + np.clip(wanted - a[k - 1], -how.jerk * SUBSTEP, how.jerk * SUBSTEP)
+        target = 0.0
+        if not stopped[k] and s[k - 1] < path.length - 1.0:
+            lookahead = v[k - 1] ** 2 / (2 * how.brake) + v[k - 1] + 4.0
+            curve = max(path.max_curvature_ahead(s[k - 1], lookahead), 1e-6)
+            target = min(wobble[k], (how.lateral_accel / curve) ** 0.5)
+        wanted = min(max(2.0 * (target - v[k - 1]), -how.brake), how.accel)
+        a[k] = a[k - 1] + min(max(wanted - a[k - 1], -step_jerk), step_jerk)
         v[k] = max(v[k - 1] + a[k] * SUBSTEP, 0.0)
         s[k] = s[k - 1] + 0.5 * (v[k - 1] + v[k]) * SUBSTEP
     grid = np.arange(steps) * SUBSTEP
