@@ -78,7 +78,7 @@ def _zbuffer(depth: torch.Tensor, M: torch.Tensor, e: torch.Tensor, min_depth: f
         # both coordinates. Clamping then sends points that land off the image onto the ring, emptied afterwards.
         S = M.new_tensor([[1.0, 0.0, 1.5], [0.0, 1.0, 1.5]])
         uv = torch.addcmul((S @ e)[..., None], _affine_in_pixels(S @ M, H, W), depth)
-        uv.div_(z.clamp(min=min_depth))
+        uv.div_(z)  # where z <= min_depth this may be inf or nan: those points are dropped below
         uv[:, 0].clamp_(0, W + 1)
         uv[:, 1].clamp_(0, H + 1).floor_()
         target = torch.add(uv[:, 0], uv[:, 1], alpha=W + 2).view(B, H * W).long()  # truncation floors u >= 0
@@ -95,7 +95,7 @@ def _zbuffer(depth: torch.Tensor, M: torch.Tensor, e: torch.Tensor, min_depth: f
     return z, zbuf
 
 
-def _fill_cracks(zbuf: torch.Tensor, empty: float) -> torch.Tensor:
+def _fill_cracks(zbuf: torch.Tensor, empty: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Fill the one-pixel cracks of a z-buffer with the nearest of their 8 neighbours.
 
     Where the camera moves towards a surface, its image is magnified and neighbouring source pixels land up to two
@@ -110,7 +110,7 @@ def _fill_cracks(zbuf: torch.Tensor, empty: float) -> torch.Tensor:
         empty: its value for an empty pixel.
 
     Returns:
-        ``(B, H, W)`` z-buffer of the image, cracks filled.
+        ``(B, H, W)`` z-buffer of the image, cracks filled, and ``(B, H, W)`` whether each pixel is covered.
     """
     hit = zbuf != empty
     c = slice(1, -1)
@@ -121,7 +121,7 @@ def _fill_cracks(zbuf: torch.Tensor, empty: float) -> torch.Tensor:
     )
     rows = torch.minimum(torch.minimum(zbuf[..., :-2], zbuf[..., 1:-1]), zbuf[..., 2:])  # 3x3 minimum, separably
     nearest = torch.minimum(torch.minimum(rows[:, :-2], rows[:, 1:-1]), rows[:, 2:])
-    return torch.where(crack, nearest, zbuf[:, c, c])
+    return torch.where(crack, nearest, zbuf[:, c, c]), hit[:, c, c] | crack
 
 
 def forward_warp(
@@ -176,10 +176,14 @@ def forward_warp(
     #    covered target pixel takes the depth of its winning source point by a gather, through which they flow.
     z, zbuf = _zbuffer(depth, K @ R @ K_inv, K @ t, min_depth)
     empty = _EMPTY if z.requires_grad else torch.inf
-    zbuf = _fill_cracks(zbuf, empty) if fill_cracks else zbuf[:, 1:-1, 1:-1]
-    hit = (zbuf != empty).unsqueeze(1)
+    if fill_cracks:
+        zbuf, hit = _fill_cracks(zbuf, empty)
+    else:
+        zbuf = zbuf[:, 1:-1, 1:-1]
+        hit = zbuf != empty
     if z.requires_grad:
         zbuf = z.view(B, H * W).gather(1, (zbuf & _LOW_BITS).view(B, H * W))
+    hit = hit.unsqueeze(1)
     z_tgt = torch.where(hit, zbuf.view(B, 1, H, W), 1.0)
 
     # 2. Lift each covered target pixel with its splatted depth, move it back to the source camera

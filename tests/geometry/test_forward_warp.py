@@ -248,3 +248,12 @@ def test_the_gradient_free_path_gives_the_same_warp():
     assert warped.requires_grad
     torch.testing.assert_close(warped, expected[0], atol=0, rtol=0)
     torch.testing.assert_close(valid, expected[1], atol=0, rtol=0)
+
+
+def test_pixels_without_depth_are_holes():
+    """Depth 0 (no measurement) is closer than min_depth: the point is dropped, even under the identity pose."""
+    src, depth = torch.rand(1, 2, 9, 9), torch.full((1, 1, 9, 9), 3.0)
+    depth[..., 3:6, 3:6] = 0.0
+    warped, valid = forward_warp(src, depth, torch.eye(4)[None], pinhole(9, 9, 9.0))
+    assert valid[..., 3:6, 3:6].eq(0).all() and warped[..., 3:6, 3:6].eq(0).all()
+    assert valid.sum() == 81 - 9
