@@ -1,18 +1,25 @@
 """Predict step ``ego``: ego-motion compensation of the scene state (paper, "Depth Estimation and Ego-Motion
 Compensation").
 
-``D = D_depth(s)`` at the state's stride, ``c_t, T_{t-1 -> t}`` from the ego-motion filter (eq. 6), and
+``D = D_depth(s)`` on the state grid, ``c_t, T_{t-1 -> t}`` from the ego-motion filter (eq. 6), and
 ``s_ego = F_fwd(s, D, T_{t-1 -> t}, K)`` (eq. 1 applied to the state): the forward warp that moves the static
-scene's features to where the camera sees them now. Only the state-stride disparity is computed; the finer levels
-of the depth decoder are never run here.
+scene's features to where the camera sees them now. By default the depth decoder runs only up to the state's own
+stride; its finer levels are never computed here. That level must be trained: stage 1's view synthesis has to
+include the state's stride (monodepth2's multi-scale loss). ``depth_stride`` instead takes a finer level and
+average-pools its disparity to the state grid (``1 / D`` is affine in the disparity, so this averages inverse
+depth).
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import torch.nn.functional as F
+from pydantic import Field
+
 from filterkit.filter.predict import Prediction, PredictResult, PredictStep
 from filterkit.geometry import forward_warp
+from filterkit.losses import disp_to_depth
 from filterkit.registry import PluginArgs
 
 if TYPE_CHECKING:
@@ -28,21 +35,26 @@ class EgoCompensation(PredictStep):
         """Arguments of ``ego``.
 
         Attributes:
+            depth_stride: the depth decoder level the warp uses: None for the state's stride (the cheapest), or a
+                finer one (e.g. 1) pooled to the state grid.
             fill_cracks: fill the one-pixel cracks of the forward warp (``filterkit.geometry.forward_warp``).
         """
 
+        depth_stride: int | None = Field(None, gt=0)
         fill_cracks: bool = True
 
     def __init__(self, args: Args):
         super().__init__()
-        self.fill_cracks = args.fill_cracks
+        self.depth_stride, self.fill_cracks = args.depth_stride, args.fill_cracks
 
     def forward(self, model: StructuredFilter, p: Prediction) -> PredictResult:
-        depth = model.estimate_depth(p.scene, strides=(model.stride,))
+        stride = self.depth_stride or model.stride
+        disp = model.estimate_depth(p.scene, strides=(stride,)).disp[stride]
+        if stride != model.stride:
+            disp = F.adaptive_avg_pool2d(disp, p.scene.shape[-2:])
+        D = disp_to_depth(disp, model.min_depth, model.max_depth)
         ego = model.estimate_ego_motion(p.previous.features.h, p.features.h, p.camera)
-        D = depth.depth[model.stride]
         s_ego, valid = forward_warp(p.scene, D, ego.T, p.K, fill_cracks=self.fill_cracks)
         return PredictResult(s_ego, ego.camera, {
-            "depth": D, "disp": depth.disp[model.stride], "pose_vec": ego.vec, "pose": ego.T,
-            "ego_warped": s_ego, "ego_valid": valid,
+            "depth": D, "disp": disp, "pose_vec": ego.vec, "pose": ego.T, "ego_warped": s_ego, "ego_valid": valid,
         })

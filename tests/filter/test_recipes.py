@@ -9,7 +9,7 @@ from tiny_recipes import RECIPES, REPO, tiny_recipe
 from filterkit.filter.build import build_filter
 from filterkit.recipe import load_recipe
 
-H, W, T = 64, 128, 6
+B, H, W, T = 1, 64, 128, 6
 CITYSCAPES = REPO / "recipes/cityscapes"
 
 
@@ -20,19 +20,19 @@ def test_every_recipe_runs_a_clip(path, tmp_path):
     model = build_filter(recipe.model).eval()
     steps = [s.name for s in recipe.model.predict]
     C, s = model.image_encoder.feature_info.channels, model.stride
-    K = torch.tensor([[50.0, 0.0, 63.5], [0.0, 50.0, 31.5], [0.0, 0.0, 1.0]]).expand(2, 3, 3)
-    outs = model(torch.rand(2, T, 3, H, W), K)
+    K = torch.tensor([[50.0, 0.0, 63.5], [0.0, 50.0, 31.5], [0.0, 0.0, 1.0]]).expand(B, 3, 3)
+    outs = model(torch.rand(B, T, 3, H, W), K)
     assert len(outs) == T
     expected = {
-        "logits": (2, 19, H, W), "state": (2, C, H // s, W // s),
-        "logits_propagated": (2, 19, H, W) if steps else None,
-        "depth": (2, 1, H // s, W // s) if "ego" in steps else None,
-        "pose": (2, 4, 4) if "ego" in steps else None,
-        "pose_vec": (2, 6) if "ego" in steps else None,
-        "ego_warped": (2, C, H // s, W // s) if "ego" in steps else None,
-        "residual_flow": (2, 2, H // s, W // s) if {"object", "flow"} & set(steps) else None,
-        "object_warped": (2, C, H // s, W // s) if {"object", "flow"} & set(steps) else None,
-        "update_gate": (2, C, H // s, W // s) if recipe.model.fusion.name == "gate" else None,
+        "logits": (B, 19, H, W), "state": (B, C, H // s, W // s),
+        "logits_propagated": (B, 19, H, W) if steps else None,
+        "depth": (B, 1, H // s, W // s) if "ego" in steps else None,
+        "pose": (B, 4, 4) if "ego" in steps else None,
+        "pose_vec": (B, 6) if "ego" in steps else None,
+        "ego_warped": (B, C, H // s, W // s) if "ego" in steps else None,
+        "residual_flow": (B, 2, H // s, W // s) if {"object", "flow"} & set(steps) else None,
+        "object_warped": (B, C, H // s, W // s) if {"object", "flow"} & set(steps) else None,
+        "update_gate": (B, C, H // s, W // s) if recipe.model.fusion.name == "gate" else None,
     }
     for t, out in enumerate(outs):
         for name, shape in expected.items():
