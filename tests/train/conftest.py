@@ -38,11 +38,11 @@ def tiny_recipe(tmp_path):
     if not TINY.exists():
         pytest.skip("recipes/synthetic/tiny.yaml is not there yet")
 
-    def write(name: str = "recipe.yaml", *, steps: int = 2, out_dir: Path | None = None, **overrides) -> Path:
+    def write(name: str = "recipe.yaml", *, steps: int = 2, output: Path | None = None, **overrides) -> Path:
         base = yaml.safe_load(TINY.read_text())
         stages = [{"name": s["name"], "steps": steps} for s in base.get("stages", [])]
         data = {"extends": str(TINY), "stages": stages,
-                "output": {"dir": str(out_dir or tmp_path / "out"), "log_every": 1, "checkpoint_every": 1000}}
+                "output": {"dir": str(output or tmp_path / "out"), "log_every": 1, "checkpoint_every": 1000}}
         for key, value in overrides.items():
             if key == "stages":
                 by_name = {s["name"]: s for s in data["stages"]}

@@ -37,8 +37,7 @@ SCRIPT = textwrap.dedent("""
 
 
 def torchrun(script, *args) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [REPO, os.environ.get("PYTHONPATH")])),
-           "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "PYTHONPATH": REPO, "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", str(script), *args]
     return subprocess.run(cmd, check=False, env=env, capture_output=True, text=True, timeout=300)
 

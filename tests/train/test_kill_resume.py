@@ -39,7 +39,7 @@ SCRIPT = textwrap.dedent("""
 
 
 def run(script, recipe, output, kill_at: int = -1, resume: bool = False) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [REPO, os.environ.get("PYTHONPATH")]))}
+    env = {**os.environ, "PYTHONPATH": REPO}
     args = [str(script), str(recipe), str(output), str(kill_at), "resume" if resume else "fresh"]
     return subprocess.run([sys.executable, *args], check=False, env=env, capture_output=True, text=True, timeout=300)
 
