@@ -12,6 +12,7 @@ import torch
 
 from filterkit.data.sample import collate_clips
 from filterkit.data.synthetic import SPLIT_SEEDS, SyntheticArgs, SyntheticDataset, cityscapes_intrinsics, write_dataset
+from filterkit.data.synthetic.dataset import CACHE
 from filterkit.data.synthetic.disk import README
 from filterkit.errors import DataError
 from filterkit.geometry import scale_intrinsics
@@ -62,6 +63,10 @@ def test_a_seed_always_gives_the_same_clips_and_cache_changes_nothing():
     uncached = SyntheticDataset(SyntheticArgs(**TINY, cache=False), split="train", offsets=offsets)
     for i in (0, 5):
         assert same_clip(cached[i], again[i]) and same_clip(cached[i], uncached[i])
+    assert cached.sequences[0].key in CACHE  # rendered once, shared by every dataset of the process
+    entries = len(CACHE)
+    SyntheticDataset(SyntheticArgs(**TINY), split="train", offsets=[-1, 0, 1])[3]
+    assert len(CACHE) == entries
     other = SyntheticDataset(SyntheticArgs(**{**TINY, "seed": 1}), split="train", offsets=offsets)
     assert other[0].sequence == "0000001" and not torch.equal(other[0].images, cached[0].images)
     assert same_clip(other[0], cached[4])  # sequence 1 of seed 0 is sequence 0 of seed 1

@@ -2,8 +2,9 @@
 
 Every anchor frame of every sequence of a split is one item: the frames at ``anchor + offset`` for each of the
 stage's offsets (``[-1, 0, 1]`` a triplet, ``[0, 1]`` a pair, ``[0, ..., 5]`` a clip). Sequences are rendered on
-the fly from their seeds (and, with ``cache``, kept in memory once rendered; each DataLoader worker keeps its own
-cache) or read back from a folder that ``filterkit synth`` wrote (``root``).
+the fly from their seeds or read back from a folder that ``filterkit synth`` wrote (``root``). With ``cache`` a
+sequence is rendered (or read) once per process and kept in memory, shared by every dataset of that process (the
+stages of one training run render their data once); each DataLoader worker process keeps its own copy.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from filterkit.errors import DataError
 
 SPLIT_SIZE = 1_000_000
 SPLIT_SEEDS = {"train": 0, "val": SPLIT_SIZE, "test": 2 * SPLIT_SIZE}  # first scene seed of each split
+CACHE: dict[tuple, Frames] = {}  # every frame of each sequence read or rendered with `cache` on, by its key
 
 
 class SplitSizes(pydantic.BaseModel, extra="forbid"):
@@ -50,8 +52,8 @@ class SyntheticArgs(pydantic.BaseModel, extra="forbid"):
         fy: vertical focal length (None: ``2265.30 H / 1024``).
         cx: principal point column (None: ``(1096.98 + 0.5) W / 2048 - 0.5``).
         cy: principal point row (None: ``(513.137 + 0.5) H / 1024 - 0.5``).
-        cache: keep every sequence in memory once rendered or read (a 30-frame sequence of 128 x 256 with its
-            ground truth takes about 24 MB).
+        cache: keep every sequence in memory once rendered or read, for the life of the process (a 30-frame
+            sequence with its ground truth takes about 15 MB at 96 x 192, 26 MB at 128 x 256).
     """
 
     root: Path | None = None
@@ -97,6 +99,11 @@ class DiskSequence:
         """The folder's name."""
         return self.folder.name
 
+    @property
+    def key(self) -> tuple:
+        """What identifies the sequence's frames in :data:`CACHE`."""
+        return "disk", str(self.folder.resolve()), self.size
+
     def frames(self, ids: Sequence[int]) -> Frames:
         """Reads frames ``ids``."""
         return read_frames(self.folder, ids, self.poses, self.size)
@@ -131,7 +138,6 @@ class SyntheticDataset(torch.utils.data.Dataset):
         if self.sequences and not self.items:
             raise ValueError(f"offsets {list(offsets)} span more frames than the sequences have "
                              f"({min(s.length for s in self.sequences)})")
-        self._cache: dict[int, Frames] = {}
 
     def _sequences(self) -> list[RenderedSequence | DiskSequence]:
         args, first = self.args, SPLIT_SEEDS[self.split]
@@ -153,11 +159,12 @@ class SyntheticDataset(torch.utils.data.Dataset):
 
     def frames(self, index: int, ids: Sequence[int]) -> Frames:
         """Frames ``ids`` of sequence ``index`` (from the cache when it is on)."""
+        sequence = self.sequences[index]
         if not self.args.cache:
-            return self.sequences[index].frames(ids)
-        if index not in self._cache:
-            self._cache[index] = self.sequences[index].frames(range(self.sequences[index].length))
-        return self._cache[index].take(ids)
+            return sequence.frames(ids)
+        if sequence.key not in CACHE:
+            CACHE[sequence.key] = sequence.frames(range(sequence.length))
+        return CACHE[sequence.key].take(ids)
 
     def __getitem__(self, i: int) -> Clip:
         index, anchor = self.items[i]

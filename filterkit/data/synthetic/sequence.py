@@ -86,6 +86,11 @@ class RenderedSequence:
         return f"{self.seed:07d}"
 
     @property
+    def key(self) -> tuple:
+        """What identifies the sequence's frames (for caches)."""
+        return "rendered", self.seed, self.length, tuple(self.size), self.K.tobytes(), self.nuisance, self.frame_rate
+
+    @property
     def scene(self) -> Scene:
         """The scene (made on first use)."""
         return self.renderer.scene
