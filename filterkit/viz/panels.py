@@ -24,8 +24,12 @@ _MISSING_GREY = 96
 
 
 def _titled(tile: np.ndarray, title: str) -> np.ndarray:
+    """The tile under a white bar with its title, the font shrunk (down to half size) to fit the tile's width."""
     bar = np.full((TITLE_HEIGHT, tile.shape[1], 3), 255, dtype=np.uint8)
-    cv2.putText(bar, title, (3, TITLE_HEIGHT - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    scale = 0.4
+    width = cv2.getTextSize(title, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)[0][0]
+    scale *= max(min(1.0, (tile.shape[1] - 6) / max(width, 1)), 0.5)
+    cv2.putText(bar, title, (3, TITLE_HEIGHT - 5), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1, cv2.LINE_AA)
     return np.concatenate([bar, tile])
 
 

@@ -1,0 +1,163 @@
+"""``filterkit bench``: parameters, time per frame and FPS of every module of a filter and of the whole filter, the
+per-frame baseline beside it, and peak memory (paper, appendix tables of throughput and inference speed).
+
+Protocol (paper, appendix "Evaluation Metrics"): the filter runs online over clips of 6 frames of random images at
+the given size with randomly initialised weights (speed does not depend on the weights); each figure is the median
+over ``repeats`` clips after ``warmup`` clips, per frame of the clip, CUDA-synchronised. The per-frame baseline is
+the same image encoder and segmentation decoder run on every frame without the filter.
+"""
+
+from __future__ import annotations
+
+import platform
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import torch
+from pydantic import BaseModel
+
+from filterkit.bench.memory import peak_memory
+from filterkit.bench.timing import (
+    COMPENSATION_NAMES,
+    ModuleTimer,
+    median_ms_per_frame,
+    module_ms_per_frame,
+    run_filter,
+    run_per_frame,
+    synchronizer,
+    timed_modules,
+)
+from filterkit.bench.train_step import random_clip, training_step
+from filterkit.errors import FilterkitError
+from filterkit.filter.build import build_filter
+from filterkit.recipe import load_recipe
+from filterkit.train.distributed import pick_device
+
+CLIP_FRAMES = 6
+
+#: Table order of the modules, as in the paper's appendix tables.
+ROW_ORDER = ("image_encoder", "motion_encoder", "motion_update", "ego_motion_decoder", "depth_decoder",
+             COMPENSATION_NAMES["ego"], "residual_flow_decoder", COMPENSATION_NAMES["object"], "feature_fusion",
+             "segmentation_decoder")
+
+
+def _count(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def _compile(model: torch.nn.Module) -> None:
+    """Replaces every paper module by its ``torch.compile``-d version in place (the warps stay eager)."""
+    qualified = {id(m): name for name, m in model.named_modules()}
+    for module in model.paper_modules().values():
+        parent, _, attribute = qualified[id(module)].rpartition(".")
+        setattr(model.get_submodule(parent), attribute, torch.compile(module))
+
+
+def bench(recipe: BaseModel | str | Path, *, device: str = "cpu", size: tuple[int, int] = (256, 512),
+          repeats: int = 5, warmup: int = 2, compile: bool = False, train_memory: bool = True,
+          train_batch: int | None = None, seed: int = 0) -> dict[str, Any]:
+    """Measures a recipe's filter.
+
+    Args:
+        recipe: a recipe or its path.
+        device: ``cpu`` | ``cuda`` | ``auto``.
+        size: ``(H, W)`` of the frames, multiples of the filter's stride.
+        repeats: timed clips per figure (the median is reported).
+        warmup: untimed clips before timing (more are needed with ``compile``).
+        compile: time the paper modules compiled with ``torch.compile``.
+        train_memory: also measure the peak memory of one training step of each stage.
+        train_batch: clips per training step; default each stage's ``batch_size``.
+        seed: seed of the random weights and inputs.
+
+    Returns:
+        A JSON-ready dict: ``modules`` (name -> ``{"params", "ms", "fps"}`` in table order, modules the filter
+        lacks left out), ``filter`` and ``per_frame`` (``{"params", "ms", "fps"}``), ``ratio`` (filter ms /
+        per-frame ms), ``unattributed_ms`` (the time of the hooked run outside the timed modules, e.g. the
+        intrinsics scaling), ``memory`` (``inference`` and ``training`` per stage), and the set-up (``device``, ``size``...).
+
+    Raises:
+        FilterkitError: the size is not a multiple of the filter's stride.
+    """
+    source = str(recipe) if isinstance(recipe, str | Path) else None
+    recipe = load_recipe(recipe) if source else recipe
+    torch.manual_seed(seed)
+    dev = pick_device(device)
+    model = build_filter(recipe.model).to(dev).eval()
+    H, W = size
+    if H % model.stride or W % model.stride:
+        raise FilterkitError(f"--size {H}x{W}: height and width must be multiples of the filter's stride "
+                             f"{model.stride}")
+    params = {name: _count(m) for name, m in timed_modules(model, [s.name for s in recipe.model.predict]).items()}
+    if compile:
+        _compile(model)
+    sync = synchronizer(dev)
+    clip = torch.rand(1, CLIP_FRAMES, 3, H, W, device=dev)
+    K = random_clip(1, 1, size, 1, dev).K
+
+    def run() -> None:
+        run_filter(model, clip, K)
+
+    def baseline() -> None:
+        run_per_frame(model, clip)
+
+    inference_memory = peak_memory(run, dev)  # first, before the allocator holds the memory of earlier runs
+    timer = ModuleTimer(timed_modules(model, [s.name for s in recipe.model.predict]), sync)
+    module_ms, outside_ms = module_ms_per_frame(timer, run, CLIP_FRAMES, repeats=repeats, warmup=warmup)
+    filter_ms = median_ms_per_frame(run, CLIP_FRAMES, sync, repeats=repeats, warmup=warmup)
+    per_frame_ms = median_ms_per_frame(baseline, CLIP_FRAMES, sync, repeats=repeats, warmup=warmup)
+    order = [n for n in ROW_ORDER if n in module_ms] + [n for n in module_ms if n not in ROW_ORDER]
+    per_frame_params = params["image_encoder"] + params["segmentation_decoder"]
+    result: dict[str, Any] = {
+        "recipe": source, "device": str(dev), "device_name": _device_name(dev), "threads": torch.get_num_threads(),
+        "size": [H, W], "clip_frames": CLIP_FRAMES, "repeats": repeats, "warmup": warmup, "compile": compile,
+        "modules": {n: {"params": params[n], "ms": module_ms[n], "fps": _fps(module_ms[n])} for n in order},
+        "filter": {"params": _count(model), "ms": filter_ms, "fps": _fps(filter_ms)},
+        "per_frame": {"params": per_frame_params, "ms": per_frame_ms, "fps": _fps(per_frame_ms)},
+        "ratio": filter_ms / per_frame_ms,
+        "unattributed_ms": outside_ms,
+        "memory": {"inference": inference_memory, "training": {}},
+    }
+    if train_memory:
+        for index, stage in enumerate(recipe.stages):
+            batch = train_batch or stage.batch_size
+            result["memory"]["training"][stage.name] = {
+                "batch": batch, **peak_memory(partial(training_step, model, stage, index, size, batch, dev), dev)}
+    return result
+
+
+def _device_name(device: torch.device) -> str:
+    return torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or platform.machine()
+
+
+def _fps(ms: float) -> float:
+    return 1000.0 / ms if ms > 0 else float("inf")
+
+
+def _params(n: int) -> str:
+    return f"{n / 1e6:.2f}M" if n >= 1e5 else f"{n / 1e3:.1f}K" if n else "0"
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """The measurements as Markdown tables, like the paper's appendix tables."""
+    H, W = result["size"]
+    lines = [f"{result['device_name']} ({result['device']}, {result['threads']} threads), {H}x{W}, clips of "
+             f"{result['clip_frames']} frames, median of {result['repeats']}" + (", torch.compile" if result["compile"]
+                                                                                 else ""),
+             "", "| module | params | ms / frame | FPS |", "| --- | ---: | ---: | ---: |"]
+    for name, row in result["modules"].items():
+        lines.append(f"| {name.replace('_', ' ')} | {_params(row['params'])} | {row['ms']:.2f} | {row['fps']:.1f} |")
+    f, p = result["filter"], result["per_frame"]
+    lines += [f"| (not in a module) | | {result['unattributed_ms']:.2f} | |",
+              f"| **filter** | {_params(f['params'])} | {f['ms']:.2f} | {f['fps']:.1f} |",
+              f"| per-frame (encoder + decoder) | {_params(p['params'])} | {p['ms']:.2f} | {p['fps']:.1f} |",
+              "", f"filter / per-frame: {result['ratio']:.2f}x", ""]
+    memory = result["memory"]
+    rows = [("inference (one clip)", memory["inference"])] + [
+        (f"training step: {name} (batch {m['batch']})", m) for name, m in memory["training"].items()]
+    lines += ["| peak memory | MiB | increase MiB |", "| --- | ---: | ---: |"]
+    for name, m in rows:
+        peak, inc = m["peak_mib"], m["increase_mib"]
+        lines.append(f"| {name} | {'n/a' if peak is None else f'{peak:.0f}'} | "
+                     f"{'n/a' if inc is None else f'{inc:.0f}'} |")
+    return "\n".join(lines)

@@ -1,0 +1,56 @@
+"""One training step of a stage on a random batch, for its peak memory (``filterkit bench``)."""
+
+from __future__ import annotations
+
+import torch
+from pydantic import BaseModel
+from torch import nn
+
+from filterkit.data.io import intrinsics_matrix
+from filterkit.data.sample import Clip
+from filterkit.registry import build
+from filterkit.train.objectives import StageObjective
+from filterkit.train.stages import build_optimizer, freeze
+
+
+def random_clip(batch: int, frames: int, size: tuple[int, int], num_classes: int, device: torch.device) -> Clip:
+    """A batch of random clips with every ground-truth field, so that any loss term and flow teacher can run.
+
+    Images are uniform noise, labels random classes, depth 10 m, the camera still (identity poses), flows zero.
+    """
+    H, W = size
+    B, T = batch, frames
+    K = intrinsics_matrix(W / 2, W / 2, (W - 1) / 2, (H - 1) / 2).expand(B, 3, 3).clone()
+    return Clip(
+        images=torch.rand(B, T, 3, H, W), K=K, labels=torch.randint(0, num_classes, (B, T, H, W)),
+        label_mask=torch.ones(B, T, dtype=torch.bool), frame_ids=torch.arange(T).expand(B, T).clone(),
+        depth=torch.full((B, T, 1, H, W), 10.0), poses=torch.eye(4).expand(B, T, 4, 4).clone(),
+        flow=torch.zeros(B, T, 2, H, W), residual_flow=torch.zeros(B, T, 2, H, W),
+        moving=torch.zeros(B, T, 1, H, W, dtype=torch.bool), sequence=["bench"] * B,
+    ).to(device)
+
+
+def training_step(model: nn.Module, stage: BaseModel, index: int, size: tuple[int, int], batch: int,
+                  device: torch.device) -> None:
+    """Forward, backward and optimiser step of ``stage`` (the recipe's ``stages[index]``) on a random batch.
+
+    Args:
+        model: the filter, on ``device``.
+        stage: the stage's recipe entry (its frames, losses, trainable modules, optimiser and flow teacher).
+        index: its position in the recipe, for messages.
+        size: ``(H, W)`` of the frames.
+        batch: clips per batch.
+        device: where to run.
+    """
+    loc = f"stages.{index}"
+    freezing = freeze(model, stage, loc)
+    teacher = None
+    if stage.flow_teacher is not None:
+        teacher = build("flow_teachers", stage.flow_teacher.name, stage.flow_teacher.args).to(device).eval()
+    objective = StageObjective(model, stage, teacher, loc)
+    optimizer = build_optimizer(freezing.parameters, stage.optimizer)
+    losses = objective(random_clip(batch, len(stage.frames), size, model.num_classes, device))
+    total = sum(stage.losses[name] * value for name, value in losses.items())
+    total.backward()
+    optimizer.step()
+    optimizer.zero_grad(set_to_none=True)

@@ -1,0 +1,105 @@
+"""The optical flows an evaluation sequence needs, computed once and shared by every model evaluated on it.
+
+* For temporal consistency, the flow of each neighbouring pair from the recipe's ``eval.flow_teacher``:
+  ``flow_cur_to_prev`` (``teacher(source=x_{t-1}, target=x_t)``) and, for the occlusion mask or the ETC-compatible
+  protocol, ``flow_prev_to_cur`` (``teacher(source=x_t, target=x_{t-1})``). Without a teacher in the recipe, the
+  ground truth is used where the clips carry it, OpenCV's DIS flow otherwise.
+* For the residual-flow error, where the clips carry ground truth, the filter's convention of it: at the pixels of
+  ``t``, pointing into ``t - 1``, the full flow and its object-motion part (the ``ground_truth`` teacher's
+  ``flow`` and ``residual_flow`` kinds), and the moving pixels of ``t`` (those of ``t - 1`` moved along the flow).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from pydantic import BaseModel
+from torch import Tensor, nn
+
+from filterkit.data.sample import Clip
+from filterkit.errors import RecipeError, RecipeIssue
+from filterkit.geometry import backward_warp
+from filterkit.registry import build
+
+GROUND_TRUTH, FALLBACK = "ground_truth", "opencv_dis"
+
+
+@dataclass
+class SequenceFlows:
+    """Flows of one clip (batch of 1), each list indexed by the later frame ``t`` of the pair (index 0 is None).
+
+    Attributes:
+        cur_to_prev: ``(1, 2, H, W)`` teacher flow from ``t`` to ``t - 1``.
+        prev_to_cur: ``(1, 2, H, W)`` teacher flow from ``t - 1`` to ``t``, or None when not needed.
+        gt_flow: ``(1, 2, H, W)`` true flow from ``t`` to ``t - 1``, or None without ground truth.
+        gt_residual: ``(1, 2, H, W)`` its object-motion part (the residual flow after ego compensation), or None.
+        gt_moving: ``(1, 1, H, W)`` bool, independently moving pixels of ``t``, or None.
+    """
+
+    cur_to_prev: list[Tensor | None] = field(default_factory=list)
+    prev_to_cur: list[Tensor | None] = field(default_factory=list)
+    gt_flow: list[Tensor | None] = field(default_factory=list)
+    gt_residual: list[Tensor | None] = field(default_factory=list)
+    gt_moving: list[Tensor | None] = field(default_factory=list)
+
+
+def has_flow_ground_truth(clip: Clip) -> bool:
+    """Whether a clip carries the flow, residual flow and moving masks of its frames."""
+    return clip.flow is not None and clip.residual_flow is not None and clip.moving is not None
+
+
+def tc_teacher(spec: BaseModel | None, clip: Clip) -> tuple[nn.Module, str]:
+    """The flow teacher of temporal consistency and its description.
+
+    Args:
+        spec: the recipe's ``eval.flow_teacher``, or None (ground truth when ``clip`` has it, else OpenCV DIS).
+        clip: the first evaluation clip.
+
+    Raises:
+        RecipeError: the teacher is ``ground_truth`` of the residual flow only (TC needs the whole flow).
+    """
+    if spec is None:
+        name, args = (GROUND_TRUTH, {"kind": "flow"}) if has_flow_ground_truth(clip) else (FALLBACK, {})
+    else:
+        name, args = spec.name, spec.args
+        if name == GROUND_TRUTH and getattr(args, "kind", "flow") != "flow":
+            raise RecipeError([RecipeIssue(None, None, "eval.flow_teacher.args.kind",
+                                           "temporal consistency needs the whole optical flow: set kind: flow")])
+    return build("flow_teachers", name, args).eval(), name
+
+
+@torch.no_grad()
+def _teacher_flow(teacher: nn.Module, clip: Clip, source: int, target: int) -> Tensor:
+    extra = {"clip": clip, "pair": (source, target)} if getattr(teacher, "needs_clip", False) else {}
+    return teacher(clip.images[:, source], clip.images[:, target], **extra).float()
+
+
+@torch.no_grad()
+def sequence_flows(clip: Clip, teacher: nn.Module, *, both_directions: bool,
+                   ground_truth: tuple[nn.Module, nn.Module] | None) -> SequenceFlows:
+    """The flows of every neighbouring pair of a clip (module docstring).
+
+    Args:
+        clip: one evaluation sequence, batch of 1.
+        teacher: the TC flow teacher.
+        both_directions: also compute ``prev_to_cur``.
+        ground_truth: the ``ground_truth`` teachers of kinds ``flow`` and ``residual_flow``, or None.
+    """
+    flows = SequenceFlows([None], [None], [None], [None], [None])
+    for t in range(1, clip.images.shape[1]):
+        flows.cur_to_prev.append(_teacher_flow(teacher, clip, t - 1, t))
+        flows.prev_to_cur.append(_teacher_flow(teacher, clip, t, t - 1) if both_directions else None)
+        full = residual = moving = None
+        if ground_truth is not None and has_flow_ground_truth(clip):
+            full, residual = (_teacher_flow(g, clip, t - 1, t) for g in ground_truth)
+            moving = backward_warp(clip.moving[:, t - 1].float(), full, mode="nearest")[0] > 0.5
+        flows.gt_flow.append(full)
+        flows.gt_residual.append(residual)
+        flows.gt_moving.append(moving)
+    return flows
+
+
+def ground_truth_teachers() -> tuple[nn.Module, nn.Module]:
+    """The ``ground_truth`` teachers of the whole flow and of its object-motion part."""
+    return tuple(build("flow_teachers", GROUND_TRUTH, {"kind": kind}).eval() for kind in ("flow", "residual_flow"))

@@ -1,0 +1,114 @@
+"""The results of ``filterkit eval``: ``results.json`` and the Markdown tables, one row per model.
+
+The main table has the columns of :data:`SUMMARY_COLUMNS` (mIoU and TC in percent, the other measures in their
+units), with reference rows for the trivial predictors where ground truth exists; a second table gives per-class
+IoU and TC, like the paper's table of per-class results.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from filterkit.data.labels import CLASS_NAMES
+
+#: Columns of the main table and keys of each model's ``summary`` in ``results.json`` (fractions, metres, degrees,
+#: pixels: the table shows mIoU and TC in percent).
+SUMMARY_COLUMNS = ("mIoU", "TC", "depth abs-rel", "delta<1.25", "pose t-err", "pose r-err", "residual EPE (moving)")
+
+_SOURCES = {
+    "mIoU": ("segmentation", "miou"),
+    "TC": ("temporal_consistency", "tc"),
+    "depth abs-rel": ("depth", "abs_rel"),
+    "delta<1.25": ("depth", "delta1"),
+    "pose t-err": ("ego_motion", "t_err"),
+    "pose r-err": ("ego_motion", "r_err"),
+    "residual EPE (moving)": ("residual_flow", "epe_moving"),
+}
+_PERCENT = {"mIoU", "TC"}
+
+
+def class_name(index: int) -> str:
+    """The Cityscapes name of a train id (``class_<i>`` beyond the 19)."""
+    return CLASS_NAMES[index] if index < len(CLASS_NAMES) else f"class_{index}"
+
+
+def summary(result: dict[str, Any]) -> dict[str, float | None]:
+    """One model's (or reference's) values of :data:`SUMMARY_COLUMNS`; None where it was not measured."""
+    row = {}
+    for column, (section, key) in _SOURCES.items():
+        value = result.get(section, {}).get(key)
+        row[column] = None if value is None or (isinstance(value, float) and math.isnan(value)) else float(value)
+    return row
+
+
+def _cell(column: str, value: float | None) -> str:
+    if value is None:
+        return "–"
+    if column in _PERCENT:
+        return f"{100 * value:.1f}"
+    return f"{value:.3f}" if column != "pose r-err" else f"{value:.2f}"
+
+
+def markdown_table(results: dict[str, Any]) -> str:
+    """The main table: models, then the references of the measures with ground truth."""
+    header = ["model", *(f"{c} (%)" if c in _PERCENT else c for c in SUMMARY_COLUMNS)]
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" + " ---: |" * len(SUMMARY_COLUMNS)]
+    rows = [(name, model["summary"]) for name, model in results["models"].items()]
+    rows += [(f"*{name}*", summary(ref)) for name, ref in results.get("references", {}).items()]
+    for name, row in rows:
+        lines.append("| " + " | ".join([name, *(_cell(c, row[c]) for c in SUMMARY_COLUMNS)]) + " |")
+    return "\n".join(lines)
+
+
+def per_class(values: list[float | None]) -> dict[str, float | None]:
+    """A meter's per-class list keyed by class name, in train-id order."""
+    return {class_name(i): v for i, v in enumerate(values)}
+
+
+def per_class_table(results: dict[str, Any]) -> str:
+    """IoU and TC per class (percent) of every model, for the classes that occur."""
+    models = results["models"]
+    columns = [(m["segmentation"]["iou"], m.get("temporal_consistency", {}).get("tc_per_class", {}))
+               for m in models.values()]
+    names = list(next(iter(columns))[0]) if columns else []
+    header = ["class"] + [f"{name} {what}" for name in models for what in ("IoU", "TC")]
+    lines = ["| " + " | ".join(header) + " |", "| --- |" + " ---: |" * (len(header) - 1)]
+    for c in names:
+        if all(iou.get(c) is None and tc.get(c) is None for iou, tc in columns):
+            continue
+        cells = [c] + [cell for iou, tc in columns for cell in (_cell("mIoU", iou.get(c)), _cell("TC", tc.get(c)))]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def write_results(results: dict[str, Any], out: Path) -> tuple[Path, Path]:
+    """Writes ``out/results.json`` (NaN and infinity as null) and ``out/results.md`` (both tables).
+
+    Returns:
+        The two paths.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    json_path, md_path = out / "results.json", out / "results.md"
+    json_path.write_text(json.dumps(_json_safe(results), indent=2) + "\n")
+    protocol = results["protocol"]
+    md_path.write_text(
+        f"# Evaluation on split `{results['split']}`\n\n"
+        f"{results['sequences']} sequences, {results['frames']} frames; TC flow: {protocol['tc_flow']}"
+        f"{', occlusion mask' if protocol['tc_occlusion_mask'] else ''}"
+        f"{', ETC-compatible' if protocol['etc_compatible'] else ''}.\n\n"
+        f"{markdown_table(results)}\n\n## Per class\n\n{per_class_table(results)}\n"
+    )
+    return json_path, md_path

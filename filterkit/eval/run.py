@@ -1,0 +1,177 @@
+"""``filterkit eval``: run trained filters online over each evaluation sequence of a split, score them with the
+meters of :mod:`filterkit.metrics`, and write ``results.json``, ``results.md`` and picture panels.
+
+The recipe gives the data (its ``data`` section) and the protocol (its ``eval`` section: split, the frames of one
+evaluation sequence, the TC flow teacher and options, how many sequences and panels). Each checkpoint's model is
+rebuilt from the recipe stored in the checkpoint, so models of different recipes (the per-frame baseline, the
+ablations, MCDS-VSS) are compared on exactly the same sequences, flows and references.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+from PIL import Image
+from pydantic import BaseModel
+from tqdm import tqdm
+
+from filterkit.api import load_model
+from filterkit.data.sample import collate_clips
+from filterkit.errors import ComponentNotFound, DataError
+from filterkit.eval.flows import ground_truth_teachers, has_flow_ground_truth, sequence_flows, tc_teacher
+from filterkit.eval.meters import ModelMeters, PanelFrame, References
+from filterkit.eval.report import summary, write_results
+from filterkit.metrics import layout_prior
+from filterkit.recipe import load_recipe
+from filterkit.train.data import build_dataset
+from filterkit.train.distributed import pick_device
+from filterkit.viz import comparison_panel, stage_panel
+
+#: Training frames whose ground-truth depth makes the layout prior (evenly spaced over the training split).
+LAYOUT_PRIOR_FRAMES = 64
+
+
+def model_names(checkpoints: list[Path]) -> list[str]:
+    """A short unique name per checkpoint: the run folder of ``<run>/<stage>/final.pt``, else the file's stem."""
+    names = [p.parent.parent.name if p.name == "final.pt" and p.parent.parent.name else p.stem for p in checkpoints]
+    return [f"{n} ({i + 1})" if names.count(n) > 1 else n for i, n in enumerate(names)]
+
+
+def training_layout_prior(recipe: BaseModel, frames: int = LAYOUT_PRIOR_FRAMES) -> torch.Tensor | None:
+    """The per-pixel median ground-truth depth of ``frames`` training frames, or None when they have no depth."""
+    dataset = build_dataset(recipe.data, recipe.data.train_split, [0], recipe.seed, augment=False)
+    picks = torch.linspace(0, len(dataset) - 1, min(frames, len(dataset))).round().long().unique().tolist()
+    depths = []
+    for i in picks:
+        clip = dataset[i]
+        if clip.depth is None:
+            return None
+        depths.append(clip.depth[0])
+    return layout_prior(torch.stack(depths))
+
+
+def _write_panels(out: Path, name: str, panels: dict[str, PanelFrame]) -> None:
+    """The stage panel of every model, and each filter beside the first per-frame model (no predict step)."""
+    folder = out / "panels"
+    folder.mkdir(parents=True, exist_ok=True)
+    for label, p in panels.items():
+        Image.fromarray(stage_panel(p.image, p.seg_ego, p.seg_object, p.labels, p.update_gate)).save(
+            folder / f"{name}_{label}_stages.png")
+    per_frame = next((label for label, p in panels.items() if p.seg_object is None and p.update_gate is None), None)
+    for label, p in panels.items():
+        if per_frame is not None and label != per_frame:
+            panel = comparison_panel(p.image, panels[per_frame].labels, p.labels, p.depth, p.residual_flow,
+                                     p.update_gate, filter_name=label)
+            Image.fromarray(panel).save(folder / f"{name}_{label}_vs_{per_frame}.png")
+
+
+def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: str | None = None,
+             out: Path | None = None, names: list[str] | None = None, device: str | None = None,
+             max_sequences: int | None = None, progress: bool = True,
+             log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Evaluates checkpoints on the evaluation sequences of a split, all on the same sequences and flows.
+
+    Args:
+        recipe: the recipe (or its path) whose ``data`` and ``eval`` sections say what to evaluate on and how.
+        checkpoints: checkpoints written by ``filterkit train``; each model is rebuilt from its stored recipe.
+        split: the split (default the recipe's ``eval.split``).
+        out: output folder (default ``<recipe output.dir>/eval``).
+        names: a name per checkpoint for the tables (default :func:`model_names`).
+        device: ``auto`` | ``cpu`` | ``cuda`` (default the recipe's ``device``).
+        max_sequences: evaluate at most this many sequences (default the recipe's ``eval.max_sequences``).
+        progress: show a progress bar.
+        log: where one-line notes go.
+
+    Returns:
+        The results as written to ``out/results.json``: ``split``, ``sequences``, ``frames``, ``protocol``,
+        ``models`` (name -> ``checkpoint``, ``stage``, ``recipe_hash``, ``segmentation``,
+        ``temporal_consistency``, and where measured ``depth``, ``ego_motion``, ``residual_flow`` |
+        ``optical_flow``, and ``summary``: the values of :data:`~filterkit.eval.report.SUMMARY_COLUMNS`), and
+        ``references`` (the trivial predictors' scores).
+
+    Raises:
+        DataError: the split has no sequence with the evaluation frames.
+        CheckpointError: a checkpoint cannot be loaded.
+        RecipeError: the evaluation protocol is inconsistent (e.g. TC with the residual-flow teacher).
+    """
+    recipe = load_recipe(recipe) if isinstance(recipe, str | Path) else recipe
+    spec, split = recipe.eval, split or recipe.eval.split
+    out = Path(out) if out is not None else Path(recipe.output.dir) / "eval"
+    checkpoints = [Path(c) for c in checkpoints]
+    names = names or model_names(checkpoints)
+    if len(names) != len(checkpoints) or len(set(names)) != len(names):
+        raise ValueError(f"names: expected {len(checkpoints)} distinct names, got {names}")
+    dev = pick_device(device or recipe.device)
+    models = [load_model(c, dev) for c in checkpoints]
+    dataset = build_dataset(recipe.data, split, spec.frames, recipe.seed, augment=False)
+    count = min(len(dataset), max_sequences or spec.max_sequences or len(dataset))
+    if count == 0:
+        raise DataError(f"split {split!r} has no sequence of the evaluation frames {spec.frames}")
+    tc_options = {"occlusion_mask": spec.tc_occlusion_mask, "etc_compatible": spec.etc_compatible}
+    meters = {name: ModelMeters(r.model.num_classes, r.model.min_depth, r.model.max_depth, tc_options)
+              for name, (_, r, _) in zip(names, models)}
+    first = collate_clips([dataset[0]])
+    teacher, teacher_name = tc_teacher(spec.flow_teacher, first)
+    teacher = teacher.to(dev)
+    ground_truth = None
+    if has_flow_ground_truth(first):
+        try:
+            ground_truth = ground_truth_teachers()
+        except ComponentNotFound:
+            log("eval: no 'ground_truth' flow teacher is registered; the residual flow is not scored")
+    prior = training_layout_prior(recipe) if first.depth is not None else None
+    reference = models[0][1].model
+    references = References(prior, reference.min_depth, reference.max_depth)
+    frames = 0
+    for i in tqdm(range(count), desc=f"eval {split}", unit="sequence", disable=not progress):
+        clip = (first if i == 0 else collate_clips([dataset[i]])).to(dev)
+        flows = sequence_flows(clip, teacher, both_directions=meters[names[0]].tc.needs_flow_prev_to_cur,
+                               ground_truth=ground_truth)
+        references.update(clip, flows)
+        T = clip.images.shape[1]
+        panel_at = T - 1 if i < spec.panels else None
+        panels = {name: meters[name].run_sequence(model, clip, flows, panel_at)
+                  for name, (model, _, _) in zip(names, models)}
+        if panel_at is not None:
+            _write_panels(out, f"{clip.sequence[0]}_{int(clip.frame_ids[0, panel_at]):06d}", panels)
+        frames += T
+    results: dict[str, Any] = {
+        "split": split, "sequences": count, "frames": frames,
+        "protocol": {"frames": list(spec.frames), "tc_flow": teacher_name,
+                     "tc_occlusion_mask": spec.tc_occlusion_mask, "etc_compatible": spec.etc_compatible},
+        "models": {}, "references": references.results(),
+    }
+    for name, checkpoint, (_, _, payload) in zip(names, checkpoints, models):
+        scores = meters[name].results()
+        results["models"][name] = {"checkpoint": str(checkpoint), "stage": payload.get("stage"),
+                                   "recipe_hash": payload.get("recipe_hash"), **scores, "summary": summary(scores)}
+    json_path, md_path = write_results(results, out)
+    log(f"eval: wrote {json_path} and {md_path}")
+    return results
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments of ``filterkit eval``."""
+    parser.add_argument("recipe", help="recipe whose data and eval sections to use")
+    parser.add_argument("--checkpoint", required=True, type=Path, help="checkpoint to evaluate")
+    parser.add_argument("--compare", nargs="+", type=Path, default=[], metavar="CKPT",
+                        help="more checkpoints (of any recipe) for the same table")
+    parser.add_argument("--names", nargs="+", help="a name per checkpoint for the table")
+    parser.add_argument("--split", help="split to evaluate (default: the recipe's eval.split)")
+    parser.add_argument("--out", type=Path, help="output folder (default: <output.dir>/eval)")
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), help="default: the recipe's device")
+    parser.add_argument("--max-sequences", type=int, help="evaluate at most this many sequences")
+
+
+def main(args: argparse.Namespace) -> int:
+    """``filterkit eval``: prints the main table."""
+    from filterkit.eval.report import markdown_table
+
+    results = evaluate(args.recipe, [args.checkpoint, *args.compare], split=args.split, out=args.out,
+                       names=args.names, device=args.device, max_sequences=args.max_sequences)
+    print(markdown_table(results))
+    return 0

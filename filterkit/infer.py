@@ -1,0 +1,206 @@
+"""``filterkit infer``: run a trained filter online over a video and write what it sees, frame by frame.
+
+For a video file or a folder of frames, each frame is filtered once, in order (causal, online), and written under
+``OUT``::
+
+    seg/<frame>.png          train ids (8-bit, 255 = none)        overlay/<frame>.png   Cityscapes colours on the frame
+    depth/<frame>.png        colour-mapped disparity              depth/<frame>.npy     depth, float32 metres (H, W)
+    residual_flow/<frame>.png  colour wheel (absent on frame 1)   update_gate/<frame>.png  channel mean of u
+    stages/<frame>.png       the "effect of each stage" panel: input, ego-compensated, object-compensated, fused, gate
+    panels.mp4               the stage panels as a video (mp4v)
+    points/<frame>_rgb.ply, points/<frame>_semantic.ply   with --point-cloud
+
+``<frame>`` is the frame file's stem (a folder) or its 6-digit index (a video). Depth, flow and gate are written
+at the frame's size; depth is that of the fused state ``s_t`` decoded at full resolution. A picture the model
+cannot make (no depth decoder, no predict step, the first frame) is not written.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from PIL import Image
+from tqdm import tqdm
+
+from filterkit.api import OnlineFilter, load_model, needs_intrinsics
+from filterkit.data.frames import FramesArgs, FramesDataset
+from filterkit.errors import DataError
+from filterkit.filter.state import StepOutputs
+from filterkit.train.rollout import upsample_flow
+from filterkit.viz import (
+    colorize_depth,
+    colorize_flow,
+    colorize_gate,
+    colorize_labels,
+    overlay_labels,
+    point_cloud,
+    stage_panel,
+    to_uint8_image,
+    write_ply,
+)
+
+#: Points beyond this fraction of the model's maximum depth (the sky, saturated at the far end) are not written.
+FAR_FRACTION = 0.9
+
+
+def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
+    """``"fx,fy,cx,cy"`` as four floats (pixels of the stored frames).
+
+    Raises:
+        ValueError: not four comma-separated numbers.
+    """
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise ValueError(f"--intrinsics: expected fx,fy,cx,cy (four numbers), got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"HxW"`` as ``(H, W)``.
+
+    Raises:
+        ValueError: not two positive integers joined by ``x``.
+    """
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.isdigit() and int(p) > 0 for p in parts):
+        raise ValueError(f"--size: expected HxW (e.g. 256x512), got {text!r}")
+    return int(parts[0]), int(parts[1])
+
+
+def open_frames(path: Path, intrinsics: tuple[float, float, float, float] | None, size: tuple[int, int] | None,
+                stride: int, need_K: bool) -> FramesDataset:
+    """The frames of ``path`` one by one, resized to ``size`` (default: the stored size floored to ``stride``).
+
+    Raises:
+        DataError: the input cannot be read, or the intrinsics are needed and neither given nor in a camera.json.
+    """
+    camera_json = (path.parent if path.is_file() else path) / "camera.json"
+    if intrinsics is None and not camera_json.is_file():
+        if need_K:
+            raise DataError(f"no intrinsics for {path}: the filter warps with depth and ego-motion (or point clouds "
+                            f"were asked for); pass --intrinsics fx,fy,cx,cy or put a camera.json at {camera_json}")
+        intrinsics = (1.0, 1.0, 0.0, 0.0)  # a placeholder the filter never reads
+    args = FramesArgs(path=path, intrinsics=intrinsics)
+    if size is None:
+        first = FramesDataset(args, split="infer", offsets=(0,))[0].images
+        size = (first.shape[-2] // stride * stride, first.shape[-1] // stride * stride)
+    if size[0] % stride or size[1] % stride or min(size) < stride:
+        raise DataError(f"--size {size[0]}x{size[1]}: height and width must be positive multiples of the filter's "
+                        f"stride {stride}")
+    return FramesDataset(args.model_copy(update={"size": size}), split="infer", offsets=(0,))
+
+
+def frame_name(frames: FramesDataset, index: int) -> str:
+    """The output name of frame ``index``: its file's stem, or its 6-digit index in a video."""
+    return frames.frame_paths[index].stem if frames.frame_paths else f"{index:06d}"
+
+
+def _file(out: Path, kind: str, name: str) -> Path:
+    (out / kind).mkdir(parents=True, exist_ok=True)
+    return out / kind / name
+
+
+def _save(out: Path, kind: str, name: str, array: np.ndarray) -> None:
+    Image.fromarray(array).save(_file(out, kind, name))
+
+
+def write_frame(out: Path, name: str, image: torch.Tensor, K: torch.Tensor, step: StepOutputs, model: torch.nn.Module,
+                *, point_clouds: bool) -> np.ndarray:
+    """Writes one frame's files and returns its stage panel.
+
+    Args:
+        out: the output folder.
+        name: the frame's output name.
+        image: ``(3, H, W)`` the frame as filtered.
+        K: ``(3, 3)`` its intrinsics.
+        step: the filter's outputs for it (batch of 1).
+        model: the filter (for the depth of the fused state).
+        point_clouds: also write the RGB and semantic PLY files.
+
+    Returns:
+        ``(H + TITLE_HEIGHT, 5 W, 3)`` uint8 stage panel.
+    """
+    size = tuple(image.shape[-2:])
+    labels = step.logits.argmax(1)[0]
+    _save(out, "seg", f"{name}.png", labels.to(torch.uint8).cpu().numpy())
+    _save(out, "overlay", f"{name}.png", overlay_labels(image, labels))
+    depth = None
+    if model.depth_decoder is not None:
+        depth = model.estimate_depth(step.state, strides=(1,)).depth[1]
+        depth = F.interpolate(depth, size=size, mode="bilinear", align_corners=False)[0]
+        np.save(_file(out, "depth", f"{name}.npy"), depth[0].float().cpu().numpy())
+        _save(out, "depth", f"{name}.png", colorize_depth(depth))
+    if step.residual_flow is not None:
+        _save(out, "residual_flow", f"{name}.png", colorize_flow(upsample_flow(step.residual_flow, size)[0]))
+    gate = None if step.update_gate is None else step.update_gate[0]
+    if gate is not None:
+        _save(out, "update_gate", f"{name}.png", colorize_gate(F.interpolate(gate[None], size=size)[0]))
+    seg_ego = None if step.logits_ego is None else step.logits_ego.argmax(1)[0]
+    has_object = step.object_warped is not None and step.logits_propagated is not None
+    seg_object = step.logits_propagated.argmax(1)[0] if has_object else None
+    panel = stage_panel(image, seg_ego, seg_object, labels, gate)
+    _save(out, "stages", f"{name}.png", panel)
+    if point_clouds and depth is not None:
+        far = FAR_FRACTION * model.max_depth
+        for kind, colours in (("rgb", to_uint8_image(image)), ("semantic", colorize_labels(labels))):
+            write_ply(_file(out, "points", f"{name}_{kind}.ply"), *point_cloud(depth, K, colours, max_depth=far))
+    return panel
+
+
+def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, float, float, float] | None = None,
+          point_clouds: bool = False, size: tuple[int, int] | None = None, device: str = "auto", fps: float = 10.0,
+          progress: bool = True) -> dict[str, object]:
+    """Runs a trained filter online over a video file or a folder of frames and writes its outputs (module doc).
+
+    Args:
+        checkpoint: a checkpoint written by ``filterkit train``.
+        input: a video file or a folder of frames.
+        out: the output folder (created).
+        intrinsics: ``(fx, fy, cx, cy)`` in pixels of the stored frames; default: ``camera.json`` in the frames
+            folder (beside a video file).
+        point_clouds: also write an RGB and a semantic point cloud per frame.
+        size: ``(H, W)`` the frames are resized to (intrinsics follow); default: the stored size floored to a
+            multiple of the filter's stride.
+        device: ``auto`` | ``cpu`` | ``cuda``.
+        fps: frame rate of ``panels.mp4``.
+        progress: show a progress bar.
+
+    Returns:
+        ``{"frames": n, "size": [H, W], "out": str, "video": str}``.
+
+    Raises:
+        DataError: the input cannot be read, or the filter needs intrinsics and none are given.
+        CheckpointError: the checkpoint cannot be loaded.
+    """
+    model, recipe, _ = load_model(checkpoint, device)
+    frames = open_frames(Path(input), intrinsics, size, model.stride, needs_intrinsics(model) or point_clouds)
+    online = OnlineFilter(model, recipe, decode_stages=True)
+    out.mkdir(parents=True, exist_ok=True)
+    video_path = out / "panels.mp4"
+    writer, size = None, None
+    try:
+        for index in tqdm(range(len(frames)), desc=f"infer {Path(input).name}", unit="frame", disable=not progress):
+            clip = frames[index]
+            image, K = clip.images[0], clip.K
+            size = [int(n) for n in image.shape[-2:]]
+            step = online.step(image, K=K)
+            with torch.no_grad():
+                panel = write_frame(out, frame_name(frames, int(clip.frame_ids[0])), image.to(online.device),
+                                    K.to(online.device), step, model, point_clouds=point_clouds)
+            if writer is None:
+                writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                                         (panel.shape[1], panel.shape[0]))
+                if not writer.isOpened():
+                    raise DataError(f"cannot write video {video_path} (OpenCV has no mp4v encoder here)")
+            writer.write(cv2.cvtColor(panel, cv2.COLOR_RGB2BGR))
+    finally:
+        if writer is not None:
+            writer.release()
+    return {"frames": len(frames), "size": size, "out": str(out), "video": str(video_path)}

@@ -1,0 +1,44 @@
+"""``filterkit bench`` on the tiny recipe: every module is listed with its parameters, the totals are consistent.
+Speed itself is not asserted (benchmarks print tables; tests do not time)."""
+
+from __future__ import annotations
+
+import pytest
+from tiny_checkpoints import TINY, one_thread
+
+from filterkit.bench import bench, format_table
+from filterkit.errors import FilterkitError
+from filterkit.filter.build import build_filter
+from filterkit.recipe import load_recipe
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_thread():
+    with one_thread():
+        yield
+
+
+def test_bench_reports_every_module_and_stage():
+    if not TINY.exists():
+        pytest.skip("recipes/synthetic/tiny.yaml is not there yet")
+    result = bench(TINY, size=(32, 64), repeats=1, warmup=0, train_batch=2)
+    recipe = load_recipe(TINY)
+    model = build_filter(recipe.model)
+    expected = {name: sum(p.numel() for p in m.parameters()) for name, m in model.paper_modules().items()}
+    expected.update(ego_motion_compensation=0, object_motion_compensation=0)
+    assert {name: row["params"] for name, row in result["modules"].items()} == expected
+    assert list(result["modules"])[:2] == ["image_encoder", "motion_encoder"]  # the paper's table order
+    assert result["filter"]["params"] == sum(p.numel() for p in model.parameters())
+    assert result["per_frame"]["params"] == expected["image_encoder"] + expected["segmentation_decoder"]
+    assert result["ratio"] == pytest.approx(result["filter"]["ms"] / result["per_frame"]["ms"])
+    assert all(row["ms"] > 0 for name, row in result["modules"].items())
+    assert set(result["memory"]["training"]) == {s.name for s in recipe.stages}
+    table = format_table(result)
+    assert "| object motion compensation | 0 |" in table and "filter / per-frame" in table
+
+
+def test_size_must_fit_the_stride():
+    if not TINY.exists():
+        pytest.skip("recipes/synthetic/tiny.yaml is not there yet")
+    with pytest.raises(FilterkitError, match="multiples of the filter's stride 8"):
+        bench(TINY, size=(60, 128), repeats=1, warmup=0, train_memory=False)

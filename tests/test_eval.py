@@ -1,0 +1,113 @@
+"""``filterkit eval`` on a tiny synthetic split: the results match the meters run by hand, and the files exist."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+import yaml
+from tiny_checkpoints import PER_FRAME, one_thread, save_checkpoint, write_recipe
+
+from filterkit.api import load_model
+from filterkit.data.sample import collate_clips
+from filterkit.errors import RecipeError
+from filterkit.eval import SUMMARY_COLUMNS, evaluate, model_names
+from filterkit.metrics import DepthMetrics, MeanIoU, RelativePoseError, TemporalConsistency, relative_poses
+from filterkit.recipe import load_recipe
+from filterkit.registry import build
+from filterkit.train.data import build_dataset
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_thread():
+    with one_thread():
+        yield
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory):
+    root = tmp_path_factory.mktemp("eval")
+    recipe = write_recipe(root)
+    filter_ckpt = save_checkpoint(recipe, root / "filter.pt", seed=1)
+    per_frame_ckpt = save_checkpoint(write_recipe(root, "per_frame", model=PER_FRAME), root / "per_frame.pt", seed=2)
+    results = evaluate(recipe, [filter_ckpt, per_frame_ckpt], names=["mcds", "per-frame"], out=root / "out",
+                       device="cpu", progress=False, log=lambda _: None)
+    return {"root": root, "recipe": recipe, "filter": filter_ckpt, "results": results}
+
+
+def by_hand(recipe_path, checkpoint):
+    """The eval loop written out: the filter online over each validation sequence, the meters fed frame by frame."""
+    recipe = load_recipe(recipe_path)
+    model, _, _ = load_model(checkpoint, "cpu")
+    teacher = build("flow_teachers", "ground_truth", {"kind": "flow"})
+    dataset = build_dataset(recipe.data, "val", recipe.eval.frames, 0, augment=False)
+    miou, tc, depth, poses = MeanIoU(19), TemporalConsistency(19), DepthMetrics(0.1, 100.0), RelativePoseError()
+    with torch.no_grad():
+        for i in range(len(dataset)):
+            clip = collate_clips([dataset[i]])
+            out, state = model.init(clip.images[:, 0], clip.K)
+            preds, predicted = [out.logits.argmax(1)], []
+            for t in range(1, clip.images.shape[1]):
+                depth.update(model.estimate_depth(state.scene, (1,)).depth[1], clip.depth[:, t - 1])
+                out, state = model.step(clip.images[:, t], clip.K, state)
+                preds.append(out.logits.argmax(1))
+                predicted.append(out.pose)
+                flow = teacher(clip.images[:, t - 1], clip.images[:, t], clip=clip, pair=(t - 1, t))
+                tc.update(preds[-2], preds[-1], flow)
+            depth.update(model.estimate_depth(state.scene, (1,)).depth[1], clip.depth[:, -1])
+            for t, pred in enumerate(preds):
+                miou.update(pred, clip.labels[:, t])
+            poses.update(torch.stack(predicted, 1), relative_poses(clip.poses))
+    return miou.compute(), tc.compute(), depth.compute(), poses.compute()
+
+
+def test_results_match_the_meters_run_by_hand(evaluated):
+    miou, tc, depth, poses = by_hand(evaluated["recipe"], evaluated["filter"])
+    ours = evaluated["results"]["models"]["mcds"]
+    assert ours["segmentation"]["miou"] == pytest.approx(miou["miou"])
+    assert ours["temporal_consistency"]["tc"] == pytest.approx(tc["tc"])
+    assert ours["temporal_consistency"]["pairs"] == tc["pairs"] == 2 * 3
+    assert ours["depth"]["abs_rel"] == pytest.approx(depth["abs_rel"])
+    assert ours["ego_motion"]["t_err"] == pytest.approx(poses["t_err"])
+    assert ours["summary"]["mIoU"] == pytest.approx(miou["miou"])
+    assert list(ours["summary"]) == list(SUMMARY_COLUMNS)
+
+
+def test_every_model_and_reference_is_reported(evaluated):
+    results = evaluated["results"]
+    assert (results["sequences"], results["frames"]) == (2, 8)
+    mcds, per_frame = results["models"]["mcds"], results["models"]["per-frame"]
+    assert {"segmentation", "temporal_consistency", "depth", "ego_motion", "residual_flow"} <= set(mcds)
+    assert "residual_flow" not in per_frame and "depth" in per_frame  # the per-frame model keeps its depth head
+    assert set(results["references"]) == {"layout prior", "constant depth", "identity rotation, mean forward motion",
+                                          "zero residual flow"}
+    zero = results["references"]["zero residual flow"]["residual_flow"]
+    assert zero["epe_static"] < 0.01 < zero["epe_moving"]  # the true residual flow is (almost) 0 off the movers
+
+
+def test_files_are_written(evaluated):
+    out = evaluated["root"] / "out"
+    written = json.loads((out / "results.json").read_text())
+    assert written["models"]["mcds"]["segmentation"]["miou"] == pytest.approx(
+        evaluated["results"]["models"]["mcds"]["segmentation"]["miou"])
+    table = (out / "results.md").read_text()
+    assert "| mcds |" in table and "| *layout prior* |" in table and "## Per class" in table
+    panels = sorted(p.name for p in (out / "panels").iterdir())
+    assert len(panels) == 3 and sum("_vs_per-frame" in p for p in panels) == 1  # stages x2, one comparison
+
+
+def test_tc_with_the_residual_flow_teacher_is_refused(evaluated, tmp_path):
+    recipe = yaml.safe_load(evaluated["recipe"].read_text())
+    recipe["eval"]["flow_teacher"] = {"name": "ground_truth", "args": {"kind": "residual_flow"}}
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(recipe))
+    with pytest.raises(RecipeError, match="kind: flow"):
+        evaluate(path, [evaluated["filter"]], out=tmp_path, device="cpu", progress=False, log=lambda _: None)
+
+
+def test_model_names_from_run_folders(tmp_path):
+    paths = [tmp_path / "mcds_vss" / "temporal" / "final.pt", tmp_path / "per_frame" / "geometry" / "final.pt",
+             tmp_path / "step_0000100.pt"]
+    assert model_names(paths) == ["mcds_vss", "per_frame", "step_0000100"]
+    assert model_names([paths[0], paths[0]]) == ["mcds_vss (1)", "mcds_vss (2)"]

@@ -1,0 +1,119 @@
+"""``filterkit infer`` and ``filterkit.load`` on a few synthetic frames with a randomly initialised tiny filter."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+from tiny_checkpoints import PER_FRAME, one_thread, save_checkpoint, write_recipe
+
+from filterkit.api import load
+from filterkit.data.synthetic.dataset import SyntheticArgs, SyntheticDataset
+from filterkit.errors import DataError
+from filterkit.infer import infer, parse_intrinsics, parse_size
+from filterkit.viz.panels import TITLE_HEIGHT
+
+H, W, FRAMES = 64, 128, 3
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_thread():
+    with one_thread():
+        yield
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    """A folder of three rendered frames with a camera.json, and checkpoints of the tiny filter and per-frame model."""
+    root = tmp_path_factory.mktemp("infer")
+    clip = SyntheticDataset(SyntheticArgs(size=(H, W), frames_per_sequence=FRAMES,
+                                          sequences={"train": 0, "val": 1, "test": 0}),
+                            split="val", offsets=list(range(FRAMES)))[0]
+    frames = root / "frames"
+    frames.mkdir()
+    for t, image in enumerate(clip.images):
+        Image.fromarray((image.permute(1, 2, 0) * 255).round().byte().numpy()).save(frames / f"f_{t + 8}.png")
+    (frames / "camera.json").write_text(json.dumps({"K": clip.K.tolist()}))
+    filter_ckpt = save_checkpoint(write_recipe(root), root / "filter.pt")
+    per_frame_ckpt = save_checkpoint(write_recipe(root, "per_frame", model=PER_FRAME), root / "per_frame.pt")
+    return {"root": root, "frames": frames, "K": clip.K, "images": clip.images, "filter": filter_ckpt,
+            "per_frame": per_frame_ckpt}
+
+
+def test_infer_writes_every_output_with_the_frame_size(workspace, tmp_path):
+    out = tmp_path / "out"
+    summary = infer(workspace["filter"], workspace["frames"], out, point_clouds=True, progress=False)
+    assert summary["frames"] == FRAMES and summary["size"] == [H, W]
+    names = ["f_8", "f_9", "f_10"]  # natural order of the frame files
+    for name in names:
+        seg = np.array(Image.open(out / "seg" / f"{name}.png"))
+        assert seg.shape == (H, W) and seg.dtype == np.uint8 and seg.max() < 19
+        assert np.array(Image.open(out / "overlay" / f"{name}.png")).shape == (H, W, 3)
+        depth = np.load(out / "depth" / f"{name}.npy")
+        assert depth.shape == (H, W) and depth.dtype == np.float32 and 0.1 <= depth.min() <= depth.max() <= 100.0
+        assert np.array(Image.open(out / "depth" / f"{name}.png")).shape == (H, W, 3)
+        assert np.array(Image.open(out / "stages" / f"{name}.png")).shape == (H + TITLE_HEIGHT, 5 * W, 3)
+        for kind in ("rgb", "semantic"):
+            header = (out / "points" / f"{name}_{kind}.ply").read_bytes().split(b"end_header\n")[0].decode()
+            vertices = int(header.split("element vertex ")[1].split()[0])
+            assert 0 < vertices <= H * W
+    # the first frame is segmented directly: it has no residual flow and no update gate
+    for kind in ("residual_flow", "update_gate"):
+        assert sorted(p.stem for p in (out / kind).iterdir()) == sorted(names[1:])
+        assert np.array(Image.open(out / kind / "f_9.png")).shape == (H, W, 3)
+    video = cv2.VideoCapture(str(out / "panels.mp4"))
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == FRAMES
+    assert (int(video.get(cv2.CAP_PROP_FRAME_WIDTH)), int(video.get(cv2.CAP_PROP_FRAME_HEIGHT))) == (5 * W,
+                                                                                                  H + TITLE_HEIGHT)
+
+
+def test_infer_reads_a_video_file_and_resizes(workspace, tmp_path):
+    video_path = tmp_path / "drive.mp4"
+    writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter_fourcc(*"mp4v"), 10, (W + 6, H + 4))
+    for image in workspace["images"]:
+        rgb = (image.permute(1, 2, 0) * 255).round().byte().numpy()
+        writer.write(cv2.cvtColor(cv2.resize(rgb, (W + 6, H + 4)), cv2.COLOR_RGB2BGR))
+    writer.release()
+    out = tmp_path / "out"
+    K = workspace["K"]
+    summary = infer(workspace["filter"], video_path, out, progress=False,
+                    intrinsics=(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])))
+    assert summary["size"] == [H, W]  # 68 x 134 floored to the stride 8
+    assert sorted(p.name for p in (out / "seg").iterdir()) == ["000000.png", "000001.png", "000002.png"]
+
+
+def test_missing_intrinsics_is_a_clear_error_only_when_needed(workspace, tmp_path):
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    for p in workspace["frames"].glob("*.png"):
+        (bare / p.name).write_bytes(p.read_bytes())
+    with pytest.raises(DataError, match="--intrinsics fx,fy,cx,cy"):
+        infer(workspace["filter"], bare, tmp_path / "a", progress=False)
+    summary = infer(workspace["per_frame"], bare, tmp_path / "b", progress=False)  # no ego step: no K needed
+    assert summary["frames"] == FRAMES and not (tmp_path / "b" / "residual_flow").exists()
+
+
+def test_load_api_steps_frame_by_frame(workspace):
+    online = load(workspace["filter"], intrinsics=workspace["K"], device="cpu")
+    first = online.step(workspace["images"][0])
+    second = online.step((workspace["images"][1].permute(1, 2, 0) * 255).round().byte().numpy())
+    assert first.logits.shape == (1, 19, H, W) and first.pose is None
+    assert second.pose.shape == (1, 4, 4) and second.residual_flow.shape == (1, 2, H // 8, W // 8)
+    online.reset()
+    assert online.step(workspace["images"][2]).pose is None  # a new video starts
+    with pytest.raises(ValueError, match="needs the camera intrinsics"):
+        load(workspace["filter"], device="cpu").step(workspace["images"][0])
+    with pytest.raises(ValueError, match="frame: expected"):
+        online.step(torch.zeros(2, 3, H, W))
+
+
+def test_argument_parsers():
+    assert parse_intrinsics("100,101.5,63.5,31.5") == (100.0, 101.5, 63.5, 31.5)
+    assert parse_size("256x512") == (256, 512)
+    with pytest.raises(ValueError, match="fx,fy,cx,cy"):
+        parse_intrinsics("1,2,3")
+    with pytest.raises(ValueError, match="HxW"):
+        parse_size("256*512")
