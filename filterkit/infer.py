@@ -17,6 +17,7 @@ cannot make (no depth decoder, no predict step, the first frame) is not written.
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import cv2
@@ -204,3 +205,27 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
         if writer is not None:
             writer.release()
     return {"frames": len(frames), "size": size, "out": str(out), "video": str(video_path)}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments of ``filterkit infer``."""
+    parser.add_argument("input", type=Path, help="video file or folder of frames")
+    parser.add_argument("--checkpoint", required=True, type=Path, help="checkpoint written by filterkit train")
+    parser.add_argument("--out", required=True, type=Path, help="output folder")
+    parser.add_argument("--intrinsics", type=parse_intrinsics, metavar="fx,fy,cx,cy",
+                        help="pixels of the stored frames (default: camera.json in the frames folder / beside the "
+                             "video)")
+    parser.add_argument("--point-cloud", action="store_true", help="also write RGB and semantic PLY point clouds")
+    parser.add_argument("--size", type=parse_size, metavar="HxW",
+                        help="resize the frames (default: their size floored to the filter's stride)")
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    parser.add_argument("--fps", type=float, default=10.0, help="frame rate of panels.mp4")
+
+
+def main(args: argparse.Namespace) -> int:
+    """``filterkit infer``: prints where the outputs are."""
+    summary = infer(args.checkpoint, args.input, args.out, intrinsics=args.intrinsics, point_clouds=args.point_cloud,
+                    size=args.size, device=args.device, fps=args.fps)
+    print(f"infer: {summary['frames']} frames of {summary['size'][0]}x{summary['size'][1]} -> {summary['out']} "
+          f"(video {summary['video']})")
+    return 0

@@ -3,6 +3,9 @@ Speed itself is not asserted (benchmarks print tables; tests do not time)."""
 
 from __future__ import annotations
 
+import argparse
+import json
+
 import pytest
 from tiny_checkpoints import TINY, one_thread
 
@@ -42,3 +45,17 @@ def test_size_must_fit_the_stride():
         pytest.skip("recipes/synthetic/tiny.yaml is not there yet")
     with pytest.raises(FilterkitError, match="multiples of the filter's stride 8"):
         bench(TINY, size=(60, 128), repeats=1, warmup=0, train_memory=False)
+
+
+def test_command_line_json(capsys):
+    if not TINY.exists():
+        pytest.skip("recipes/synthetic/tiny.yaml is not there yet")
+    from filterkit.bench.run import add_arguments, main
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args([str(TINY), "--size", "32x64", "--json", "--repeats", "1", "--warmup", "0",
+                              "--no-train-memory", "--threads", "1"])
+    assert main(args) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["size"] == [32, 64] and result["threads"] == 1 and result["memory"]["training"] == {}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import pytest
@@ -111,3 +112,15 @@ def test_model_names_from_run_folders(tmp_path):
              tmp_path / "step_0000100.pt"]
     assert model_names(paths) == ["mcds_vss", "per_frame", "step_0000100"]
     assert model_names([paths[0], paths[0]]) == ["mcds_vss (1)", "mcds_vss (2)"]
+
+
+def test_command_line(evaluated, tmp_path, capsys):
+    from filterkit.eval.run import add_arguments, main
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args([str(evaluated["recipe"]), "--checkpoint", str(evaluated["filter"]), "--out",
+                              str(tmp_path), "--device", "cpu", "--max-sequences", "1", "--names", "ours"])
+    assert main(args) == 0
+    assert "| ours |" in capsys.readouterr().out
+    assert json.loads((tmp_path / "results.json").read_text())["sequences"] == 1

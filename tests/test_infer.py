@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import cv2
@@ -117,3 +118,17 @@ def test_argument_parsers():
         parse_intrinsics("1,2,3")
     with pytest.raises(ValueError, match="HxW"):
         parse_size("256*512")
+
+
+def test_command_line(workspace, tmp_path, capsys):
+    from filterkit.infer import add_arguments, main
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    K = workspace["K"]
+    args = parser.parse_args([str(workspace["frames"]), "--checkpoint", str(workspace["per_frame"]), "--out",
+                              str(tmp_path / "cli"), "--size", "32x64", "--device", "cpu", "--intrinsics",
+                              f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"])
+    assert main(args) == 0
+    assert "3 frames of 32x64" in capsys.readouterr().out
+    assert np.array(Image.open(tmp_path / "cli" / "seg" / "f_8.png")).shape == (32, 64)

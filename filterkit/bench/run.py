@@ -9,6 +9,8 @@ the same image encoder and segmentation decoder run on every frame without the f
 
 from __future__ import annotations
 
+import argparse
+import json
 import platform
 from functools import partial
 from pathlib import Path
@@ -31,6 +33,7 @@ from filterkit.bench.timing import (
 from filterkit.bench.train_step import random_clip, training_step
 from filterkit.errors import FilterkitError
 from filterkit.filter.build import build_filter
+from filterkit.infer import parse_size
 from filterkit.recipe import load_recipe
 from filterkit.train.distributed import pick_device
 
@@ -56,7 +59,7 @@ def _compile(model: torch.nn.Module) -> None:
 
 def bench(recipe: BaseModel | str | Path, *, device: str = "cpu", size: tuple[int, int] = (256, 512),
           repeats: int = 5, warmup: int = 2, compile: bool = False, train_memory: bool = True,
-          train_batch: int | None = None, seed: int = 0) -> dict[str, Any]:
+          train_batch: int | None = None, threads: int | None = None, seed: int = 0) -> dict[str, Any]:
     """Measures a recipe's filter.
 
     Args:
@@ -68,6 +71,7 @@ def bench(recipe: BaseModel | str | Path, *, device: str = "cpu", size: tuple[in
         compile: time the paper modules compiled with ``torch.compile``.
         train_memory: also measure the peak memory of one training step of each stage.
         train_batch: clips per training step; default each stage's ``batch_size``.
+        threads: intra-op CPU threads during the run (``torch.set_num_threads``); default as set.
         seed: seed of the random weights and inputs.
 
     Returns:
@@ -81,6 +85,18 @@ def bench(recipe: BaseModel | str | Path, *, device: str = "cpu", size: tuple[in
     """
     source = str(recipe) if isinstance(recipe, str | Path) else None
     recipe = load_recipe(recipe) if source else recipe
+    previous_threads = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        return _bench(recipe, source, device=device, size=size, repeats=repeats, warmup=warmup, compile=compile,
+                      train_memory=train_memory, train_batch=train_batch, seed=seed)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[int, int], repeats: int, warmup: int,
+           compile: bool, train_memory: bool, train_batch: int | None, seed: int) -> dict[str, Any]:
     torch.manual_seed(seed)
     dev = pick_device(device)
     model = build_filter(recipe.model).to(dev).eval()
@@ -161,3 +177,26 @@ def format_table(result: dict[str, Any]) -> str:
         lines.append(f"| {name} | {'n/a' if peak is None else f'{peak:.0f}'} | "
                      f"{'n/a' if inc is None else f'{inc:.0f}'} |")
     return "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments of ``filterkit bench``."""
+    parser.add_argument("recipe", help="recipe whose model to measure (randomly initialised)")
+    parser.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu")
+    parser.add_argument("--size", type=parse_size, default=(256, 512), metavar="HxW", help="frame size (256x512)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
+    parser.add_argument("--compile", action="store_true", help="measure with torch.compile")
+    parser.add_argument("--repeats", type=int, default=5, help="timed clips per figure; the median is reported")
+    parser.add_argument("--warmup", type=int, default=2, help="untimed clips first")
+    parser.add_argument("--threads", type=int, help="CPU threads (default: torch's)")
+    parser.add_argument("--train-batch", type=int, help="clips per training step (default: each stage's)")
+    parser.add_argument("--no-train-memory", action="store_true", help="skip the training steps' memory")
+
+
+def main(args: argparse.Namespace) -> int:
+    """``filterkit bench``: prints the tables (or JSON)."""
+    result = bench(args.recipe, device=args.device, size=args.size, repeats=args.repeats, warmup=args.warmup,
+                   compile=args.compile, train_memory=not args.no_train_memory, train_batch=args.train_batch,
+                   threads=args.threads)
+    print(json.dumps(result, indent=2) if args.json else format_table(result))
+    return 0
