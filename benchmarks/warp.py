@@ -130,30 +130,55 @@ def timing_table(repeats: int) -> None:
             )
 
 
-def accuracy_table() -> None:
-    """Both designs on a textured plane at 10 m with a near square at 4 m, camera moved 0.37 m sideways."""
+def plane_texture(x: torch.Tensor) -> torch.Tensor:
+    """The far plane's texture along image columns."""
+    return 0.25 + 0.2 * torch.sin(0.6 * x)
+
+
+def source_position(K: torch.Tensor, H: int, W: int, Z: float, t: tuple[float, float, float]) -> torch.Tensor:
+    """Where each target pixel sees a fronto-parallel surface at depth ``Z`` after the translation ``t``: (2, H, W)."""
+    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float32), torch.arange(W, dtype=torch.float32), indexing="ij")
+    f, cx, cy = K[0, 0, 0], K[0, 0, 2], K[0, 1, 2]
+    return torch.stack((cx + ((u - cx) * (Z + t[2]) - f * t[0]) / Z, cy + ((v - cy) * (Z + t[2]) - f * t[1]) / Z))
+
+
+def accuracy_rows(scene: str, t: tuple[float, float, float], backdrop: bool) -> None:
+    """Both designs on a textured plane at 10 m behind a square at 4 m, optionally with a backdrop at 80 m above.
+
+    Prints the mean error on the plane against its analytic image, the share of the square's inner pixels into which
+    the plane bleeds, and the share of the inner image that is covered.
+    """
     H, W, f = 48, 64, 50.0
     K = torch.tensor([[[f, 0.0, (W - 1) / 2], [0.0, f, (H - 1) / 2], [0.0, 0.0, 1.0]]])
-    u = torch.arange(W, dtype=torch.float32)
-    far = 0.25 + 0.2 * torch.sin(0.6 * u).expand(H, W)
     depth = torch.full((1, 1, H, W), 10.0)
-    depth[..., 16:32, 20:36] = 4.0
-    src = torch.where(depth[0, 0] < 5, torch.tensor(1.0), far)[None, None]
+    if backdrop:
+        depth[..., :8, :] = 80.0
+    depth[..., 20:30, 24:36] = 4.0
+    src = torch.where(depth[0, 0] == 4.0, 1.0, plane_texture(torch.arange(W, dtype=torch.float32)))[None, None]
     T = torch.eye(4)[None].clone()
-    T[0, 0, 3] = -0.37  # far plane shifts 1.85 px, square 4.625 px
-    expected_far = (0.25 + 0.2 * torch.sin(0.6 * (u + f * 0.37 / 10.0))).expand(H, W)
-    square = torch.zeros(H, W, dtype=torch.bool)
-    square[17:31, 21:32] = True  # inside the shifted square, one pixel from its edges
-    background = torch.zeros(H, W, dtype=torch.bool)
-    background[:, 2:12] = True  # far plane, away from the square and the border
-    print("| design | mean abs error on the far plane | far plane bleeding into the square |")
-    print("|---|---:|---:|")
+    T[0, :3, 3] = torch.tensor(t)
+    us, vs = source_position(K, H, W, 10.0, t)
+    plane = (vs >= 12) & (vs <= H - 3) & (us >= 2) & (us <= W - 3)
+    plane &= ((us < 20) | (us > 40)) & ((vs < 16) | (vs > 34))  # away from the square in both views
+    uq, vq = source_position(K, H, W, 4.0, t)
+    square = (uq >= 25) & (uq <= 34) & (vq >= 21) & (vq <= 28)  # the square's inner pixels
+    inner = torch.zeros(H, W, dtype=torch.bool)
+    inner[4:-4, 4:-4] = True
     for name, warp in [("forward_warp (z-buffer + sampling)", forward_warp), ("softmax splatting", softmax_splat)]:
         warped, valid = warp(src, depth, T, K)
-        w, v = warped[0, 0], valid[0, 0] > 0
-        err = (w - expected_far)[background & v].abs().mean().item()
-        bleed = ((w - 1.0).abs() > 0.01)[square & v].float().mean().item()
-        print(f"| {name} | {err:.4f} | {100 * bleed:.1f}% of pixels |")
+        w, ok = warped[0, 0], valid[0, 0] > 0
+        err = (w - plane_texture(us))[plane & ok].abs().mean().item()
+        bleed = ((w - 1.0).abs() > 0.01)[square & ok].float().mean().item()
+        covered = ok[inner].float().mean().item()
+        print(f"| {scene} | {name} | {err:.4f} | {100 * bleed:.1f}% | {100 * covered:.1f}% |")
+
+
+def accuracy_table() -> None:
+    print("| scene | design | mean abs error on the plane | plane bleeding into the square | inner pixels covered |")
+    print("|---|---|---:|---:|---:|")
+    accuracy_rows("sideways 0.37 m", (-0.37, 0.0, 0.0), backdrop=False)
+    accuracy_rows("sideways, backdrop at 80 m", (-0.37, 0.0, 0.0), backdrop=True)
+    accuracy_rows("2 m forward (square x2, plane x1.25)", (0.0, 0.0, -2.0), backdrop=False)
 
 
 def main() -> None:

@@ -53,9 +53,9 @@ def _grid_coords(H: int, W: int, like: torch.Tensor) -> torch.Tensor:
 
 # When gradients are needed, a z-buffer entry is a key (float32 bits of the depth << 32) | source pixel index: for
 # positive depths the bits order like the depths, so the smallest key is the nearest point (ties going to the lowest
-# index) and names the point whose depth to gather. _EMPTY is above every finite depth's key and its low bits
-# (index 0) are a valid index. Without gradients the entry is the depth itself, inf when empty.
-_EMPTY = 0x7FFFFFFF << 32
+# index) and names the point whose depth to gather. _EMPTY carries the bits of +inf, above every finite depth, and
+# index 0, a valid index. Without gradients the entry is the depth itself, inf when empty.
+_EMPTY = 0x7F800000 << 32
 _LOW_BITS = 0xFFFFFFFF
 
 
@@ -95,33 +95,42 @@ def _zbuffer(depth: torch.Tensor, M: torch.Tensor, e: torch.Tensor, min_depth: f
     return z, zbuf
 
 
-def _fill_cracks(zbuf: torch.Tensor, empty: float) -> tuple[torch.Tensor, torch.Tensor]:
+def _depths(zbuf: torch.Tensor) -> torch.Tensor:
+    """The depths of a z-buffer (see :func:`_zbuffer`), ``inf`` where empty."""
+    return (zbuf >> 32).to(torch.int32).view(torch.float32) if zbuf.dtype == torch.long else zbuf
+
+
+def _fill_cracks(zbuf: torch.Tensor, tolerance: float = 0.05) -> torch.Tensor:
     """Fill the one-pixel cracks of a z-buffer with the nearest of their 8 neighbours.
 
-    Where the camera moves towards a surface, its image is magnified and neighbouring source pixels land up to two
-    pixels apart, leaving empty pixels between covered ones. An empty pixel whose two opposite neighbours (left and
-    right, or above and below) are both covered, or whose four diagonal neighbours are, is such a crack; a
-    disocclusion two or more pixels wide is covered on one side only and stays a hole (the corners of such a hole
-    have one covered diagonal pair, not two). A crack takes the nearest point among its 8 neighbours, the
-    z-buffer's own rule. Cracks on the image's outermost pixels, which have no neighbour beyond, stay holes.
+    Where the camera moves towards a surface, its image is magnified and neighbouring source points land up to two
+    pixels apart, leaving cracks between them that are empty or hold a farther point which the surface should hide.
+    A pixel is such a crack if its two opposite neighbours (left and right, or above and below), or all four diagonal
+    ones, are nearer than it by more than ``tolerance`` (relative; an empty pixel is infinitely far). A
+    disocclusion two or more pixels wide is bordered on one side only and stays a hole (a corner of such a hole has
+    one nearer diagonal pair, not two); a far surface seen through a one-pixel gap is closed over. A crack takes the
+    nearest point among its 8 neighbours, the z-buffer's own rule. The image's outermost pixels, which have no
+    neighbour beyond, are left as they are.
 
     Args:
         zbuf: ``(B, H + 2, W + 2)`` z-buffer with an empty one-pixel ring (see :func:`_zbuffer`).
-        empty: its value for an empty pixel.
+        tolerance: relative depth difference below which neighbours are on the same surface.
 
     Returns:
-        ``(B, H, W)`` z-buffer of the image, cracks filled, and ``(B, H, W)`` whether each pixel is covered.
+        ``(B, H, W)`` z-buffer of the image, cracks filled.
     """
-    hit = zbuf != empty
+    depth = _depths(zbuf)
+    near = depth * (1 + tolerance)  # a neighbour is nearer when this is below the pixel's depth
     c = slice(1, -1)
-    crack = ~hit[:, c, c] & (
-        (hit[:, c, :-2] & hit[:, c, 2:])
-        | (hit[:, :-2, c] & hit[:, 2:, c])
-        | (hit[:, :-2, :-2] & hit[:, 2:, 2:] & hit[:, :-2, 2:] & hit[:, 2:, :-2])
+    m = torch.maximum
+    pairs = torch.minimum(
+        torch.minimum(m(near[:, c, :-2], near[:, c, 2:]), m(near[:, :-2, c], near[:, 2:, c])),
+        m(m(near[:, :-2, :-2], near[:, 2:, 2:]), m(near[:, :-2, 2:], near[:, 2:, :-2])),
     )
+    crack = pairs < depth[:, c, c]
     rows = torch.minimum(torch.minimum(zbuf[..., :-2], zbuf[..., 1:-1]), zbuf[..., 2:])  # 3x3 minimum, separably
     nearest = torch.minimum(torch.minimum(rows[:, :-2], rows[:, 1:-1]), rows[:, 2:])
-    return torch.where(crack, nearest, zbuf[:, c, c]), hit[:, c, c] | crack
+    return torch.where(crack, nearest, zbuf[:, c, c])
 
 
 def forward_warp(
@@ -175,15 +184,10 @@ def forward_warp(
     # 1. Splat the source depth into the target view, nearest point first (hard z-buffer). With gradients, each
     #    covered target pixel takes the depth of its winning source point by a gather, through which they flow.
     z, zbuf = _zbuffer(depth, K @ R @ K_inv, K @ t, min_depth)
-    empty = _EMPTY if z.requires_grad else torch.inf
-    if fill_cracks:
-        zbuf, hit = _fill_cracks(zbuf, empty)
-    else:
-        zbuf = zbuf[:, 1:-1, 1:-1]
-        hit = zbuf != empty
+    zbuf = _fill_cracks(zbuf) if fill_cracks else zbuf[:, 1:-1, 1:-1]
+    hit = (zbuf != (_EMPTY if z.requires_grad else torch.inf)).unsqueeze(1)
     if z.requires_grad:
         zbuf = z.view(B, H * W).gather(1, (zbuf & _LOW_BITS).view(B, H * W))
-    hit = hit.unsqueeze(1)
     z_tgt = torch.where(hit, zbuf.view(B, 1, H, W), 1.0)
 
     # 2. Lift each covered target pixel with its splatted depth, move it back to the source camera

@@ -121,6 +121,18 @@ def test_occluding_square_stays_whole_and_the_far_plane_does_not_bleed_through()
     torch.testing.assert_close(warped[:, 1, :, :23][far[:, 1, :, :23]], src[:, 1, :, 2:25][far[:, 1, :, :23]])
 
 
+def test_a_magnified_occluder_hides_the_far_plane_in_its_cracks():
+    """Moving 2 m towards a square at 4 m magnifies it 2x: far-plane points that land between its splatted points
+    must not show through."""
+    src, depth, _, K = occlusion_scene(shift=0.0)
+    warped, valid = forward_warp(src, depth, translation(0.0, 0.0, -2.0), K)
+    raw, _ = forward_warp(src, depth, translation(0.0, 0.0, -2.0), K, fill_cracks=False)
+    # The square's pixels 6..13 x 15..24 about the centre (19.5, 9.5) double in size: rows 2..17, columns 10..29.
+    inner = (slice(None), slice(None), slice(3, 17), slice(11, 29))
+    assert valid[inner].eq(1).all() and warped[:, :1][inner].eq(1).all()
+    assert raw[:, :1][inner].mean() < 0.5  # without crack filling: holes and the far plane
+
+
 def test_occlusion_at_a_sub_pixel_shift():
     src, depth, T, K = occlusion_scene(shift=1.84)  # the square moves 4.6 px
     warped, valid = forward_warp(src, depth, T, K)
