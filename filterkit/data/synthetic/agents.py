@@ -66,6 +66,7 @@ def circles(length: float, width: float) -> np.ndarray:
 
 
 def car(parts: Parts, rng: np.random.Generator) -> np.ndarray:
+    """A car: a body (its wheels painted on) and a glass cabin; returns its footprint circles."""
     length, width, body = rng.uniform(3.8, 4.8), rng.uniform(1.7, 1.95), rng.uniform(0.75, 0.9)
     color = pick(rng, CAR_COLORS)
     parts.part(0.1, body, width, length, 0.0, TrainId.CAR, Material.PAINT, color, style=(0, 0.3 / body, 0, 0))
@@ -75,6 +76,7 @@ def car(parts: Parts, rng: np.random.Generator) -> np.ndarray:
 
 
 def truck(parts: Parts, rng: np.random.Generator) -> np.ndarray:
+    """A truck: a cab with a window band and a cargo box with panels; returns its footprint circles."""
     cab, cargo, width = rng.uniform(2.0, 2.4), rng.uniform(5.0, 8.0), rng.uniform(2.3, 2.5)
     parts.part(0.4, rng.uniform(2.2, 2.6), width, cab, (cargo + 0.2) / 2, TrainId.TRUCK, Material.PAINT,
               pick(rng, CAR_COLORS), style=(2, 0.15, 0, 0))
@@ -84,6 +86,7 @@ def truck(parts: Parts, rng: np.random.Generator) -> np.ndarray:
 
 
 def bus(parts: Parts, rng: np.random.Generator) -> np.ndarray:
+    """A bus: one long box with a window band; returns its footprint circles."""
     length, width = rng.uniform(10.0, 12.0), 2.5
     parts.part(0.3, rng.uniform(2.7, 3.1), width, length, 0.0, TrainId.BUS, Material.PAINT,
               pick(rng, CAR_COLORS[[0, 3, 4, 6]]), style=(2, 0.12, 0, 0))
@@ -92,6 +95,8 @@ def bus(parts: Parts, rng: np.random.Generator) -> np.ndarray:
 
 def person(parts: Parts, rng: np.random.Generator, label: TrainId = TrainId.PERSON, bottom: float = 0.0,
            height: float | None = None) -> np.ndarray:
+    """A person: clothes (a top over trousers) and a head; standing on the ground, or seated ``bottom`` metres up
+    as a rider. Returns the footprint circles."""
     height = rng.uniform(1.3, 1.65) if height is None else height
     legs = pick(rng, CLOTH_COLORS)
     parts.part(bottom, height, rng.uniform(0.38, 0.48), rng.uniform(0.24, 0.32), 0.0, label, Material.CLOTH,
@@ -101,6 +106,7 @@ def person(parts: Parts, rng: np.random.Generator, label: TrainId = TrainId.PERS
 
 
 def cyclist(parts: Parts, rng: np.random.Generator, motor: bool = False) -> np.ndarray:
+    """A bicycle (or motorcycle) and its rider; returns their footprint circles."""
     label = TrainId.MOTORCYCLE if motor else TrainId.BICYCLE
     length, width = (2.0, 0.6) if motor else (1.75, 0.18)
     parts.part(0.0, 1.0, width, length, 0.0, label, Material.PAINT, pick(rng, CAR_COLORS), style=(3, 0.0, 0, 0))

@@ -84,7 +84,7 @@ def noise(u: np.ndarray, v: np.ndarray, cell: float, footprint: np.ndarray) -> n
     out = np.zeros(u.shape, np.float32)
     for lv, weight in ((low, 1.0 - (level - low)), (low + 1, level - low)):
         size = TILE >> lv
-        scale = 1.0 / (cell * (1 << lv))
+        scale = (1.0 / (cell * (1 << lv))).astype(np.float32)
         x, y = u * scale - 0.5, v * scale - 0.5
         x0, y0 = np.floor(x), np.floor(y)
         wx, wy = (x - x0).astype(np.float32), (y - y0).astype(np.float32)
@@ -115,7 +115,7 @@ def stripes(x: np.ndarray, period: np.ndarray | float, duty: np.ndarray | float,
     """
     on = duty * period
 
-    def integral(t):
+    def integral(t: np.ndarray) -> np.ndarray:  # of the square wave from 0 to t
         k = np.floor(t / period)
         return k * on + np.minimum(t - k * period, on)
 

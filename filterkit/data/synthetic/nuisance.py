@@ -2,9 +2,10 @@
 
 These change from frame to frame independently, as an auto-exposure camera's do, so that a single frame is
 ambiguous (a dark car in an underexposed frame, a grey wall under a colour cast) and a filter that integrates over
-time has something to gain. The ground truth is untouched: it describes the scene, not the sensor. Each frame's
-nuisance is drawn from its own generator seeded by ``(scene seed, frame index)``, so a frame looks the same
-whichever frames are rendered with it.
+time has something to gain. The flicker of every frame is mild, so that photometric losses still hold between
+neighbouring frames; a few "glitch" frames (an exposure jump and much more noise) are where memory pays most.
+The ground truth is untouched: it describes the scene, not the sensor. Each frame's nuisance is drawn from its own
+generator seeded by ``(scene seed, frame index)``, so a frame looks the same whichever frames are rendered with it.
 """
 
 from __future__ import annotations
@@ -27,13 +28,18 @@ class Nuisance(pydantic.BaseModel, extra="forbid", frozen=True):
             the level itself varies from frame to frame by a log-normal factor).
         blur_probability: chance that a frame is motion-blurred.
         blur_extent: fraction of the motion to the next frame during which the shutter of a blurred frame is open.
+        glitch_probability: chance that a frame is a glitch: its log exposure jumps by ``glitch_strength`` (up or
+            down) and its noise grows ``1 + 6 glitch_strength`` times.
+        glitch_strength: size of a glitch.
     """
 
-    exposure: float = pydantic.Field(0.15, ge=0.0)
-    white_balance: float = pydantic.Field(0.05, ge=0.0)
-    noise: float = pydantic.Field(0.015, ge=0.0)
+    exposure: float = pydantic.Field(0.05, ge=0.0)
+    white_balance: float = pydantic.Field(0.03, ge=0.0)
+    noise: float = pydantic.Field(0.01, ge=0.0)
     blur_probability: float = pydantic.Field(0.1, ge=0.0, le=1.0)
     blur_extent: float = pydantic.Field(0.8, ge=0.0)
+    glitch_probability: float = pydantic.Field(0.1, ge=0.0, le=1.0)
+    glitch_strength: float = pydantic.Field(0.5, ge=0.0)
 
 
 def motion_blur(rgb: np.ndarray, flow: np.ndarray, extent: float) -> np.ndarray:
@@ -67,11 +73,14 @@ def apply_nuisance(rgb: np.ndarray, flow: np.ndarray, how: Nuisance, seed: int, 
         ``(H, W, 3)`` uint8 image.
     """
     rng = np.random.default_rng([seed, frame, 7])
-    blurred, gains, level, noise = rng.random(), rng.normal(size=4), rng.normal(), rng.standard_normal(rgb.shape)
-    if blurred < how.blur_probability and how.blur_extent > 0:
+    blurred, glitched, up = rng.random() < how.blur_probability, rng.random() < how.glitch_probability, rng.random()
+    gains, level = rng.normal(size=4), rng.normal()
+    noise = rng.standard_normal(rgb.shape, dtype=np.float32)
+    if blurred and how.blur_extent > 0:
         rgb = motion_blur(rgb, flow, how.blur_extent)
-    gain = np.exp(how.exposure * gains[0] + how.white_balance * gains[1:]).astype(np.float32)
-    out = rgb * gain
-    sigma = how.noise * np.exp(0.4 * level)
+    glitch = how.glitch_strength if glitched else 0.0
+    log_gain = how.exposure * gains[0] + how.white_balance * gains[1:] + (glitch if up < 0.5 else -glitch)
+    out = rgb * np.exp(log_gain).astype(np.float32)
+    sigma = how.noise * np.exp(0.4 * level) * (1.0 + 6.0 * glitch)
     out = out + (sigma * np.sqrt((0.25 + np.clip(out, 0, 1)) / 0.75) * noise).astype(np.float32)
     return np.clip(np.rint(out * 255.0), 0, 255).astype(np.uint8)

@@ -132,13 +132,13 @@ class Renderer:
             zr = depth2[v0:v1, u0:u1]
             if zr.max() < z0:
                 continue  # hidden behind nearer boxes
-            c, s = np.cos(yaw[k]), np.sin(yaw[k])
-            rel = o - centre[k]
+            c, s = float(np.cos(yaw[k])), float(np.sin(yaw[k]))  # Python floats keep the float32 arrays float32
+            rel = (o - centre[k]).tolist()
             origin = (c * rel[0] - s * rel[2], rel[1], s * rel[0] + c * rel[2])
             dx, dy, dz = d2[0, v0:v1, u0:u1], d2[1, v0:v1, u0:u1], d2[2, v0:v1, u0:u1]
             enter, leave = None, None
             with np.errstate(divide="ignore", invalid="ignore"):
-                for direction, start, h in zip((c * dx - s * dz, dy, s * dx + c * dz), origin, boxes.half[k]):
+                for direction, start, h in zip((c * dx - s * dz, dy, s * dx + c * dz), origin, boxes.half[k].tolist()):
                     inv = np.float32(1.0) / direction
                     t1, t2 = (-h - start) * inv, (h - start) * inv
                     near, far = np.minimum(t1, t2), np.maximum(t1, t2)
@@ -149,7 +149,8 @@ class Renderer:
             hit2[v0:v1, u0:u1][found] = k
         return depth, hit
 
-    def visible(self, P: np.ndarray, centre: np.ndarray, yaw: np.ndarray, half: np.ndarray):
+    def visible(self, P: np.ndarray, centre: np.ndarray, yaw: np.ndarray, half: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Boxes that may be seen, nearest first: indices, pixel rectangles ``(u0, u1, v0, v1)`` and nearest z.
 
         A box's rectangle bounds the projection of the box clipped to the near plane: its corners in front of the
@@ -215,7 +216,8 @@ class Renderer:
         light = AMBIENT + DIFFUSE * np.clip(self.scene.sun.astype(np.float32) @ normal, 0.0, None)
         return np.clip(rgb * light[:, None], 0.0, 1.0)
 
-    def motion(self, t: int, depth: np.ndarray, owner: np.ndarray):
+    def motion(self, t: int, depth: np.ndarray, owner: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Flow, residual flow, next-frame depth (each ``(2 | 1, N)``) and the moving mask ``(N,)``."""
         scene = self.scene
         P0, P1 = scene.camera[t], scene.camera[t + 1]

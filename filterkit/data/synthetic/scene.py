@@ -14,7 +14,7 @@ import numpy as np
 
 from filterkit.data.synthetic import layout
 from filterkit.data.synthetic.agents import Parts, Track, car, circles, place_agents
-from filterkit.data.synthetic.paths import STEPS, Grid, lane_path, route
+from filterkit.data.synthetic.paths import STEPS, Grid, Path, lane_path, route
 from filterkit.data.synthetic.primitives import Boxes, BoxList, TrainId
 from filterkit.data.synthetic.textures import SkyLook, StreetLook
 from filterkit.data.synthetic.trajectory import Driving, Mount, camera_poses
@@ -88,7 +88,8 @@ class Instances:
         return int(label) * 1000 + self.count[label]
 
 
-def ego_drive(grid: Grid, rng: np.random.Generator, times: np.ndarray):
+def ego_drive(grid: Grid, rng: np.random.Generator, times: np.ndarray
+              ) -> tuple[Path, Driving, Mount, list[tuple[int, int]]]:
     """The ego vehicle's path, driving behaviour, camera mount and the intersections near its route.
 
     Half of the drives start within 15 m of a turn's start, so that short sequences often turn; a drive cruises
@@ -137,6 +138,7 @@ def make_scene(seed: int, frames: int, frame_rate: float = 17.0) -> Scene:
     static, instance, obstacles = BoxList(), Instances(), []
 
     def park(xz: np.ndarray, heading: float) -> float:
+        """Parks a car at ``xz`` facing ``heading``; returns its length."""
         parts = Parts(0)
         shape = car(parts, rng_city)
         parts.place(xz, heading)
