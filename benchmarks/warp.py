@@ -19,7 +19,15 @@ from collections.abc import Callable
 
 import torch
 
-from filterkit.geometry import backproject, backward_warp, forward_warp, pose_vec_to_mat, project, rigid_flow
+from filterkit.geometry import (
+    backproject,
+    backward_warp,
+    forward_warp,
+    invert_pose,
+    pose_vec_to_mat,
+    project,
+    rigid_flow,
+)
 
 CASES = [("features 256ch @ 128x256", 256, 128, 256), ("RGB @ 512x1024", 3, 512, 1024)]
 
@@ -99,7 +107,7 @@ def train_step(warp: Callable[..., tuple[torch.Tensor, torch.Tensor]], *inputs: 
 def time_case(C: int, H: int, W: int, repeats: int) -> tuple[dict[str, float], dict[str, float]]:
     """Inference and training-step times (ms) of each design on the street scene at ``C x H x W``."""
     src, depth, T, K = street_scene(C, H, W)
-    flow = rigid_flow(depth, T, K)
+    flow = rigid_flow(depth, invert_pose(T), K)  # the inverse warp of the same motion, as if depth were the target's
     with torch.no_grad():
         infer = best_times({
             "backward_warp": lambda: backward_warp(src, flow),
