@@ -12,10 +12,10 @@ moved by the camera motion and splatted into the target view, nearer points hidi
    sampled there bilinearly.
 
 Only one channel (depth) is splatted, so the cost over a ``C``-channel map is one ``grid_sample``, as for
-``backward_warp``. Step 2 samples ``src`` bilinearly at the true correspondence wherever the depth is locally
-constant (elsewhere the splatted depth is that of a point up to half a pixel away), and the result is differentiable with respect to ``src`` (sampling), ``depth`` and the
-pose (the splatted depth is the winning point's transformed depth, a differentiable function of both, and the pose
-also enters the back-transform). Lee et al.'s code detaches both; we do not.
+``backward_warp``. Step 2 samples ``src`` at the true correspondence wherever the depth is locally constant
+(elsewhere the splatted depth is that of a point up to half a pixel away). The result is differentiable with respect
+to ``src`` (sampling), ``depth`` and the pose: the splatted depth is the winning point's transformed depth, gathered,
+and the pose also enters the back-transform. Lee et al.'s code detaches both; we do not.
 """
 
 from __future__ import annotations
@@ -154,9 +154,9 @@ def forward_warp(
         depth: ``(B, 1, H, W)`` depth of the source view, metres.
         T_src_to_tgt: ``(B, 4, 4)`` pose mapping source-camera to target-camera coordinates.
         K: ``(B, 3, 3)`` intrinsics of ``src`` (both views share them).
-        fill_cracks: fill the one-pixel cracks that a surface magnified up to 2x leaves between splatted points
-            (see :func:`_fill_cracks`); Lee et al. splat an upsampled depth map for the same purpose, at four times
-            the cost.
+        fill_cracks: fill the one-pixel cracks that a surface magnified up to 2x leaves between its splatted points,
+            empty or showing a farther surface (see :func:`_fill_cracks`); Lee et al. splat an upsampled depth map
+            for the same purpose, at four times the splatting cost.
         min_depth: points closer than this to either camera are dropped.
 
     Returns:
