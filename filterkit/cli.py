@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Callable, Sequence
 
@@ -69,16 +70,23 @@ def _size(text: str) -> tuple[int, int]:
     return height, width
 
 
-def _not_built(name: str) -> Handler:
+def _delegated(sub: argparse._SubParsersAction, name: str, module: str, help: str, example: str,
+               argv: Sequence[str]) -> None:
+    """A subcommand whose arguments and work live in ``module`` (``add_arguments(parser)``, ``main(args)``).
+
+    The module (and torch with it) is imported only when ``argv`` runs or asks help for this subcommand.
+    """
+
     def handler(args: argparse.Namespace) -> int:
-        print(f"filterkit {name}: not built yet in this version of filterkit", file=sys.stderr)
-        return 3
+        return importlib.import_module(module).main(args)
 
-    return handler
+    parser = _parser(sub, name, help, example, handler)
+    if list(argv[:1]) == [name]:
+        importlib.import_module(module).add_arguments(parser)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of every subcommand."""
+def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
+    """The argument parser of every subcommand (``argv``: the arguments it will parse)."""
     parser = argparse.ArgumentParser(
         prog="filterkit",
         description="Structured recurrent filters over video; MCDS-VSS.",
@@ -120,19 +128,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("recipe")
     p.add_argument("--json", action="store_true", help="one JSON object with the module names and total")
 
-    for name, help, example in (
-        ("eval", "Evaluate checkpoints.", "filterkit eval RECIPE --checkpoint CKPT"),
-        ("infer", "Run a trained filter online on a video.", "filterkit infer --checkpoint CKPT video.mp4 --out DIR"),
-        ("bench", "Time every module.", "filterkit bench recipes/cityscapes/mcds_vss_r18.yaml --size 256x512"),
+    for name, module, help, example in (
+        ("eval", "filterkit.eval.run", "Evaluate checkpoints online over a split: mIoU, TC, depth, pose and flow.",
+         "filterkit eval recipes/synthetic/mcds_vss.yaml --checkpoint runs/synthetic/mcds_vss/temporal/final.pt"),
+        ("infer", "filterkit.infer", "Run a trained filter online on a video or a folder of frames.",
+         "filterkit infer --checkpoint CKPT video.mp4 --out DIR --intrinsics 2262.5,2265.3,1096.9,513.1"),
+        ("bench", "filterkit.bench.run", "Time and count every module of the filter and of the per-frame model.",
+         "filterkit bench recipes/cityscapes/mcds_vss_r18.yaml --size 256x512"),
     ):
-        p = _parser(sub, name, help, example, _not_built(name))
-        p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+        _delegated(sub, name, module, help, example, argv)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``filterkit`` console script; user errors exit 2 without a traceback."""
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(argv).parse_args(argv)
     try:
         return int(args.handler(args) or 0)
     except FilterkitError as exc:

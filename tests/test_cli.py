@@ -64,7 +64,8 @@ def test_plugins_json_lists_every_group_and_broken_entries(toy_plugins):
 
 
 def test_every_subcommand_has_help_with_an_example(capsys):
-    for command in (["plugins"], ["recipe", "check"], ["recipe", "show"]):
+    for command in (["plugins"], ["recipe", "check"], ["recipe", "show"], ["train"], ["synth"], ["summary"],
+                    ["eval"], ["infer"], ["bench"]):
         with pytest.raises(SystemExit) as info:
             main([*command, "--help"])
         assert info.value.code == 0
