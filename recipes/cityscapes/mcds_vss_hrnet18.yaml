@@ -5,7 +5,11 @@
 extends: mcds_vss_r18.yaml
 
 model:
-  backbone: {name: hrnetv2}   # hrnet_w18, feature_location ''; add args: {weights: <local timm hrnet_w18 file>}
+  backbone:
+    name: hrnetv2
+    args:
+      model: hrnet_w18
+      weights: null       # the paper starts from ImageNet: give the local timm hrnet_w18 weights file here
   seg_head: {name: hrnetv2}
   flow_head:
     args: {flow_stride: 8}

@@ -11,13 +11,17 @@ model:
   num_classes: 19
   min_depth: 0.1          # D_min, metres (appendix "Depth Decoder")
   max_depth: 100.0        # D_max
-  # Components whose arguments are left out use their defaults, which are the paper's (so that a recipe extending
-  # this one can swap the component by name): deeplabv3plus = resnet18 at output stride 8 with a 256-channel ASPP
-  # (rates 12, 24, 36); its decoder projects the stride-4 skip to 48 channels and fuses at 256; gate = Conv_s and
-  # Conv_h of two 3x3 convolutions. The paper starts the encoder from ImageNet: add
-  # `args: {weights: <local timm resnet18 weights file>}` to the backbone.
-  backbone: {name: deeplabv3plus}
-  seg_head: {name: deeplabv3plus}
+  backbone:
+    name: deeplabv3plus
+    args:
+      model: resnet18
+      output_stride: 8
+      aspp_channels: 256
+      atrous_rates: [12, 24, 36]
+      weights: null       # the paper starts from ImageNet: give the local timm resnet18 weights file here
+  seg_head:
+    name: deeplabv3plus
+    args: {low_level_channels: 48, channels: 256}
   depth_head:
     name: mcds_vss
     args: {channels: [256, 128, 64, 32, 16]}
@@ -36,7 +40,9 @@ model:
   predict:
     - {name: ego}
     - {name: object}
-  fusion: {name: gate}
+  fusion:
+    name: gate
+    args: {depth: 2, bias_init: 0.0}
 
 data:
   dataset:
