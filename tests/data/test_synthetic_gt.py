@@ -13,7 +13,7 @@ import torch
 from filterkit.data.synthetic import Renderer, SyntheticArgs, SyntheticDataset, cityscapes_intrinsics, make_scene
 from filterkit.data.synthetic.primitives import TrainId
 from filterkit.geometry import backward_warp, rigid_flow
-from filterkit.losses.photometric import photometric_error
+from filterkit.losses import photometric_error
 
 SIZE = (128, 256)
 FRAMES = 4
