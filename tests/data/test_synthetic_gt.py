@@ -113,9 +113,6 @@ def test_depth_moved_by_the_pose_is_the_next_frames_depth(rendered):
 def test_the_photometric_objective_of_self_supervision_is_lowest_at_the_true_geometry():
     """With the default camera nuisance, warping by the true depth and pose beats a depth 20 % off, on average and
     on most frame pairs, and far beats not warping: what stage 1 learns from is in the data."""
-    from filterkit.data.synthetic import SyntheticArgs, SyntheticDataset
-    from filterkit.losses.photometric import photometric_error
-
     args = SyntheticArgs(size=(96, 192), sequences={"val": 4}, frames_per_sequence=6)
     dataset = SyntheticDataset(args, split="val", offsets=[0, 1])
     errors = []
