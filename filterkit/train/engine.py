@@ -4,7 +4,7 @@ Output layout (``OUTPUT`` = ``--output`` or the recipe's ``output.dir``)::
 
     OUTPUT/recipe.yaml               the resolved recipe
     OUTPUT/metrics.jsonl             one line per logged step of every stage
-    OUTPUT/<stage>/step_0000200.pt   the newest step checkpoints of a stage (two are kept)
+    OUTPUT/<stage>/step_0000200.pt   the two newest step checkpoints of a running stage
     OUTPUT/<stage>/final.pt          the stage's last step; the next stage starts from its weights
     OUTPUT/<stage>/summary.json      wall time, samples/s, last losses, validation numbers
 
@@ -26,7 +26,8 @@ from filterkit.errors import CheckpointError, RecipeError
 from filterkit.recipe.load import dump_recipe
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
-from filterkit.train.loop import Run, run_stage
+from filterkit.train.loop import run_stage
+from filterkit.train.run import Run
 from filterkit.train.stages import select_stages
 
 

@@ -4,6 +4,9 @@ Per step: a batch of clips, the stage objective's loss terms (under bf16 autocas
 a check that it is finite, backward, optional gradient clipping, the optimiser and scheduler steps. Loss terms are
 summed on the device and read back only every ``output.log_every`` steps; checkpoints are written every
 ``output.checkpoint_every`` steps and at the end (``final.pt``).
+
+Everything that can be wrong with a stage (its frames, trainable modules, batch size, a loss term that trains
+nothing) is found before anything is written.
 """
 
 from __future__ import annotations
@@ -11,65 +14,64 @@ from __future__ import annotations
 import contextlib
 import itertools
 import json
-import random
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 from torch.utils.data import DataLoader
+from tqdm import tqdm
 
-from filterkit.data.sample import collate_clips
+from filterkit.data.sample import Clip, collate_clips
 from filterkit.errors import DataError, FilterkitError
 from filterkit.registry import build
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
-from filterkit.train.data import build_dataset, stage_batches
+from filterkit.train.data import stage_batches
 from filterkit.train.gradient_paths import check_gradient_paths, trace_gradient_paths
 from filterkit.train.objectives import StageObjective
 from filterkit.train.progress import StageProgress, TermMeter
-from filterkit.train.stages import build_optimizer, build_scheduler, check_frames, freeze, set_modes
+from filterkit.train.run import Run, restore_rng, restore_stage, save_stage, seed_stage
+from filterkit.train.stages import (
+    Freezing,
+    active_terms,
+    build_optimizer,
+    build_scheduler,
+    check_frames,
+    freeze,
+    set_modes,
+)
 from filterkit.train.validate import validate
 
-#: Step checkpoints kept per stage besides ``final.pt``.
-KEEP_STEP_CHECKPOINTS = 2
 #: Validation batches (of the stage's batch size) at the end of a stage.
 VALIDATION_BATCHES = 4
 
 
-@dataclass(frozen=True)
-class Run:
-    """What every stage of one ``filterkit train`` run shares.
+@dataclass
+class Stage:
+    """A stage ready to train.
 
     Attributes:
-        recipe: the validated recipe (``output.dir`` already resolved).
-        recipe_yaml: the resolved recipe as YAML (stored in checkpoints).
-        recipe_hash: its SHA-256.
-        output: the output folder.
-        ctx: this process.
+        index: 0-based index in the recipe.
+        spec: its recipe entry.
+        freezing: what trains.
+        optimizer, scheduler: built from the spec (restored when resumed).
+        objective: the loss terms as a module; ``trainer`` is the same, DDP-wrapped when several processes train.
+        batches: this rank's batches from the first step to run on.
+        start: steps already done.
     """
 
-    recipe: Any
-    recipe_yaml: str
-    recipe_hash: str
-    output: Path
-    ctx: dist.Distributed
-
-    def stage_folder(self, index: int) -> Path:
-        """``OUTPUT/<stage name>``."""
-        return self.output / self.recipe.stages[index].name
-
-
-def seed_stage(seed: int, index: int, rank: int) -> None:
-    """Seeds python, numpy and torch for a stage from ``(seed, stage, rank)``: a stage run on its own draws the
-    same numbers as in a run of all stages."""
-    state = int(np.random.SeedSequence([seed, index, rank]).generate_state(1)[0])
-    random.seed(state)
-    np.random.seed(state)
-    torch.manual_seed(state)
+    index: int
+    spec: Any
+    freezing: Freezing
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler
+    objective: StageObjective
+    trainer: nn.Module
+    batches: Iterator[Clip]
+    start: int
 
 
 def _teacher(spec, device: torch.device) -> nn.Module | None:
@@ -79,60 +81,108 @@ def _teacher(spec, device: torch.device) -> nn.Module | None:
     return teacher.to(device).eval().requires_grad_(False)
 
 
-def _payload(run: Run, model: nn.Module, index: int, step: int, optimizer, scheduler, rng: list) -> dict:
-    spec = run.recipe.stages[index]
-    return {
-        "format": ckpt.FORMAT, "stage": spec.name, "stage_index": index, "step": step, "steps": spec.steps,
-        "complete": step >= spec.steps, "model": model.state_dict(), "module_prefixes": ckpt.module_prefixes(model),
-        "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": rng,
-        "world_size": run.ctx.world_size, "recipe": run.recipe_yaml, "recipe_hash": run.recipe_hash,
-    }
+def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None, write) -> Stage:
+    """Freezes, builds the optimiser, schedule, objective and data of a stage and checks it on the first batch.
+
+    Raises:
+        RecipeError: frames, trainable modules, batch size or a loss term do not fit (nothing is written).
+        CheckpointError: ``resume_from`` belongs to another model.
+    """
+    recipe, ctx, spec, loc = run.recipe, run.ctx, run.recipe.stages[index], f"stages.{index}"
+    check_frames(spec, loc)
+    per_rank = dist.per_rank_batch(spec.batch_size, ctx, f"{loc}.batch_size")
+    freezing = freeze(model, spec, loc)
+    optimizer = build_optimizer(freezing.parameters, spec.optimizer)
+    scheduler = build_scheduler(optimizer, spec)
+    objective = StageObjective(model, spec, _teacher(spec, ctx.device), loc)
+    start = 0
+    if resume_from is not None:
+        start = restore_stage(model, optimizer, scheduler, resume_from, run, write)
+        write(f"resuming stage {index + 1} {spec.name!r} at step {start} from {resume_from['path']}")
+    else:
+        seed_stage(recipe.seed, index, ctx.rank)
+
+    dataset = run.dataset(recipe.data.train_split, spec.frames)
+    batches = stage_batches(dataset, dist.sampler(dataset, ctx, seed=recipe.seed + index), per_rank, start,
+                            recipe.data.num_workers, recipe.seed + index, pin_memory=ctx.device.type == "cuda")
+    first = next(batches)
+    paths = trace_gradient_paths(objective, model, first.to(ctx.device))
+    check_gradient_paths(paths, freezing.trainable, loc)
+    if paths.unused:
+        write(f"note: {len(paths.unused)} trainable parameter(s) get no gradient in this stage, e.g. "
+              f"{paths.unused[0]}")
+    trainer = dist.wrap(objective, ctx, find_unused_parameters=bool(paths.unused))
+    if resume_from is not None:
+        restore_rng(resume_from, run, index, write)
+    return Stage(index, spec, freezing, optimizer, scheduler, objective, trainer,
+                 itertools.chain([first], batches), start)
 
 
-def _save(run: Run, model, index: int, step: int, optimizer, scheduler) -> None:
-    rng = dist.gather_objects(ckpt.rng_state(), run.ctx)  # a collective: every rank takes part
-    if not run.ctx.is_main:
-        return
-    folder = run.stage_folder(index)
-    if step >= run.recipe.stages[index].steps:
-        ckpt.save_atomic(_payload(run, model, index, step, optimizer, scheduler, rng), folder / ckpt.FINAL_NAME)
-        return
-    ckpt.save_atomic(_payload(run, model, index, step, optimizer, scheduler, rng),
-                     folder / ckpt.STEP_NAME.format(step=step))
-    ckpt.prune_step_checkpoints(folder, KEEP_STEP_CHECKPOINTS)
-
-
-def _restore(model, optimizer, scheduler, payload: dict, run: Run, write) -> int:
-    ckpt.check_compatible(model, payload)
-    if payload["recipe_hash"] != run.recipe_hash:
-        write(f"note: {payload['path']} was written by another version of the recipe "
-              f"({payload['recipe_hash'][:12]}, now {run.recipe_hash[:12]}); continuing with the recipe as it is now")
-    model.load_state_dict(payload["model"])
-    optimizer.load_state_dict(payload["optimizer"])
-    scheduler.load_state_dict(payload["scheduler"])
-    return int(payload["step"])
-
-
-def _restore_rng(payload: dict, run: Run, index: int, write) -> None:
-    states = payload["rng"]
-    if len(states) == run.ctx.world_size:
-        ckpt.set_rng_state(states[run.ctx.rank])
-        return
-    write(f"note: {payload['path']} was written by {len(states)} process(es), this run has {run.ctx.world_size}: "
-          "random streams restart (the run continues, but not bitwise as the original would have)")
-    seed_stage(run.recipe.seed, index, run.ctx.rank + 1000 * int(payload["step"]))
-
-
-def _nonfinite(spec, index: int, step: int, terms: dict[str, torch.Tensor]) -> FilterkitError:
-    listed = ", ".join(f"{k}={float(v):.6g}" for k, v in terms.items())
-    return FilterkitError(f"stage {index + 1} {spec.name!r}, step {step}: the loss is not finite ({listed}); "
-                          f"set stages.{index}.on_nonfinite: skip to skip such steps")
+def _nonfinite(stage: Stage, step: int, terms: dict[str, torch.Tensor]) -> FilterkitError:
+    listed = ", ".join(f"{k}={float(v.detach()):.6g}" for k, v in terms.items())
+    return FilterkitError(f"stage {stage.index + 1} {stage.spec.name!r}, step {step}: the loss is not finite "
+                          f"({listed}); set stages.{stage.index}.on_nonfinite: skip to skip such steps")
 
 
 def _autocast(device: torch.device):
     if device.type == "cuda":
         return torch.autocast("cuda", dtype=torch.bfloat16)
     return contextlib.nullcontext()
+
+
+def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgress) -> dict[str, Any]:
+    """The optimisation loop of a stage from ``stage.start`` to its last step.
+
+    Returns:
+        ``{"wall_s", "skipped", "loss"}``: the loop's wall time, the skipped steps and the last logged record.
+
+    Raises:
+        FilterkitError: a non-finite loss with ``on_nonfinite: stop``.
+    """
+    ctx, spec, out = run.ctx, stage.spec, run.recipe.output
+    weights = active_terms(spec)
+    meter, skipped, last = TermMeter(tuple(weights), ctx.device), 0, {}
+    began = tick = time.perf_counter()
+    for step, clip in zip(range(stage.start, spec.steps), stage.batches):
+        clip = clip.to(ctx.device, non_blocking=True)
+        with _autocast(ctx.device):
+            terms = stage.trainer(clip)
+        loss = sum(w * terms[k].float() for k, w in weights.items())
+        if dist.any_rank(not bool(torch.isfinite(loss)), ctx):
+            if spec.on_nonfinite == "stop":
+                raise _nonfinite(stage, step + 1, terms)
+            skipped += 1
+            progress.write(f"step {step + 1}: non-finite loss, skipped ({skipped} so far)")
+        else:
+            stage.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if spec.grad_clip is not None:
+                torch.nn.utils.clip_grad_norm_(stage.freezing.parameters, spec.grad_clip)
+            stage.optimizer.step()
+            meter.update(terms)
+        stage.scheduler.step()
+        progress.advance()
+        done = step + 1
+        if done % out.log_every == 0 or done == spec.steps:
+            steps, means, now = meter.count, meter.mean(ctx), time.perf_counter()
+            last = {"loss": sum(weights[k] * v for k, v in means.items()), **means,
+                    "lr": stage.scheduler.get_last_lr()[0],
+                    "samples_per_s": steps * spec.batch_size / (now - tick), "skipped": skipped}
+            progress.log(done, last)
+            tick = now
+        if done % out.checkpoint_every == 0 or done == spec.steps:
+            save_stage(run, model, stage.index, done, stage.optimizer, stage.scheduler)
+    return {"wall_s": time.perf_counter() - began, "skipped": skipped, "loss": last}
+
+
+def _validate(run: Run, objective: StageObjective, spec, write) -> dict[str, float]:
+    try:
+        data = run.dataset(run.recipe.data.val_split, spec.frames)
+    except DataError as exc:
+        write(f"no validation: {exc}")
+        return {}
+    loader = DataLoader(data, batch_size=spec.batch_size, shuffle=False, collate_fn=collate_clips)
+    return validate(objective, itertools.islice(loader, VALIDATION_BATCHES), run.ctx.device)
 
 
 def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None = None) -> dict[str, Any]:
@@ -150,99 +200,39 @@ def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None =
 
     Raises:
         RecipeError: the stage's frames, trainable modules, batch size or loss terms do not fit the model (before
-            the first step).
+            anything is written).
         FilterkitError: a non-finite loss with ``on_nonfinite: stop``.
     """
-    recipe, ctx, spec, loc = run.recipe, run.ctx, run.recipe.stages[index], f"stages.{index}"
-    check_frames(spec, loc)
-    per_rank = dist.per_rank_batch(spec.batch_size, ctx, f"{loc}.batch_size")
-    freezing = freeze(model, spec, loc)
-    optimizer = build_optimizer(freezing.parameters, spec.optimizer)
-    scheduler = build_scheduler(optimizer, spec)
-    objective = StageObjective(model, spec, _teacher(spec, ctx.device), loc)
-    progress = StageProgress(run.output, index + 1, len(recipe.stages), spec.name, spec.steps,
-                             int(resume_from["step"]) if resume_from else 0, ctx, recipe.output.tensorboard)
-    start = 0
-    if resume_from is not None:
-        start = _restore(model, optimizer, scheduler, resume_from, run, progress.write)
-        progress.write(f"resuming stage {index + 1} {spec.name!r} at step {start} from {resume_from['path']}")
-    else:
-        seed_stage(recipe.seed, index, ctx.rank)
-
-    dataset = build_dataset(recipe.data, recipe.data.train_split, spec.frames, recipe.seed, augment=True)
-    sampler = dist.sampler(dataset, ctx, seed=recipe.seed + index)
-    batches = stage_batches(dataset, sampler, per_rank, start, recipe.data.num_workers, recipe.seed + index,
-                            pin_memory=ctx.device.type == "cuda")
-    first = next(batches)
-    paths = trace_gradient_paths(objective, model, first.to(ctx.device))
-    check_gradient_paths(paths, freezing.trainable, loc)
-    if paths.unused:
-        progress.write(f"note: {len(paths.unused)} trainable parameter(s) get no gradient in this stage, e.g. "
-                       f"{paths.unused[0]}")
-    trainer = dist.wrap(objective, ctx, find_unused_parameters=bool(paths.unused))
-    if resume_from is not None:
-        _restore_rng(resume_from, run, index, progress.write)
-
-    weights, out = dict(spec.losses), recipe.output
-    meter, skipped, last = TermMeter(tuple(weights), ctx.device), 0, {}
-    began = tick = time.perf_counter()
-    for step, clip in zip(range(start, spec.steps), itertools.chain([first], batches)):
-        clip = clip.to(ctx.device, non_blocking=True)
-        with _autocast(ctx.device):
-            terms = trainer(clip)
-        loss = sum(w * terms[k].float() for k, w in weights.items())
-        if dist.any_rank(not bool(torch.isfinite(loss)), ctx):
-            if spec.on_nonfinite == "stop":
-                raise _nonfinite(spec, index, step + 1, terms)
-            skipped += 1
-            progress.write(f"step {step + 1}: non-finite loss, skipped ({skipped} so far)")
-        else:
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if spec.grad_clip is not None:
-                torch.nn.utils.clip_grad_norm_(freezing.parameters, spec.grad_clip)
-            optimizer.step()
-            meter.update(terms)
-        scheduler.step()
-        progress.advance()
-        done = step + 1
-        if done % out.log_every == 0 or done == spec.steps:
-            steps_logged = meter.count
-            means = meter.mean(ctx)
-            now = time.perf_counter()
-            last = {"loss": sum(weights[k] * v for k, v in means.items()), **means,
-                    "lr": scheduler.get_last_lr()[0], "samples_per_s": steps_logged * spec.batch_size / (now - tick),
-                    "skipped": skipped}
-            progress.log(done, last)
-            tick = now
-        if done % out.checkpoint_every == 0 or done == spec.steps:
-            _save(run, model, index, done, optimizer, scheduler)
-    wall = time.perf_counter() - began
-
-    summary = {"stage": spec.name, "index": index + 1, "steps": spec.steps, "start_step": start, "wall_s": wall,
-               "samples_per_s": (spec.steps - start) * spec.batch_size / wall if wall > 0 else float("nan"),
-               "skipped": skipped, "loss": last, "checkpoint": str(run.stage_folder(index) / ckpt.FINAL_NAME),
-               "validation": {}}
+    ctx, spec = run.ctx, run.recipe.stages[index]
+    write = tqdm.write if ctx.is_main else (lambda _: None)
+    stage = set_up_stage(run, model, index, resume_from, write)
+    folder = run.stage_folder(index)
     if ctx.is_main:
-        summary["validation"] = _validate(run, objective, spec, progress.write)
-        (run.stage_folder(index) / "summary.json").write_text(json.dumps(summary, indent=2))
-        terms_text = ", ".join(f"{k} {v:.4g}" for k, v in last.items() if k in weights)
-        val_text = ", ".join(f"{k} {v:.4g}" for k, v in summary["validation"].items()) or "no ground truth"
-        progress.write(f"stage {index + 1} {spec.name!r}: {spec.steps - start} steps in {wall:.1f} s "
-                       f"({summary['samples_per_s']:.1f} samples/s), skipped {skipped}; loss {last.get('loss', 0):.4g}"
-                       f" ({terms_text}); validation: {val_text}")
-    progress.close()
+        folder.mkdir(parents=True, exist_ok=True)
+    progress = StageProgress(run.output, index + 1, len(run.recipe.stages), spec.name, spec.steps, stage.start, ctx,
+                             run.recipe.output.tensorboard)
+    try:
+        stats = train_steps(run, model, stage, progress)
+        wall, steps = stats["wall_s"], spec.steps - stage.start
+        summary = {"stage": spec.name, "index": index + 1, "steps": spec.steps, "start_step": stage.start,
+                   "wall_s": wall, "samples_per_s": steps * spec.batch_size / wall if wall > 0 else float("nan"),
+                   "skipped": stats["skipped"], "loss": stats["loss"], "checkpoint": str(folder / ckpt.FINAL_NAME),
+                   "validation": {}}
+        if ctx.is_main:
+            summary["validation"] = _validate(run, stage.objective, spec, write)
+            (folder / "summary.json").write_text(json.dumps(summary, indent=2))
+            write(_summary_line(summary, spec))
+    finally:
+        progress.close()
     set_modes(model, spec)
     dist.barrier(ctx)
     return summary
 
 
-def _validate(run: Run, objective: StageObjective, spec, write) -> dict[str, float]:
-    recipe = run.recipe
-    try:
-        data = build_dataset(recipe.data, recipe.data.val_split, spec.frames, recipe.seed, augment=False)
-    except DataError as exc:
-        write(f"no validation: {exc}")
-        return {}
-    loader = DataLoader(data, batch_size=spec.batch_size, shuffle=False, collate_fn=collate_clips)
-    return validate(objective, itertools.islice(loader, VALIDATION_BATCHES), run.ctx.device)
+def _summary_line(summary: dict[str, Any], spec) -> str:
+    loss = summary["loss"]
+    terms = ", ".join(f"{k} {v:.4g}" for k, v in loss.items() if k in active_terms(spec))
+    validation = ", ".join(f"{k} {v:.4g}" for k, v in summary["validation"].items()) or "none"
+    return (f"stage {summary['index']} {spec.name!r}: {summary['steps'] - summary['start_step']} steps in "
+            f"{summary['wall_s']:.1f} s ({summary['samples_per_s']:.1f} samples/s), skipped {summary['skipped']}; "
+            f"loss {loss.get('loss', float('nan')):.4g} ({terms}); validation: {validation}")

@@ -24,6 +24,7 @@ from filterkit.losses import (
 )
 from filterkit.recipe.schema import StageSpec
 from filterkit.train.rollout import FULL_RES, Rollout, full_precision
+from filterkit.train.stages import active_terms
 
 
 def _labelled_ce(logits: Tensor, labels: Tensor, labelled: Tensor) -> Tensor:
@@ -124,7 +125,7 @@ class StageObjective(nn.Module):
 
     Args:
         model: the filter.
-        spec: the stage (its ``frames`` and ``losses``).
+        spec: the stage (its ``frames`` and ``losses``; terms of weight 0 are not computed).
         teacher: the stage's flow teacher, or None.
         loc: the stage's place in the recipe, e.g. ``stages.1``.
     """
@@ -132,7 +133,7 @@ class StageObjective(nn.Module):
     def __init__(self, model: nn.Module, spec: StageSpec, teacher: nn.Module | None = None, loc: str = "stages"):
         super().__init__()
         self.model = model
-        self.frames, self.terms, self.loc = list(spec.frames), tuple(spec.losses), loc
+        self.frames, self.terms, self.loc = list(spec.frames), tuple(active_terms(spec)), loc
         self._teacher = (teacher,)
 
     def rollout(self, clip: Clip) -> Rollout:

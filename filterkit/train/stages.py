@@ -130,6 +130,12 @@ def build_scheduler(optimizer: torch.optim.Optimizer, spec: StageSpec) -> torch.
     return torch.optim.lr_scheduler.LambdaLR(optimizer, lr_factor(spec))
 
 
+def active_terms(spec: StageSpec) -> dict[str, float]:
+    """The loss terms of a stage with their weights; a weight of 0 turns a term off (a recipe that extends
+    another drops an inherited term this way)."""
+    return {term: weight for term, weight in spec.losses.items() if weight != 0}
+
+
 #: Terms computed on the unrolled filter, which needs a causal clip ending at the anchor.
 UNROLLED_TERMS = ("residual_flow", "ego_photometric", "temporal_consistency")
 #: Terms of the view synthesis, which need a source frame besides the anchor.
@@ -143,14 +149,16 @@ def check_frames(spec: StageSpec, loc: str) -> None:
         RecipeError: no anchor (offset 0); a term of the unrolled filter on frames that are not a time-ordered clip
             ending at the anchor; a view-synthesis term with the anchor alone.
     """
-    frames, issues = spec.frames, []
+    frames, issues, terms = spec.frames, [], active_terms(spec)
+    if not terms:
+        issues.append("every loss term has weight 0: the stage would train nothing")
     if 0 not in frames:
         issues.append(f"needs the anchor frame, offset 0, got {frames}")
-    unrolled = [t for t in spec.losses if t in UNROLLED_TERMS]
+    unrolled = [t for t in terms if t in UNROLLED_TERMS]
     if unrolled and (sorted(frames) != frames or max(frames) != 0):
         issues.append(f"{', '.join(unrolled)} run(s) the causal filter over the clip, so the frames must be in time "
                       f"order and end at the anchor (e.g. [-5, -4, -3, -2, -1, 0]), got {frames}")
-    synthesis = [t for t in spec.losses if t in VIEW_SYNTHESIS_TERMS]
+    synthesis = [t for t in terms if t in VIEW_SYNTHESIS_TERMS]
     if synthesis and len(frames) < 2:
         issues.append(f"{', '.join(synthesis)} warp(s) a source frame into the anchor, so it needs two frames or "
                       f"more, got {frames}")

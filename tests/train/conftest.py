@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
 from torch import nn
 
@@ -24,6 +25,16 @@ class TwoModuleFilter(nn.Module):
         return {"image_encoder": self.encoder, "segmentation_decoder": self.decoder}
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny tensors train fastest on one thread, and a machine shared with other processes does not make the
+    threads wait for each other; the subprocesses of the tests get ``OMP_NUM_THREADS=1`` alike."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture
 def two_module_filter() -> type[TwoModuleFilter]:
     return TwoModuleFilter
@@ -38,11 +49,11 @@ def tiny_recipe(tmp_path):
     if not TINY.exists():
         pytest.skip("recipes/synthetic/tiny.yaml is not there yet")
 
-    def write(name: str = "recipe.yaml", *, steps: int = 2, output: Path | None = None, **overrides) -> Path:
+    def write(name: str = "recipe.yaml", *, steps: int = 2, out_dir: Path | None = None, **overrides) -> Path:
         base = yaml.safe_load(TINY.read_text())
         stages = [{"name": s["name"], "steps": steps} for s in base.get("stages", [])]
         data = {"extends": str(TINY), "stages": stages,
-                "output": {"dir": str(output or tmp_path / "out"), "log_every": 1, "checkpoint_every": 1000}}
+                "output": {"dir": str(out_dir or tmp_path / "out"), "log_every": 1, "checkpoint_every": 1000}}
         for key, value in overrides.items():
             if key == "stages":
                 by_name = {s["name"]: s for s in data["stages"]}

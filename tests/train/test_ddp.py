@@ -8,7 +8,6 @@ import subprocess
 import sys
 import textwrap
 
-import pytest
 import torch
 
 from filterkit.recipe.load import load_recipe
@@ -37,39 +36,44 @@ SCRIPT = textwrap.dedent("""
 
 
 def torchrun(script, *args) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": REPO, "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [REPO, os.environ.get("PYTHONPATH")])),
+           "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", str(script), *args]
     return subprocess.run(cmd, check=False, env=env, capture_output=True, text=True, timeout=300)
 
 
-def test_two_gloo_processes_match_one(tiny_recipe, tmp_path, ddp_stage):
-    recipe_path = tiny_recipe(steps=3, **ddp_stage.overrides)
-    recipe = load_recipe(recipe_path)
-    name = ddp_stage.name
+def test_two_gloo_processes_match_one(tiny_recipe, tmp_path):
+    # The depth decoder and the motion update have no BatchNorm, and the photometric loss is a mean over equally
+    # many pixels per clip: two processes with 2 clips each then take the steps of one process with 4.
+    name = load_recipe(tiny_recipe("base.yaml")).stages[0].name
+    recipe_path = tiny_recipe(steps=3, stages=[{"name": name, "batch_size": 4, "trainable": ["depth_decoder",
+                              "motion_update"], "losses": {"segmentation": 0.0}}])
     script = tmp_path / "ddp.py"
     script.write_text(SCRIPT)
     out = tmp_path / "ddp"
     out.mkdir()
-    done = torchrun(script, recipe_path, out, name)
+    done = torchrun(script, recipe_path, out, "1")
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     rank0, rank1 = (torch.load(out / f"rank{r}.pt", weights_only=True) for r in (0, 1))
+    assert rank0.keys() == rank1.keys()
     for key in rank0:
-        if rank0[key].is_floating_point() and "running" not in key:
-            assert torch.equal(rank0[key], rank1[key]), key
+        assert torch.equal(rank0[key], rank1[key]), key
 
     single = tmp_path / "single"
-    train(recipe, recipe_path, stage=name, output=single)
+    train(load_recipe(recipe_path), recipe_path, stage=1, output=single)
     one = torch.load(single / name / "final.pt", weights_only=True)["model"]
     two = torch.load(out / name / "final.pt", weights_only=True)["model"]
+    start = build_start(recipe_path)
     moved = 0
     for key, value in one.items():
-        if value.is_floating_point() and "running" not in key:
-            torch.testing.assert_close(two[key], value, rtol=1e-4, atol=1e-5, msg=key)
-            moved += 1
-    assert moved
+        # Adam moves each weight by about lr = 5e-4 per step; the runs differ by float reduction order only
+        torch.testing.assert_close(two[key], value, rtol=1e-3, atol=1e-5)
+        moved += not torch.equal(value, start[key])
+    assert moved >= 4  # both modules trained (weights and biases)
 
 
-@pytest.fixture
-def ddp_stage():
-    """A stage of the tiny recipe and the overrides that make it run alone (see the note in the report)."""
-    pytest.skip("set in the next commit once the tiny recipe is known")
+def build_start(recipe_path) -> dict:
+    """The weights both runs start from."""
+    from filterkit.train.engine import _build_model
+
+    return _build_model(load_recipe(recipe_path), torch.device("cpu")).state_dict()

@@ -13,7 +13,8 @@ from filterkit.recipe.load import dump_recipe, load_recipe
 from filterkit.train import checkpoint as ckpt
 from filterkit.train.distributed import Distributed
 from filterkit.train.engine import _build_model
-from filterkit.train.loop import Run, run_stage
+from filterkit.train.loop import run_stage
+from filterkit.train.run import Run
 
 
 def make_run(recipe) -> Run:

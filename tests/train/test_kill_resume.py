@@ -1,11 +1,10 @@
 """A run killed with SIGKILL mid-stage and resumed ends bitwise where an uninterrupted run ends; a checkpoint cut
-short is never the one resumed from."""
+short is never the one resumed from (the newest complete one is)."""
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -14,7 +13,6 @@ import textwrap
 import torch
 
 from filterkit.recipe.load import load_recipe
-from filterkit.train.engine import train
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -39,7 +37,8 @@ SCRIPT = textwrap.dedent("""
 
 
 def run(script, recipe, output, kill_at: int = -1, resume: bool = False) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": REPO}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [REPO, os.environ.get("PYTHONPATH")])),
+           "OMP_NUM_THREADS": "1"}
     args = [str(script), str(recipe), str(output), str(kill_at), "resume" if resume else "fresh"]
     return subprocess.run([sys.executable, *args], check=False, env=env, capture_output=True, text=True, timeout=300)
 
@@ -63,30 +62,21 @@ def test_sigkill_then_resume_is_bitwise_equal(tiny_recipe, tmp_path):
     script = tmp_path / "run_stage.py"
     script.write_text(SCRIPT)
 
-    reference = tmp_path / "reference"
-    train(load_recipe(recipe_path), recipe_path, stage=1, output=reference)
+    reference = tmp_path / "reference"  # uninterrupted, in a fresh process as the others
+    assert run(script, recipe_path, reference).returncode == 0
 
     killed = tmp_path / "killed"
     died = run(script, recipe_path, killed, kill_at=4)
     assert died.returncode == -signal.SIGKILL, died.stderr[-2000:]
     assert not (killed / stage / "final.pt").exists()
     assert sorted(p.name for p in (killed / stage).iterdir()) == ["step_0000002.pt", "step_0000004.pt"]
-
-    truncated = tmp_path / "truncated"  # the same kill, with the newest checkpoint cut short
-    shutil.copytree(killed, truncated)
-    newest = truncated / stage / "step_0000004.pt"
+    newest = killed / stage / "step_0000004.pt"  # as a write cut short by a full disk would leave it
     newest.write_bytes(newest.read_bytes()[:1000])
 
     resumed = run(script, recipe_path, killed, resume=True)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert "resuming stage 1" in resumed.stdout and "at step 4" in resumed.stdout
+    assert "skipping damaged checkpoint" in resumed.stdout and "step_0000004.pt" in resumed.stdout
+    assert f"resuming stage 1 '{stage}' at step 2" in resumed.stdout
     assert_bitwise(final_state(killed, stage), final_state(reference, stage))
     steps = [json.loads(x)["step"] for x in (killed / "metrics.jsonl").read_text().splitlines()]
-    assert steps == [1, 2, 3, 4, 5, 6]
-
-    again = run(script, recipe_path, truncated, resume=True)
-    assert again.returncode == 0, again.stderr[-2000:]
-    assert "skipping damaged checkpoint" in again.stdout and "at step 2" in again.stdout
-    assert_bitwise(final_state(truncated, stage), final_state(reference, stage))
-    steps = [json.loads(x)["step"] for x in (truncated / "metrics.jsonl").read_text().splitlines()]
     assert steps == [1, 2, 3, 4, 5, 6]  # the lines of steps 3 and 4 written before the kill are not doubled

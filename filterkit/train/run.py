@@ -1,0 +1,117 @@
+"""What the stages of one run share, and a stage's training state on disk: checkpoints written and restored.
+
+The RNG states of every process are gathered into each checkpoint, so a resumed run draws the numbers the
+interrupted one would have drawn (dropout, augmentation outside the datasets' own generators).
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import Dataset
+
+from filterkit.train import checkpoint as ckpt
+from filterkit.train import distributed as dist
+from filterkit.train.data import build_dataset
+
+#: Step checkpoints kept per stage besides ``final.pt``.
+KEEP_STEP_CHECKPOINTS = 2
+
+
+@dataclass(frozen=True)
+class Run:
+    """What every stage of one ``filterkit train`` run shares.
+
+    Attributes:
+        recipe: the validated recipe (``output.dir`` already resolved).
+        recipe_yaml: the resolved recipe as YAML (stored in checkpoints).
+        recipe_hash: its SHA-256.
+        output: the output folder.
+        ctx: this process.
+        datasets: the datasets built so far, by ``(split, frames)``: stages with the same frames (and their
+            validations) share one, and with it the clips it has cached.
+    """
+
+    recipe: Any
+    recipe_yaml: str
+    recipe_hash: str
+    output: Path
+    ctx: dist.Distributed
+    datasets: dict[tuple[str, tuple[int, ...]], Dataset] = field(default_factory=dict, compare=False)
+
+    def stage_folder(self, index: int) -> Path:
+        """``OUTPUT/<stage name>``."""
+        return self.output / self.recipe.stages[index].name
+
+    def dataset(self, split: str, frames: list[int]) -> Dataset:
+        """The recipe's dataset of ``split`` with clips of ``frames``, built once per run (augmented in the
+        training split)."""
+        key = (split, tuple(frames))
+        if key not in self.datasets:
+            data = self.recipe.data
+            self.datasets[key] = build_dataset(data, split, frames, self.recipe.seed, augment=split == data.train_split)
+        return self.datasets[key]
+
+
+def seed_stage(seed: int, index: int, rank: int) -> None:
+    """Seeds python, numpy and torch for a stage from ``(seed, stage, rank)``: a stage run on its own draws the
+    same numbers as in a run of all stages."""
+    state = int(np.random.SeedSequence([seed, index, rank]).generate_state(1)[0])
+    random.seed(state)
+    np.random.seed(state)
+    torch.manual_seed(state)
+
+
+def _payload(run: Run, model: nn.Module, index: int, step: int, optimizer, scheduler, rng: list) -> dict:
+    spec = run.recipe.stages[index]
+    return {
+        "format": ckpt.FORMAT, "stage": spec.name, "stage_index": index, "step": step, "steps": spec.steps,
+        "complete": step >= spec.steps, "model": model.state_dict(), "module_prefixes": ckpt.module_prefixes(model),
+        "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": rng,
+        "world_size": run.ctx.world_size, "recipe": run.recipe_yaml, "recipe_hash": run.recipe_hash,
+    }
+
+
+def save_stage(run: Run, model: nn.Module, index: int, step: int, optimizer, scheduler) -> None:
+    """Writes the stage's checkpoint after ``step`` steps; every rank calls it.
+
+    A step checkpoint replaces the oldest of the :data:`KEEP_STEP_CHECKPOINTS` kept; ``final.pt``, after the last
+    step, replaces them all.
+    """
+    rng = dist.gather_objects(ckpt.rng_state(), run.ctx)  # a collective: every rank takes part
+    if not run.ctx.is_main:
+        return
+    complete = step >= run.recipe.stages[index].steps
+    folder = run.stage_folder(index)
+    name = ckpt.FINAL_NAME if complete else ckpt.STEP_NAME.format(step=step)
+    ckpt.save_atomic(_payload(run, model, index, step, optimizer, scheduler, rng), folder / name)
+    ckpt.prune_step_checkpoints(folder, 0 if complete else KEEP_STEP_CHECKPOINTS)
+
+
+def restore_stage(model: nn.Module, optimizer, scheduler, payload: dict, run: Run, write) -> int:
+    """Loads a step checkpoint into the model, optimiser and scheduler; returns its step."""
+    ckpt.check_compatible(model, payload)
+    if payload["recipe_hash"] != run.recipe_hash:
+        write(f"note: {payload['path']} was written by another version of the recipe "
+              f"({payload['recipe_hash'][:12]}, now {run.recipe_hash[:12]}); continuing with the recipe as it is now")
+    model.load_state_dict(payload["model"])
+    optimizer.load_state_dict(payload["optimizer"])
+    scheduler.load_state_dict(payload["scheduler"])
+    return int(payload["step"])
+
+
+def restore_rng(payload: dict, run: Run, index: int, write) -> None:
+    """Restores this rank's RNG states of a checkpoint (or reseeds when the number of processes changed)."""
+    states = payload["rng"]
+    if len(states) == run.ctx.world_size:
+        ckpt.set_rng_state(states[run.ctx.rank])
+        return
+    write(f"note: {payload['path']} was written by {len(states)} process(es), this run has {run.ctx.world_size}: "
+          "random streams restart (the run continues, but not bitwise as the original would have)")
+    seed_stage(run.recipe.seed, index, run.ctx.rank + 1000 * int(payload["step"]))
