@@ -9,7 +9,7 @@ from tiny_recipes import RECIPES, REPO, tiny_recipe
 from filterkit.filter.build import build_filter
 from filterkit.recipe import load_recipe
 
-B, H, W, T = 1, 64, 128, 6
+B, H, W, T = 1, 32, 64, 6
 CITYSCAPES = REPO / "recipes/cityscapes"
 
 
@@ -20,7 +20,7 @@ def test_every_recipe_runs_a_clip(path, tmp_path):
     model = build_filter(recipe.model).eval()
     steps = [s.name for s in recipe.model.predict]
     C, s = model.image_encoder.feature_info.channels, model.stride
-    K = torch.tensor([[50.0, 0.0, 63.5], [0.0, 50.0, 31.5], [0.0, 0.0, 1.0]]).expand(B, 3, 3)
+    K = torch.tensor([[25.0, 0.0, 31.5], [0.0, 25.0, 15.5], [0.0, 0.0, 1.0]]).expand(B, 3, 3)
     outs = model(torch.rand(B, T, 3, H, W), K)
     assert len(outs) == T
     expected = {

@@ -10,7 +10,7 @@ from filterkit.filter.build import build_filter
 from filterkit.filter.state import INTERMEDIATES
 
 R18 = REPO / "recipes/cityscapes/mcds_vss_r18.yaml"
-H, W = 64, 128
+H, W = 32, 64
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +25,7 @@ def model(recipe):
 
 
 def intrinsics(B: int = 2) -> torch.Tensor:
-    return torch.tensor([[60.0, 0.0, W / 2 - 0.5], [0.0, 60.0, H / 2 - 0.5], [0.0, 0.0, 1.0]]).expand(B, 3, 3)
+    return torch.tensor([[30.0, 0.0, W / 2 - 0.5], [0.0, 30.0, H / 2 - 0.5], [0.0, 0.0, 1.0]]).expand(B, 3, 3)
 
 
 def frames(B: int = 2, T: int = 2) -> torch.Tensor:
@@ -138,6 +138,6 @@ def test_gradients_reach_exactly_the_trainable_modules_of_each_stage(recipe):
 
 def test_bad_frames_are_reported(model):
     with pytest.raises(ValueError, match="divisible by the filter's stride 8"):
-        model.encode(torch.rand(1, 3, 60, 128))
+        model.encode(torch.rand(1, 3, 28, 64))
     with pytest.raises(ValueError, match=r"images: expected shape \(B, T, 3, H, W\)"):
         model(torch.rand(1, 3, H, W), intrinsics(1))
