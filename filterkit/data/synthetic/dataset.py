@@ -170,7 +170,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
         index, anchor = self.items[i]
         sequence = self.sequences[index]
         f = self.frames(index, anchor + self.offsets)
-        channels_first = lambda a: torch.from_numpy(np.ascontiguousarray(a)).permute(0, 3, 1, 2)  # noqa: E731
+        channels_first = lambda a: torch.from_numpy(a).permute(0, 3, 1, 2).contiguous()  # noqa: E731
         return Clip(
             images=channels_first(f.rgb).float() / 255.0,
             K=torch.from_numpy(np.asarray(sequence.K, np.float32)),

@@ -2,9 +2,10 @@
 
 A pixel ``p = (u, v)`` (integer pixel centres) casts the ray ``X(t) = o + t R K^-1 [u, v, 1]`` from the camera
 centre ``o``; because the ray's camera-frame direction has unit z, the ray parameter ``t`` of the nearest hit *is*
-the pixel's depth. Rays are intersected with the ground plane ``y = 0``, the sky sphere and every box (slab test in
-the box's frame). Boxes are cast front to back, each only over the pixels of its projected bounding rectangle, and
-skipped when nearer hits already cover that rectangle.
+the pixel's depth. Rays are intersected with the ground plane ``y = 0``, the sky sphere and every box (the slab test
+of Kay and Kajiya, "Ray tracing complex scenes", SIGGRAPH 1986, in the box's frame). Boxes are cast front to back,
+each only over the pixels of its projected bounding rectangle (clipped to the near plane), and skipped when nearer
+hits already cover that rectangle. Geometric edges are not antialiased; textures are (``noise.py``).
 
 Flow follows the hit point: a point of owner ``o`` (static world or an agent) moves by ``inv(P_{t+1}) M_o P_t``
 from camera ``t`` to camera ``t + 1`` (``P`` camera-to-world, ``M_o`` the owner's world motion), so the flow is the
