@@ -62,7 +62,7 @@ def pyramid() -> tuple[np.ndarray, np.ndarray]:
     while levels[-1].shape[0] > 1:
         t = levels[-1]
         levels.append(0.25 * (t[0::2, 0::2] + t[1::2, 0::2] + t[0::2, 1::2] + t[1::2, 1::2]))
-    offsets = np.cumsum([0] + [t.size for t in levels[:-1]])
+    offsets = np.cumsum([0] + [t.size for t in levels[:-1]]).astype(np.int32)
     return np.concatenate([t.ravel() for t in levels]), offsets
 
 
@@ -79,21 +79,25 @@ def noise(u: np.ndarray, v: np.ndarray, cell: float, footprint: np.ndarray) -> n
         ``(n,)`` float32 values.
     """
     values, offsets = pyramid()
-    level = np.clip(np.log2(np.maximum(footprint / cell, 1.0)), 0.0, np.log2(TILE) - 1e-3).astype(np.float32)
-    low = level.astype(np.int64)
+    level = np.minimum(np.log2(np.maximum(footprint / cell, 1.0)), np.log2(TILE) - 1e-3).astype(np.float32)
+    low = level.astype(np.int32)
+    frac = level - low
+    uc, vc = (u / cell).astype(np.float32), (v / cell).astype(np.float32)
     out = np.zeros(u.shape, np.float32)
-    for lv, weight in ((low, 1.0 - (level - low)), (low + 1, level - low)):
+    for lv, weight in ((low, 1.0 - frac), (low + 1, frac)):
         size = TILE >> lv
-        scale = (1.0 / (cell * (1 << lv))).astype(np.float32)
-        x, y = u * scale - 0.5, v * scale - 0.5
+        mask = size - 1  # sizes are powers of two: "& mask" wraps negative indices too
+        x, y = np.ldexp(uc, -lv) - 0.5, np.ldexp(vc, -lv) - 0.5  # texel coordinates at level lv
         x0, y0 = np.floor(x), np.floor(y)
-        wx, wy = (x - x0).astype(np.float32), (y - y0).astype(np.float32)
-        x0, y0 = x0.astype(np.int64) % size, y0.astype(np.int64) % size
-        x1, y1 = (x0 + 1) % size, (y0 + 1) % size
-        base = offsets[lv]
-        top = values[base + y0 * size + x0] * (1 - wx) + values[base + y0 * size + x1] * wx
-        bottom = values[base + y1 * size + x0] * (1 - wx) + values[base + y1 * size + x1] * wx
-        out += weight * (top * (1 - wy) + bottom * wy)
+        wx, wy = x - x0, y - y0
+        xi, yi = x0.astype(np.int32), y0.astype(np.int32)
+        x1, x0i = (xi + 1) & mask, xi & mask
+        row0 = offsets[lv] + (yi & mask) * size
+        row1 = offsets[lv] + ((yi + 1) & mask) * size
+        a, b = values[row0 + x0i], values[row0 + x1]
+        c, d = values[row1 + x0i], values[row1 + x1]
+        top, bottom = a + (b - a) * wx, c + (d - c) * wx
+        out += weight * (top + (bottom - top) * wy)
     return out
 
 
