@@ -39,7 +39,10 @@ from filterkit.train.rollout import upsample_flow
 
 @dataclass
 class PanelFrame:
-    """What one model saw at a frame chosen for the pictures (tensors without batch dimension, on the CPU)."""
+    """What one model saw at a frame chosen for the pictures (tensors without batch dimension, on the CPU).
+
+    ``memoryless`` is True for a model whose state is just the current frame's features (the per-frame model).
+    """
 
     image: Tensor
     labels: Tensor
@@ -48,6 +51,7 @@ class PanelFrame:
     depth: Tensor | None
     residual_flow: Tensor | None
     update_gate: Tensor | None
+    memoryless: bool
 
 
 def _first(x: Tensor | None) -> Tensor | None:
@@ -151,7 +155,8 @@ class ModelMeters:
         return PanelFrame(
             image=clip.images[0, t].cpu(), labels=pred[0].cpu(), seg_ego=_labels(out.logits_ego),
             seg_object=_labels(out.logits_propagated) if has_object else None, depth=_first(depth),
-            residual_flow=_first(out.residual_flow), update_gate=_first(out.update_gate))
+            residual_flow=_first(out.residual_flow), update_gate=_first(out.update_gate),
+            memoryless=torch.equal(out.state, out.features.h))
 
     def results(self) -> dict[str, Any]:
         """The scores: ``segmentation``, ``temporal_consistency`` and, where measured, ``depth``, ``ego_motion``,

@@ -55,13 +55,13 @@ def training_layout_prior(recipe: BaseModel, frames: int = LAYOUT_PRIOR_FRAMES) 
 
 
 def _write_panels(out: Path, name: str, panels: dict[str, PanelFrame]) -> None:
-    """The stage panel of every model, and each filter beside the first per-frame model (no predict step)."""
+    """The stage panel of every model, and each filter beside the first per-frame (memoryless) model."""
     folder = out / "panels"
     folder.mkdir(parents=True, exist_ok=True)
     for label, p in panels.items():
         Image.fromarray(stage_panel(p.image, p.seg_ego, p.seg_object, p.labels, p.update_gate)).save(
             folder / f"{name}_{label}_stages.png")
-    per_frame = next((label for label, p in panels.items() if p.seg_object is None and p.update_gate is None), None)
+    per_frame = next((label for label, p in panels.items() if p.memoryless), None)
     for label, p in panels.items():
         if per_frame is not None and label != per_frame:
             panel = comparison_panel(p.image, panels[per_frame].labels, p.labels, p.depth, p.residual_flow,
