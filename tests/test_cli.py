@@ -40,7 +40,8 @@ def test_recipe_check_reports_located_errors_without_traceback(case, toy_plugins
     assert "Traceback" not in result.stderr + result.stdout
 
 
-def test_recipe_check_and_show_a_valid_recipe(toy_plugins, tmp_path, capsys):
+def test_recipe_check_and_show_a_valid_recipe(toy_plugins, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr("filterkit.registry._default", None)  # discover the toy plugins in this process
     path = tmp_path / "recipe.yaml"
     path.write_text(TOY_RECIPE)
     assert main(["recipe", "check", str(path)]) == 0
