@@ -4,7 +4,7 @@ A checkpoint is one ``torch.save`` file of plain containers and tensors, so ``to
 reads it without running any pickled code::
 
     {"format": "filterkit-checkpoint/1",
-     "stage": "ssl_geometry", "stage_index": 0, "step": 200, "steps": 2000, "complete": False,
+     "stage": "geometry", "stage_index": 0, "step": 200, "steps": 2000, "complete": False,
      "model": model.state_dict(), "module_prefixes": {"image_encoder": "encoder", ...},
      "optimizer": ..., "scheduler": ..., "rng": [one RNG state per rank], "world_size": 2,
      "recipe": "<the resolved recipe as YAML>", "recipe_hash": "<sha256 of it>"}

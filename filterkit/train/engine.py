@@ -15,6 +15,7 @@ Without ``--resume``, a stage whose folder already holds checkpoints is an error
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -62,6 +63,13 @@ def _start_weights(run: Run, model: nn.Module, index: int, in_memory: int | None
     ckpt.load_weights(model, path)
 
 
+def _finished_summary(folder: Path, checkpoint: str) -> dict[str, Any]:
+    """The summary a finished stage wrote (``summary.json``), marked as passed over by ``--resume``."""
+    path = folder / "summary.json"
+    summary = json.loads(path.read_text()) if path.exists() else {"checkpoint": checkpoint}
+    return {**summary, "resumed_complete": True}
+
+
 def _deterministic(device: torch.device) -> bool:
     """Turns on deterministic algorithms on the CPU (bitwise resume); returns the previous setting."""
     previous = torch.are_deterministic_algorithms_enabled()
@@ -90,7 +98,7 @@ def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | Non
     Returns:
         ``{"output": str, "final_checkpoint": str, "stages": {name: summary}}``, each summary as
         :func:`~filterkit.train.loop.run_stage` returns it (``{"resumed_complete": True, ...}`` for a finished stage
-        passed over).
+        passed over, with the summary it wrote when it ran).
 
     Raises:
         RecipeError: a stage does not fit the model (frames, trainable modules, loss terms, batch size).
@@ -120,7 +128,7 @@ def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | Non
                                       "continue it, or choose another --output")
             if payload is not None and payload["complete"]:
                 ckpt.load_weights(model, payload["path"])
-                summaries[recipe.stages[index].name] = {"resumed_complete": True, "checkpoint": payload["path"]}
+                summaries[recipe.stages[index].name] = _finished_summary(folder, payload["path"])
                 in_memory = index
                 continue
             if payload is None:

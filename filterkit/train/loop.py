@@ -39,7 +39,7 @@ from filterkit.train.stages import (
     active_terms,
     build_optimizer,
     build_scheduler,
-    check_frames,
+    check_stage,
     freeze,
     set_modes,
 )
@@ -89,7 +89,7 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
         CheckpointError: ``resume_from`` belongs to another model.
     """
     recipe, ctx, spec, loc = run.recipe, run.ctx, run.recipe.stages[index], f"stages.{index}"
-    check_frames(spec, loc)
+    check_stage(spec, loc)
     per_rank = dist.per_rank_batch(spec.batch_size, ctx, f"{loc}.batch_size")
     freezing = freeze(model, spec, loc)
     optimizer = build_optimizer(freezing.parameters, spec.optimizer)

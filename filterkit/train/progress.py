@@ -2,7 +2,7 @@
 
 ``metrics.jsonl`` gets one JSON object per logged step::
 
-    {"stage": "ssl_geometry", "stage_index": 1, "step": 50, "loss": 0.41, "segmentation": 0.33,
+    {"stage": "geometry", "stage_index": 1, "step": 50, "loss": 0.41, "segmentation": 0.33,
      "photometric": 0.04, "smoothness": 0.01, "lr": 0.0002, "samples_per_s": 25.3, "skipped": 0, "time": ...}
 
 where the loss terms are unweighted means over the steps since the previous line (and over the processes), and

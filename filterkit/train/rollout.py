@@ -91,8 +91,7 @@ class Rollout:
         """``value``, or a recipe error naming the loss term that needs what the model did not compute."""
         if value is None:
             raise RecipeError([RecipeIssue(None, None, f"{self.loc}.losses.{term}",
-                                           f"needs {what}, which this filter does not compute (check model.predict "
-                                           "and the stage's frames)")])
+                                           f"needs {what}, which this filter does not compute (see model.predict)")])
         return value
 
     # ---- per frame: stage 1's view synthesis -------------------------------------------------------------------
@@ -164,7 +163,7 @@ class Rollout:
         """``(B, 2, H, W)`` the teacher's flow from the ego-warped image ``x^_t`` to the frame ``x_t`` (no gradient)."""
 
         def compute() -> Tensor:
-            teacher = self.require(self.teacher, "a flow teacher (the stage's flow_teacher)", term)
+            teacher = self.teacher  # present: check_stage asks for one
             source = self.ego_warped_image(t, term)[0].detach()
             extra = {"clip": self.clip, "pair": (t - 1, t)} if getattr(teacher, "needs_clip", False) else {}
             with torch.no_grad(), full_precision(source):

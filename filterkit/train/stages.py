@@ -142,12 +142,13 @@ UNROLLED_TERMS = ("residual_flow", "ego_photometric", "temporal_consistency")
 VIEW_SYNTHESIS_TERMS = ("photometric", "smoothness")
 
 
-def check_frames(spec: StageSpec, loc: str) -> None:
-    """Checks that a stage's frames suit its loss terms.
+def check_stage(spec: StageSpec, loc: str) -> None:
+    """Checks that a stage's frames and flow teacher suit its loss terms.
 
     Raises:
-        RecipeError: no anchor (offset 0); a term of the unrolled filter on frames that are not a time-ordered clip
-            ending at the anchor; a view-synthesis term with the anchor alone.
+        RecipeError: no active term; no anchor (offset 0); a term of the unrolled filter on frames that are not a
+            time-ordered clip ending at the anchor; a view-synthesis term with the anchor alone; ``residual_flow``
+            without a flow teacher.
     """
     frames, issues, terms = spec.frames, [], active_terms(spec)
     if not terms:
@@ -162,5 +163,9 @@ def check_frames(spec: StageSpec, loc: str) -> None:
     if synthesis and len(frames) < 2:
         issues.append(f"{', '.join(synthesis)} warp(s) a source frame into the anchor, so it needs two frames or "
                       f"more, got {frames}")
-    if issues:
-        raise RecipeError([RecipeIssue(None, None, f"{loc}.frames", i) for i in issues])
+    located = [RecipeIssue(None, None, f"{loc}.frames", i) for i in issues]
+    if "residual_flow" in terms and getattr(spec, "flow_teacher", None) is None:
+        located.append(RecipeIssue(None, None, f"{loc}.flow_teacher", "the residual_flow term distils a flow "
+                                   "teacher's flow: name one (e.g. ground_truth on synthetic data, raft)"))
+    if located:
+        raise RecipeError(located)

@@ -80,3 +80,18 @@ def owner_of(prefixes: dict[str, str], key: str) -> str | None:
 @pytest.fixture
 def module_of():
     return owner_of
+
+
+@pytest.fixture
+def make_run():
+    """A single-process :class:`~filterkit.train.run.Run` of a recipe, to call ``run_stage`` directly."""
+    from filterkit.recipe.load import dump_recipe
+    from filterkit.train import checkpoint
+    from filterkit.train.distributed import Distributed
+    from filterkit.train.run import Run
+
+    def make(recipe) -> Run:
+        text = dump_recipe(recipe)
+        return Run(recipe, text, checkpoint.recipe_hash(text), recipe.output.dir, Distributed())
+
+    return make

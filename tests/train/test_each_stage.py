@@ -9,21 +9,14 @@ import math
 import pytest
 import torch
 
-from filterkit.recipe.load import dump_recipe, load_recipe
+from filterkit.recipe.load import load_recipe
 from filterkit.train import checkpoint as ckpt
-from filterkit.train.distributed import Distributed
 from filterkit.train.engine import _build_model
 from filterkit.train.loop import run_stage
-from filterkit.train.run import Run
-
-
-def make_run(recipe) -> Run:
-    text = dump_recipe(recipe)
-    return Run(recipe, text, ckpt.recipe_hash(text), recipe.output.dir, Distributed())
 
 
 @pytest.mark.parametrize("index", [0, 1, 2, 3])
-def test_stage_trains_its_modules_only(tiny_recipe, module_of, index):
+def test_stage_trains_its_modules_only(tiny_recipe, module_of, make_run, index):
     recipe = load_recipe(tiny_recipe(steps=2))
     if index >= len(recipe.stages):
         pytest.skip(f"the tiny recipe has {len(recipe.stages)} stages")

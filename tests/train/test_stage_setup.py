@@ -9,7 +9,7 @@ import torch
 
 from filterkit.errors import RecipeError
 from filterkit.recipe.schema import StageSpec
-from filterkit.train.stages import build_optimizer, check_frames, freeze, lr_factor, select_stages
+from filterkit.train.stages import active_terms, build_optimizer, check_stage, freeze, lr_factor, select_stages
 
 
 def spec(**kw) -> StageSpec:
@@ -75,15 +75,23 @@ def test_scheduler_follows_lr_factor(two_module_filter):
     assert lrs == pytest.approx([5e-4, 1e-3, 1e-3])
 
 
-def test_check_frames():
-    check_frames(spec(), "stages.0")
-    check_frames(spec(frames=[-5, -4, -3, -2, -1, 0], losses={"ego_photometric": 1.0}), "stages.2")
+def test_check_stage():
+    check_stage(spec(), "stages.0")
+    check_stage(spec(frames=[-5, -4, -3, -2, -1, 0], losses={"ego_photometric": 1.0}), "stages.2")
     with pytest.raises(RecipeError, match=r"stages.0.frames: needs the anchor frame, offset 0"):
-        check_frames(spec(frames=[-1, 1]), "stages.0")
+        check_stage(spec(frames=[-1, 1]), "stages.0")
     with pytest.raises(RecipeError, match=r"stages.3.frames: temporal_consistency run\(s\) the causal filter"):
-        check_frames(spec(frames=[-1, 0, 1], losses={"temporal_consistency": 1.0}), "stages.3")
+        check_stage(spec(frames=[-1, 0, 1], losses={"temporal_consistency": 1.0}), "stages.3")
     with pytest.raises(RecipeError, match=r"photometric warp\(s\) a source frame"):
-        check_frames(spec(frames=[0], losses={"photometric": 1.0}), "stages.0")
+        check_stage(spec(frames=[0], losses={"photometric": 1.0}), "stages.0")
+    with pytest.raises(RecipeError, match=r"stages.1.flow_teacher: the residual_flow term distils a flow teacher"):
+        check_stage(spec(frames=[-1, 0], losses={"residual_flow": 1.0}), "stages.1")
+    with pytest.raises(RecipeError, match=r"stages.0.frames: every loss term has weight 0"):
+        check_stage(spec(losses={"segmentation": 0.0}), "stages.0")
+
+
+def test_zero_weight_turns_a_term_off():
+    assert active_terms(spec(losses={"segmentation": 0.0, "photometric": 2.0})) == {"photometric": 2.0}
 
 
 def test_adam_and_sgd_options(two_module_filter):

@@ -10,7 +10,8 @@ import torch
 from filterkit.errors import FilterkitError, RecipeError
 from filterkit.recipe.load import load_recipe
 from filterkit.train import objectives
-from filterkit.train.engine import train
+from filterkit.train.engine import _build_model, train
+from filterkit.train.loop import run_stage
 
 
 def first_stage(recipe_path):
@@ -30,6 +31,15 @@ def test_freezing_what_a_term_needs_is_an_error_at_start(tiny_recipe, tmp_path):
     assert "stages.0.losses.segmentation" not in text  # segmentation reaches the trainable decoder
     assert not (tmp_path / "out" / base.name).exists()  # nothing was trained or written
 
+
+
+def test_a_term_the_model_cannot_compute_is_an_error_at_start(tiny_recipe, make_run):
+    per_frame = load_recipe(tiny_recipe("per_frame.yaml", model={"predict": [], "fusion": {"name": "replace"}}))
+    index = next(i for i, s in enumerate(per_frame.stages) if "temporal_consistency" in s.losses)
+    with pytest.raises(RecipeError, match=rf"stages.{index}.losses.temporal_consistency: needs the propagated "
+                                          r"segmentation \(StepOutputs.logits_propagated\), which this filter does "
+                                          r"not compute \(see model.predict\)"):
+        run_stage(make_run(per_frame), _build_model(per_frame, torch.device("cpu")), index)
 
 
 def test_nonfinite_loss_stops_with_step_stage_and_terms(tiny_recipe, monkeypatch):
