@@ -120,12 +120,13 @@ def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | Non
         model = _build_model(recipe, ctx.device)
         summaries: dict[str, Any] = {}
         in_memory: int | None = None
+        used = [i for i in indices if _has_checkpoints(run.stage_folder(i))]
+        if used and not resume:
+            raise CheckpointError(f"{run.stage_folder(used[0])} already holds checkpoints of stage {used[0] + 1}; "
+                                  "pass --resume to continue it, or choose another --output")
         for index in indices:
             folder = run.stage_folder(index)
             payload = ckpt.find_resumable(folder, log=print if ctx.is_main else lambda _: None) if resume else None
-            if not resume and _has_checkpoints(folder):
-                raise CheckpointError(f"{folder} already holds checkpoints of stage {index + 1}; pass --resume to "
-                                      "continue it, or choose another --output")
             if payload is not None and payload["complete"]:
                 ckpt.load_weights(model, payload["path"])
                 summaries[recipe.stages[index].name] = _finished_summary(folder, payload["path"])

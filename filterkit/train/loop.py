@@ -172,6 +172,8 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
             tick = now
         if done % out.checkpoint_every == 0 or done == spec.steps:
             save_stage(run, model, stage.index, done, stage.optimizer, stage.scheduler)
+    if stage.start >= spec.steps:  # resumed past the end of a stage whose recipe now has fewer steps
+        save_stage(run, model, stage.index, stage.start, stage.optimizer, stage.scheduler)
     return {"wall_s": time.perf_counter() - began, "skipped": skipped, "loss": last}
 
 

@@ -34,8 +34,8 @@ class Run:
         recipe_hash: its SHA-256.
         output: the output folder.
         ctx: this process.
-        datasets: the datasets built so far, by ``(split, frames)``: stages with the same frames (and their
-            validations) share one, and with it the clips it has cached.
+        datasets: the datasets of the current stage's frames, by ``(split, frames)``: consecutive stages with the
+            same frames (and their validations) share one, and with it the clips it has cached.
     """
 
     recipe: Any
@@ -50,10 +50,12 @@ class Run:
         return self.output / self.recipe.stages[index].name
 
     def dataset(self, split: str, frames: list[int]) -> Dataset:
-        """The recipe's dataset of ``split`` with clips of ``frames``, built once per run (augmented in the
-        training split)."""
+        """The recipe's dataset of ``split`` with clips of ``frames`` (augmented in the training split), shared
+        with the previous stage when it had the same frames."""
         key = (split, tuple(frames))
         if key not in self.datasets:
+            for stale in [k for k in self.datasets if k[1] != key[1]]:  # another stage's frames: free its clips
+                del self.datasets[stale]
             data = self.recipe.data
             self.datasets[key] = build_dataset(data, split, frames, self.recipe.seed, augment=split == data.train_split)
         return self.datasets[key]

@@ -66,3 +66,15 @@ def test_too_few_clips_for_a_batch():
     sampler = DistributedSampler(data, num_replicas=1, rank=0, drop_last=True)
     with pytest.raises(DataError, match="the training data has 3 clips, 3 per process: fewer than the 4 clips"):
         stage_batches(data, sampler, batch_size=4, start_step=0, num_workers=0, seed=0)
+
+
+def test_consecutive_stages_with_equal_frames_share_a_dataset(tiny_recipe, make_run):
+    from filterkit.recipe.load import load_recipe
+
+    run = make_run(load_recipe(tiny_recipe()))
+    clip = run.dataset("train", [-5, -4, -3, -2, -1, 0])
+    val = run.dataset("val", [-5, -4, -3, -2, -1, 0])
+    assert run.dataset("train", [-5, -4, -3, -2, -1, 0]) is clip and val is not clip
+    pair = run.dataset("train", [-1, 0])
+    assert list(run.datasets) == [("train", (-1, 0))]  # the clips of other frames are let go
+    assert run.dataset("train", [-1, 0]) is pair
