@@ -2,11 +2,14 @@
 
 On the CPU the peak resident set (``VmHWM``) is reset through ``/proc/self/clear_refs`` (Linux 4.0 and later), so
 the figure is the process's high-water mark during the work, weights and the Python runtime included; the increase
-over the resident set before the work is reported beside it.
+over the resident set before the work is reported beside it. Memory freed by earlier work is first handed back to
+the system (``malloc_trim``, glibc), so that it is not silently reused and the increase is the work's own.
 """
 
 from __future__ import annotations
 
+import ctypes
+import gc
 from collections.abc import Callable
 from pathlib import Path
 
@@ -23,6 +26,14 @@ def _status_kib(field: str) -> int | None:
     except OSError:
         return None
     return None
+
+
+def _release_freed_memory() -> None:
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc
+        pass
 
 
 def _reset_cpu_peak() -> bool:
@@ -53,6 +64,7 @@ def peak_memory(work: Callable[[], None], device: torch.device) -> dict[str, flo
         torch.cuda.synchronize(device)
         peak = torch.cuda.max_memory_allocated(device)
         return {"peak_mib": peak / MIB, "increase_mib": (peak - before) / MIB}
+    _release_freed_memory()
     before = _status_kib("VmRSS")
     if before is None or not _reset_cpu_peak():
         work()
