@@ -48,33 +48,6 @@ from filterkit.viz import (
 FAR_FRACTION = 0.9
 
 
-def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
-    """``"fx,fy,cx,cy"`` as four floats (pixels of the stored frames).
-
-    Raises:
-        ValueError: not four comma-separated numbers.
-    """
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        values = ()
-    if len(values) != 4:
-        raise ValueError(f"--intrinsics: expected fx,fy,cx,cy (four numbers), got {text!r}")
-    return values  # type: ignore[return-value]
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """``"HxW"`` as ``(H, W)``.
-
-    Raises:
-        ValueError: not two positive integers joined by ``x``.
-    """
-    parts = text.lower().split("x")
-    if len(parts) != 2 or not all(p.isdigit() and int(p) > 0 for p in parts):
-        raise ValueError(f"--size: expected HxW (e.g. 256x512), got {text!r}")
-    return int(parts[0]), int(parts[1])
-
-
 def open_frames(path: Path, intrinsics: tuple[float, float, float, float] | None, size: tuple[int, int] | None,
                 stride: int, need_K: bool) -> FramesDataset:
     """The frames of ``path`` one by one, resized to ``size`` (default: the stored size floored to ``stride``).
@@ -205,21 +178,6 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
         if writer is not None:
             writer.release()
     return {"frames": len(frames), "size": size, "out": str(out), "video": str(video_path)}
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The arguments of ``filterkit infer``."""
-    parser.add_argument("input", type=Path, help="video file or folder of frames")
-    parser.add_argument("--checkpoint", required=True, type=Path, help="checkpoint written by filterkit train")
-    parser.add_argument("--out", required=True, type=Path, help="output folder")
-    parser.add_argument("--intrinsics", type=parse_intrinsics, metavar="fx,fy,cx,cy",
-                        help="pixels of the stored frames (default: camera.json in the frames folder / beside the "
-                             "video)")
-    parser.add_argument("--point-cloud", action="store_true", help="also write RGB and semantic PLY point clouds")
-    parser.add_argument("--size", type=parse_size, metavar="HxW",
-                        help="resize the frames (default: their size floored to the filter's stride)")
-    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
-    parser.add_argument("--fps", type=float, default=10.0, help="frame rate of panels.mp4")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -9,7 +9,9 @@ import json
 import pytest
 from tiny_checkpoints import TINY, one_thread
 
+from filterkit.arguments import add_bench_arguments
 from filterkit.bench import bench, format_table
+from filterkit.bench.run import main
 from filterkit.errors import FilterkitError
 from filterkit.filter.build import build_filter
 from filterkit.recipe import load_recipe
@@ -50,10 +52,8 @@ def test_size_must_fit_the_stride():
 def test_command_line_json(capsys):
     if not TINY.exists():
         pytest.skip("recipes/synthetic/tiny.yaml is not there yet")
-    from filterkit.bench.run import add_arguments, main
-
     parser = argparse.ArgumentParser()
-    add_arguments(parser)
+    add_bench_arguments(parser)
     args = parser.parse_args([str(TINY), "--size", "32x64", "--json", "--repeats", "1", "--warmup", "0",
                               "--no-train-memory", "--threads", "1"])
     assert main(args) == 0

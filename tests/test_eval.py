@@ -11,9 +11,11 @@ import yaml
 from tiny_checkpoints import PER_FRAME, one_thread, save_checkpoint, write_recipe
 
 from filterkit.api import load_model
+from filterkit.arguments import add_eval_arguments
 from filterkit.data.sample import collate_clips
 from filterkit.errors import RecipeError
 from filterkit.eval import SUMMARY_COLUMNS, evaluate, model_names
+from filterkit.eval.run import main
 from filterkit.metrics import DepthMetrics, MeanIoU, RelativePoseError, TemporalConsistency, relative_poses
 from filterkit.recipe import load_recipe
 from filterkit.registry import build
@@ -115,10 +117,8 @@ def test_model_names_from_run_folders(tmp_path):
 
 
 def test_command_line(evaluated, tmp_path, capsys):
-    from filterkit.eval.run import add_arguments, main
-
     parser = argparse.ArgumentParser()
-    add_arguments(parser)
+    add_eval_arguments(parser)
     args = parser.parse_args([str(evaluated["recipe"]), "--checkpoint", str(evaluated["filter"]), "--out",
                               str(tmp_path), "--device", "cpu", "--max-sequences", "1", "--names", "ours"])
     assert main(args) == 0

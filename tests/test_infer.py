@@ -13,9 +13,10 @@ from PIL import Image
 from tiny_checkpoints import PER_FRAME, one_thread, save_checkpoint, write_recipe
 
 from filterkit.api import load
+from filterkit.arguments import add_infer_arguments, parse_intrinsics, parse_size
 from filterkit.data.synthetic.dataset import SyntheticArgs, SyntheticDataset
 from filterkit.errors import DataError
-from filterkit.infer import infer, parse_intrinsics, parse_size
+from filterkit.infer import infer, main
 from filterkit.viz.panels import TITLE_HEIGHT
 
 H, W, FRAMES = 64, 128, 3
@@ -121,10 +122,8 @@ def test_argument_parsers():
 
 
 def test_command_line(workspace, tmp_path, capsys):
-    from filterkit.infer import add_arguments, main
-
     parser = argparse.ArgumentParser()
-    add_arguments(parser)
+    add_infer_arguments(parser)
     K = workspace["K"]
     args = parser.parse_args([str(workspace["frames"]), "--checkpoint", str(workspace["per_frame"]), "--out",
                               str(tmp_path / "cli"), "--size", "32x64", "--device", "cpu", "--intrinsics",

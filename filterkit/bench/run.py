@@ -33,7 +33,6 @@ from filterkit.bench.timing import (
 from filterkit.bench.train_step import random_clip, training_step
 from filterkit.errors import FilterkitError
 from filterkit.filter.build import build_filter
-from filterkit.infer import parse_size
 from filterkit.recipe import load_recipe
 from filterkit.train.distributed import pick_device
 
@@ -177,20 +176,6 @@ def format_table(result: dict[str, Any]) -> str:
         lines.append(f"| {name} | {'n/a' if peak is None else f'{peak:.0f}'} | "
                      f"{'n/a' if inc is None else f'{inc:.0f}'} |")
     return "\n".join(lines)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The arguments of ``filterkit bench``."""
-    parser.add_argument("recipe", help="recipe whose model to measure (randomly initialised)")
-    parser.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu")
-    parser.add_argument("--size", type=parse_size, default=(256, 512), metavar="HxW", help="frame size (256x512)")
-    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
-    parser.add_argument("--compile", action="store_true", help="measure with torch.compile")
-    parser.add_argument("--repeats", type=int, default=5, help="timed clips per figure; the median is reported")
-    parser.add_argument("--warmup", type=int, default=2, help="untimed clips first")
-    parser.add_argument("--threads", type=int, help="CPU threads (default: torch's)")
-    parser.add_argument("--train-batch", type=int, help="clips per training step (default: each stage's)")
-    parser.add_argument("--no-train-memory", action="store_true", help="skip the training steps' memory")
 
 
 def main(args: argparse.Namespace) -> int:

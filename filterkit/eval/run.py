@@ -154,19 +154,6 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
     return results
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The arguments of ``filterkit eval``."""
-    parser.add_argument("recipe", help="recipe whose data and eval sections to use")
-    parser.add_argument("--checkpoint", required=True, type=Path, help="checkpoint to evaluate")
-    parser.add_argument("--compare", nargs="+", type=Path, default=[], metavar="CKPT",
-                        help="more checkpoints (of any recipe) for the same table")
-    parser.add_argument("--names", nargs="+", help="a name per checkpoint for the table")
-    parser.add_argument("--split", help="split to evaluate (default: the recipe's eval.split)")
-    parser.add_argument("--out", type=Path, help="output folder (default: <output.dir>/eval)")
-    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), help="default: the recipe's device")
-    parser.add_argument("--max-sequences", type=int, help="evaluate at most this many sequences")
-
-
 def main(args: argparse.Namespace) -> int:
     """``filterkit eval``: prints the main table."""
     from filterkit.eval.report import markdown_table
