@@ -7,6 +7,7 @@ import importlib
 import sys
 from collections.abc import Callable, Sequence
 
+from filterkit import arguments
 from filterkit.errors import FilterkitError
 
 Handler = Callable[[argparse.Namespace], int | None]
@@ -62,31 +63,20 @@ def _summary(args: argparse.Namespace) -> int:
     return run_summary(args.recipe, as_json=args.json)
 
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        height, width = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected HxW such as 128x256, got {text!r}") from None
-    return height, width
+def _delegated(sub: argparse._SubParsersAction, name: str, module: str, help: str, example: str) -> None:
+    """A subcommand whose arguments are in :mod:`filterkit.arguments` and whose ``main(args)`` is in ``module``.
 
-
-def _delegated(sub: argparse._SubParsersAction, name: str, module: str, help: str, example: str,
-               argv: Sequence[str]) -> None:
-    """A subcommand whose arguments and work live in ``module`` (``add_arguments(parser)``, ``main(args)``).
-
-    The module (and torch with it) is imported only when ``argv`` runs or asks help for this subcommand.
+    The module (and torch with it) is imported only when the subcommand runs.
     """
 
     def handler(args: argparse.Namespace) -> int:
         return importlib.import_module(module).main(args)
 
-    parser = _parser(sub, name, help, example, handler)
-    if list(argv[:1]) == [name]:
-        importlib.import_module(module).add_arguments(parser)
+    getattr(arguments, f"add_{name}_arguments")(_parser(sub, name, help, example, handler))
 
 
-def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
-    """The argument parser of every subcommand (``argv``: the arguments it will parse)."""
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
     parser = argparse.ArgumentParser(
         prog="filterkit",
         description="Structured recurrent filters over video; MCDS-VSS.",
@@ -120,7 +110,7 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--sequences", type=int, default=4)
     p.add_argument("--frames", type=int, default=30, help="frames per sequence")
-    p.add_argument("--size", type=_size, default=(128, 256), help="HxW, default 128x256")
+    p.add_argument("--size", type=arguments.parse_size, default=(128, 256), help="HxW, default 128x256")
     p.add_argument("--seed", type=int, default=0, help="seed of the first sequence (val: 1000000+, test: 2000000+)")
 
     p = _parser(sub, "summary", "Build the recipe's model (no data) and count the parameters of each paper module.",
@@ -136,14 +126,13 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
         ("bench", "filterkit.bench.run", "Time and count every module of the filter and of the per-frame model.",
          "filterkit bench recipes/cityscapes/mcds_vss_r18.yaml --size 256x512"),
     ):
-        _delegated(sub, name, module, help, example, argv)
+        _delegated(sub, name, module, help, example)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``filterkit`` console script; user errors exit 2 without a traceback."""
-    argv = sys.argv[1:] if argv is None else list(argv)
-    args = build_parser(argv).parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
         return int(args.handler(args) or 0)
     except FilterkitError as exc:
