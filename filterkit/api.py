@@ -26,7 +26,7 @@ from filterkit.errors import CheckpointError
 from filterkit.filter.build import build_filter
 from filterkit.filter.state import FilterState, StepOutputs
 from filterkit.recipe.schema import recipe_model
-from filterkit.train.checkpoint import check_compatible, read_checkpoint
+from filterkit.train.checkpoint import check_compatible, load_trained_modules, read_checkpoint
 from filterkit.train.distributed import pick_device
 
 
@@ -46,12 +46,15 @@ def checkpoint_recipe(checkpoint: dict[str, Any]) -> BaseModel:
         raise CheckpointError(f"{where}: its recipe does not validate with the installed plugins:\n{exc}") from None
 
 
-def load_model(checkpoint: str | Path, device: str | torch.device = "auto") -> tuple[nn.Module, BaseModel, dict]:
+def load_model(checkpoint: str | Path, device: str | torch.device = "auto", recipe: BaseModel | None = None
+               ) -> tuple[nn.Module, BaseModel, dict]:
     """Rebuilds the filter of a checkpoint from its stored recipe and loads its weights, in eval mode.
 
     Args:
         checkpoint: a checkpoint written by ``filterkit train``.
         device: ``auto`` | ``cpu`` | ``cuda`` or a torch device.
+        recipe: build this recipe's filter instead and load the modules the checkpoint has trained into it
+            (the per-frame model from the full model's stage-1 checkpoint).
 
     Returns:
         ``(model, recipe, checkpoint)``: the filter on ``device``, its recipe, the checkpoint's metadata.
@@ -61,10 +64,14 @@ def load_model(checkpoint: str | Path, device: str | torch.device = "auto") -> t
     """
     payload = read_checkpoint(Path(checkpoint))
     payload["path"] = str(checkpoint)
-    recipe = checkpoint_recipe(payload)
-    model = build_filter(recipe.model)
-    check_compatible(model, payload)
-    model.load_state_dict(payload["model"])
+    if recipe is None:
+        recipe = checkpoint_recipe(payload)
+        model = build_filter(recipe.model)
+        check_compatible(model, payload)
+        model.load_state_dict(payload["model"])
+    else:
+        model = build_filter(recipe.model)
+        load_trained_modules(model, checkpoint)
     device = pick_device(device) if isinstance(device, str) else device
     return model.to(device).eval(), recipe, payload
 

@@ -46,7 +46,7 @@ def _train(args: argparse.Namespace) -> int:
     from filterkit.train.engine import train
 
     stage = int(args.stage) if args.stage and args.stage.isdigit() else args.stage
-    train(load_recipe(args.recipe), args.recipe, stage=stage, resume=args.resume, output=args.output)
+    train(load_recipe(args.recipe), args.recipe, stage=stage, resume=args.resume, output=args.output, init=args.init)
     return 0
 
 
@@ -104,6 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stage", help="run (or resume) only this stage: its 1-based index or its name")
     p.add_argument("--resume", action="store_true", help="continue from the newest complete checkpoint")
     p.add_argument("--output", help="output folder (default: the recipe's output.dir)")
+    p.add_argument("--init", help="start the first stage run from the trained modules of this checkpoint (of any "
+                                  "recipe), e.g. an ablation from the full model's stage-1 weights")
 
     p = _parser(sub, "synth", "Render synthetic moving-camera scenes with full ground truth to a folder.",
                 "filterkit synth --out data/synth --sequences 8 --frames 30 --size 128x256 --seed 0", _synth)

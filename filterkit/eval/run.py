@@ -71,7 +71,7 @@ def _write_panels(out: Path, name: str, panels: dict[str, PanelFrame]) -> None:
 
 def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: str | None = None,
              out: Path | None = None, names: list[str] | None = None, device: str | None = None,
-             max_sequences: int | None = None, progress: bool = True,
+             max_sequences: int | None = None, progress: bool = True, recipes: list[BaseModel | None] | None = None,
              log: Callable[[str], None] = print) -> dict[str, Any]:
     """Evaluates checkpoints on the evaluation sequences of a split, all on the same sequences and flows.
 
@@ -84,6 +84,8 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
         device: ``auto`` | ``cpu`` | ``cuda`` (default the recipe's ``device``).
         max_sequences: evaluate at most this many sequences (default the recipe's ``eval.max_sequences``).
         progress: show a progress bar.
+        recipes: per checkpoint, None (rebuild its own recipe's model) or a recipe whose model is built and given the
+            modules the checkpoint has trained (:func:`filterkit.api.load_model`).
         log: where one-line notes go.
 
     Returns:
@@ -106,7 +108,7 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
     if len(names) != len(checkpoints) or len(set(names)) != len(names):
         raise ValueError(f"names: expected {len(checkpoints)} distinct names, got {names}")
     dev = pick_device(device or recipe.device)
-    models = [load_model(c, dev) for c in checkpoints]
+    models = [load_model(c, dev, r) for c, r in zip(checkpoints, recipes or [None] * len(checkpoints), strict=True)]
     dataset = build_dataset(recipe.data, split, spec.frames, recipe.seed, augment=False)
     count = min(len(dataset), max_sequences or spec.max_sequences or len(dataset))
     if count == 0:

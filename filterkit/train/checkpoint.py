@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import yaml
 from torch import nn
 
 from filterkit.errors import CheckpointError
@@ -208,3 +209,43 @@ def load_weights(model: nn.Module, path: str | Path) -> dict[str, Any]:
     check_compatible(model, checkpoint)
     model.load_state_dict(checkpoint["model"])
     return checkpoint
+
+
+def trained_modules(checkpoint: dict[str, Any]) -> list[str]:
+    """The paper modules that the checkpoint's stage and the stages before it trained (from its stored recipe)."""
+    stages = yaml.safe_load(checkpoint["recipe"])["stages"][: checkpoint["stage_index"] + 1]
+    return sorted({m for stage in stages for m in stage["trainable"]})
+
+
+def load_trained_modules(model: nn.Module, path: str | Path) -> list[str]:
+    """Loads the modules a checkpoint has trained into a filter of another recipe that shares them.
+
+    This starts an ablation from the stage-1 weights of the full model, or evaluates the stage-1 model as the
+    per-frame baseline (the paper's filter-design table: "given the same DeepLabV3+ model trained with the SSL
+    procedure"). Modules the checkpoint has not trained yet, and those the model lacks, are left as they are.
+
+    Returns:
+        The paper modules that were loaded.
+
+    Raises:
+        CheckpointError: a trained module of the checkpoint that the model has does not fit it tensor for tensor.
+    """
+    checkpoint = read_checkpoint(Path(path))
+    own, theirs = model.state_dict(), checkpoint["model"]
+    ours_p, theirs_p = module_prefixes(model), checkpoint["module_prefixes"]
+    loaded, problems = [], []
+    for paper in trained_modules(checkpoint):
+        if paper not in ours_p:
+            continue
+        mine = {k for k in own if _owner(k, ours_p) == paper}
+        given = {k for k in theirs if _owner(k, theirs_p) == paper}
+        misfit = mine ^ given or {k for k in mine if own[k].shape != theirs[k].shape}
+        if misfit:
+            problems.append(f"{paper} (e.g. {sorted(misfit)[0]!r})")
+        loaded.append(paper)
+    if problems:
+        raise CheckpointError(f"{path} (stage {checkpoint['stage']!r}): the trained modules do not fit this model: "
+                              + "; ".join(problems))
+    state = {k: v for k, v in theirs.items() if _owner(k, theirs_p) in loaded}
+    model.load_state_dict({**own, **state})
+    return loaded

@@ -83,7 +83,7 @@ def _deterministic(device: torch.device) -> bool:
 
 
 def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | None = None, resume: bool = False,
-          output: str | Path | None = None) -> dict[str, Any]:
+          output: str | Path | None = None, init: str | Path | None = None) -> dict[str, Any]:
     """Trains a recipe's stages (the CLI's ``filterkit train RECIPE [--stage N] [--resume] [--output DIR]``).
 
     Runs alone or under ``torchrun`` (see :mod:`filterkit.train.distributed`).
@@ -94,6 +94,9 @@ def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | Non
         stage: run only this stage: 1-based index or name; None runs all.
         resume: continue unfinished stages from their newest complete checkpoint, pass over finished ones.
         output: the output folder; default the recipe's ``output.dir``.
+        init: a checkpoint (of any recipe) whose trained modules the first stage run starts from, instead of the
+            previous stage's final checkpoint: an ablation trained from the full model's stage-1 weights
+            (:func:`~filterkit.train.checkpoint.load_trained_modules`).
 
     Returns:
         ``{"output": str, "final_checkpoint": str, "stages": {name: summary}}``, each summary as
@@ -132,7 +135,11 @@ def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | Non
                 summaries[recipe.stages[index].name] = _finished_summary(folder, payload["path"])
                 in_memory = index
                 continue
-            if payload is None:
+            if payload is None and init is not None and index == indices[0]:
+                loaded = ckpt.load_trained_modules(model, init)
+                if ctx.is_main:
+                    print(f"stage {index + 1} {recipe.stages[index].name!r} starts from {init}: {', '.join(loaded)}")
+            elif payload is None:
                 _start_weights(run, model, index, in_memory)
             summaries[recipe.stages[index].name] = run_stage(run, model, index, resume_from=payload)
             in_memory = index
