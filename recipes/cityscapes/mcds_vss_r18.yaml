@@ -38,7 +38,7 @@ model:
     args: {feature_channels: 128, hidden_channels: 96, context_channels: 64, corr_levels: 4, corr_radius: 3,
            iterations: 12}
   predict:
-    - {name: ego}
+    - {name: ego, args: {depth_stride: 1}}  # the level stage 1 trains, pooled to the state grid
     - {name: object}
   fusion:
     name: gate

@@ -31,7 +31,7 @@ model:
     args: {feature_channels: 64, hidden_channels: 48, context_channels: 32, corr_levels: 3, corr_radius: 3,
            iterations: 8}
   predict:
-    - {name: ego}
+    - {name: ego, args: {depth_stride: 1}}  # the level stage 1 trains, pooled to the state grid
     - {name: object}
   fusion: {name: gate}
 

@@ -5,7 +5,7 @@ extends: ../mcds_vss_r18.yaml
 model:
   flow_head: null
   predict:
-    - {name: ego}
+    - {name: ego, args: {depth_stride: 1}}  # the level stage 1 trains, pooled to the state grid
 
 stages:
   - {name: residual_flow, skip: true}
