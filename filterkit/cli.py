@@ -6,6 +6,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from filterkit import arguments
 from filterkit.errors import FilterkitError
@@ -54,6 +55,13 @@ def _synth(args: argparse.Namespace) -> int:
     from filterkit.data.synthetic.writer import write_dataset
 
     write_dataset(args.out, args.sequences, args.frames, args.size, args.seed)
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from filterkit.reproduce import RECIPES, reproduce
+
+    reproduce(Path(args.out), ablations=args.ablations, recipes=Path(args.recipes) if args.recipes else RECIPES)
     return 0
 
 
@@ -114,6 +122,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=30, help="frames per sequence")
     p.add_argument("--size", type=arguments.parse_size, default=(128, 256), help="HxW, default 128x256")
     p.add_argument("--seed", type=int, default=0, help="seed of the first sequence (val: 1000000+, test: 2000000+)")
+
+    p = _parser(sub, "reproduce", "The main job: train MCDS-VSS and compare it with the per-frame model on synthetic "
+                "scenes; writes results.md, results.json, panels and loss curves.",
+                "filterkit reproduce --out runs/main --ablations", _reproduce)
+    p.add_argument("--out", default="runs/main", help="output folder (a killed run continues when run again)")
+    p.add_argument("--ablations", action="store_true", help="also train and compare convgru, flow_only, geom_only")
+    p.add_argument("--recipes", help="folder with mcds_vss.yaml, per_frame.yaml (and the ablations); default: "
+                                     "recipes/synthetic")
 
     p = _parser(sub, "summary", "Build the recipe's model (no data) and count the parameters of each paper module.",
                 "filterkit summary recipes/cityscapes/mcds_vss_r18.yaml --json", _summary)

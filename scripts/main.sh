@@ -3,4 +3,4 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-.venv/bin/filterkit recipe check recipes/synthetic/mcds_vss.yaml
+.venv/bin/filterkit reproduce --out runs/main "$@"

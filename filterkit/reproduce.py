@@ -1,0 +1,102 @@
+"""The main job: the paper's claim on the synthetic scenes, end to end, on a CPU (``filterkit reproduce``).
+
+It trains MCDS-VSS's four stages (``recipes/synthetic/mcds_vss.yaml``), evaluates the per-frame model (the stage-1
+model without a filter: the paper's "ResNet18 + SSL" row) beside the trained filter on held-out sequences, and
+writes the comparison table, the pictures and the loss curves. With ``--ablations`` it also trains the filter-design
+ablations (``convgru``, ``flow_only``, ``geom_only``) from the same stage-1 model, as the paper's filter-design
+table does. A killed run continues where it stopped when run again.
+
+Outputs under ``OUT``: ``results.md`` and ``results.json`` (one object per model with the table's columns, plus
+the wall time of each stage), ``eval/`` (the evaluation's own results and the panels), ``loss_curves.png``, and
+one training folder per recipe.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from filterkit.eval.report import SUMMARY_COLUMNS, markdown_table
+from filterkit.recipe import load_recipe
+from filterkit.viz.curves import plot_loss_curves
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes" / "synthetic"
+FILTER = "mcds_vss"
+ABLATIONS = ("convgru", "flow_only", "geom_only")
+NAMES = {"per_frame": "per-frame", "mcds_vss": "MCDS-VSS", "convgru": "ConvGRU", "flow_only": "flow-only",
+         "geom_only": "geom-only"}
+
+
+def _train_stages(name: str, recipe_path: Path, out: Path, init: Path | None, log) -> tuple[Path, dict[str, float]]:
+    """Trains the stages of one recipe (all of them, or those after stage 1 when ``init`` gives stage 1's weights).
+
+    Returns the final checkpoint and the wall time of each stage in seconds.
+    """
+    from filterkit.train.engine import train
+
+    recipe = load_recipe(recipe_path)
+    stages = recipe.stages[1:] if init is not None else recipe.stages
+    times: dict[str, float] = {}
+    final = None
+    for stage in stages:
+        start = time.perf_counter()
+        result = train(recipe, recipe_path, stage=stage.name, resume=True, output=out / name,
+                       init=init if stage is stages[0] else None)
+        times[stage.name] = round(time.perf_counter() - start, 1)
+        final = Path(result["final_checkpoint"])
+        log(f"reproduce: {NAMES[name]} stage {stage.name!r} took {times[stage.name]:.0f} s")
+    return final, times
+
+
+def reproduce(out: Path, *, ablations: bool = False, recipes: Path = RECIPES, log=print) -> dict[str, Any]:
+    """Runs the main job and writes its outputs under ``out``; returns what ``results.json`` holds."""
+    from filterkit.eval.run import evaluate
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    filter_final, filter_times = _train_stages(FILTER, recipes / f"{FILTER}.yaml", out, None, log)
+    stage1 = out / FILTER / load_recipe(recipes / f"{FILTER}.yaml").stages[0].name / "final.pt"
+    checkpoints = {"per_frame": stage1, FILTER: filter_final}
+    wall_times = {"per_frame": {}, FILTER: filter_times}
+    for name in ABLATIONS if ablations else ():
+        checkpoints[name], wall_times[name] = _train_stages(name, recipes / f"{name}.yaml", out, stage1, log)
+
+    start = time.perf_counter()
+    results = evaluate(recipes / f"{FILTER}.yaml", list(checkpoints.values()), out=out / "eval",
+                       names=[NAMES[n] for n in checkpoints],
+                       recipes=[load_recipe(recipes / f"{n}.yaml") for n in checkpoints])
+    eval_time = round(time.perf_counter() - start, 1)
+    plot_loss_curves({NAMES[n]: out / n / "metrics.jsonl" for n in checkpoints if n != "per_frame"},
+                     out / "loss_curves.png")
+
+    summary = {
+        "models": {NAMES[n]: {**results["models"][NAMES[n]]["summary"], "stage_wall_time_s": wall_times[n]}
+                   for n in checkpoints},
+        "references": results.get("references", {}),
+        "wall_time_s": {"total": round(time.perf_counter() - started, 1), "evaluation": eval_time},
+        "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads, {platform.python_version()}",
+        "split": results["split"], "sequences": results["sequences"], "frames": results["frames"],
+    }
+    (out / "results.json").write_text(json.dumps(summary, indent=2))
+    table = markdown_table(results)
+    (out / "results.md").write_text(_report(table, summary))
+    print(table)
+    log(f"reproduce: total {summary['wall_time_s']['total']:.0f} s; wrote {out / 'results.md'}, "
+        f"{out / 'results.json'}, {out / 'loss_curves.png'}, panels in {out / 'eval' / 'panels'}")
+    return summary
+
+
+def _report(table: str, summary: dict[str, Any]) -> str:
+    times = "\n".join(f"* {name}: " + ", ".join(f"{stage} {s:.0f} s" for stage, s in model["stage_wall_time_s"].items())
+                      for name, model in summary["models"].items() if model["stage_wall_time_s"])
+    return (f"# MCDS-VSS on synthetic scenes\n\n{table}\n\n"
+            f"Columns: {', '.join(SUMMARY_COLUMNS)}; mIoU and TC in percent on the {summary['split']} split "
+            f"({summary['sequences']} sequences, {summary['frames']} frames). Rows in italics are reference "
+            f"predictors.\n\nWall time per stage:\n{times}\n* evaluation: {summary['wall_time_s']['evaluation']:.0f} s"
+            f"\n* total: {summary['wall_time_s']['total']:.0f} s on {summary['machine']}\n")
