@@ -1,9 +1,12 @@
 """Training throughput: samples/s of each stage on the CPU, and of two gloo processes against one.
 
 Each stage runs ``--warmup + --steps`` steps from a freshly built model (throughput does not depend on the weights);
-samples/s is counted over the steps after the warm-up, from the stage's ``metrics.jsonl``. The DDP comparison runs
-one stage under ``torchrun --nproc_per_node 2`` (one thread per process) against one process with as many threads
-as the two together, both with the same global batch.
+samples/s is counted over the steps after the warm-up, from the stage's ``metrics.jsonl``. Every clip of the
+training split is fetched once before the stage starts, so that rendering the synthetic scenes (the dataset's
+in-memory cache fills during the first epoch of a real run) is not timed; ``--dataset-args`` overrides the dataset's
+arguments (by default 4 training sequences, which is enough clips for the timed steps). The DDP comparison runs one
+stage under ``torchrun --nproc_per_node 2`` (one thread per process) against one process with as many threads as
+the two together, both with the same global batch.
 
     PYTHONPATH=. .venv/bin/python benchmarks/train_throughput.py --recipe recipes/synthetic/mcds_vss.yaml
 """
@@ -24,14 +27,15 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 
 
-def stage_recipe(recipe: Path, folder: Path, steps: int, size: tuple[int, int] | None) -> Path:
+def stage_recipe(recipe: Path, folder: Path, steps: int, dataset_args: dict) -> Path:
     """A recipe extending ``recipe`` with ``steps`` per stage, logging every step, output in ``folder``."""
-    base = yaml.safe_load(recipe.read_text())
-    names = [s["name"] for s in base.get("stages", [])]
+    from filterkit.recipe.load import resolve
+
+    names = [s["name"] for s in resolve(recipe).get("stages", [])]
     data: dict = {"extends": str(recipe.resolve()), "stages": [{"name": n, "steps": steps} for n in names],
                   "output": {"dir": str(folder / "out"), "log_every": 1, "checkpoint_every": 10**9}}
-    if size is not None:
-        data["data"] = {"dataset": {"name": _dataset_name(recipe), "args": {"size": list(size)}}}
+    if dataset_args:
+        data["data"] = {"dataset": {"name": _dataset_name(recipe), "args": dataset_args}}
     path = folder / "bench.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
@@ -57,6 +61,9 @@ def run_one_stage(recipe_path: Path, index: int) -> None:
     try:
         text = dump_recipe(recipe)
         run = Run(recipe, text, ckpt.recipe_hash(text), Path(recipe.output.dir), ctx)
+        clips = run.dataset(recipe.data.train_split, recipe.stages[index].frames)
+        for i in range(len(clips)):  # fill the dataset's cache: rendering is not training
+            clips[i]
         run_stage(run, _build_model(recipe, ctx.device), index)
     finally:
         dist.teardown(ctx)
@@ -92,6 +99,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--recipe", type=Path, default=REPO / "recipes" / "synthetic" / "mcds_vss.yaml")
     parser.add_argument("--size", default="128x256", help="HxW of the clips (the dataset's size argument); '' keeps")
+    parser.add_argument("--dataset-args", default='{"sequences": {"train": 4, "val": 1, "test": 1}}',
+                        help="JSON merged into the dataset's arguments")
     parser.add_argument("--steps", type=int, default=10, help="timed steps per stage")
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--ddp-stage", type=int, default=1, help="1-based stage of the 1 vs 2 processes comparison")
@@ -103,12 +112,14 @@ def main() -> None:
 
     from filterkit.recipe.load import load_recipe
 
-    size = tuple(int(v) for v in args.size.split("x")) if args.size else None
+    dataset_args = json.loads(args.dataset_args)
+    if args.size:
+        dataset_args["size"] = [int(v) for v in args.size.split("x")]
     threads = torch.get_num_threads()
     with tempfile.TemporaryDirectory() as tmp:
-        path = stage_recipe(args.recipe, Path(tmp), args.warmup + args.steps, size)
+        path = stage_recipe(args.recipe, Path(tmp), args.warmup + args.steps, dataset_args)
         recipe = load_recipe(path)
-        print(f"recipe {args.recipe.name}, clips {args.size or 'as recipe'}, {threads} threads, "
+        print(f"recipe {args.recipe.name}, dataset args {dataset_args}, {threads} threads, "
               f"{args.steps} timed steps after {args.warmup}")
         print("| stage | frames | batch | samples/s | steps/s |\n| --- | --- | --- | --- | --- |")
         for i, spec in enumerate(recipe.stages):

@@ -241,7 +241,7 @@ def load_trained_modules(model: nn.Module, path: str | Path) -> list[str]:
         given = {k for k in theirs if _owner(k, theirs_p) == paper}
         misfit = mine ^ given or {k for k in mine if own[k].shape != theirs[k].shape}
         if misfit:
-            problems.append(f"{paper} (e.g. {sorted(misfit)[0]!r})")
+            problems.append(f"{paper} (e.g. {min(misfit)!r})")
         loaded.append(paper)
     if problems:
         raise CheckpointError(f"{path} (stage {checkpoint['stage']!r}): the trained modules do not fit this model: "

@@ -39,6 +39,7 @@ from filterkit.train.stages import (
     active_terms,
     build_optimizer,
     build_scheduler,
+    check_batch_norm,
     check_stage,
     freeze,
     set_modes,
@@ -92,6 +93,7 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     check_stage(spec, loc)
     per_rank = dist.per_rank_batch(spec.batch_size, ctx, f"{loc}.batch_size")
     freezing = freeze(model, spec, loc)
+    check_batch_norm(model, freezing, per_rank, loc)
     optimizer = build_optimizer(freezing.parameters, spec.optimizer)
     scheduler = build_scheduler(optimizer, spec)
     objective = StageObjective(model, spec, _teacher(spec, ctx.device), loc)

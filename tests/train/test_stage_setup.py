@@ -9,7 +9,15 @@ import torch
 
 from filterkit.errors import RecipeError
 from filterkit.recipe.schema import StageSpec
-from filterkit.train.stages import active_terms, build_optimizer, check_stage, freeze, lr_factor, select_stages
+from filterkit.train.stages import (
+    active_terms,
+    build_optimizer,
+    check_batch_norm,
+    check_stage,
+    freeze,
+    lr_factor,
+    select_stages,
+)
 
 
 def spec(**kw) -> StageSpec:
@@ -40,6 +48,16 @@ def test_freeze_sets_flags_modes_and_optimiser_params(two_module_filter):
     assert {id(p) for p in f.parameters} == {id(p) for p in model.decoder.parameters()}
     opt = build_optimizer(f.parameters, spec().optimizer)
     assert sum(len(g["params"]) for g in opt.param_groups) == 2
+
+
+def test_one_clip_per_process_with_batch_norm(two_module_filter):
+    model = two_module_filter()
+    f = freeze(model, spec(trainable=["image_encoder", "segmentation_decoder"]), "stages.0")
+    with pytest.raises(RecipeError, match=r"stages.0.batch_size: gives 1 clip per process, but the BatchNorm "
+                                          r"layers of image_encoder train on batch statistics"):
+        check_batch_norm(model, f, 1, "stages.0")
+    check_batch_norm(model, f, 2, "stages.0")
+    check_batch_norm(model, freeze(model, spec(), "stages.0"), 1, "stages.0")  # the decoder has no BatchNorm
 
 
 def test_freeze_rejects_a_module_the_model_lacks(two_module_filter):
