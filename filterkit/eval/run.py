@@ -71,7 +71,8 @@ def _write_panels(out: Path, name: str, panels: dict[str, PanelFrame]) -> None:
 
 def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: str | None = None,
              out: Path | None = None, names: list[str] | None = None, device: str | None = None,
-             max_sequences: int | None = None, progress: bool = True, recipes: list[BaseModel | None] | None = None,
+             max_sequences: int | None = None, layout_frames: int = LAYOUT_PRIOR_FRAMES, progress: bool = True,
+             recipes: list[BaseModel | None] | None = None,
              log: Callable[[str], None] = print) -> dict[str, Any]:
     """Evaluates checkpoints on the evaluation sequences of a split, all on the same sequences and flows.
 
@@ -83,6 +84,8 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
         names: a name per checkpoint for the tables (default :func:`model_names`).
         device: ``auto`` | ``cpu`` | ``cuda`` (default the recipe's ``device``).
         max_sequences: evaluate at most this many sequences (default the recipe's ``eval.max_sequences``).
+        layout_frames: training frames of the layout prior, evenly spaced over the training split (reading them
+            is the slow part of a small evaluation when the data are rendered on the fly).
         progress: show a progress bar.
         recipes: per checkpoint, None (rebuild its own recipe's model) or a recipe whose model is built and given the
             modules the checkpoint has trained (:func:`filterkit.api.load_model`).
@@ -125,7 +128,7 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
             ground_truth = ground_truth_teachers()
         except ComponentNotFound:
             log("eval: no 'ground_truth' flow teacher is registered; the residual flow is not scored")
-    prior = training_layout_prior(recipe) if first.depth is not None else None
+    prior = training_layout_prior(recipe, layout_frames) if first.depth is not None else None
     reference = models[0][1].model
     references = References(prior, reference.min_depth, reference.max_depth)
     frames = 0
