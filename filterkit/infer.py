@@ -55,6 +55,8 @@ def open_frames(path: Path, intrinsics: tuple[float, float, float, float] | None
     Raises:
         DataError: the input cannot be read, or the intrinsics are needed and neither given nor in a camera.json.
     """
+    if not path.exists():
+        raise DataError(f"missing input: no video file or folder of frames at {path}")
     camera_json = (path.parent if path.is_file() else path) / "camera.json"
     if intrinsics is None and not camera_json.is_file():
         if need_K:

@@ -94,6 +94,8 @@ def test_missing_intrinsics_is_a_clear_error_only_when_needed(workspace, tmp_pat
         (bare / p.name).write_bytes(p.read_bytes())
     with pytest.raises(DataError, match="--intrinsics fx,fy,cx,cy"):
         infer(workspace["filter"], bare, tmp_path / "a", progress=False)
+    with pytest.raises(DataError, match="no video file or folder of frames at"):
+        infer(workspace["filter"], tmp_path / "nowhere", tmp_path / "a", progress=False)
     summary = infer(workspace["per_frame"], bare, tmp_path / "b", progress=False)  # no ego step: no K needed
     assert summary["frames"] == FRAMES and not (tmp_path / "b" / "residual_flow").exists()
 
