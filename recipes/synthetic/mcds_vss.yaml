@@ -81,6 +81,8 @@ stages:
 
 eval:
   split: val
+  frames: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 27, 28,
+           29]  # whole sequences, the filter online over each
   flow_teacher: {name: ground_truth, args: {kind: flow}}
 
 output:

@@ -25,5 +25,8 @@ stages:
   - {name: ego_filter, batch_size: 2, steps: 2}
   - {name: temporal, batch_size: 2, steps: 2}
 
+eval:
+  frames: [0, 1, 2, 3, 4, 5, 6, 7]
+
 output:
   dir: runs/synthetic/tiny
