@@ -1,0 +1,52 @@
+"""The main job's pipeline at a tiny size: every stage runs, and the table, JSON, panels and curves are written.
+
+Accuracy is not asserted here: it is measured by the main job itself (docs/results.md).
+"""
+
+from __future__ import annotations
+
+import json
+
+from filterkit.eval.report import SUMMARY_COLUMNS
+from filterkit.reproduce import reproduce
+from tests.conftest import REPO
+
+TINY = REPO / "recipes" / "synthetic" / "tiny.yaml"
+PER_FRAME = """\
+model:
+  flow_head: null
+  predict: []
+  fusion: {name: replace}
+stages:
+  - {name: residual_flow, skip: true}
+  - {name: ego_filter, skip: true}
+  - {name: temporal, skip: true}
+"""
+
+
+def test_the_main_job_runs_every_stage_and_writes_its_outputs(tmp_path):
+    recipes = tmp_path / "recipes"
+    recipes.mkdir()
+    (recipes / "mcds_vss.yaml").write_text(f"extends: {TINY}\n")
+    (recipes / "per_frame.yaml").write_text(f"extends: {TINY}\n{PER_FRAME}")
+    out = tmp_path / "out"
+    summary = reproduce(out, recipes=recipes, log=lambda _: None)
+
+    results = json.loads((out / "results.json").read_text())
+    assert results == json.loads(json.dumps(summary))
+    assert list(results["models"]) == ["per-frame", "MCDS-VSS"]
+    for model in results["models"].values():
+        assert set(SUMMARY_COLUMNS) <= set(model)
+    assert list(results["models"]["MCDS-VSS"]["stage_wall_time_s"]) == ["geometry", "residual_flow", "ego_filter",
+                                                                        "temporal"]
+    assert results["models"]["per-frame"]["residual EPE (moving)"] is None  # no residual flow without a filter
+    assert 0.0 <= results["models"]["MCDS-VSS"]["TC"] <= 1.0
+    table = (out / "results.md").read_text()
+    assert "| model | mIoU (%) | TC (%) | depth abs-rel | delta<1.25 | pose t-err | pose r-err | residual EPE (moving) |" \
+        in table
+    assert "| per-frame |" in table and "| MCDS-VSS |" in table
+    assert (out / "loss_curves.png").stat().st_size > 10_000
+    assert list((out / "eval" / "panels").glob("*_MCDS-VSS_vs_per-frame.png"))
+
+    again = reproduce(out, recipes=recipes, log=lambda _: None)  # a finished run is passed over, not retrained
+    assert again["models"]["MCDS-VSS"]["TC"] == summary["models"]["MCDS-VSS"]["TC"]
