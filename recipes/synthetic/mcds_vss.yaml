@@ -1,11 +1,10 @@
-# MCDS-VSS on the synthetic street scenes, small enough to train on a CPU.
-# The paper's model families at 96x192: a DeepLabV3+ encoder with a ResNet10-T backbone (timm `resnet10t` up to
-# its stride-16 stage, dilated to output stride 8; 1.25M parameters; docs/model.md has the backbone timings that
-# chose it) and a 64-channel state on a 12x24 grid; the paper's depth decoder, ego-motion filter, lite RAFT and
-# update gate, narrower.
-# Stages: the paper's four, with its loss weights (lambda_D = 2, lambda_Reg = 1e-5, lambda_TC = 1) and frames;
-# learning rates, batch sizes and steps are a first guess for CPU training. The flow teacher is the data's
-# ground-truth residual flow.
+# MCDS-VSS on the synthetic street scenes, small enough to train all four stages on a 2-core CPU in about 25 minutes.
+# The paper's model families at 64x128: a DeepLabV3+ encoder with a ResNet10-T backbone (timm `resnet10t` up to its
+# stride-8 stage, no dilation) and a 64-channel state on an 8x16 grid; the paper's depth decoder, ego-motion filter,
+# lite RAFT and update gate, narrower. 64x128 and the step counts were chosen by measured steps/s (docs/results.md).
+# Loss weights: the paper's lambda_D = 2 and lambda_TC = 1; lambda_Reg = 1e-3 (monodepth2's value) instead of the
+# paper's 1e-5. Learning rates follow the paper's ratios between stages. The flow teacher is the data's ground-truth
+# residual flow.
 seed: 0
 device: auto
 
@@ -15,13 +14,13 @@ model:
   max_depth: 100.0
   backbone:
     name: deeplabv3plus
-    args: {model: resnet10t, out_index: 3, output_stride: 8, aspp_channels: 64, atrous_rates: [2, 4, 6]}
+    args: {model: resnet10t, out_index: 2, output_stride: 8, aspp_channels: 64, atrous_rates: [2, 4, 6]}
   seg_head:
     name: deeplabv3plus
     args: {low_level_channels: 24, channels: 64}
   depth_head:
     name: mcds_vss
-    args: {channels: [64, 48, 32, 16, 16]}
+    args: {channels: [32, 32, 16, 16, 8]}
   pose_head:
     name: mcds_vss
     args: {motion_channels: [128, 128, 64], motion_kernels: [3, 3, 1], camera_channels: 64,
@@ -38,7 +37,7 @@ model:
 data:
   dataset:
     name: synthetic
-    args: {size: [96, 192]}
+    args: {size: [64, 128]}
   train_split: train
   val_split: val
   num_workers: 0
@@ -47,12 +46,12 @@ stages:
   - name: geometry
     goal: segmentation and self-supervised depth and ego-motion (eqs. 2-4)
     frames: [-1, 0, 1]
-    losses: {segmentation: 1.0, photometric: 2.0, smoothness: 2.0e-5}
+    losses: {segmentation: 1.0, photometric: 2.0, smoothness: 2.0e-3}  # lambda_Reg 1e-3 (monodepth2), see docs/results.md
     trainable: [image_encoder, motion_encoder, motion_update, ego_motion_decoder, depth_decoder,
                 segmentation_decoder]
     optimizer: {name: adam, lr: 5.0e-4}
     batch_size: 8
-    steps: 3000
+    steps: 1300
   - name: residual_flow
     goal: distillation of object motion (eq. 5)
     frames: [-1, 0]
@@ -60,7 +59,7 @@ stages:
     trainable: [residual_flow_decoder]
     optimizer: {name: adam, lr: 3.0e-4}
     batch_size: 8
-    steps: 1500
+    steps: 150
     flow_teacher: {name: ground_truth, args: {kind: residual_flow}}
   - name: ego_filter
     goal: ego-motion filter over clips (eq. 9)
@@ -69,7 +68,7 @@ stages:
     trainable: [motion_encoder, motion_update, ego_motion_decoder]
     optimizer: {name: adam, lr: 1.0e-4}
     batch_size: 4
-    steps: 800
+    steps: 80
   - name: temporal
     goal: feature fusion and segmentation decoder, temporal integration (eq. 10)
     frames: [-5, -4, -3, -2, -1, 0]
@@ -77,7 +76,7 @@ stages:
     trainable: [feature_fusion, segmentation_decoder]
     optimizer: {name: adam, lr: 1.0e-4}
     batch_size: 4
-    steps: 1500
+    steps: 170
 
 eval:
   split: val
