@@ -8,6 +8,7 @@ from tiny_recipes import REPO, tiny_recipe
 
 from filterkit.filter.build import build_filter
 from filterkit.filter.state import INTERMEDIATES
+from filterkit.recipe import load_recipe
 
 R18 = REPO / "recipes/cityscapes/mcds_vss_r18.yaml"
 H, W = 32, 64
@@ -68,7 +69,13 @@ def test_identity_motion_and_zero_flow_predict_the_previous_state(model):
 
 
 @torch.no_grad()
-def test_depth_of_the_ego_step_is_the_state_stride_level_only(model):
+def test_depth_of_the_ego_step_is_the_state_stride_level_only(tmp_path):
+    tiny = tiny_recipe(R18, tmp_path)  # writes tmp_path/tiny_mcds_vss_r18.yaml
+    state_stride = tmp_path / "state_stride.yaml"
+    state_stride.write_text(f"extends: {tmp_path / 'tiny_mcds_vss_r18.yaml'}\n"
+                            "model:\n  predict: [{name: ego, args: {depth_stride: null}}, {name: object}]\n")
+    model = build_filter(load_recipe(state_stride).model).eval()
+    assert tiny.model.predict[0].args.depth_stride == 1  # the recipes warp with the level stage 1 trains
     x = frames()
     _, state = model.init(x[:, 0], intrinsics())
     ran = []
