@@ -38,6 +38,7 @@ from pydantic import Field, PositiveInt
 from filterkit.data.augment import AugmentArgs, item_generator, prepare_clip
 from filterkit.data.io import read_camera_json, read_images, read_label
 from filterkit.data.labels import IGNORE_INDEX, label_ids_to_train_ids
+from filterkit.data.recorded import RecordedClips
 from filterkit.data.sample import Clip
 from filterkit.errors import DataError
 from filterkit.registry import PluginArgs
@@ -100,7 +101,7 @@ class Snippet:
         return f"{self.city}_{self.seq:06d}_{frame:06d}"
 
 
-class CityscapesSequences(torch.utils.data.Dataset):
+class CityscapesSequences(RecordedClips):
     """Clips of Cityscapes snippets: triplets, pairs or clips around the annotated frame.
 
     Every file an item needs (frames, camera file, annotation) is checked when the dataset is built, so that a
@@ -128,18 +129,11 @@ class CityscapesSequences(torch.utils.data.Dataset):
 
     def __init__(self, args: CityscapesArgs, *, split: str, offsets: Sequence[int], seed: int = 0,
                  augment: bool = False):
-        self.args, self.split, self.seed, self.augment = args, split, seed, augment
-        self.offsets = tuple(int(o) for o in offsets)
-        if not self.offsets or len(set(self.offsets)) != len(self.offsets):
-            raise ValueError(f"offsets must be distinct frame offsets, got {self.offsets}")
-        self.epoch = 0
+        super().__init__(split=split, offsets=offsets, seed=seed, augment=augment)
+        self.args = args
         self.snippets = self._find_snippets()
         self.items = [(s, anchor) for s in self.snippets for anchor in self._anchors(s)]
         self._check_files()
-
-    def set_epoch(self, epoch: int) -> None:
-        """Draws other augmentations in each epoch; item ``i`` of epoch ``e`` depends on ``(seed, e, i)`` only."""
-        self.epoch = epoch
 
     def __len__(self) -> int:
         return len(self.items)

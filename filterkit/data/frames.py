@@ -33,6 +33,7 @@ from filterkit.data.io import (
     read_label,
 )
 from filterkit.data.labels import IGNORE_INDEX, label_ids_to_train_ids
+from filterkit.data.recorded import RecordedClips
 from filterkit.data.sample import Clip
 from filterkit.errors import DataError
 from filterkit.registry import PluginArgs
@@ -81,7 +82,7 @@ def _natural_key(path: Path) -> list:
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
 
 
-class FramesDataset(torch.utils.data.Dataset):
+class FramesDataset(RecordedClips):
     """Clips of one video given as a folder of frames or a video file.
 
     Args:
@@ -100,11 +101,8 @@ class FramesDataset(torch.utils.data.Dataset):
 
     def __init__(self, args: FramesArgs, *, split: str, offsets: Sequence[int], seed: int = 0,
                  augment: bool = False):
-        self.args, self.split, self.seed, self.augment = args, split, seed, augment
-        self.offsets = tuple(int(o) for o in offsets)
-        if not self.offsets or len(set(self.offsets)) != len(self.offsets):
-            raise ValueError(f"offsets must be distinct frame offsets, got {self.offsets}")
-        self.epoch = 0
+        super().__init__(split=split, offsets=offsets, seed=seed, augment=augment)
+        self.args = args
         self.video = VideoFile(args.path) if args.path.is_file() else None
         self.frame_paths = [] if self.video else self._find_frames()
         self.num_frames = len(self.video) if self.video else len(self.frame_paths)
@@ -115,10 +113,6 @@ class FramesDataset(torch.utils.data.Dataset):
         if not self.anchors:
             raise DataError(f"a clip with offsets {self.offsets} spans {hi - lo + 1} frames, more than the "
                             f"{self.num_frames} frames of {args.path}")
-
-    def set_epoch(self, epoch: int) -> None:
-        """Draws other augmentations in each epoch; item ``i`` of epoch ``e`` depends on ``(seed, e, i)`` only."""
-        self.epoch = epoch
 
     def __len__(self) -> int:
         return len(self.anchors)
