@@ -51,7 +51,7 @@ stages:
                 segmentation_decoder]
     optimizer: {name: adam, lr: 5.0e-4}
     batch_size: 8
-    steps: 1300
+    steps: 2200
   - name: residual_flow
     goal: distillation of object motion (eq. 5)
     frames: [-1, 0]
@@ -59,7 +59,7 @@ stages:
     trainable: [residual_flow_decoder]
     optimizer: {name: adam, lr: 3.0e-4}
     batch_size: 8
-    steps: 150
+    steps: 250
     flow_teacher: {name: ground_truth, args: {kind: residual_flow}}
   - name: ego_filter
     goal: ego-motion filter over clips (eq. 9)
@@ -68,7 +68,7 @@ stages:
     trainable: [motion_encoder, motion_update, ego_motion_decoder]
     optimizer: {name: adam, lr: 1.0e-4}
     batch_size: 4
-    steps: 80
+    steps: 140
   - name: temporal
     goal: feature fusion and segmentation decoder, temporal integration (eq. 10)
     frames: [-5, -4, -3, -2, -1, 0]
@@ -76,7 +76,7 @@ stages:
     trainable: [feature_fusion, segmentation_decoder]
     optimizer: {name: adam, lr: 1.0e-4}
     batch_size: 4
-    steps: 170
+    steps: 300
 
 eval:
   split: val
