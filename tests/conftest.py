@@ -1,4 +1,4 @@
-"""Shared fixtures: fake plugin distributions on sys.path (npe2's trick) and the tiny recipe."""
+"""Shared fixtures: fake plugin distributions on sys.path (npe2's trick) and a recipe of toy components."""
 
 from __future__ import annotations
 
