@@ -109,7 +109,7 @@ def write_frame(out: Path, name: str, image: torch.Tensor, K: torch.Tensor, step
     _save(out, "overlay", f"{name}.png", overlay_labels(image, labels))
     depth = None
     if model.depth_decoder is not None:
-        depth = model.estimate_depth(step.state, strides=(1,)).depth[1]
+        depth = model.estimate_depth(step.state, step.features, strides=(1,)).depth[1]
         depth = F.interpolate(depth, size=size, mode="bilinear", align_corners=False)[0]
         np.save(_file(out, "depth", f"{name}.npy"), depth[0].float().cpu().numpy())
         _save(out, "depth", f"{name}.png", colorize_depth(depth))

@@ -49,11 +49,11 @@ class EgoCompensation(PredictStep):
 
     def forward(self, model: StructuredFilter, p: Prediction) -> PredictResult:
         stride = self.depth_stride or model.stride
-        disp = model.estimate_depth(p.scene, strides=(stride,)).disp[stride]
+        disp = model.estimate_depth(p.scene, p.previous.features, strides=(stride,)).disp[stride]
         if stride != model.stride:
             disp = F.adaptive_avg_pool2d(disp, p.scene.shape[-2:])
         D = disp_to_depth(disp, model.min_depth, model.max_depth)
-        ego = model.estimate_ego_motion(p.previous.features.h, p.features.h, p.camera)
+        ego = model.estimate_ego_motion(p.previous.features, p.features, p.camera)
         s_ego, valid = forward_warp(p.scene, D, ego.T, p.K, fill_cracks=self.fill_cracks)
         return PredictResult(s_ego, ego.camera, {
             "depth": D, "disp": disp, "pose_vec": ego.vec, "pose": ego.T, "ego_warped": s_ego, "ego_valid": valid,

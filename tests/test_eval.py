@@ -52,13 +52,13 @@ def by_hand(recipe_path, checkpoint):
             out, state = model.init(clip.images[:, 0], clip.K)
             preds, predicted = [out.logits.argmax(1)], []
             for t in range(1, clip.images.shape[1]):
-                depth.update(model.estimate_depth(state.scene, (1,)).depth[1], clip.depth[:, t - 1])
+                depth.update(model.estimate_depth(state.scene, state.features, (1,)).depth[1], clip.depth[:, t - 1])
                 out, state = model.step(clip.images[:, t], clip.K, state)
                 preds.append(out.logits.argmax(1))
                 predicted.append(out.pose)
                 flow = teacher(clip.images[:, t - 1], clip.images[:, t], clip=clip, pair=(t - 1, t))
                 tc.update(preds[-2], preds[-1], flow)
-            depth.update(model.estimate_depth(state.scene, (1,)).depth[1], clip.depth[:, -1])
+            depth.update(model.estimate_depth(state.scene, state.features, (1,)).depth[1], clip.depth[:, -1])
             for t, pred in enumerate(preds):
                 miou.update(pred, clip.labels[:, t])
             poses.update(torch.stack(predicted, 1), relative_poses(clip.poses))

@@ -127,7 +127,7 @@ class ModelMeters:
     def _depth(self, model: nn.Module, out: StepOutputs, clip: Clip, t: int, size: tuple[int, int]) -> Tensor | None:
         if model.depth_decoder is None:
             return None
-        depth = model.estimate_depth(out.state, strides=(1,)).depth[1]
+        depth = model.estimate_depth(out.state, out.features, strides=(1,)).depth[1]
         if tuple(depth.shape[-2:]) != size:
             depth = F.interpolate(depth, size=size, mode="bilinear", align_corners=False)
         if clip.depth is not None:
@@ -140,7 +140,7 @@ class ModelMeters:
             return out.pose
         if model.pose_head is None:
             return None
-        return model.estimate_ego_motion(previous_features.h, out.features.h).T
+        return model.estimate_ego_motion(previous_features, out.features).T
 
     def _flow(self, out: StepOutputs, flows: SequenceFlows, t: int, size: tuple[int, int]) -> None:
         if out.residual_flow is None or flows.gt_residual[t] is None:

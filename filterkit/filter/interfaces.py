@@ -86,12 +86,13 @@ class DepthHead(nn.Module, ABC):
     strides: tuple[int, ...]
 
     @abstractmethod
-    def forward(self, scene: Tensor, strides: Iterable[int]) -> dict[int, Tensor]:
+    def forward(self, scene: Tensor, strides: Iterable[int], skips: tuple[Tensor, ...] = ()) -> dict[int, Tensor]:
         """Disparity at the requested strides, computing no finer level than the finest one asked for.
 
         Args:
             scene: ``(B, C, h, w)``.
             strides: a subset of :attr:`strides`.
+            skips: ``Features.skips`` of the frame the scene belongs to, for decoders that read them.
 
         Returns:
             stride -> ``(B, 1, H/stride, W/stride)`` disparity in ``[0, 1]``.
@@ -116,12 +117,13 @@ class PoseHead(nn.Module, ABC):
     camera_channels: int
 
     @abstractmethod
-    def forward(self, h_prev: Tensor, h_cur: Tensor, camera: Tensor | None) -> tuple[Tensor, Tensor]:
+    def forward(self, previous: Features, current: Features, camera: Tensor | None) -> tuple[Tensor, Tensor]:
         """One step of the ego-motion filter.
 
         Args:
-            h_prev: ``(B, C, h, w)`` features of frame ``t-1``.
-            h_cur: ``(B, C, h, w)`` features of frame ``t``.
+            previous: features of frame ``t-1``: ``h`` ``(B, C, h, w)``, its skips, and the frame itself
+                (``Features.image``, ``(B, 3, H, W)``), for heads that read pixels.
+            current: features of frame ``t``, alike.
             camera: ``(B, C_c, h, w)`` camera state ``c_{t-1}``, or None for zeros.
 
         Returns:

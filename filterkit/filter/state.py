@@ -21,11 +21,14 @@ class Features:
         skips: higher-resolution features the segmentation decoder may use (DeepLabV3+'s low-level features
             ``(B, C_low, H/4, W/4)``); empty for decoders that need none.
         image_size: ``(H, W)`` of the frame, the size logits are returned at.
+        image: ``(B, 3, H, W)`` the frame ``x_t`` itself, for heads that also read pixels (a pose head's pixel
+            input); the filter sets it, encoders leave it None.
     """
 
     h: Tensor
     skips: tuple[Tensor, ...] = ()
     image_size: tuple[int, int] = (0, 0)
+    image: Tensor | None = None
 
 
 @dataclass

@@ -121,7 +121,7 @@ class StructuredFilter(nn.Module):
         if H % self.stride or W % self.stride:
             raise ValueError(f"images: height and width must be divisible by the filter's stride {self.stride}, "
                              f"got {H}x{W}")
-        return replace(self.image_encoder(images), image_size=(H, W))
+        return replace(self.image_encoder(images), image_size=(H, W), image=images)
 
     def decode_segmentation(self, scene: Tensor, features: Features) -> Tensor:
         """``y = D_seg(s)``, with the skips of ``features`` (the current frame's); ``(B, K, H, W)`` logits."""
@@ -130,11 +130,12 @@ class StructuredFilter(nn.Module):
             logits = F.interpolate(logits, size=features.image_size, mode="bilinear", align_corners=False)
         return logits
 
-    def estimate_depth(self, scene: Tensor, strides: Iterable[int] | None = None) -> Depth:
+    def estimate_depth(self, scene: Tensor, features: Features, strides: Iterable[int] | None = None) -> Depth:
         """Disparity ``sigma`` and depth ``D`` of a scene state (paper: ``1/D = 1/D_min + (1/D_max - 1/D_min) sigma``).
 
         Args:
             scene: ``(B, C, h, w)`` scene state or features.
+            features: the features of the frame the scene belongs to (their skips, for a U-Net depth decoder).
             strides: the strides to compute, e.g. ``(self.stride,)`` for the ego warp or ``(1,)`` for the
                 full-resolution photometric loss; None for every stride the depth decoder has (multi-scale).
 
@@ -142,12 +143,14 @@ class StructuredFilter(nn.Module):
             ``Depth`` with ``disp`` and ``depth`` keyed by stride, ``(B, 1, H/stride, W/stride)``.
         """
         head: DepthHead = self._part("depth_decoder")
-        disp = head(scene, head.strides if strides is None else tuple(strides))
+        disp = head(scene, head.strides if strides is None else tuple(strides), features.skips)
         return Depth(disp, {s: disp_to_depth(d, self.min_depth, self.max_depth) for s, d in disp.items()})
 
-    def estimate_ego_motion(self, h_prev: Tensor, h_cur: Tensor, camera_state: Tensor | None = None) -> EgoMotion:
-        """``c_t = U(E_mot(h_{t-1}, h_t), c_{t-1})``, ``T_{t-1 -> t} = D_ego(c_t)`` (eq. 6); ``c = None`` is zeros."""
-        vec, camera = self._part("pose_head")(h_prev, h_cur, camera_state)
+    def estimate_ego_motion(self, previous: Features, current: Features,
+                            camera_state: Tensor | None = None) -> EgoMotion:
+        """``c_t = U(E_mot(h_{t-1}, h_t), c_{t-1})``, ``T_{t-1 -> t} = D_ego(c_t)`` (eq. 6) from the features of frames
+        ``t-1`` and ``t`` (:meth:`encode`); ``c = None`` is zeros."""
+        vec, camera = self._part("pose_head")(previous, current, camera_state)
         return EgoMotion(vec, pose_vec_to_mat(vec), camera)
 
     def estimate_residual_flow(self, scene_ego: Tensor, h_cur: Tensor) -> Tensor:

@@ -107,7 +107,8 @@ class Rollout:
 
     def frame_depth(self, i: int) -> Depth:
         """Depth of frame ``i`` from its own features (the scene state of a single frame is ``s = h``)."""
-        return self._cached(("frame_depth", i), lambda: self.model.estimate_depth(self.features(i).h, (FULL_RES,)))
+        return self._cached(("frame_depth", i), lambda: self.model.estimate_depth(self.features(i).h, self.features(i),
+                                                                            (FULL_RES,)))
 
     def frame_logits(self, i: int) -> Tensor:
         """``(B, K, H, W)`` per-frame segmentation of frame ``i``."""
@@ -121,8 +122,8 @@ class Rollout:
         def compute() -> Tensor:
             a = self.anchor
             if s < a:
-                return self.model.estimate_ego_motion(self.features(s).h, self.features(a).h).T
-            return invert_pose(self.model.estimate_ego_motion(self.features(a).h, self.features(s).h).T.float())
+                return self.model.estimate_ego_motion(self.features(s), self.features(a)).T
+            return invert_pose(self.model.estimate_ego_motion(self.features(a), self.features(s)).T.float())
 
         return self._cached(("pose_to_anchor", s), compute)
 
@@ -146,7 +147,8 @@ class Rollout:
     def state_depth(self, t: int) -> Tensor:
         """``(B, 1, H, W)`` full-resolution depth of the fused state ``s_t``."""
         return self._cached(("state_depth", t),
-                            lambda: self.model.estimate_depth(self.outputs[t].state, (FULL_RES,)).depth[FULL_RES])
+                            lambda: self.model.estimate_depth(self.outputs[t].state, self.outputs[t].features,
+                                                                     (FULL_RES,)).depth[FULL_RES])
 
     def ego_warped_image(self, t: int, term: str) -> tuple[Tensor, Tensor]:
         """The ego-warped image ``x^_t = F_fwd(x_{t-1}, D(s_{t-1}), T_{t-1 -> t}, K)`` and its validity, ``t >= 1``."""

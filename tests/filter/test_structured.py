@@ -84,7 +84,7 @@ def test_depth_of_the_ego_step_is_the_state_stride_level_only(tmp_path):
     out, _ = model.step(x[:, 1], intrinsics(), state)
     assert len(ran) == 2  # blocks 1-2 of 5: the stride-8 level, no full-resolution decoding
     assert out.depth.shape == (2, 1, H // 8, W // 8)
-    full = model.estimate_depth(state.scene)
+    full = model.estimate_depth(state.scene, state.features)
     assert sorted(full.disp) == [1, 2, 4, 8] and full.depth[1].shape == (2, 1, H, W)
     assert torch.allclose(full.depth[8], out.depth)
     # paper: 1/D = 1/D_min + (1/D_max - 1/D_min) sigma
@@ -109,11 +109,11 @@ def test_camera_state_is_carried_between_steps(model):
     _, state = model.init(x[:, 0], intrinsics())
     _, state = model.step(x[:, 1], intrinsics(), state)
     assert state.camera.shape == (2, 8, H // 8, W // 8)
-    again = model.estimate_ego_motion(state.features.h, model.encode(x[:, 2]).h, state.camera)
+    again = model.estimate_ego_motion(state.features, model.encode(x[:, 2]), state.camera)
     out, _ = model.step(x[:, 2], intrinsics(), state)
     assert torch.allclose(out.pose_vec, again.vec, atol=1e-6)
-    zero = model.estimate_ego_motion(state.features.h, model.encode(x[:, 2]).h, torch.zeros_like(state.camera))
-    assert torch.allclose(zero.vec, model.estimate_ego_motion(state.features.h, model.encode(x[:, 2]).h).vec)
+    zero = model.estimate_ego_motion(state.features, model.encode(x[:, 2]), torch.zeros_like(state.camera))
+    assert torch.allclose(zero.vec, model.estimate_ego_motion(state.features, model.encode(x[:, 2])).vec)
 
 
 def test_paper_modules_partition_the_parameters(model):

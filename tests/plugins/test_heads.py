@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from filterkit.filter.interfaces import FeatureInfo
+from filterkit.filter.state import Features
 from filterkit.registry import build
 
 INFO = FeatureInfo(channels=16, stride=8, skip_channels=(6,), skip_strides=(4,))
@@ -53,6 +54,21 @@ def test_depth_decoder_runs_only_the_blocks_a_stride_needs():
     assert ran == [0, 1, 2, 3, 4] and list(fine) == [1]
 
 
+def test_depth_decoder_with_skips_reads_the_frame_skip_after_upsampling():
+    torch.manual_seed(0)
+    depth = build("depth_heads", "mcds_vss", {"channels": [8, 8, 4, 4, 4], "skips": True}, feature_info=INFO)
+    assert depth.block_skips == [None, None, 0, None, None]  # INFO's one skip: stride 4, after block 3's upsampling
+    scene, skip = torch.rand(2, 16, 4, 8), torch.rand(2, 6, 8, 16)
+    disp = depth(scene, (1,), (skip,))[1]
+    assert disp.shape == (2, 1, 32, 64)
+    assert not torch.allclose(disp, depth(scene, (1,), (torch.rand(2, 6, 8, 16),))[1])
+    assert torch.allclose(depth(scene, (8,), ())[8], depth(scene, (8,), (skip,))[8])  # stride 8: before the skip
+    with pytest.raises(ValueError, match="Features.skips"):
+        depth(scene, (1,), ())
+    with pytest.raises(ValueError, match="no skip at the decoder's strides"):
+        build("depth_heads", "mcds_vss", {"skips": True}, feature_info=FeatureInfo(16, 8))
+
+
 def pose_head(**args):
     args = {"motion_channels": [8, 8, 4], "camera_channels": 6, "decoder_channels": [6, 6, 4, 4], **args}
     return build("pose_heads", "mcds_vss", args, feature_info=INFO)
@@ -61,23 +77,38 @@ def pose_head(**args):
 def test_pose_head_starts_near_identity_and_carries_a_camera_state():
     torch.manual_seed(0)
     head = pose_head()
-    h0, h1 = torch.rand(2, 16, 5, 7), torch.rand(2, 16, 5, 7)
-    vec, camera = head(h0, h1, None)
+    F0, F1 = Features(torch.rand(2, 16, 5, 7)), Features(torch.rand(2, 16, 5, 7))
+    vec, camera = head(F0, F1, None)
     assert vec.shape == (2, 6) and camera.shape == (2, 6, 5, 7)
-    assert torch.allclose(head(h0, h1, torch.zeros_like(camera))[0], vec)  # None is the zero state c_1
+    assert torch.allclose(head(F0, F1, torch.zeros_like(camera))[0], vec)  # None is the zero state c_1
     unscaled = pose_head(output_scale=1.0)
     unscaled.load_state_dict(head.state_dict())
-    assert torch.allclose(unscaled(h0, h1, None)[0] * 0.01, vec, atol=1e-7)  # the 0.01 output scale
-    assert not torch.allclose(head(h0, h1, camera)[0], vec)  # the previous camera state is used
+    assert torch.allclose(unscaled(F0, F1, None)[0] * 0.01, vec, atol=1e-7)  # the 0.01 output scale
+    assert not torch.allclose(head(F0, F1, camera)[0], vec)  # the previous camera state is used
 
 
 def test_pose_head_normalises_its_inputs():
     torch.manual_seed(0)
     head = pose_head().train()
     h0, h1 = torch.rand(4, 16, 5, 7), torch.rand(4, 16, 5, 7)
-    vec, _ = head(h0, h1, None)
-    vec_scaled, _ = head(100 * h0 - 3, 100 * h1 - 3, None)  # batch norm of the inputs: scale and offset free
+    vec, _ = head(Features(h0), Features(h1), None)
+    vec_scaled, _ = head(Features(100 * h0 - 3), Features(100 * h1 - 3), None)  # batch norm of the inputs: scale and offset free
     assert torch.allclose(vec, vec_scaled, atol=1e-5)
+
+
+def test_pose_head_with_pixel_input_reads_the_frames():
+    torch.manual_seed(0)
+    head = pose_head(pixel_channels=8).eval()
+    assert [m.stride for m in head.motion_encoder.pixel_stem.layers[1:].modules() if isinstance(m, torch.nn.Conv2d)] \
+        == [(2, 2)] * 3  # stride 8: three halvings to the state grid
+    h0, h1, x0 = torch.zeros(2, 16, 5, 7), torch.zeros(2, 16, 5, 7), torch.rand(2, 3, 40, 56)
+    still = head.motion_encoder(Features(h0, image=x0), Features(h1, image=x0))
+    moved = head.motion_encoder(Features(h0, image=x0), Features(h1, image=torch.roll(x0, 2, dims=-1)))
+    assert still.shape == (2, 4, 5, 7)
+    assert (still - moved).norm() > 0.1 * still.norm()  # the same features, other pixels: other motion features
+    assert head(Features(h0, image=x0), Features(h1, image=x0), None)[0].shape == (2, 6)
+    with pytest.raises(ValueError, match="Features.image"):
+        head(Features(h0), Features(h1), None)
 
 
 def test_pose_head_of_the_paper_has_the_paper_sizes():

@@ -20,7 +20,7 @@ class KnownWorld:
     def __init__(self, depth=5.0, vec=(0.0,) * 6, flow=(0.0, 0.0)):
         self.depth, self.vec, self.flow, self.calls = depth, torch.tensor([vec]), flow, []
 
-    def estimate_depth(self, scene, strides=None):
+    def estimate_depth(self, scene, features, strides=None):
         (stride,) = strides
         self.calls.append(("depth", stride))
         # 1/D = 1/D_min + (1/D_max - 1/D_min) sigma, at H/stride x W/stride of a stride-8 state
@@ -29,7 +29,7 @@ class KnownWorld:
         disp = torch.full((scene.shape[0], 1, *size), sigma)
         return Depth({stride: disp}, {stride: torch.full_like(disp, self.depth)})
 
-    def estimate_ego_motion(self, h_prev, h_cur, camera_state=None):
+    def estimate_ego_motion(self, previous, current, camera_state=None):
         self.calls.append(("ego", camera_state))
         return EgoMotion(self.vec, pose_vec_to_mat(self.vec), torch.ones(1, 3, 8, 8))
 
