@@ -5,11 +5,8 @@
 * Motion encoder: ``concat(h_{t-1}, h_t)``, batch-normalised, then three convolutions + BN + ReLU
   (3x3 to 512, 3x3 to 512, 1x1 to 128: 4.8M parameters over 2 x 256 channels, 4.9M over 2 x 270; paper 4.8M / 5.0M).
   Normalising the input matters: the features' scale is arbitrary and, unnormalised, self-supervised pose
-  learning did not start.
-* Pixel input (``pixel_channels > 0``, not in the paper): the motion encoder also reads the two frames
-  themselves, batch-normalised and brought to the state's grid by strided convolutions (monodepth2's pose network
-  reads pixels). On small frames the state grid is coarse (8x16 at 64x128) and a turn of 0.03 rad moves the image
-  by half a cell; from ``h`` alone the predicted rotation stayed near zero (docs/results.md).
+  learning did not start. On frames so small that the state grid is coarse, the ``pixels`` pose head
+  (:mod:`pixel_pose_head`) reads the frames instead.
 * Motion update: torchvision's ConvGRU (3x3) with a 256-channel camera state over 128-channel motion features
   (2.65M; paper 2.8M).
 * Ego-motion decoder (appendix table "ego-motion decoder"): Conv + BN + ReLU to 256, 256, 128; Conv + Pool + ReLU
@@ -30,54 +27,21 @@ from filterkit.filter.state import Features
 from filterkit.registry import PluginArgs
 
 
-class PixelStem(nn.Module):
-    """Motion cues from the pixels of two frames: ``(B, 3, H, W)`` x 2 -> ``(B, channels, H/stride, W/stride)``.
-
-    Batch norm of the concatenated frames, then one stride-2 convolution + BN + ReLU per halving (kernels 7, 5,
-    3, 3, ...; widths doubling from 32 up to ``channels``).
-    """
-
-    def __init__(self, stride: int, channels: int):
-        super().__init__()
-        halvings = stride.bit_length() - 1
-        if stride != 2**halvings or halvings == 0:
-            raise ValueError(f"pose_head mcds_vss: pixel_channels needs a state stride that is a power of two > 1, "
-                             f"got {stride}")
-        layers, c = [nn.BatchNorm2d(6)], 6
-        for i in range(halvings):
-            out = channels if i == halvings - 1 else min(channels, 32 * 2**i)
-            layers.append(Conv2dNormActivation(c, out, max(3, 7 - 2 * i), stride=2))
-            c = out
-        self.layers = nn.Sequential(*layers)
-
-    def forward(self, x_prev: Tensor, x_cur: Tensor) -> Tensor:
-        return self.layers(torch.cat([x_prev, x_cur], dim=1))
-
-
 class MotionEncoder(nn.Module):
-    """``m_t = E_mot(h_{t-1}, h_t)``: ``(B, C, h, w)`` x 2 (and, with a pixel stem, its output) ->
+    """``m_t = E_mot(h_{t-1}, h_t)``: the ``h`` of two ``Features``, ``(B, C, h, w)`` each ->
     ``(B, channels[-1], h, w)``."""
 
-    def __init__(self, in_channels: int, channels: tuple[int, ...], kernels: tuple[int, ...],
-                 pixel_stem: PixelStem | None = None):
+    def __init__(self, in_channels: int, channels: tuple[int, ...], kernels: tuple[int, ...]):
         super().__init__()
         self.input_norm = nn.BatchNorm2d(2 * in_channels)
-        self.pixel_stem = pixel_stem
-        c = 2 * in_channels + (pixel_stem.layers[-1].out_channels if pixel_stem is not None else 0)
-        layers = []
+        layers, c = [], 2 * in_channels
         for out, k in zip(channels, kernels):
             layers.append(Conv2dNormActivation(c, out, k))
             c = out
         self.convs = nn.Sequential(*layers)
 
     def forward(self, previous: Features, current: Features) -> Tensor:
-        x = self.input_norm(torch.cat([previous.h, current.h], dim=1))
-        if self.pixel_stem is not None:
-            if previous.image is None or current.image is None:
-                raise ValueError("pose_head mcds_vss: pixel_channels > 0 needs the frames (Features.image, set by "
-                                 "StructuredFilter.encode)")
-            x = torch.cat([x, self.pixel_stem(previous.image, current.image)], dim=1)
-        return self.convs(x)
+        return self.convs(self.input_norm(torch.cat([previous.h, current.h], dim=1)))
 
 
 class EgoMotionDecoder(nn.Module):
@@ -111,8 +75,6 @@ class MCDSPoseHead(PoseHead):
             camera_channels: channels of the camera state ``c``.
             decoder_channels: channels of the ego-motion decoder's four blocks (appendix table).
             output_scale: factor on the decoder's output (small, so that the initial motion is near identity).
-            pixel_channels: channels of the pixel stem whose output the motion encoder also reads (0: none, as in
-                the paper); the frames come from ``Features.image``.
         """
 
         motion_channels: tuple[int, ...] = Field((512, 512, 128), min_length=1)
@@ -120,16 +82,13 @@ class MCDSPoseHead(PoseHead):
         camera_channels: int = Field(256, gt=0)
         decoder_channels: tuple[int, ...] = Field((256, 256, 128, 128), min_length=2)
         output_scale: float = Field(0.01, gt=0)
-        pixel_channels: int = Field(0, ge=0)
 
     def __init__(self, args: Args, *, feature_info: FeatureInfo):
         super().__init__()
         if len(args.motion_kernels) != len(args.motion_channels):
             raise ValueError(f"pose_head mcds_vss: motion_kernels {args.motion_kernels} must give one kernel per "
                              f"motion_channels entry {args.motion_channels}")
-        self.motion_encoder = MotionEncoder(feature_info.channels, args.motion_channels, args.motion_kernels,
-                                            PixelStem(feature_info.stride, args.pixel_channels)
-                                            if args.pixel_channels else None)
+        self.motion_encoder = MotionEncoder(feature_info.channels, args.motion_channels, args.motion_kernels)
         self.motion_update = ConvGRU(input_size=args.motion_channels[-1], hidden_size=args.camera_channels,
                                      kernel_size=3, padding=1)
         self.ego_motion_decoder = EgoMotionDecoder(args.camera_channels, args.decoder_channels, args.output_scale)

@@ -1,7 +1,8 @@
 # MCDS-VSS on the synthetic street scenes, small enough to train all four stages on a 2-core CPU in about 25 minutes.
 # The paper's model families at 64x128: a DeepLabV3+ encoder with a ResNet10-T backbone (timm `resnet10t` up to its
-# stride-8 stage, no dilation) and a 64-channel state on an 8x16 grid; the paper's depth decoder, ego-motion filter,
-# lite RAFT and update gate, narrower. 64x128 and the step counts were chosen by measured steps/s (docs/results.md).
+# stride-8 stage, no dilation) and a 64-channel state on an 8x16 grid; the paper's depth decoder, lite RAFT and
+# update gate, narrower; an ego-motion filter that reads pixels (`pixels`: monodepth2's pose network with a
+# recurrent camera state). 64x128 and the step counts were chosen by measured steps/s (docs/results.md).
 # Loss weights: the paper's lambda_D = 2 and lambda_TC = 1; lambda_Reg = 1e-3 (monodepth2's value) instead of the
 # paper's 1e-5. Learning rates follow the paper's ratios between stages. The flow teacher is the data's ground-truth
 # residual flow.
@@ -21,10 +22,9 @@ model:
   depth_head:
     name: mcds_vss
     args: {channels: [32, 32, 16, 16, 8]}
-  pose_head:
-    name: mcds_vss
-    args: {motion_channels: [128, 128, 64], motion_kernels: [3, 3, 1], camera_channels: 64,
-           decoder_channels: [64, 64, 32, 32], output_scale: 0.01}
+  pose_head:  # reads the frames: from the 8x16 state grid alone the rotation was not learned (docs/results.md)
+    name: pixels
+    args: {channels: [32, 64, 64, 128, 128], camera_channels: 128}
   flow_head:
     name: lite_raft
     args: {feature_channels: 64, hidden_channels: 48, context_channels: 32, corr_levels: 3, corr_radius: 3,
@@ -51,7 +51,7 @@ stages:
                 segmentation_decoder]
     optimizer: {name: adam, lr: 5.0e-4}
     batch_size: 8
-    steps: 2200
+    steps: 2800
   - name: residual_flow
     goal: distillation of object motion (eq. 5)
     frames: [-1, 0]

@@ -11,7 +11,7 @@ model:
   depth_head:
     args: {channels: [16, 16, 8, 8, 8]}
   pose_head:
-    args: {motion_channels: [16, 16, 8], camera_channels: 8, decoder_channels: [8, 8, 8, 8]}
+    args: {channels: [8, 8, 8, 8, 8], camera_channels: 8}
   flow_head:
     args: {feature_channels: 8, hidden_channels: 8, context_channels: 8, corr_levels: 2, iterations: 2}
 

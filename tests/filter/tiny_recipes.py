@@ -24,6 +24,7 @@ TINY_ARGS = {
     ("depth_head", "mcds_vss"): {"channels": [16, 16, 8, 8, 8]},
     ("pose_head", "mcds_vss"): {"motion_channels": [16, 16, 8], "camera_channels": 8,
                                 "decoder_channels": [8, 8, 8, 8]},
+    ("pose_head", "pixels"): {"channels": [8, 8, 8, 8, 8], "camera_channels": 8},
     ("flow_head", "lite_raft"): {"feature_channels": 8, "hidden_channels": 8, "context_channels": 8,
                                  "corr_levels": 2, "iterations": 2},
 }

@@ -96,24 +96,26 @@ def test_pose_head_normalises_its_inputs():
     assert torch.allclose(vec, vec_scaled, atol=1e-5)
 
 
-def test_pose_head_with_pixel_input_reads_the_frames():
-    torch.manual_seed(0)
-    head = pose_head(pixel_channels=8).eval()
-    assert [m.stride for m in head.motion_encoder.pixel_stem.layers[1:].modules() if isinstance(m, torch.nn.Conv2d)] \
-        == [(2, 2)] * 3  # stride 8: three halvings to the state grid
-    h0, h1, x0 = torch.zeros(2, 16, 5, 7), torch.zeros(2, 16, 5, 7), torch.rand(2, 3, 40, 56)
-    still = head.motion_encoder(Features(h0, image=x0), Features(h1, image=x0))
-    moved = head.motion_encoder(Features(h0, image=x0), Features(h1, image=torch.roll(x0, 2, dims=-1)))
-    assert still.shape == (2, 4, 5, 7)
-    assert (still - moved).norm() > 0.1 * still.norm()  # the same features, other pixels: other motion features
-    assert head(Features(h0, image=x0), Features(h1, image=x0), None)[0].shape == (2, 6)
-    with pytest.raises(ValueError, match="Features.image"):
-        head(Features(h0), Features(h1), None)
-
-
 def test_pose_head_of_the_paper_has_the_paper_sizes():
     head = build("pose_heads", "mcds_vss", {}, feature_info=FeatureInfo(256, 8))
     sizes = {name: sum(p.numel() for p in getattr(head, name).parameters()) / 1e6
              for name in ("motion_encoder", "motion_update", "ego_motion_decoder")}
     for name, paper in {"motion_encoder": 4.8, "motion_update": 2.8, "ego_motion_decoder": 1.6}.items():
         assert 0.8 < sizes[name] / paper < 1.2, (name, sizes[name])
+
+
+def test_pixel_pose_head_reads_the_frames_and_carries_a_camera_state():
+    torch.manual_seed(0)
+    head = build("pose_heads", "pixels", {"channels": [8, 8, 8], "camera_channels": 6}, feature_info=INFO).train()
+    x0, x1 = torch.rand(4, 3, 32, 48), torch.rand(4, 3, 32, 48)
+    F0, F1 = Features(torch.rand(4, 16, 4, 6), image=x0), Features(torch.rand(4, 16, 4, 6), image=x1)
+    vec, camera = head(F0, F1, None)
+    assert vec.shape == (4, 6) and camera.shape == (4, 6, 4, 6)  # three halvings: the camera state at H/8
+    assert vec.abs().max() < 0.05  # output scale 0.01: training starts near the identity motion
+    assert not torch.allclose(head(F0, F1, camera)[0], vec)  # the previous camera state is used
+    other_h = head(Features(torch.rand(4, 16, 4, 6), image=x0), Features(torch.rand(4, 16, 4, 6), image=x1), None)
+    assert torch.allclose(other_h[0], vec)  # pixels only: the features do not matter
+    scaled = head(Features(F0.h, image=3 * x0 + 1), Features(F1.h, image=3 * x1 + 1), None)
+    assert torch.allclose(scaled[0], vec, atol=1e-6)  # batch norm of the inputs: scale and offset free
+    with pytest.raises(ValueError, match="Features.image"):
+        head(Features(F0.h), Features(F1.h), None)
