@@ -1,4 +1,4 @@
-# MCDS-VSS on the synthetic street scenes, small enough to train all four stages on a 2-core CPU in about 25 minutes.
+# MCDS-VSS on the synthetic street scenes, small enough to train all four stages on a 2-core CPU in under 30 minutes.
 # The paper's model families at 64x128: a DeepLabV3+ encoder with a ResNet10-T backbone (timm `resnet10t` up to its
 # stride-8 stage, no dilation) and a 64-channel state on an 8x16 grid; the paper's depth decoder, lite RAFT and
 # update gate, narrower; an ego-motion filter that reads pixels (`pixels`: monodepth2's pose network with a

@@ -1,0 +1,71 @@
+"""How much the stage-1 photometric loss can tell good depth from the scene layout, with and without camera nuisance.
+
+For a batch of training triplets of the synthetic scenes, prints the view-synthesis loss of the geometry stage
+(forward warp of both neighbours into the middle frame, per-pixel minimum with auto-masking) for ground-truth pose
+with: ground-truth depth, the batch's per-pixel median depth (a layout prior), a constant depth, and no motion at
+all, once for each nuisance setting. The gap between the first two rows is all the signal that teaches a model
+depth beyond the layout. docs/results.md quotes the table.
+
+    PYTHONPATH=. python benchmarks/photometric_floor.py [--size 64 128] [--batch 16]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+from torch.utils.data import DataLoader
+
+from filterkit.data.sample import collate_clips
+from filterkit.data.synthetic import Nuisance, SplitSizes, SyntheticArgs, SyntheticDataset
+from filterkit.geometry import forward_warp
+from filterkit.geometry.pose import compose, invert_pose
+from filterkit.losses import min_reprojection_loss
+
+OFF = {"exposure": 0.0, "white_balance": 0.0, "noise": 0.0, "blur_probability": 0.0, "glitch_probability": 0.0}
+SETTINGS = {
+    "default nuisance": {},
+    "none": OFF,
+    "noise only": {**OFF, "noise": Nuisance().noise},
+    "exposure and white balance only": {**OFF, "exposure": Nuisance().exposure,
+                                        "white_balance": Nuisance().white_balance},
+    "glitches only": {**OFF, "glitch_probability": Nuisance().glitch_probability},
+}
+
+
+def loss(clip, depths, moving: bool = True) -> float:
+    """The stage-1 photometric loss of the middle frame with the given per-frame depths and ground-truth pose."""
+    warped, valid = [], []
+    for s in (0, 2):
+        T = compose(clip.poses[:, s], invert_pose(clip.poses[:, 1]))
+        if not moving:
+            T = torch.eye(4).expand_as(T)
+        w, v = forward_warp(clip.images[:, s], depths[s], T, clip.K)
+        warped.append(w)
+        valid.append(v)
+    return float(min_reprojection_loss(warped, valid, [clip.images[:, 0], clip.images[:, 2]], clip.images[:, 1]))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", type=int, nargs=2, default=(64, 128))
+    parser.add_argument("--batch", type=int, default=16)
+    parser.add_argument("--sequences", type=int, default=8, help="training sequences to render")
+    args = parser.parse_args()
+    print("| nuisance | ground-truth depth | layout (batch median) | constant | no motion |")
+    print("|---|---:|---:|---:|---:|")
+    for name, nuisance in SETTINGS.items():
+        torch.manual_seed(0)
+        data = SyntheticDataset(SyntheticArgs(size=tuple(args.size), sequences=SplitSizes(train=args.sequences),
+                                              nuisance=Nuisance(**nuisance)), split="train",
+                                offsets=[-1, 0, 1])
+        clip = next(iter(DataLoader(data, batch_size=args.batch, shuffle=True, collate_fn=collate_clips)))
+        gt = [clip.depth[:, i] for i in range(3)]
+        layout = [d.median(0, keepdim=True).values.expand_as(d) for d in gt]
+        constant = [torch.full_like(d, float(d.median())) for d in gt]
+        row = [loss(clip, gt), loss(clip, layout), loss(clip, constant), loss(clip, gt, moving=False)]
+        print(f"| {name} | " + " | ".join(f"{v:.4f}" for v in row) + " |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
