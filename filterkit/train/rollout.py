@@ -107,8 +107,8 @@ class Rollout:
 
     def frame_depth(self, i: int) -> Depth:
         """Depth of frame ``i`` from its own features (the scene state of a single frame is ``s = h``)."""
-        return self._cached(("frame_depth", i), lambda: self.model.estimate_depth(self.features(i).h, self.features(i),
-                                                                            (FULL_RES,)))
+        features = self.features(i)
+        return self._cached(("frame_depth", i), lambda: self.model.estimate_depth(features.h, features, (FULL_RES,)))
 
     def frame_logits(self, i: int) -> Tensor:
         """``(B, K, H, W)`` per-frame segmentation of frame ``i``."""
@@ -146,9 +146,9 @@ class Rollout:
 
     def state_depth(self, t: int) -> Tensor:
         """``(B, 1, H, W)`` full-resolution depth of the fused state ``s_t``."""
+        out = self.outputs[t]
         return self._cached(("state_depth", t),
-                            lambda: self.model.estimate_depth(self.outputs[t].state, self.outputs[t].features,
-                                                                     (FULL_RES,)).depth[FULL_RES])
+                            lambda: self.model.estimate_depth(out.state, out.features, (FULL_RES,)).depth[FULL_RES])
 
     def ego_warped_image(self, t: int, term: str) -> tuple[Tensor, Tensor]:
         """The ego-warped image ``x^_t = F_fwd(x_{t-1}, D(s_{t-1}), T_{t-1 -> t}, K)`` and its validity, ``t >= 1``."""
