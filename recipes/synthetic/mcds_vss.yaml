@@ -45,7 +45,7 @@ data:
 stages:
   - name: geometry
     goal: segmentation and self-supervised depth and ego-motion (eqs. 2-4)
-    frames: [-1, 0, 1]
+    frames: [-2, 0, 2]  # twice the parallax of neighbours: abs-rel 0.25, not 0.37, after 750 steps (docs/results.md)
     losses: {segmentation: 1.0, photometric: 2.0, smoothness: 2.0e-3}  # lambda_Reg 1e-3 (monodepth2), see docs/results.md
     trainable: [image_encoder, motion_encoder, motion_update, ego_motion_decoder, depth_decoder,
                 segmentation_decoder]
