@@ -1,15 +1,15 @@
 """Temporal consistency regulariser of the last training stage (the paper's ``L_TC``, eq. ``tc loss``).
 
 ``L_TC(S_filter, S_pred)`` pulls the segmentation decoded from the propagated scene state (the filter's
-prediction of frame ``t`` from the past) towards the segmentation predicted at ``t``. We measure the distance as
-``KL(p_pred || p_propagated)`` with the prediction detached:
+prediction of frame ``t`` from the past) and the segmentation predicted at ``t`` towards each other. We measure the
+distance as ``KL(p_pred || p_propagated)`` with gradients into both (the paper's formulation stops none):
 
-* the per-frame prediction is the teacher and only the propagated branch (ego- and object-motion compensation,
-  fusion) learns from ``L_TC``, so the regulariser cannot drag the prediction towards a stale or misaligned
-  propagated state: consistency is gained without giving up accuracy, which ``L_Segm`` keeps;
-* soft targets rather than cross entropy to the predicted argmax keep the teacher's uncertainty at class
-  boundaries instead of rewarding confident copies of its mistakes, the loss is 0 exactly when the two
-  distributions agree, and its gradient ``p_propagated - p_pred`` w.r.t. the propagated logits is bounded.
+* through ``S_pred`` it makes the filter's output agree with what the past predicts, which is what temporal
+  consistency is; with the prediction detached (the propagated branch learning alone), the synthetic filter's TC
+  rose 1.8 points over the per-frame model instead of 5.5 (docs/results.md). ``L_Segm`` keeps the output accurate;
+* soft targets rather than cross entropy to an argmax keep the uncertainty at class boundaries, the loss is 0
+  exactly when the two distributions agree, and its gradient ``p_propagated - p_pred`` w.r.t. the propagated
+  logits is bounded.
 """
 
 from __future__ import annotations
@@ -28,11 +28,11 @@ def temporal_consistency_loss(
 
     Args:
         logits_propagated: ``(B, K, H, W)`` logits decoded from the propagated (ego- and object-warped) state.
-        logits_pred: ``(B, K, H, W)`` logits of the prediction at the same frame; detached here.
+        logits_pred: ``(B, K, H, W)`` logits of the prediction at the same frame.
         valid: optional ``(B, 1, H, W)`` mask where the propagated state is defined (e.g. not a forward-warp hole).
 
     Returns:
-        Scalar loss, ``>= 0``; gradients reach ``logits_propagated`` only.
+        Scalar loss, ``>= 0``; gradients reach both inputs.
 
     Example:
         >>> logits = torch.randn(1, 19, 4, 4)
@@ -43,6 +43,6 @@ def temporal_consistency_loss(
     check_shape("logits_pred", logits_pred, "B K H W")
     check_same("shape", logits_propagated=tuple(logits_propagated.shape), logits_pred=tuple(logits_pred.shape))
     log_p = F.log_softmax(logits_propagated, dim=1)
-    log_q = F.log_softmax(logits_pred.detach(), dim=1)
+    log_q = F.log_softmax(logits_pred, dim=1)
     kl = F.kl_div(log_p, log_q, reduction="none", log_target=True).sum(1, keepdim=True)
     return masked_mean(kl, valid)

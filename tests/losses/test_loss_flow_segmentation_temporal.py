@@ -61,15 +61,18 @@ def test_segmentation_loss_reports_bad_labels():
         segmentation_loss(torch.randn(1, 19, 2, 2), torch.zeros(1, 2, 2))
 
 
-def test_temporal_consistency_is_the_kl_divergence_to_the_detached_prediction():
+def test_temporal_consistency_is_the_kl_divergence_with_gradients_into_both_segmentations():
     propagated = torch.tensor([[[[0.0]], [[0.0]]]], requires_grad=True)  # uniform: p = (1/2, 1/2)
     pred = torch.tensor([[[[math.log(3.0)]], [[0.0]]]], requires_grad=True)  # q = (3/4, 1/4)
     loss = temporal_consistency_loss(propagated, pred)
     expected = 0.75 * math.log(0.75 / 0.5) + 0.25 * math.log(0.25 / 0.5)
     assert loss.item() == pytest.approx(expected, abs=1e-6)
     loss.backward()
-    assert pred.grad is None, "the prediction is the teacher"
     torch.testing.assert_close(propagated.grad.flatten(), torch.tensor([0.5 - 0.75, 0.5 - 0.25]))
+    # d/dz_pred of sum_k q_k (log q_k - log p_k) is q_i (log q_i - log p_i - KL): a pull towards p
+    log_ratio = torch.tensor([math.log(0.75 / 0.5), math.log(0.25 / 0.5)])
+    q = torch.tensor([0.75, 0.25])
+    torch.testing.assert_close(pred.grad.flatten(), q * (log_ratio - expected))
 
 
 def test_temporal_consistency_is_zero_on_agreement_and_counts_valid_pixels_only():
