@@ -50,3 +50,7 @@ def test_the_main_job_runs_every_stage_and_writes_its_outputs(tmp_path):
 
     again = reproduce(out, recipes=recipes, log=lambda _: None)  # a finished run is passed over, not retrained
     assert again["models"]["MCDS-VSS"]["TC"] == summary["models"]["MCDS-VSS"]["TC"]
+    recorded = {s: json.loads((out / "mcds_vss" / s / "summary.json").read_text())["wall_s"]
+                for s in ("geometry", "residual_flow", "ego_filter", "temporal")}
+    assert again["models"]["MCDS-VSS"]["stage_wall_time_s"] == {s: round(t, 1) for s, t in recorded.items()}
+    assert all(t > 0 for t in recorded.values())
