@@ -72,10 +72,11 @@ def smoothness(r: Rollout) -> Tensor:
 def residual_flow(r: Rollout) -> Tensor:
     """``L_Flow`` (eq. 5): L1 between the residual flow ``Delta_t`` decoded from ``(s_ego, h_t)``, upsampled to the
     image, and the teacher's flow from the ego-warped image ``x^_t`` to ``x_t``, on the pixels the warp covers;
-    averaged over the steps of the clip."""
+    averaged over the steps of the clip. A filter without ego-motion compensation (flow-only) learns the whole flow
+    from ``x_{t-1}`` to ``x_t``."""
     terms = []
     for t in range(1, r.T):
-        valid = r.ego_warped_image(t, "residual_flow")[1]
+        valid = r.flow_source_image(t, "residual_flow")[1]
         target = r.teacher_flow(t, "residual_flow")
         with full_precision(target):
             terms.append(flow_distillation_loss(r.residual_flow(t, "residual_flow"), target, valid=valid))

@@ -161,12 +161,20 @@ class Rollout:
 
         return self._cached(("ego_warped", t), compute)
 
+    def flow_source_image(self, t: int, term: str) -> tuple[Tensor, Tensor]:
+        """The image that the flow of step ``t`` aligns with ``x_t``, and its validity: the ego-warped image ``x^_t``
+        where the filter compensates ego-motion (the flow is the residual), else ``x_{t-1}`` (the whole flow)."""
+        if self.outputs[t].pose is not None:
+            return self.ego_warped_image(t, term)
+        previous = self.clip.images[:, t - 1]
+        return previous, torch.ones_like(previous[:, :1])
+
     def teacher_flow(self, t: int, term: str) -> Tensor:
-        """``(B, 2, H, W)`` the teacher's flow from the ego-warped image ``x^_t`` to the frame ``x_t`` (no gradient)."""
+        """``(B, 2, H, W)`` the teacher's flow from :meth:`flow_source_image` to the frame ``x_t`` (no gradient)."""
 
         def compute() -> Tensor:
             teacher = self.teacher  # present: check_stage asks for one
-            source = self.ego_warped_image(t, term)[0].detach()
+            source = self.flow_source_image(t, term)[0].detach()
             extra = {"clip": self.clip, "pair": (t - 1, t)} if getattr(teacher, "needs_clip", False) else {}
             with torch.no_grad(), full_precision(source):
                 return teacher(source, self.clip.images[:, t], **extra).float()

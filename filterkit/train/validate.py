@@ -43,7 +43,7 @@ def _depth(r: Rollout, meter: DepthMetrics) -> None:
 
 def _residual_flow(r: Rollout, ours: FlowEPE, zero: FlowEPE) -> None:
     for t in range(1, r.T):
-        valid = r.ego_warped_image(t, "residual_flow")[1].bool()
+        valid = r.flow_source_image(t, "residual_flow")[1].bool()
         teacher = r.teacher_flow(t, "residual_flow")
         moving = r.clip.moving[:, t] if r.clip.moving is not None else torch.zeros_like(valid)
         ours.update(r.residual_flow(t, "residual_flow"), teacher, moving, valid)

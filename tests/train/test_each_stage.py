@@ -1,5 +1,5 @@
 """Each stage of the tiny recipe for a few steps: finite losses, its trainable modules change, the frozen ones do
-not (bitwise, parameters and BatchNorm statistics)."""
+not (bitwise, parameters and BatchNorm statistics); the flow-only filter's distillation."""
 
 from __future__ import annotations
 
@@ -9,10 +9,13 @@ import math
 import pytest
 import torch
 
+from filterkit.data.sample import collate_clips
 from filterkit.recipe.load import load_recipe
 from filterkit.train import checkpoint as ckpt
+from filterkit.train.data import build_dataset
 from filterkit.train.engine import _build_model
 from filterkit.train.loop import run_stage
+from filterkit.train.objectives import StageObjective
 
 
 @pytest.mark.parametrize("index", [0, 1, 2, 3])
@@ -42,3 +45,22 @@ def test_stage_trains_its_modules_only(tiny_recipe, module_of, make_run, index):
     assert all(changed.values()), f"trainable modules that did not change: {[m for m, c in changed.items() if not c]}"
     final = torch.load(recipe.output.dir / spec.name / "final.pt", weights_only=True)
     assert final["complete"] and final["step"] == 2 and final["stage"] == spec.name
+
+
+def test_a_flow_only_filter_distils_the_whole_flow_from_the_previous_frame(tiny_recipe, make_run):
+    """Without ego-motion compensation the flow decoder aligns ``x_{t-1}`` itself with ``x_t``."""
+    recipe = load_recipe(tiny_recipe(
+        steps=2, model={"predict": [{"name": "flow"}]},
+        stages=[{"name": "residual_flow", "flow_teacher": {"name": "ground_truth", "args": {"kind": "flow"}}},
+                {"name": "ego_filter", "skip": True}]))
+    model = _build_model(recipe, torch.device("cpu"))
+    spec = recipe.stages[1]
+    clip = collate_clips([build_dataset(recipe.data, "train", spec.frames, 0, True)[0]])
+    with torch.no_grad():
+        source, valid = StageObjective(model.eval(), spec).rollout(clip).flow_source_image(1, "residual_flow")
+    assert torch.equal(source, clip.images[:, 0]) and bool((valid == 1).all())
+
+    before = {k: v.clone() for k, v in model.residual_flow_decoder.state_dict().items()}
+    summary = run_stage(make_run(recipe), model, 1)
+    assert math.isfinite(summary["loss"]["residual_flow"])
+    assert any(not torch.equal(v, before[k]) for k, v in model.residual_flow_decoder.state_dict().items())
