@@ -163,8 +163,9 @@ class Rollout:
 
     def flow_source_image(self, t: int, term: str) -> tuple[Tensor, Tensor]:
         """The image that the flow of step ``t`` aligns with ``x_t``, and its validity: the ego-warped image ``x^_t``
-        where the filter compensates ego-motion (the flow is the residual), else ``x_{t-1}`` (the whole flow)."""
-        if self.outputs[t].pose is not None:
+        where the filter compensates ego-motion (the flow is the residual), else ``x_{t-1}`` (the whole flow), as
+        the evaluation decides (:mod:`filterkit.eval.meters`)."""
+        if self.outputs[t].ego_warped is not None:
             return self.ego_warped_image(t, term)
         previous = self.clip.images[:, t - 1]
         return previous, torch.ones_like(previous[:, :1])
