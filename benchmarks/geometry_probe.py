@@ -1,11 +1,11 @@
 """How fast stage 1 of a recipe learns depth and ego-motion: validation numbers every few steps.
 
-Trains the first stage of a recipe (its losses, frames, batch size and learning rate) and prints, every ``--every``
-steps, one row: held-out depth abs-rel and delta<1.25 (median-scaled), mIoU, and for the pose of the first frame
-pair of each validation clip the correlation with the ground truth and the standard deviation over the clips of the
-forward translation ``tz`` and the yaw ``ry``. A pose head that predicts the same motion for every input shows a
-yaw deviation far below the ground truth's and a correlation near zero; depth then stops improving. Nothing is
-written besides the table; docs/results.md quotes it.
+Trains the first stage of a recipe (its losses, frames, batch size, optimiser, learning-rate schedule over the
+probe's steps and gradient clipping) and prints, every ``--every`` steps, one row: held-out depth abs-rel and
+delta<1.25 (median-scaled), mIoU, and for the pose of the first frame pair of each validation clip the correlation
+with the ground truth and the standard deviation over the clips of the forward translation ``tz`` and the yaw ``ry``.
+A pose head that predicts the same motion for every input shows a yaw deviation far below the ground truth's and a
+correlation near zero; depth then stops improving. Nothing is written besides the table; docs/results.md quotes it.
 
     OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/geometry_probe.py RECIPE [--steps N] [--every K]
 """
@@ -25,6 +25,7 @@ from filterkit.recipe import load_recipe
 from filterkit.train.data import build_dataset
 from filterkit.train.engine import _build_model
 from filterkit.train.objectives import StageObjective
+from filterkit.train.stages import build_optimizer, build_scheduler
 from filterkit.train.validate import validate
 
 POSE_TERMS = {"tz": 2, "ry": 4}
@@ -56,7 +57,7 @@ def main() -> None:
     args = parser.parse_args()
     recipe = load_recipe(args.recipe)
     torch.manual_seed(recipe.seed)
-    spec = recipe.stages[0]
+    spec = recipe.stages[0].model_copy(update={"steps": args.steps})  # its schedule spans the probe's steps
     model = _build_model(recipe, torch.device("cpu"))
     objective = StageObjective(model, spec)
     train = build_dataset(recipe.data, recipe.data.train_split, spec.frames, recipe.seed, True)
@@ -64,7 +65,8 @@ def main() -> None:
     order = torch.Generator().manual_seed(0)
     val_batches = [b for _, b in zip(range(args.val_batches), DataLoader(val, batch_size=8, shuffle=True,
                                                                           generator=order, collate_fn=collate_clips))]
-    optimizer = torch.optim.Adam(model.parameters(), lr=spec.optimizer.lr)
+    optimizer = build_optimizer(model.parameters(), spec.optimizer)
+    scheduler = build_scheduler(optimizer, spec)
     loader = DataLoader(train, batch_size=spec.batch_size, shuffle=True, collate_fn=collate_clips, drop_last=True)
     weights = {k: w for k, w in spec.losses.items() if w}
     print("| step | s | depth abs-rel | delta<1.25 | mIoU | tz corr | tz std | tz gt std | ry corr | ry std | ry gt std |")
@@ -79,7 +81,10 @@ def main() -> None:
             loss = sum(weights[k] * v for k, v in terms.items())
             optimizer.zero_grad()
             loss.backward()
+            if spec.grad_clip is not None:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), spec.grad_clip)
             optimizer.step()
+            scheduler.step()
             step += 1
             if step % args.every == 0 or step == args.steps:
                 m = validate(objective, val_batches, torch.device("cpu"))
