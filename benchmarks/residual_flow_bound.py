@@ -4,9 +4,9 @@ The residual flow decoder predicts its flow on the state grid and the filter ups
 (``filterkit.train.rollout.upsample_flow``), so its end-point error on moving pixels is bounded below by what the
 grid can express. For held-out frame pairs of a recipe's data with ground-truth residual flow, prints the EPE on
 moving pixels (``filterkit.metrics.motion.FlowEPE``) of: zero flow (the reference of the main table), and the ground
-truth itself average-pooled to each stride and upsampled back, the best a decoder at that stride can do short of
-splitting cells. If the pooled ground truth at the state's stride is far below zero flow, a decoder that stays
-at zero is limited by what it learned, not by its grid. docs/results.md quotes the table.
+truth itself average-pooled to each stride and upsampled back: one field that grid can hold, so a decoder at that
+stride can do at least as well. If the pooled ground truth at the state's stride is far below zero flow, a
+decoder that stays at zero is limited by what it learned, not by its grid. docs/results.md quotes the table.
 
     PYTHONPATH=. python benchmarks/residual_flow_bound.py [--recipe R] [--strides 8 4 2] [--batches 8]
 """
