@@ -111,3 +111,12 @@ def test_extends_cycle_is_an_error(tmp_path, registry):
     write(tmp_path, "b.yaml", "extends: a.yaml\n")
     [issue] = issues_of(tmp_path / "a.yaml", registry)
     assert "extend each other in a cycle" in issue
+
+
+def test_flow_loss_options_need_the_residual_flow_term(tmp_path, registry):
+    balanced = "losses: {residual_flow: 1.0}\n    flow_loss: {moving_threshold: 0.5}"
+    recipe = load_recipe(write(tmp_path, "r.yaml", VALID.replace("losses: {residual_flow: 1.0}", balanced)), registry)
+    assert recipe.stages[1].flow_loss.moving_threshold == 0.5 and recipe.stages[0].flow_loss.moving_threshold is None
+    misplaced = "photometric: 2.0}\n    flow_loss: {moving_threshold: 0.5}"
+    [issue] = issues_of(write(tmp_path, "r.yaml", VALID.replace("photometric: 2.0}", misplaced)), registry)
+    assert "stages.0: " in issue and "flow_loss sets options of the residual_flow loss term" in issue

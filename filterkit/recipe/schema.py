@@ -68,6 +68,14 @@ class ScheduleSpec(Strict):
     min_lr_ratio: float = Field(0.0, ge=0, le=1)
 
 
+class FlowLossSpec(Strict):
+    """Options of ``L_Flow`` (the ``residual_flow`` term)."""
+
+    moving_threshold: float | None = Field(None, gt=0, description="teacher flow length (px) above which a pixel "
+                                           "is moving; the loss is then the mean over moving pixels plus the mean "
+                                           "over the others (motion-balanced); none: the paper's plain mean")
+
+
 class StageSpec(Strict):
     """One training stage (paper, appendix table "training stages and hyper-parameters")."""
 
@@ -81,6 +89,7 @@ class StageSpec(Strict):
     batch_size: int = Field(gt=0)
     steps: int = Field(gt=0)
     grad_clip: float | None = Field(None, gt=0)
+    flow_loss: FlowLossSpec = FlowLossSpec()
     on_nonfinite: Literal["stop", "skip"] = "stop"
     skip: bool = False
 
@@ -90,6 +99,12 @@ class StageSpec(Strict):
         if len(set(frames)) != len(frames):
             raise ValueError(f"frame offsets must be distinct, got {frames}")
         return frames
+
+    @model_validator(mode="after")
+    def _flow_loss_needs_its_term(self) -> StageSpec:
+        if self.flow_loss.moving_threshold is not None and not self.losses.get("residual_flow"):
+            raise ValueError("flow_loss sets options of the residual_flow loss term, which this stage does not weight")
+        return self
 
 
 class EvalSpec(Strict):

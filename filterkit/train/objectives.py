@@ -9,6 +9,7 @@ the terms its recipe lists. :class:`StageObjective` is the ``nn.Module`` whose `
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 
 import torch
 import torch.nn.functional as F
@@ -69,17 +70,19 @@ def smoothness(r: Rollout) -> Tensor:
     return torch.stack(terms).mean()
 
 
-def residual_flow(r: Rollout) -> Tensor:
+def residual_flow(r: Rollout, moving_threshold: float | None = None) -> Tensor:
     """``L_Flow`` (eq. 5): L1 between the residual flow ``Delta_t`` decoded from ``(s_ego, h_t)``, upsampled to the
-    image, and the teacher's flow from the ego-warped image ``x^_t`` to ``x_t``, on the pixels the warp covers;
-    averaged over the steps of the clip. A filter without ego-motion compensation (flow-only) learns the whole flow
-    from ``x_{t-1}`` to ``x_t``."""
+    image, and the teacher's flow from the ego-warped image ``x^_t`` to ``x_t``, on the pixels the warp covers
+    (motion-balanced with ``moving_threshold``, :func:`~filterkit.losses.flow_distillation_loss`); averaged over the
+    steps of the clip. A filter without ego-motion compensation (flow-only) learns the whole flow from ``x_{t-1}``
+    to ``x_t``."""
     terms = []
     for t in range(1, r.T):
         valid = r.flow_source_image(t, "residual_flow")[1]
         target = r.teacher_flow(t, "residual_flow")
         with full_precision(target):
-            terms.append(flow_distillation_loss(r.residual_flow(t, "residual_flow"), target, valid=valid))
+            terms.append(flow_distillation_loss(r.residual_flow(t, "residual_flow"), target, valid=valid,
+                                                moving_threshold=moving_threshold))
     return torch.stack(terms).mean()
 
 
@@ -136,6 +139,9 @@ class StageObjective(nn.Module):
         self.model = model
         self.frames, self.terms, self.loc = list(spec.frames), tuple(active_terms(spec)), loc
         self._teacher = (teacher,)
+        self._terms = {term: TERMS[term] for term in self.terms}
+        if "residual_flow" in self._terms:
+            self._terms["residual_flow"] = partial(residual_flow, moving_threshold=spec.flow_loss.moving_threshold)
 
     def rollout(self, clip: Clip) -> Rollout:
         """A rollout of the model over ``clip`` with this stage's frames and teacher."""
@@ -144,4 +150,4 @@ class StageObjective(nn.Module):
 
     def forward(self, clip: Clip) -> dict[str, Tensor]:
         r = self.rollout(clip)
-        return {term: TERMS[term](r) for term in self.terms}
+        return {term: loss(r) for term, loss in self._terms.items()}

@@ -10,6 +10,8 @@ stages:
   - name: residual_flow
     goal: distillation of the optical flow between consecutive frames
     flow_teacher: {name: ground_truth, args: {kind: flow}}
+    flow_loss: {moving_threshold: null}  # every pixel moves with the camera: the paper's plain L1
+    steps: 250
   - {name: ego_filter, skip: true}
 
 output:

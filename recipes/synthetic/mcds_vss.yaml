@@ -56,10 +56,11 @@ stages:
     goal: distillation of object motion (eq. 5)
     frames: [-1, 0]
     losses: {residual_flow: 1.0}
+    flow_loss: {moving_threshold: 0.5}  # motion-balanced: the plain L1 learned zero flow (docs/results.md)
     trainable: [residual_flow_decoder]
     optimizer: {name: adam, lr: 3.0e-4}
     batch_size: 8
-    steps: 250
+    steps: 600
     flow_teacher: {name: ground_truth, args: {kind: residual_flow}}
   - name: ego_filter
     goal: ego-motion filter over clips (eq. 9)

@@ -24,11 +24,27 @@ def test_flow_distillation_without_valid_pixels_is_zero_and_differentiable():
     assert loss.item() == 0 and pred.grad.eq(0).all()
 
 
+def test_motion_balanced_flow_distillation_weighs_moving_and_static_pixels_alike():
+    pred = torch.zeros(1, 2, 2, 2, requires_grad=True)
+    target = torch.tensor([[[[3.0, 0.1], [0.1, 9.0]], [[4.0, 0.0], [0.0, 9.0]]]])  # one moving pixel, |F| = 5
+    valid = torch.tensor([[[[1.0, 1.0], [1.0, 0.0]]]])
+    loss = flow_distillation_loss(pred, target, valid, moving_threshold=0.5)
+    assert loss.item() == pytest.approx(7.0 + 0.1)  # (3 + 4) / 1 moving + (0.1 + 0.1) / 2 static
+    assert flow_distillation_loss(pred, target, valid).item() == pytest.approx((7.0 + 0.2) / 3)
+    loss.backward()
+    assert pred.grad[0, :, 0, 0].tolist() == [-1.0, -1.0]  # the moving pixel: d|e| / 1 pixel
+    assert pred.grad[0, 0, 0, 1].item() == pytest.approx(-0.5) and pred.grad[0, :, 1, 1].eq(0).all()
+    still = torch.full_like(target, 0.1)  # nothing moves: the plain mean
+    assert flow_distillation_loss(pred, still, moving_threshold=0.5).item() == pytest.approx(0.2)
+
+
 def test_flow_distillation_checks_shapes():
     with pytest.raises(ValueError, match=r"^pred: expected shape \(B, 2, H, W\)"):
         flow_distillation_loss(torch.rand(1, 3, 2, 2), torch.rand(1, 2, 2, 2))
     with pytest.raises(ValueError, match=r"^shape of valid must agree"):
         flow_distillation_loss(torch.rand(1, 2, 2, 2), torch.rand(1, 2, 2, 2), torch.ones(1, 2, 2))
+    with pytest.raises(ValueError, match=r"^shape of valid must agree"):
+        flow_distillation_loss(torch.rand(1, 2, 2, 2), torch.rand(1, 2, 2, 2), torch.ones(1, 2, 2), 0.5)
 
 
 def test_segmentation_loss_is_cross_entropy_ignoring_255():

@@ -10,7 +10,9 @@ import pytest
 import torch
 
 from filterkit.data.sample import collate_clips
+from filterkit.losses import flow_distillation_loss
 from filterkit.recipe.load import load_recipe
+from filterkit.registry import build
 from filterkit.train import checkpoint as ckpt
 from filterkit.train.data import build_dataset
 from filterkit.train.engine import _build_model
@@ -64,3 +66,21 @@ def test_a_flow_only_filter_distils_the_whole_flow_from_the_previous_frame(tiny_
     summary = run_stage(make_run(recipe), model, 1)
     assert math.isfinite(summary["loss"]["residual_flow"])
     assert any(not torch.equal(v, before[k]) for k, v in model.residual_flow_decoder.state_dict().items())
+
+
+def test_the_residual_flow_term_follows_the_stages_flow_loss(tiny_recipe):
+    stages = [{"name": "residual_flow", "flow_loss": {"moving_threshold": 0.5}}]
+    recipe = load_recipe(tiny_recipe(steps=2, stages=stages))
+    model, balanced = _build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
+    plain = balanced.model_copy(update={"flow_loss": balanced.flow_loss.model_copy(update={"moving_threshold": None})})
+    clip = collate_clips([build_dataset(recipe.data, "train", balanced.frames, 0, True)[i] for i in range(2)])
+    teacher = build("flow_teachers", balanced.flow_teacher.name, balanced.flow_teacher.args)
+    with torch.no_grad():
+        for spec, threshold in ((balanced, 0.5), (plain, None)):
+            objective = StageObjective(model, spec, teacher)
+            r = objective.rollout(clip)
+            expected = torch.stack([
+                flow_distillation_loss(r.residual_flow(t, "residual_flow"), r.teacher_flow(t, "residual_flow"),
+                                       r.flow_source_image(t, "residual_flow")[1], threshold)
+                for t in range(1, r.T)]).mean()
+            assert objective(clip)["residual_flow"].item() == pytest.approx(expected.item(), rel=1e-6)
