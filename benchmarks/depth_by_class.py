@@ -1,0 +1,79 @@
+"""Where a stage-1 model's depth error lies: median-scaled abs-rel per semantic class and per depth range.
+
+Takes the per-frame depth of a checkpoint (the depth decoder on the frame's own features, full resolution) on
+validation frames and scores it as ``filterkit eval`` does (ground truth in ``(min_depth, max_depth)``, the
+prediction median-scaled per image), beside the layout prior of the training set. For each class and depth range
+it prints the share of the pixels, the abs-rel of the model and of the prior, the class's share of the model's
+total error, and the mean log ratio of scaled prediction to ground truth (> 0: too far). The last rows score the
+road alone with a scale fitted to the road: what remains of the road's error once the image's scale is right.
+
+    PYTHONPATH=. python benchmarks/depth_by_class.py CHECKPOINT [--frames 192]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+from torch.utils.data import DataLoader
+
+from filterkit.api import load_model
+from filterkit.data.labels import CLASS_NAMES
+from filterkit.data.sample import collate_clips
+from filterkit.eval.run import training_layout_prior
+from filterkit.train.data import build_dataset
+from filterkit.train.rollout import FULL_RES
+
+DEPTH_RANGES = ((0, 5), (5, 10), (10, 20), (20, 40), (40, 100))
+ROAD = CLASS_NAMES.index("road")
+
+
+def median_scaled(pred: torch.Tensor, gt: torch.Tensor, keep: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
+    """``pred`` times ``median(gt) / median(pred)`` over each image's ``keep`` pixels, clamped to ``[lo, hi]``."""
+    scale = torch.stack([g[k].median() / p[k].median() for p, g, k in zip(pred, gt, keep)])
+    return (pred * scale.view(-1, 1, 1, 1)).clamp(lo, hi)
+
+
+@torch.no_grad()
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint")
+    parser.add_argument("--frames", type=int, default=192, help="validation frames (a multiple of 16)")
+    args = parser.parse_args()
+    model, recipe, _ = load_model(args.checkpoint, device="cpu")
+    data = build_dataset(recipe.data, recipe.data.val_split, [0], recipe.seed, False)
+    loader = DataLoader(data, batch_size=16, shuffle=True, generator=torch.Generator().manual_seed(0),
+                        collate_fn=collate_clips)
+    preds, gts, labels = [], [], []
+    for _, clip in zip(range(args.frames // 16), loader):
+        features = model.encode(clip.images[:, 0])
+        preds.append(model.estimate_depth(features.h, features, (FULL_RES,)).depth[FULL_RES])
+        gts.append(clip.depth[:, 0])
+        labels.append(clip.labels[:, 0].unsqueeze(1))
+    gt, label = torch.cat(gts), torch.cat(labels)
+    keep = (gt > model.min_depth) & (gt < model.max_depth)
+    rows = {"model": torch.cat(preds), "prior": training_layout_prior(recipe).expand_as(gt)}
+    scaled = {k: median_scaled(v, gt, keep, model.min_depth, model.max_depth) for k, v in rows.items()}
+    error = {k: (v - gt).abs() / gt for k, v in scaled.items()}
+    total = error["model"][keep].sum()
+    print(f"{len(gt)} frames: abs-rel {error['model'][keep].mean():.3f}, layout prior {error['prior'][keep].mean():.3f}")
+    print("| pixels | share | abs-rel | prior abs-rel | share of the error | mean log(pred / gt) |")
+    print("|---|---:|---:|---:|---:|---:|")
+    groups = {CLASS_NAMES[c]: label == c for c in label[keep].unique().tolist() if c < len(CLASS_NAMES)}
+    groups.update({f"depth {lo}-{hi} m": (gt >= lo) & (gt < hi) for lo, hi in DEPTH_RANGES})
+    for name, pixels in groups.items():
+        m = pixels & keep
+        if m.sum() < 100:
+            continue
+        print(f"| {name} | {m.sum() / keep.sum():.3f} | {error['model'][m].mean():.3f} | {error['prior'][m].mean():.3f} "
+              f"| {error['model'][m].sum() / total:.3f} | {(scaled['model'][m] / gt[m]).log().mean():+.3f} |")
+    road = (label == ROAD) & keep
+    has_road = road.flatten(1).any(1)
+    for name, pred in rows.items():
+        fitted = median_scaled(pred[has_road], gt[has_road], road[has_road], model.min_depth, model.max_depth)
+        err = ((fitted - gt[has_road]).abs() / gt[has_road])[road[has_road]].mean()
+        print(f"road scaled by the road alone, {name}: abs-rel {err:.3f}")
+
+
+if __name__ == "__main__":
+    main()
