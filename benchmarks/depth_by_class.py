@@ -1,8 +1,9 @@
 """Where a stage-1 model's depth error lies: median-scaled abs-rel per semantic class and per depth range.
 
 Takes the per-frame depth of a checkpoint (the depth decoder on the frame's own features, full resolution) on
-validation frames and scores it as ``filterkit eval`` does (ground truth in ``(min_depth, max_depth)``, the
-prediction median-scaled per image), beside the layout prior of the training set. For each class and depth range
+validation frames, median-scaled per image over the ground truth in ``(min_depth, max_depth)`` as ``filterkit
+eval`` scales it, beside the layout prior of the training set. Errors are averaged over the pixels of a group (the
+evaluation averages each image first), so the total differs a little from the evaluation's. For each class and depth range
 it prints the share of the pixels, the abs-rel of the model and of the prior, the class's share of the model's
 total error, and the mean log ratio of scaled prediction to ground truth (> 0: too far). The last rows score the
 road alone with a scale fitted to the road: what remains of the road's error once the image's scale is right.
