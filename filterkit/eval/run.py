@@ -27,7 +27,7 @@ from filterkit.eval.meters import ModelMeters, PanelFrame, References
 from filterkit.eval.report import summary, write_results
 from filterkit.metrics import layout_prior
 from filterkit.recipe import load_recipe
-from filterkit.train.data import build_dataset
+from filterkit.train.data import build_dataset, evenly_spaced
 from filterkit.train.distributed import pick_device
 from filterkit.viz import comparison_panel, stage_panel
 
@@ -44,9 +44,8 @@ def model_names(checkpoints: list[Path]) -> list[str]:
 def training_layout_prior(recipe: BaseModel, frames: int = LAYOUT_PRIOR_FRAMES) -> torch.Tensor | None:
     """The per-pixel median ground-truth depth of ``frames`` training frames, or None when they have no depth."""
     dataset = build_dataset(recipe.data, recipe.data.train_split, [0], recipe.seed, augment=False)
-    picks = torch.linspace(0, len(dataset) - 1, min(frames, len(dataset))).round().long().unique().tolist()
     depths = []
-    for i in picks:
+    for i in evenly_spaced(len(dataset), frames):
         clip = dataset[i]
         if clip.depth is None:
             return None

@@ -38,6 +38,16 @@ def build_dataset(data_spec, split: str, frames: list[int], seed: int, augment: 
     return cls(component.args, **kwargs)
 
 
+def evenly_spaced(length: int, count: int) -> list[int]:
+    """``min(count, length)`` indices spread evenly over ``range(length)``, first and last included.
+
+    Example:
+        >>> evenly_spaced(10, 4)
+        [0, 3, 6, 9]
+    """
+    return torch.linspace(0, length - 1, min(count, length)).round().long().unique().tolist()
+
+
 class EpochItems(Dataset):
     """A dataset indexed by ``(epoch, index)``: sets the epoch of the wrapped dataset, then fetches the item."""
 

@@ -21,7 +21,7 @@ from typing import Any
 
 import torch
 from torch import nn
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
 from filterkit.data.sample import Clip, collate_clips
@@ -29,7 +29,7 @@ from filterkit.errors import DataError, FilterkitError
 from filterkit.registry import build
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
-from filterkit.train.data import stage_batches
+from filterkit.train.data import evenly_spaced, stage_batches
 from filterkit.train.gradient_paths import check_gradient_paths, trace_gradient_paths
 from filterkit.train.objectives import StageObjective
 from filterkit.train.progress import StageProgress, TermMeter
@@ -46,7 +46,7 @@ from filterkit.train.stages import (
 )
 from filterkit.train.validate import validate
 
-#: Validation batches (of the stage's batch size) at the end of a stage.
+#: Validation batches (of the stage's batch size) at the end of a stage, of clips spread evenly over the split.
 VALIDATION_BATCHES = 4
 
 
@@ -185,8 +185,9 @@ def _validate(run: Run, objective: StageObjective, spec, write) -> dict[str, flo
     except DataError as exc:
         write(f"no validation: {exc}")
         return {}
-    loader = DataLoader(data, batch_size=spec.batch_size, shuffle=False, collate_fn=collate_clips)
-    return validate(objective, itertools.islice(loader, VALIDATION_BATCHES), run.ctx.device)
+    clips = Subset(data, evenly_spaced(len(data), VALIDATION_BATCHES * spec.batch_size))
+    loader = DataLoader(clips, batch_size=spec.batch_size, shuffle=False, collate_fn=collate_clips)
+    return validate(objective, loader, run.ctx.device)
 
 
 def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None = None) -> dict[str, Any]:

@@ -1,8 +1,10 @@
-"""The order of a stage's clips: a resumed run continues it, two processes split it as one would see it."""
+"""The order of a stage's clips: a resumed run continues it, two processes split it as one would see it; the
+validation clips at the end of a stage."""
 
 from __future__ import annotations
 
 import itertools
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -10,7 +12,8 @@ from torch.utils.data import Dataset, DistributedSampler
 
 from filterkit.data.sample import Clip
 from filterkit.errors import DataError
-from filterkit.train.data import EpochItems, StageSampler, stage_batches
+from filterkit.train import loop
+from filterkit.train.data import EpochItems, StageSampler, evenly_spaced, stage_batches
 
 
 class Numbered(Dataset):
@@ -78,3 +81,23 @@ def test_consecutive_stages_with_equal_frames_share_a_dataset(tiny_recipe, make_
     pair = run.dataset("train", [-1, 0])
     assert list(run.datasets) == [("train", (-1, 0))]  # the clips of other frames are let go
     assert run.dataset("train", [-1, 0]) is pair
+
+
+@pytest.mark.parametrize(("length", "count", "expected"), [
+    (10, 4, [0, 3, 6, 9]), (7, 7, list(range(7))), (3, 8, [0, 1, 2]), (200, 2, [0, 199]), (1, 5, [0]),
+])
+def test_evenly_spaced_indices_span_the_range(length, count, expected):
+    assert evenly_spaced(length, count) == expected
+
+
+def test_stage_validation_reads_clips_from_the_whole_split(monkeypatch):
+    """Clips of a split come sequence by sequence: the first batches would all be of its first sequence."""
+    seen = []
+    monkeypatch.setattr(loop, "validate", lambda objective, batches, device: seen.extend(
+        int(i) for b in batches for i in b.frame_ids[:, 0]) or {})
+    run = SimpleNamespace(dataset=lambda split, frames: Numbered(200), recipe=SimpleNamespace(
+        data=SimpleNamespace(val_split="val")), ctx=SimpleNamespace(device=torch.device("cpu")))
+    loop._validate(run, objective=None, spec=SimpleNamespace(frames=[0], batch_size=4), write=print)
+    assert len(seen) == loop.VALIDATION_BATCHES * 4
+    assert seen[0] == 0 and seen[-1] == 199 * 100
+    assert seen == sorted(seen) and max(b - a for a, b in itertools.pairwise(seen)) <= 14 * 100
