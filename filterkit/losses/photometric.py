@@ -40,11 +40,7 @@ def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     C = check_shape("x", x, "B C H W")[1]
     check_shape("y", y, "B C H W")
     check_same("shape", x=tuple(x.shape), y=tuple(y.shape))
-    x, y = (F.pad(image, (1, 1, 1, 1), mode="reflect") for image in (x, y))  # padding commutes with the products
-    stacked = torch.cat((x, y, x * x, y * y, x * y), 1)
-    # the 3x3 mean as a depthwise convolution: the same numbers as avg_pool2d to rounding, and several times faster
-    # on the CPU, forward and backward (benchmarks/photometric_speed.py)
-    moments = F.conv2d(stacked, stacked.new_full((5 * C, 1, 3, 3), 1 / 9), groups=5 * C)
+    moments = F.avg_pool2d(F.pad(torch.cat((x, y, x * x, y * y, x * y), 1), (1, 1, 1, 1), mode="reflect"), 3, 1)
     mu_x, mu_y, xx, yy, xy = moments.split(C, dim=1)
     mu_xy = mu_x * mu_y
     var_x, var_y, cov = xx - mu_x * mu_x, yy - mu_y * mu_y, xy - mu_xy

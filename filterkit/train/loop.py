@@ -21,15 +21,14 @@ from typing import Any
 
 import torch
 from torch import nn
-from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
-from filterkit.data.sample import Clip, collate_clips
+from filterkit.data.sample import Clip
 from filterkit.errors import DataError, FilterkitError
 from filterkit.registry import build
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
-from filterkit.train.data import evenly_spaced, stage_batches
+from filterkit.train.data import stage_batches
 from filterkit.train.gradient_paths import check_gradient_paths, trace_gradient_paths
 from filterkit.train.objectives import StageObjective
 from filterkit.train.progress import StageProgress, TermMeter
@@ -44,11 +43,7 @@ from filterkit.train.stages import (
     freeze,
     set_modes,
 )
-from filterkit.train.validate import validate
-
-#: Validation batches (of the stage's batch size) at the end of a stage, of clips spread evenly over the split.
-VALIDATION_BATCHES = 4
-
+from filterkit.train.validate import validate_stage
 
 @dataclass
 class Stage:
@@ -75,7 +70,8 @@ class Stage:
     start: int
 
 
-def _teacher(spec, device: torch.device) -> nn.Module | None:
+def stage_teacher(spec, device: torch.device) -> nn.Module | None:
+    """The stage's flow teacher on ``device``, frozen and in eval mode; None when the stage has none."""
     if spec.flow_teacher is None:
         return None
     teacher = build("flow_teachers", spec.flow_teacher.name, spec.flow_teacher.args)
@@ -96,7 +92,7 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     check_batch_norm(model, freezing, per_rank, loc)
     optimizer = build_optimizer(freezing.parameters, spec.optimizer)
     scheduler = build_scheduler(optimizer, spec)
-    objective = StageObjective(model, spec, _teacher(spec, ctx.device), loc)
+    objective = StageObjective(model, spec, stage_teacher(spec, ctx.device), loc)
     start = 0
     if resume_from is not None:
         start = restore_stage(model, optimizer, scheduler, resume_from, run, write)
@@ -185,9 +181,7 @@ def _validate(run: Run, objective: StageObjective, spec, write) -> dict[str, flo
     except DataError as exc:
         write(f"no validation: {exc}")
         return {}
-    clips = Subset(data, evenly_spaced(len(data), VALIDATION_BATCHES * spec.batch_size))
-    loader = DataLoader(clips, batch_size=spec.batch_size, shuffle=False, collate_fn=collate_clips)
-    return validate(objective, loader, run.ctx.device)
+    return validate_stage(objective, data, spec.batch_size, run.ctx.device)
 
 
 def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None = None) -> dict[str, Any]:

@@ -14,14 +14,19 @@ from collections.abc import Iterable
 
 import torch
 from torch import nn
+from torch.utils.data import DataLoader, Dataset, Subset
 
-from filterkit.data.sample import Clip
+from filterkit.data.sample import Clip, collate_clips
 from filterkit.losses import photometric_error
 from filterkit.metrics.depth import DepthMetrics
 from filterkit.metrics.miou import MeanIoU
 from filterkit.metrics.motion import FlowEPE, RelativePoseError, relative_poses
+from filterkit.train.data import evenly_spaced
 from filterkit.train.objectives import StageObjective
 from filterkit.train.rollout import FULL_RES, Rollout
+
+#: Validation batches (of the stage's batch size) at the end of a stage.
+VALIDATION_BATCHES = 4
 
 
 class _Mean:
@@ -117,3 +122,19 @@ def validate(objective: StageObjective, batches: Iterable[Clip], device: torch.d
     if "segmentation" in terms and int(miou.confusion.sum()):
         result["miou"] = miou.compute()["miou"]
     return result
+
+
+def validate_stage(objective: StageObjective, dataset: Dataset, batch_size: int, device: torch.device,
+                   batches: int = VALIDATION_BATCHES) -> dict[str, float]:
+    """The numbers at the end of a stage: :func:`validate` on ``batches`` batches of clips spread evenly over the
+    validation split (its clips come sequence by sequence, so the first batches would all be of one sequence).
+
+    Args:
+        objective: the stage's objective.
+        dataset: the validation split with the stage's frames.
+        batch_size: clips per batch (the stage's).
+        device: where the model is.
+        batches: how many batches.
+    """
+    clips = Subset(dataset, evenly_spaced(len(dataset), batches * batch_size))
+    return validate(objective, DataLoader(clips, batch_size=batch_size, shuffle=False, collate_fn=collate_clips), device)

@@ -4,7 +4,6 @@ validation clips at the end of a stage."""
 from __future__ import annotations
 
 import itertools
-from types import SimpleNamespace
 
 import pytest
 import torch
@@ -12,7 +11,7 @@ from torch.utils.data import Dataset, DistributedSampler
 
 from filterkit.data.sample import Clip
 from filterkit.errors import DataError
-from filterkit.train import loop
+from filterkit.train import validate as validation
 from filterkit.train.data import EpochItems, StageSampler, evenly_spaced, stage_batches
 
 
@@ -93,11 +92,9 @@ def test_evenly_spaced_indices_span_the_range(length, count, expected):
 def test_stage_validation_reads_clips_from_the_whole_split(monkeypatch):
     """Clips of a split come sequence by sequence: the first batches would all be of its first sequence."""
     seen = []
-    monkeypatch.setattr(loop, "validate", lambda objective, batches, device: seen.extend(
+    monkeypatch.setattr(validation, "validate", lambda objective, batches, device: seen.extend(
         int(i) for b in batches for i in b.frame_ids[:, 0]) or {})
-    run = SimpleNamespace(dataset=lambda split, frames: Numbered(200), recipe=SimpleNamespace(
-        data=SimpleNamespace(val_split="val")), ctx=SimpleNamespace(device=torch.device("cpu")))
-    loop._validate(run, objective=None, spec=SimpleNamespace(frames=[0], batch_size=4), write=print)
-    assert len(seen) == loop.VALIDATION_BATCHES * 4
+    validation.validate_stage(None, Numbered(200), batch_size=4, device=torch.device("cpu"))
+    assert len(seen) == validation.VALIDATION_BATCHES * 4
     assert seen[0] == 0 and seen[-1] == 199 * 100
     assert seen == sorted(seen) and max(b - a for a, b in itertools.pairwise(seen)) <= 14 * 100
