@@ -1,4 +1,4 @@
-"""The 3x3 local mean of SSIM on the CPU: ``avg_pool2d`` against a depthwise convolution, and the whole photometric loss.
+"""The 3x3 local mean of SSIM on the CPU: ``avg_pool2d`` against a depthwise convolution, and the photometric loss.
 
 ``filterkit.losses.ssim`` takes the local means of its five moment maps (``x``, ``y``, ``x^2``, ``y^2``, ``xy`` of
 every channel, reflection-padded) over a 3x3 window. Both ways give the same numbers to float rounding; this prints

@@ -45,6 +45,7 @@ from filterkit.train.stages import (
 )
 from filterkit.train.validate import validate_stage
 
+
 @dataclass
 class Stage:
     """A stage ready to train.

@@ -137,4 +137,5 @@ def validate_stage(objective: StageObjective, dataset: Dataset, batch_size: int,
         batches: how many batches.
     """
     clips = Subset(dataset, evenly_spaced(len(dataset), batches * batch_size))
-    return validate(objective, DataLoader(clips, batch_size=batch_size, shuffle=False, collate_fn=collate_clips), device)
+    loader = DataLoader(clips, batch_size=batch_size, shuffle=False, collate_fn=collate_clips)
+    return validate(objective, loader, device)
