@@ -4,9 +4,12 @@ For a batch of training triplets of the synthetic scenes, prints the view-synthe
 (forward warp of both neighbours into the middle frame, per-pixel minimum with auto-masking) for ground-truth pose
 with: ground-truth depth, the batch's per-pixel median depth (a layout prior), a constant depth, and no motion at
 all, once for each nuisance setting. The gap between the first two rows is all the signal that teaches a model
-depth beyond the layout. docs/results.md quotes the table.
+depth beyond the layout. ``--offset G`` takes the neighbours ``G`` frames away (the recipe's stage 1 uses 2);
+``--match-gain`` scales each source, warped or not, per colour channel to the mean of the middle frame (over the
+pixels the warp covers) before the loss, which undoes the exposure and white-balance flicker between frames.
+docs/results.md quotes the table.
 
-    PYTHONPATH=. python benchmarks/photometric_floor.py [--size 64 128] [--batch 16]
+    PYTHONPATH=. python benchmarks/photometric_floor.py [--size 64 128] [--batch 16] [--offset 1] [--match-gain]
 """
 
 from __future__ import annotations
@@ -33,17 +36,26 @@ SETTINGS = {
 }
 
 
-def loss(clip, depths, moving: bool = True) -> float:
+def matched_gain(image: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """``image`` scaled per channel so that its mean over ``valid`` pixels is that of ``target``."""
+    return image * (target * valid).sum((2, 3), keepdim=True) / (image * valid).sum((2, 3), keepdim=True).clamp(1e-6)
+
+
+def loss(clip, depths, moving: bool = True, match_gain: bool = False) -> float:
     """The stage-1 photometric loss of the middle frame with the given per-frame depths and ground-truth pose."""
-    warped, valid = [], []
+    warped, valid, sources, target = [], [], [], clip.images[:, 1]
     for s in (0, 2):
         T = compose(clip.poses[:, s], invert_pose(clip.poses[:, 1]))
         if not moving:
             T = torch.eye(4).expand_as(T)
         w, v = forward_warp(clip.images[:, s], depths[s], T, clip.K)
+        source = clip.images[:, s]
+        if match_gain:
+            w, source = matched_gain(w, target, v), matched_gain(source, target, torch.ones_like(v))
         warped.append(w)
         valid.append(v)
-    return float(min_reprojection_loss(warped, valid, [clip.images[:, 0], clip.images[:, 2]], clip.images[:, 1]))
+        sources.append(source)
+    return float(min_reprojection_loss(warped, valid, sources, target))
 
 
 def main() -> None:
@@ -51,6 +63,8 @@ def main() -> None:
     parser.add_argument("--size", type=int, nargs=2, default=(64, 128))
     parser.add_argument("--batch", type=int, default=16)
     parser.add_argument("--sequences", type=int, default=8, help="training sequences to render")
+    parser.add_argument("--offset", type=int, default=1, help="frames between the middle frame and each source")
+    parser.add_argument("--match-gain", action="store_true", help="match each source's colour gains to the target")
     args = parser.parse_args()
     print("| nuisance | ground-truth depth | layout (batch median) | constant | no motion |")
     print("|---|---:|---:|---:|---:|")
@@ -58,12 +72,13 @@ def main() -> None:
         torch.manual_seed(0)
         data = SyntheticDataset(SyntheticArgs(size=tuple(args.size), sequences=SplitSizes(train=args.sequences),
                                               nuisance=Nuisance(**nuisance)), split="train",
-                                offsets=[-1, 0, 1])
+                                offsets=[-args.offset, 0, args.offset])
         clip = next(iter(DataLoader(data, batch_size=args.batch, shuffle=True, collate_fn=collate_clips)))
         gt = [clip.depth[:, i] for i in range(3)]
         layout = [d.median(0, keepdim=True).values.expand_as(d) for d in gt]
         constant = [torch.full_like(d, float(d.median())) for d in gt]
-        row = [loss(clip, gt), loss(clip, layout), loss(clip, constant), loss(clip, gt, moving=False)]
+        row = [loss(clip, depths, match_gain=args.match_gain) for depths in (gt, layout, constant)]
+        row.append(loss(clip, gt, moving=False, match_gain=args.match_gain))
         print(f"| {name} | " + " | ".join(f"{v:.4f}" for v in row) + " |", flush=True)
 
 

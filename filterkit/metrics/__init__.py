@@ -5,7 +5,14 @@ See ``docs/metrics.md`` for the protocols and how they compare to the published 
 
 from filterkit.metrics.depth import DEPTH_MEASURES, DepthMetrics, constant_depth, depth_errors, layout_prior
 from filterkit.metrics.miou import MeanIoU, class_iou, confusion_matrix
-from filterkit.metrics.motion import FlowEPE, RelativePoseError, pose_errors, relative_poses, trivial_poses
+from filterkit.metrics.motion import (
+    FlowEPE,
+    RelativePoseError,
+    pose_errors,
+    relative_poses,
+    translation_error_parts,
+    trivial_poses,
+)
 from filterkit.metrics.temporal import TemporalConsistency, occlusion_mask
 
 __all__ = [
@@ -23,5 +30,6 @@ __all__ = [
     "occlusion_mask",
     "pose_errors",
     "relative_poses",
+    "translation_error_parts",
     "trivial_poses",
 ]

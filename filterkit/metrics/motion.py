@@ -75,6 +75,49 @@ def pose_errors(pred: Tensor, gt: Tensor) -> tuple[Tensor, Tensor]:
     return t_err, r_err
 
 
+def translation_error_parts(pred: Tensor, gt: Tensor) -> dict[str, Tensor]:
+    """Splits the translation error of :func:`pose_errors` into what the direction and the length of each
+    predicted translation cost, and says how well the predicted speed follows the true one within each clip.
+
+    * ``direction``: ``t_err`` of each predicted translation scaled to the true length (only its direction wrong);
+    * ``speed``: ``t_err`` of the true direction at the predicted length (only the speed wrong), with the same
+      per-clip scale alignment;
+    * ``speed_corr``: the correlation over the pairs of a clip of the predicted and the true lengths (0 where
+      either does not vary);
+    * ``speed_spread``: the spread of the predicted lengths over a clip relative to their mean (coefficient of
+      variation), to compare with that of the true lengths (``speed_spread`` of ``gt`` itself).
+
+    Args:
+        pred: ``(B, N, 4, 4)`` predicted ``T_{t-1 -> t}`` of the ``N >= 2`` pairs of ``B`` clips.
+        gt: ``(B, N, 4, 4)`` true poses of the same pairs.
+
+    Returns:
+        ``{"direction": (B, N) metres, "speed": (B, N) metres, "speed_corr": (B,), "speed_spread": (B,)}``.
+
+    Example:
+        >>> gt = torch.eye(4).repeat(1, 2, 1, 1)
+        >>> gt[0, :, 2, 3] = torch.tensor([1.0, 3.0])
+        >>> pred = gt.clone()
+        >>> pred[0, 1, :3, 3] = torch.tensor([3.0, 0.0, 0.0])  # the second pair sideways at the right speed
+        >>> parts = translation_error_parts(pred, gt)
+        >>> parts["speed"].tolist(), parts["speed_corr"].tolist()
+        ([[0.0, 0.0]], [1.0])
+    """
+    check_same("pred and gt shape", pred=check_shape("pred", pred, "B N 4 4"), gt=check_shape("gt", gt, "B N 4 4"))
+    if pred.shape[1] < 2:
+        raise ValueError(f"pred: expected clips of at least 2 frame pairs to compare speeds, got {pred.shape[1]}")
+    t_pred, t_gt = pred[..., :3, 3].double(), gt[..., :3, 3].double()
+    len_pred, len_gt = t_pred.norm(dim=-1, keepdim=True), t_gt.norm(dim=-1, keepdim=True)
+    true_lengths, true_directions = pred.double().clone(), pred.double().clone()
+    true_lengths[..., :3, 3] = t_pred / len_pred.clamp(min=1e-12) * len_gt
+    true_directions[..., :3, 3] = t_gt / len_gt.clamp(min=1e-12) * len_pred
+    a, b = (x[..., 0] - x[..., 0].mean(1, keepdim=True) for x in (len_pred, len_gt))
+    corr = (a * b).sum(1) / (a.square().sum(1) * b.square().sum(1)).sqrt().clamp(min=1e-24)
+    spread = len_pred[..., 0].std(1) / len_pred[..., 0].mean(1).clamp(min=1e-12)
+    return {"direction": pose_errors(true_lengths, gt)[0], "speed": pose_errors(true_directions, gt)[0],
+            "speed_corr": corr, "speed_spread": spread}
+
+
 def trivial_poses(gt: Tensor) -> Tensor:
     """The trivial ego-motion: identity rotation and a unit forward translation ``(0, 0, 1)`` for every pair.
 

@@ -2,7 +2,8 @@
 # The paper's model families at 64x128: a DeepLabV3+ encoder with a ResNet10-T backbone (timm `resnet10t` up to its
 # stride-8 stage, no dilation) and a 64-channel state on an 8x16 grid; the paper's depth decoder, lite RAFT and
 # update gate, narrower; an ego-motion filter that reads pixels (`pixels`: monodepth2's pose network with a
-# recurrent camera state). 64x128 and the step counts were chosen by measured steps/s (docs/results.md).
+# recurrent camera state). 64x128, the batch sizes and the step counts were chosen by measured cost
+# (docs/results.md, "Frame size and batch").
 # Loss weights: the paper's lambda_D = 2 and lambda_TC = 1; lambda_Reg = 1e-3 (monodepth2's value) instead of the
 # paper's 1e-5. Learning rates follow the paper's ratios between stages. The flow teacher is the data's ground-truth
 # residual flow.
@@ -50,6 +51,7 @@ stages:
     trainable: [image_encoder, motion_encoder, motion_update, ego_motion_decoder, depth_decoder,
                 segmentation_decoder]
     optimizer: {name: adam, lr: 5.0e-4}
+    schedule: {name: step, step_size: 2400, gamma: 0.4}  # 2e-4 for the last 400 steps, after depth locked in
     batch_size: 8
     steps: 2800
   - name: residual_flow

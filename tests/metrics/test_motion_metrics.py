@@ -6,7 +6,14 @@ import pytest
 import torch
 
 from filterkit.geometry import euler_to_rotation
-from filterkit.metrics import FlowEPE, RelativePoseError, pose_errors, relative_poses, trivial_poses
+from filterkit.metrics import (
+    FlowEPE,
+    RelativePoseError,
+    pose_errors,
+    relative_poses,
+    translation_error_parts,
+    trivial_poses,
+)
 from filterkit.metrics.motion import rotation_angle_deg
 
 
@@ -62,6 +69,43 @@ def test_scale_is_aligned_per_clip_not_per_batch():
     pred = torch.stack([torch.stack([pose((0.0, 0.0, 1.0))]), torch.stack([pose((0.0, 0.0, 1.0))])])
     t_err, _ = pose_errors(pred, gt)
     assert torch.allclose(t_err, torch.zeros(2, 1, dtype=torch.float64))
+
+
+def test_translation_error_parts_of_a_constant_speed_guess():
+    # forward at 1, 2, 3 m: the trivial guess has the right direction, and its whole error is the speed's
+    gt = torch.stack([pose((0.0, 0.0, z)) for z in (1.0, 2.0, 3.0)])[None]
+    parts = translation_error_parts(trivial_poses(gt), gt)
+    assert torch.allclose(parts["direction"], torch.zeros(1, 3, dtype=torch.float64), atol=1e-9)
+    assert torch.allclose(parts["speed"], pose_errors(trivial_poses(gt), gt)[0])
+    assert parts["speed"][0].tolist() == pytest.approx([1.0, 0.0, 1.0])  # scaled to the mean, 2 m
+    assert parts["speed_spread"].item() == pytest.approx(0.0, abs=1e-12)
+
+
+def test_translation_error_parts_of_a_wrong_direction_at_the_right_speed():
+    gt = torch.stack([pose((0.0, 0.0, z)) for z in (1.0, 2.0, 3.0)])[None]
+    pred = gt.clone()
+    pred[0, :, :3, 3] *= 0.5  # the monocular scale is free
+    pred[0, 1, :3, 3] = torch.tensor([0.0, 1.0, 0.0])  # the second pair goes up, not ahead, at its speed
+    parts = translation_error_parts(pred, gt)
+    assert torch.allclose(parts["speed"], torch.zeros(1, 3, dtype=torch.float64), atol=1e-9)
+    assert parts["speed_corr"].item() == pytest.approx(1.0)
+    assert parts["speed_spread"].item() == pytest.approx(0.5)  # lengths 0.5, 1, 1.5: std 0.5, mean 1
+    # lengths scaled to the truth: (0, 0, 1), (0, 2, 0), (0, 0, 3), aligned by s = 10 / 14
+    s = 10 / 14
+    expected = [1 - s, math.hypot(2 * s, 2.0), 3 - 3 * s]
+    assert parts["direction"][0].tolist() == pytest.approx(expected)
+
+
+def test_translation_error_parts_of_a_speed_that_runs_against_the_truth():
+    gt = torch.stack([pose((0.0, 0.0, z)) for z in (1.0, 2.0, 3.0)])[None]
+    pred = torch.stack([pose((0.0, 0.0, z)) for z in (3.0, 2.0, 1.0)])[None]
+    assert translation_error_parts(pred, gt)["speed_corr"].item() == pytest.approx(-1.0)
+
+
+def test_translation_error_parts_need_two_pairs():
+    gt = torch.stack([pose((0.0, 0.0, 1.0))])[None]
+    with pytest.raises(ValueError, match="at least 2 frame pairs"):
+        translation_error_parts(gt, gt)
 
 
 def test_flow_epe_on_moving_and_static_pixels():
