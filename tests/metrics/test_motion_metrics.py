@@ -6,15 +6,8 @@ import pytest
 import torch
 
 from filterkit.geometry import euler_to_rotation
-from filterkit.metrics import (
-    FlowEPE,
-    RelativePoseError,
-    pose_errors,
-    relative_poses,
-    translation_error_parts,
-    trivial_poses,
-)
-from filterkit.metrics.motion import rotation_angle_deg
+from filterkit.metrics import FlowEPE, RelativePoseError, pose_errors, relative_poses, trivial_poses
+from filterkit.metrics.motion import rotation_angle_deg, translation_error_parts
 
 
 def pose(t=(0.0, 0.0, 0.0), yaw_deg: float = 0.0) -> torch.Tensor:
