@@ -31,6 +31,8 @@ def predicted_poses(model: torch.nn.Module, dataset) -> tuple[torch.Tensor, torc
         previous, poses, poses0 = out.features, [], []
         for t in range(1, clip.images.shape[1]):
             out, state = model.step(clip.images[:, t], clip.K, state, decode_propagated=False)
+            if out.pose is None:
+                raise ValueError("the filter's step gives no pose (StepOutputs.pose): its predict has no ego step")
             poses.append(out.pose)
             poses0.append(model.estimate_ego_motion(previous, out.features).T)
             previous = out.features
