@@ -35,8 +35,9 @@ NAMES = {"per_frame": "per-frame", "mcds_vss": "MCDS-VSS", "convgru": "ConvGRU",
 def _train_stages(name: str, recipe_path: Path, out: Path, init: Path | None, log) -> tuple[Path, dict[str, float]]:
     """Trains the stages of one recipe (all of them, or those after stage 1 when ``init`` gives stage 1's weights).
 
-    Returns the final checkpoint and the wall time of each stage in seconds; a stage that an earlier run finished
-    keeps the training time it recorded (``wall_s`` of its ``summary.json``).
+    Returns the final checkpoint and the wall time of each stage in seconds: the training time the stage recorded
+    (``wall_s`` of its ``summary.json``, the same whether this run or an earlier one trained it), or, where it
+    recorded none, the time this call took for it.
     """
     from filterkit.train.engine import train
 
@@ -49,8 +50,8 @@ def _train_stages(name: str, recipe_path: Path, out: Path, init: Path | None, lo
         result = train(recipe, recipe_path, stage=stage.name, resume=True, output=out / name,
                        init=init if stage is stages[0] else None)
         summary = result["stages"][stage.name]
-        earlier = summary.get("resumed_complete", False) and "wall_s" in summary
-        times[stage.name] = round(summary["wall_s"] if earlier else time.perf_counter() - start, 1)
+        earlier = summary.get("resumed_complete", False)
+        times[stage.name] = round(summary.get("wall_s", time.perf_counter() - start), 1)
         final = Path(result["final_checkpoint"])
         log(f"reproduce: {NAMES[name]} stage {stage.name!r} took {times[stage.name]:.0f} s"
             + (" (in an earlier run)" if earlier else ""))

@@ -53,4 +53,5 @@ def test_the_main_job_runs_every_stage_and_writes_its_outputs(tmp_path):
     recorded = {s: json.loads((out / "mcds_vss" / s / "summary.json").read_text())["wall_s"]
                 for s in ("geometry", "residual_flow", "ego_filter", "temporal")}
     assert again["models"]["MCDS-VSS"]["stage_wall_time_s"] == {s: round(t, 1) for s, t in recorded.items()}
+    assert again["models"]["MCDS-VSS"]["stage_wall_time_s"] == summary["models"]["MCDS-VSS"]["stage_wall_time_s"]
     assert all(t > 0 for t in recorded.values())
