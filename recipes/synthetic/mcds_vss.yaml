@@ -38,7 +38,7 @@ model:
 data:
   dataset:
     name: synthetic
-    args: {size: [64, 128]}
+    args: {size: [64, 128], augmentation: {hflip: true, color_jitter: null}}  # mirrored turns (docs/results.md)
   train_split: train
   val_split: val
   num_workers: 0

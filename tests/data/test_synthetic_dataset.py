@@ -15,7 +15,8 @@ from filterkit.data.synthetic import SPLIT_SEEDS, SyntheticArgs, SyntheticDatase
 from filterkit.data.synthetic.dataset import CACHE
 from filterkit.data.synthetic.disk import README
 from filterkit.errors import DataError
-from filterkit.geometry import scale_intrinsics
+from filterkit.geometry import rigid_flow, scale_intrinsics
+from filterkit.metrics import relative_poses
 
 TINY = dict(size=(32, 64), sequences={"train": 2, "val": 1, "test": 1}, frames_per_sequence=5)
 FIELDS = ("images", "K", "labels", "label_mask", "frame_ids", "depth", "poses", "flow", "residual_flow", "moving")
@@ -70,6 +71,29 @@ def test_a_seed_always_gives_the_same_clips_and_cache_changes_nothing():
     other = SyntheticDataset(SyntheticArgs(**{**TINY, "seed": 1}), split="train", offsets=offsets)
     assert other[0].sequence == "0000001" and not torch.equal(other[0].images, cached[0].images)
     assert same_clip(other[0], cached[4])  # sequence 1 of seed 0 is sequence 0 of seed 1
+
+
+def test_mirrored_training_clips_keep_the_geometry_and_turn_the_other_way():
+    args = SyntheticArgs(**TINY, augmentation={"hflip": True, "color_jitter": None})
+    plain = SyntheticDataset(args, split="train", offsets=[0, 1])
+    augmented = SyntheticDataset(args, split="train", offsets=[0, 1], seed=3, augment=True)
+    mirrored = 0
+    for epoch in range(4):
+        augmented.set_epoch(epoch)
+        clip, reference = augmented[2], plain[2]
+        assert same_clip(clip, augmented[2])  # a function of (seed, epoch, item)
+        if same_clip(clip, reference):
+            continue
+        mirrored += 1
+        assert torch.equal(clip.images, reference.images.flip(-1))
+        assert float(clip.K[0, 2]) == pytest.approx(64 - 1 - float(reference.K[0, 2]))
+        T, T_ref = relative_poses(clip.poses[None])[0, 0], relative_poses(reference.poses[None])[0, 0]
+        assert float(T[0, 2]) == pytest.approx(-float(T_ref[0, 2]), abs=1e-6)  # the yaw's sine changes sign
+        rigid = rigid_flow(clip.depth[:1], T[None], clip.K[None])[0]
+        static = ~clip.moving[0, 0]
+        assert (rigid - clip.flow[0]).abs()[:, static].max() < 1e-3  # pixels: mirrored flow is the mirrored rigid flow
+    assert 0 < mirrored < 4  # measured 2 of 4 epochs
+    assert same_clip(SyntheticDataset(args, split="train", offsets=[0, 1], augment=False)[2], plain[2])
 
 
 def test_splits_draw_from_disjoint_seed_ranges():

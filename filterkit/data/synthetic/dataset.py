@@ -16,6 +16,7 @@ import numpy as np
 import pydantic
 import torch
 
+from filterkit.data.augment import AugmentArgs, augment_clip, item_generator
 from filterkit.data.sample import Clip
 from filterkit.data.synthetic.disk import read_camera, read_frames
 from filterkit.data.synthetic.nuisance import Nuisance
@@ -54,6 +55,9 @@ class SyntheticArgs(pydantic.BaseModel, extra="forbid"):
         cy: principal point row (None: ``(513.137 + 0.5) H / 1024 - 0.5``).
         cache: keep every sequence in memory once rendered or read, for the life of the process (a 30-frame
             sequence with its ground truth takes about 15 MB at 96 x 192, 26 MB at 128 x 256).
+        augmentation: what training augmentation does (used when the dataset is built with ``augment=True``), or
+            None for none. The scenes drive on the right and turn either way, but 48 sequences hold few sharp turns
+            of each sign; mirroring (``hflip``) gives every turn its mirror image.
     """
 
     root: Path | None = None
@@ -68,6 +72,7 @@ class SyntheticArgs(pydantic.BaseModel, extra="forbid"):
     cx: float | None = None
     cy: float | None = None
     cache: bool = True
+    augmentation: AugmentArgs | None = None
 
     @pydantic.model_validator(mode="after")
     def _seeds_inside_splits(self) -> SyntheticArgs:
@@ -116,8 +121,8 @@ class SyntheticDataset(torch.utils.data.Dataset):
         args: dataset arguments.
         split: ``"train"``, ``"val"`` or ``"test"`` (disjoint scene seed ranges).
         offsets: frame offsets relative to the anchor frame, e.g. ``[-1, 0, 1]``.
-        seed: the run's seed; the synthetic data depend only on ``args`` and ``split``, so it changes nothing
-            (it is part of every dataset's signature).
+        seed: the run's seed: the seed of the augmentation (the frames depend only on ``args`` and ``split``).
+        augment: apply ``args.augmentation`` (training); item ``i`` of epoch ``e`` depends on ``(seed, e, i)`` only.
 
     Raises:
         ValueError: for an unknown split, no offsets, or sequences shorter than the offsets span.
@@ -126,12 +131,14 @@ class SyntheticDataset(torch.utils.data.Dataset):
 
     Args = SyntheticArgs
 
-    def __init__(self, args: SyntheticArgs, *, split: str, offsets: Sequence[int], seed: int = 0):
+    def __init__(self, args: SyntheticArgs, *, split: str, offsets: Sequence[int], seed: int = 0,
+                 augment: bool = False):
         if split not in SPLIT_SEEDS:
             raise ValueError(f"split: expected one of {sorted(SPLIT_SEEDS)}, got {split!r}")
         if len(offsets) == 0:
             raise ValueError("offsets: expected at least one frame offset, got none")
         self.args, self.split, self.offsets = args, split, np.asarray(offsets, dtype=np.int64)
+        self.seed, self.augment, self.epoch = seed, augment, 0
         self.sequences = self._sequences()
         self.items = [(s, anchor) for s, sequence in enumerate(self.sequences)
                       for anchor in range(-self.offsets.min(), sequence.length - self.offsets.max())]
@@ -157,6 +164,10 @@ class SyntheticDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.items)
 
+    def set_epoch(self, epoch: int) -> None:
+        """Draws other augmentations in each epoch."""
+        self.epoch = epoch
+
     def frames(self, index: int, ids: Sequence[int]) -> Frames:
         """Frames ``ids`` of sequence ``index`` (from the cache when it is on)."""
         sequence = self.sequences[index]
@@ -171,7 +182,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
         sequence = self.sequences[index]
         f = self.frames(index, anchor + self.offsets)
         channels_first = lambda a: torch.from_numpy(a).permute(0, 3, 1, 2).contiguous()  # noqa: E731
-        return Clip(
+        clip = Clip(
             images=channels_first(f.rgb).float() / 255.0,
             K=torch.from_numpy(np.asarray(sequence.K, np.float32)),
             labels=torch.from_numpy(f.semantic.astype(np.int64)),
@@ -184,3 +195,6 @@ class SyntheticDataset(torch.utils.data.Dataset):
             moving=torch.from_numpy(f.moving)[:, None],
             sequence=sequence.name,
         )
+        if self.augment and self.args.augmentation is not None:
+            return augment_clip(clip, self.args.augmentation, None, item_generator(self.seed, self.epoch, i))
+        return clip
