@@ -101,7 +101,7 @@ def _report(table: str, summary: dict[str, Any]) -> str:
     times = "\n".join(f"* {name}: " + ", ".join(f"{stage} {s:.0f} s" for stage, s in model["stage_wall_time_s"].items())
                       for name, model in summary["models"].items() if model["stage_wall_time_s"])
     return (f"# MCDS-VSS on synthetic scenes\n\n{table}\n\n"
-            f"Columns: {', '.join(SUMMARY_COLUMNS)}; mIoU and TC in percent on the {summary['split']} split "
+            f"Columns: {', '.join(SUMMARY_COLUMNS)}; mIoU and the TCs in percent on the {summary['split']} split "
             f"({summary['sequences']} sequences, {summary['frames']} frames). Rows in italics are reference "
             f"predictors.\n\nWall time per stage:\n{times}\n* evaluation: {summary['wall_time_s']['evaluation']:.0f} s"
             f"\n* total: {summary['wall_time_s']['total']:.0f} s on {summary['machine']}\n")

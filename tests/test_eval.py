@@ -15,6 +15,7 @@ from filterkit.arguments import add_eval_arguments
 from filterkit.data.sample import collate_clips
 from filterkit.errors import RecipeError
 from filterkit.eval import SUMMARY_COLUMNS, evaluate, model_names
+from filterkit.eval.report import add_shared_class_tc
 from filterkit.eval.run import main
 from filterkit.metrics import DepthMetrics, MeanIoU, RelativePoseError, TemporalConsistency, relative_poses
 from filterkit.recipe import load_recipe
@@ -75,6 +76,19 @@ def test_results_match_the_meters_run_by_hand(evaluated):
     assert ours["ego_motion"]["t_err"] == pytest.approx(poses["t_err"])
     assert ours["summary"]["mIoU"] == pytest.approx(miou["miou"])
     assert list(ours["summary"]) == list(SUMMARY_COLUMNS)
+
+
+def test_shared_class_tc_averages_the_classes_every_model_scores(evaluated):
+    models = evaluated["results"]["models"]
+    per_class = [m["temporal_consistency"]["tc_per_class"] for m in models.values()]
+    shared = [c for c in per_class[0] if all(tc[c] is not None for tc in per_class)]
+    assert shared
+    for model, tc in zip(models.values(), per_class):
+        assert model["summary"]["shared-class TC"] == pytest.approx(sum(tc[c] for c in shared) / len(shared))
+    alone = {"a": {"temporal_consistency": {"tc_per_class": {"road": 0.9, "bicycle": 0.0, "sky": 0.6}}},
+             "b": {"temporal_consistency": {"tc_per_class": {"road": 0.7, "bicycle": None, "sky": 0.9}}}}
+    add_shared_class_tc(alone)  # b never predicts bicycle: its TC leaves b's mean, and a's shared mean too
+    assert [alone[k]["temporal_consistency"]["tc_shared_classes"] for k in "ab"] == pytest.approx([0.75, 0.8])
 
 
 def test_every_model_and_reference_is_reported(evaluated):

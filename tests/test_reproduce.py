@@ -42,8 +42,8 @@ def test_the_main_job_runs_every_stage_and_writes_its_outputs(tmp_path):
     assert results["models"]["per-frame"]["residual EPE (moving)"] is None  # no residual flow without a filter
     assert 0.0 <= results["models"]["MCDS-VSS"]["TC"] <= 1.0
     table = (out / "results.md").read_text()
-    assert "| model | mIoU (%) | TC (%) | depth abs-rel | delta<1.25 | pose t-err | pose r-err | residual EPE (moving) |" \
-        in table
+    assert ("| model | mIoU (%) | TC (%) | shared-class TC (%) | depth abs-rel | delta<1.25 | pose t-err | pose r-err "
+            "| residual EPE (moving) |") in table
     assert "| per-frame |" in table and "| MCDS-VSS |" in table
     assert (out / "loss_curves.png").stat().st_size > 10_000
     assert list((out / "eval" / "panels").glob("*_MCDS-VSS_vs_per-frame.png"))

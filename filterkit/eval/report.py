@@ -1,8 +1,13 @@
 """The results of ``filterkit eval``: ``results.json`` and the Markdown tables, one row per model.
 
-The main table has the columns of :data:`SUMMARY_COLUMNS` (mIoU and TC in percent, the other measures in their
-units), with reference rows for the trivial predictors where ground truth exists; a second table gives per-class
-IoU and TC, like the paper's table of per-class results.
+The main table has the columns of :data:`SUMMARY_COLUMNS` (mIoU and the TCs in percent, the other measures in
+their units), with reference rows for the trivial predictors where ground truth exists; a second table gives
+per-class IoU and TC, like the paper's table of per-class results.
+
+TC is a mean over the classes a model predicts somewhere; a class it never predicts has no TC and leaves the mean.
+So a model that stops predicting a rare class it would predict inconsistently (TC near 0) gains TC without becoming
+more consistent anywhere. ``shared-class TC`` is the mean over the classes that every compared model scores, which
+compares models on the same classes (:func:`add_shared_class_tc`).
 """
 
 from __future__ import annotations
@@ -15,19 +20,21 @@ from typing import Any
 from filterkit.data.labels import CLASS_NAMES
 
 #: Columns of the main table and keys of each model's ``summary`` in ``results.json`` (fractions, metres, degrees,
-#: pixels: the table shows mIoU and TC in percent).
-SUMMARY_COLUMNS = ("mIoU", "TC", "depth abs-rel", "delta<1.25", "pose t-err", "pose r-err", "residual EPE (moving)")
+#: pixels: the table shows mIoU and the two TCs in percent).
+SUMMARY_COLUMNS = ("mIoU", "TC", "shared-class TC", "depth abs-rel", "delta<1.25", "pose t-err", "pose r-err",
+                   "residual EPE (moving)")
 
 _SOURCES = {
     "mIoU": ("segmentation", "miou"),
     "TC": ("temporal_consistency", "tc"),
+    "shared-class TC": ("temporal_consistency", "tc_shared_classes"),
     "depth abs-rel": ("depth", "abs_rel"),
     "delta<1.25": ("depth", "delta1"),
     "pose t-err": ("ego_motion", "t_err"),
     "pose r-err": ("ego_motion", "r_err"),
     "residual EPE (moving)": ("residual_flow", "epe_moving"),
 }
-_PERCENT = {"mIoU", "TC"}
+_PERCENT = {"mIoU", "TC", "shared-class TC"}
 
 
 def class_name(index: int) -> str:
@@ -42,6 +49,27 @@ def summary(result: dict[str, Any]) -> dict[str, float | None]:
         value = result.get(section, {}).get(key)
         row[column] = None if value is None or (isinstance(value, float) and math.isnan(value)) else float(value)
     return row
+
+
+def add_shared_class_tc(models: dict[str, dict[str, Any]]) -> None:
+    """Sets ``temporal_consistency.tc_shared_classes`` of every model: its mean TC over the classes all score.
+
+    Args:
+        models: results of each model, with ``temporal_consistency.tc_per_class`` (class -> TC or None) where TC
+            was measured; models without it are left out of the comparison.
+
+    Example:
+        >>> models = {"a": {"temporal_consistency": {"tc_per_class": {"road": 0.9, "bicycle": 0.0, "sky": 0.8}}},
+        ...           "b": {"temporal_consistency": {"tc_per_class": {"road": 0.7, "bicycle": None, "sky": 0.9}}}}
+        >>> add_shared_class_tc(models)
+        >>> [round(m["temporal_consistency"]["tc_shared_classes"], 3) for m in models.values()]
+        [0.85, 0.8]
+    """
+    scored = [m["temporal_consistency"] for m in models.values() if "tc_per_class" in m.get("temporal_consistency", {})]
+    shared = [c for c in (scored[0]["tc_per_class"] if scored else {})
+              if all(tc["tc_per_class"].get(c) is not None for tc in scored)]
+    for tc in scored:
+        tc["tc_shared_classes"] = sum(tc["tc_per_class"][c] for c in shared) / len(shared) if shared else None
 
 
 def _cell(column: str, value: float | None) -> str:

@@ -24,7 +24,7 @@ from filterkit.data.sample import collate_clips
 from filterkit.errors import ComponentNotFound, DataError
 from filterkit.eval.flows import ground_truth_teachers, has_flow_ground_truth, sequence_flows, tc_teacher
 from filterkit.eval.meters import ModelMeters, PanelFrame, References
-from filterkit.eval.report import summary, write_results
+from filterkit.eval.report import add_shared_class_tc, summary, write_results
 from filterkit.metrics import layout_prior
 from filterkit.recipe import load_recipe
 from filterkit.train.data import build_dataset, evenly_spaced
@@ -150,9 +150,11 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
         "models": {}, "references": references.results(),
     }
     for name, checkpoint, (_, _, payload) in zip(names, checkpoints, models):
-        scores = meters[name].results()
         results["models"][name] = {"checkpoint": str(checkpoint), "stage": payload.get("stage"),
-                                   "recipe_hash": payload.get("recipe_hash"), **scores, "summary": summary(scores)}
+                                   "recipe_hash": payload.get("recipe_hash"), **meters[name].results()}
+    add_shared_class_tc(results["models"])
+    for scores in results["models"].values():
+        scores["summary"] = summary(scores)
     json_path, md_path = write_results(results, out)
     log(f"eval: wrote {json_path} and {md_path}")
     return results
