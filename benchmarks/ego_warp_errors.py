@@ -9,7 +9,7 @@ pose needs no scale. The pose head runs from a zero camera state, as stage 1 and
 validation sequence, the true and the predicted yaw (degrees per pair): a sequence whose turn the pose head reads
 the wrong way shows here. docs/results.md quotes the tables.
 
-    PYTHONPATH=. python benchmarks/ego_warp_errors.py CHECKPOINT [--gaps 1 2 3] [--batches 4]
+    PYTHONPATH=. python benchmarks/ego_warp_errors.py CHECKPOINT [--gaps 1 2] [--batches 4]
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def yaw_degrees(T: torch.Tensor) -> torch.Tensor:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint")
-    parser.add_argument("--gaps", type=int, nargs="+", default=(1, 2, 3), help="frames between source and target")
+    parser.add_argument("--gaps", type=int, nargs="+", default=(1, 2), help="frames between source and target")
     parser.add_argument("--batches", type=int, default=4, help="validation batches of 16 pairs per gap")
     args = parser.parse_args()
     model, recipe, _ = load_model(args.checkpoint, device="cpu")
