@@ -82,13 +82,17 @@ def test_shared_class_tc_averages_the_classes_every_model_scores(evaluated):
     models = evaluated["results"]["models"]
     per_class = [m["temporal_consistency"]["tc_per_class"] for m in models.values()]
     shared = [c for c in per_class[0] if all(tc[c] is not None for tc in per_class)]
-    assert shared
-    for model, tc in zip(models.values(), per_class):
-        assert model["summary"]["shared-class TC"] == pytest.approx(sum(tc[c] for c in shared) / len(shared))
+    for model, tc in zip(models.values(), per_class):  # the tiny untrained models may share no class
+        expected = sum(tc[c] for c in shared) / len(shared) if shared else None
+        assert model["summary"]["shared-class TC"] == pytest.approx(expected)
     alone = {"a": {"temporal_consistency": {"tc_per_class": {"road": 0.9, "bicycle": 0.0, "sky": 0.6}}},
              "b": {"temporal_consistency": {"tc_per_class": {"road": 0.7, "bicycle": None, "sky": 0.9}}}}
     add_shared_class_tc(alone)  # b never predicts bicycle: its TC leaves b's mean, and a's shared mean too
     assert [alone[k]["temporal_consistency"]["tc_shared_classes"] for k in "ab"] == pytest.approx([0.75, 0.8])
+    apart = {"a": {"temporal_consistency": {"tc_per_class": {"road": 0.9, "sky": None}}},
+             "b": {"temporal_consistency": {"tc_per_class": {"road": None, "sky": 0.9}}}}
+    add_shared_class_tc(apart)
+    assert [apart[k]["temporal_consistency"]["tc_shared_classes"] for k in "ab"] == [None, None]
 
 
 def test_every_model_and_reference_is_reported(evaluated):
