@@ -88,7 +88,8 @@ def test_mirrored_training_clips_keep_the_geometry_and_turn_the_other_way():
         assert torch.equal(clip.images, reference.images.flip(-1))
         assert float(clip.K[0, 2]) == pytest.approx(64 - 1 - float(reference.K[0, 2]))
         T, T_ref = relative_poses(clip.poses[None])[0, 0], relative_poses(reference.poses[None])[0, 0]
-        assert float(T[0, 2]) == pytest.approx(-float(T_ref[0, 2]), abs=1e-6)  # the yaw's sine changes sign
+        mirror = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0]))
+        assert torch.allclose(T, mirror @ T_ref @ mirror, atol=1e-6)  # yaw, roll and sideways motion change sign
         rigid = rigid_flow(clip.depth[:1], T[None], clip.K[None])[0]
         static = ~clip.moving[0, 0]
         assert (rigid - clip.flow[0]).abs()[:, static].max() < 1e-3  # pixels: mirrored flow is the mirrored rigid flow
