@@ -56,6 +56,8 @@ class PoseVectorDecoder(nn.Module):
 class PixelPoseHead(PoseHead):
     """Pixel motion encoder + ConvGRU motion update + 1x1 ego-motion decoder."""
 
+    reads_features = False
+
     class Args(PluginArgs):
         """Arguments of ``pixels``.
 

@@ -109,12 +109,15 @@ class PoseHead(nn.Module, ABC):
         motion_update: the ConvGRU over the camera state.
         ego_motion_decoder: ``D_ego``.
         camera_channels: channels ``C_c`` of the camera state.
+        reads_features: False for a head that reads only the frames (``Features.image``), never ``h`` or the
+            skips; a training stage then need not encode frames for their pose alone.
     """
 
     motion_encoder: nn.Module
     motion_update: nn.Module
     ego_motion_decoder: nn.Module
     camera_channels: int
+    reads_features: bool = True
 
     @abstractmethod
     def forward(self, previous: Features, current: Features, camera: Tensor | None) -> tuple[Tensor, Tensor]:

@@ -90,6 +90,10 @@ class StageSpec(Strict):
     steps: int = Field(gt=0)
     grad_clip: float | None = Field(None, gt=0)
     flow_loss: FlowLossSpec = FlowLossSpec()
+    view_synthesis: Literal["forward", "backward"] = Field(
+        "forward", description="how L_Photo renders the anchor from a source: forward, the paper's eq. 1 (the source "
+        "splatted with its own depth); backward, monodepth2's inverse warp (the source sampled with the anchor's "
+        "depth), which encodes only the anchor where the pose head reads pixels")
     on_nonfinite: Literal["stop", "skip"] = "stop"
     skip: bool = False
 

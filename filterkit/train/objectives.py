@@ -52,7 +52,8 @@ def segmentation(r: Rollout) -> Tensor:
 
 def photometric(r: Rollout) -> Tensor:
     """``L_Photo`` of the view synthesis (eq. 2-3): per-pixel minimum over the sources of the reprojection error of
-    ``x^_t = F_fwd(x_s, D_s, T_{s -> t}, K)``, with monodepth2's auto-masking."""
+    the anchor rendered from each (``x^_t = F_fwd(x_s, D_s, T_{s -> t}, K)``, or the ``backward`` inverse warp), with
+    monodepth2's auto-masking."""
     warped, valid = zip(*(r.synthesised_anchor(s) for s in r.sources))
     sources = [r.clip.images[:, s] for s in r.sources]
     with full_precision(warped[0]):
@@ -60,10 +61,10 @@ def photometric(r: Rollout) -> Tensor:
 
 
 def smoothness(r: Rollout) -> Tensor:
-    """``L_Reg`` (eq. 4): edge-aware smoothness of each source's mean-normalised disparity ``d_s^-1`` (the
-    disparity that the view synthesis warps with), averaged over the sources."""
+    """``L_Reg`` (eq. 4): edge-aware smoothness of the mean-normalised disparity that the view synthesis warps with
+    (each source's ``d_s^-1``, averaged; the anchor's with the ``backward`` view synthesis)."""
     terms = []
-    for s in r.sources:
+    for s in r.synthesis_depth_frames:
         disp = r.frame_depth(s).disp[FULL_RES]
         with full_precision(disp):
             terms.append(edge_aware_smoothness(disp.float(), r.clip.images[:, s]))
@@ -138,6 +139,7 @@ class StageObjective(nn.Module):
         super().__init__()
         self.model = model
         self.frames, self.terms, self.loc = list(spec.frames), tuple(active_terms(spec)), loc
+        self.view_synthesis = spec.view_synthesis
         self._teacher = (teacher,)
         self._terms = {term: TERMS[term] for term in self.terms}
         if "residual_flow" in self._terms:
@@ -146,7 +148,7 @@ class StageObjective(nn.Module):
     def rollout(self, clip: Clip) -> Rollout:
         """A rollout of the model over ``clip`` with this stage's frames and teacher."""
         return Rollout(self.model, clip, self.frames, self._teacher[0], self.loc,
-                       decode_propagated="temporal_consistency" in self.terms)
+                       decode_propagated="temporal_consistency" in self.terms, view_synthesis=self.view_synthesis)
 
     def forward(self, clip: Clip) -> dict[str, Tensor]:
         r = self.rollout(clip)

@@ -6,7 +6,8 @@ Two ways of running the filter over a clip, chosen by the stage's frames:
 * **per frame** (frames after the anchor, stage 1's triplet ``(t-1, t, t+1)``): each frame is encoded on its own,
   the anchor is segmented from its own features, and each other frame is a *source* of the self-supervised view
   synthesis (paper eq. 1): ``x^_t = F_fwd(x_s, D_s, T_{s -> t}, K)``, with the source's own depth ``D_s`` and the
-  camera motion from the source to the anchor;
+  camera motion from the source to the anchor; or, with the stage's ``view_synthesis: backward``, monodepth2's
+  inverse warp of each source with the anchor's depth;
 * **unrolled** (a causal clip ending at the anchor: pairs ``(t-1, t)``, clips of six): the filter runs
   ``init`` + ``step`` over the frames, exactly as at inference, and the ego-warped image of each step
   ``x^_t = F_fwd(x_{t-1}, D(s_{t-1}), T_{t-1 -> t}, K)`` uses the depth of the state it warps and the pose of the
@@ -27,7 +28,7 @@ from torch import Tensor, nn
 from filterkit.data.sample import Clip
 from filterkit.errors import RecipeError, RecipeIssue
 from filterkit.filter.state import Depth, Features, StepOutputs
-from filterkit.geometry import forward_warp, invert_pose
+from filterkit.geometry import backward_warp, forward_warp, invert_pose, rigid_flow
 
 FULL_RES = 1  # stride of the full-resolution depth the image warps use
 
@@ -70,12 +71,13 @@ class Rollout:
         teacher: the stage's flow teacher, or None.
         loc: the stage's place in the recipe (``stages.1``), for error messages.
         decode_propagated: the unrolled filter also decodes its propagated states (``L_TC`` needs them).
+        view_synthesis: ``forward`` or ``backward`` (:meth:`synthesised_anchor`).
     """
 
     def __init__(self, model: nn.Module, clip: Clip, frames: list[int], teacher: nn.Module | None = None,
-                 loc: str = "stages", decode_propagated: bool = True):
+                 loc: str = "stages", decode_propagated: bool = True, view_synthesis: str = "forward"):
         self.model, self.clip, self.teacher, self.loc = model, clip, teacher, loc
-        self.decode_propagated = decode_propagated
+        self.decode_propagated, self.view_synthesis = decode_propagated, view_synthesis
         self.anchor = frames.index(0)
         self.causal = is_causal(frames)
         self.T = clip.images.shape[1]
@@ -115,25 +117,52 @@ class Rollout:
         return self._cached(("frame_logits", i),
                             lambda: self.model.decode_segmentation(self.features(i).h, self.features(i)))
 
+    def pose_input(self, i: int) -> Features:
+        """What the pose head reads of frame ``i``: its features, or, for a head that reads only pixels
+        (``PoseHead.reads_features`` False), the frame alone, without encoding it (``h`` is then empty,
+        ``(B, 0, H, W)``)."""
+        if self.model.pose_head.reads_features:
+            return self.features(i)
+        image = self.clip.images[:, i]
+        return Features(h=image[:, :0], image_size=self.size, image=image)
+
+    def _pose(self, earlier: int, later: int) -> Tensor:
+        """``(B, 4, 4)`` ``T_{earlier -> later}`` from the ego-motion decoder, which sees the frames in time order."""
+        return self._cached(("pose", earlier, later), lambda: self.model.estimate_ego_motion(
+            self.pose_input(earlier), self.pose_input(later)).T)
+
     def pose_to_anchor(self, s: int) -> Tensor:
-        """``(B, 4, 4)`` ``T_{s -> anchor}``; the ego-motion decoder always sees the two frames in time order and the
-        pose of a later source is the inverse (as monodepth2 does)."""
+        """``(B, 4, 4)`` ``T_{s -> anchor}``; the pose of a later source is the inverse (as monodepth2 does)."""
+        a = self.anchor
+        return self._pose(s, a) if s < a else invert_pose(self._pose(a, s).float())
 
-        def compute() -> Tensor:
-            a = self.anchor
-            if s < a:
-                return self.model.estimate_ego_motion(self.features(s), self.features(a)).T
-            return invert_pose(self.model.estimate_ego_motion(self.features(a), self.features(s)).T.float())
+    def pose_from_anchor(self, s: int) -> Tensor:
+        """``(B, 4, 4)`` ``T_{anchor -> s}``; the pose of an earlier source is the inverse."""
+        a = self.anchor
+        return self._pose(a, s) if s > a else invert_pose(self._pose(s, a).float())
 
-        return self._cached(("pose_to_anchor", s), compute)
+    @property
+    def synthesis_depth_frames(self) -> list[int]:
+        """The frames whose depth the view synthesis warps with: each source (``forward``) or the anchor
+        (``backward``)."""
+        return [self.anchor] if self.view_synthesis == "backward" else self.sources
 
     def synthesised_anchor(self, s: int) -> tuple[Tensor, Tensor]:
-        """Paper eq. 1 for source ``s``: ``(warped, valid)``, ``(B, 3, H, W)`` and ``(B, 1, H, W)``."""
+        """The anchor rendered from source ``s``: ``(warped, valid)``, ``(B, 3, H, W)`` and ``(B, 1, H, W)``.
+
+        ``forward``: paper eq. 1, ``F_fwd(x_s, D_s, T_{s -> anchor}, K)``. ``backward``: monodepth2's inverse warp,
+        ``x_s`` sampled at the rigid flow of the anchor's depth under ``T_{anchor -> s}``.
+        """
 
         def compute() -> tuple[Tensor, Tensor]:
+            images, K = self.clip.images, self.clip.K
+            if self.view_synthesis == "backward":
+                depth, pose = self.frame_depth(self.anchor).depth[FULL_RES], self.pose_from_anchor(s)
+                with full_precision(depth):
+                    return backward_warp(images[:, s], rigid_flow(depth.float(), pose.float(), K))
             depth, pose = self.frame_depth(s).depth[FULL_RES], self.pose_to_anchor(s)
             with full_precision(depth):
-                return forward_warp(self.clip.images[:, s], depth.float(), pose.float(), self.clip.K)
+                return forward_warp(images[:, s], depth.float(), pose.float(), K)
 
         return self._cached(("synthesised", s), compute)
 
