@@ -6,7 +6,8 @@
 # (docs/results.md, "Frame size and batch").
 # Loss weights: the paper's lambda_D = 2 and lambda_TC = 1; lambda_Reg = 1e-3 (monodepth2's value) instead of the
 # paper's 1e-5. Learning rates follow the paper's ratios between stages. The flow teacher is the data's ground-truth
-# residual flow.
+# residual flow. Stage 1 renders the anchor by monodepth2's backward warp, not the paper's forward one: half the cost
+# of a step, as accurate over two seeds (docs/results.md, "Backward view synthesis").
 seed: 0
 device: auto
 
@@ -47,6 +48,7 @@ stages:
   - name: geometry
     goal: segmentation and self-supervised depth and ego-motion (eqs. 2-4)
     frames: [-2, 0, 2]  # twice the parallax of neighbours: abs-rel 0.25, not 0.37, after 750 steps (docs/results.md)
+    view_synthesis: backward  # the anchor's depth; the sources are not encoded
     losses: {segmentation: 1.0, photometric: 2.0, smoothness: 2.0e-3}  # lambda_Reg 1e-3 (monodepth2), see docs/results.md
     trainable: [image_encoder, motion_encoder, motion_update, ego_motion_decoder, depth_decoder,
                 segmentation_decoder]
