@@ -121,7 +121,8 @@ class Rollout:
         """What the pose head reads of frame ``i``: its features, or, for a head that reads only pixels
         (``PoseHead.reads_features`` False), the frame alone, without encoding it (``h`` is then empty,
         ``(B, 0, H, W)``)."""
-        if self.model.pose_head.reads_features:
+        head = self.model.pose_head
+        if head is None or head.reads_features:  # without a head, estimate_ego_motion says which is missing
             return self.features(i)
         image = self.clip.images[:, i]
         return Features(h=image[:, :0], image_size=self.size, image=image)
