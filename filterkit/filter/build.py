@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import torch
 from pydantic import BaseModel
 
 from filterkit.errors import PluginLoadError
@@ -28,7 +29,9 @@ def _build(registry: Registry, group: str, where: str, component: Any, interface
 def build_filter(spec: BaseModel, registry: Registry | None = None) -> StructuredFilter:
     """The filter a recipe's ``model`` section describes (``load_recipe(path).model``).
 
-    Every head is sized from the encoder's declared :class:`~filterkit.filter.interfaces.FeatureInfo`.
+    Every head is sized from the encoder's declared :class:`~filterkit.filter.interfaces.FeatureInfo`. The weights
+    are channels-last: the convolutions run faster so on the GPU (with autocast) and on the CPU (a stage-1 step of
+    the synthetic recipe 0.29-0.36 s against 0.32-0.46 s, docs/training.md, "Devices").
 
     Args:
         spec: the validated ``model`` section.
@@ -48,7 +51,7 @@ def build_filter(spec: BaseModel, registry: Registry | None = None) -> Structure
     }
     parts = {key: None if c is None else _build(registry, g, w, c, i, feature_info=info)
              for key, (g, w, c, i) in optional.items()}
-    return StructuredFilter(
+    model = StructuredFilter(
         image_encoder=encoder,
         segmentation_decoder=_build(registry, "seg_heads", "model.seg_head", spec.seg_head, SegmentationHead,
                                     feature_info=info, num_classes=spec.num_classes),
@@ -60,3 +63,4 @@ def build_filter(spec: BaseModel, registry: Registry | None = None) -> Structure
         max_depth=spec.max_depth,
         **parts,
     )
+    return model.to(memory_format=torch.channels_last)

@@ -17,6 +17,18 @@ _C1 = 0.01**2
 _C2 = 0.03**2
 
 
+def _box_mean_3x3(x: torch.Tensor) -> torch.Tensor:
+    """``(B, C, H, W)`` mean of each pixel's 3x3 window, reflection-padded: monodepth2's
+    ``AvgPool2d(3, 1)`` after ``ReflectionPad2d(1)``.
+
+    A depthwise convolution with a constant kernel, not ``avg_pool2d``: on the CPU it takes a third of the time,
+    forward and backward (``benchmarks/photometric_speed.py``).
+    """
+    C = x.shape[1]
+    kernel = x.new_full((C, 1, 3, 3), 1.0 / 9.0)
+    return F.conv2d(F.pad(x, (1, 1, 1, 1), mode="reflect"), kernel, groups=C)
+
+
 def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """Structural similarity map of two images, as monodepth2 computes it.
 
@@ -40,7 +52,7 @@ def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     C = check_shape("x", x, "B C H W")[1]
     check_shape("y", y, "B C H W")
     check_same("shape", x=tuple(x.shape), y=tuple(y.shape))
-    moments = F.avg_pool2d(F.pad(torch.cat((x, y, x * x, y * y, x * y), 1), (1, 1, 1, 1), mode="reflect"), 3, 1)
+    moments = _box_mean_3x3(torch.cat((x, y, x * x, y * y, x * y), 1))
     mu_x, mu_y, xx, yy, xy = moments.split(C, dim=1)
     mu_xy = mu_x * mu_y
     var_x, var_y, cov = xx - mu_x * mu_x, yy - mu_y * mu_y, xy - mu_xy

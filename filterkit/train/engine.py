@@ -42,8 +42,7 @@ def _build_model(recipe: Any, device: torch.device) -> nn.Module:
     from filterkit.filter.build import build_filter
 
     torch.manual_seed(recipe.seed)
-    model = build_filter(recipe.model).to(device)
-    return model.to(memory_format=torch.channels_last) if device.type == "cuda" else model
+    return build_filter(recipe.model).to(device)
 
 
 def _has_checkpoints(folder: Path) -> bool:
