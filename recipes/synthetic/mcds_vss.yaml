@@ -53,9 +53,9 @@ stages:
     trainable: [image_encoder, motion_encoder, motion_update, ego_motion_decoder, depth_decoder,
                 segmentation_decoder]
     optimizer: {name: adam, lr: 5.0e-4}
-    schedule: {name: step, step_size: 3000, gamma: 0.4}  # 2e-4 for the last 400 steps, after depth locked in
+    schedule: {name: step, step_size: 2400, gamma: 0.4}  # 2e-4 for the last 400 steps, after depth locked in
     batch_size: 8
-    steps: 3400
+    steps: 2800
   - name: residual_flow
     goal: distillation of object motion (eq. 5)
     frames: [-1, 0]
