@@ -1,13 +1,14 @@
-"""What a stage-1 step costs at other frame sizes, batch sizes and view syntheses: the trade-off that chose the
-synthetic recipe's.
+"""What a stage-1 step costs at other frame sizes, batch sizes, view syntheses and memory formats: the trade-off
+that chose the synthetic recipe's.
 
 Times forward, backward and optimiser step of the recipe's first stage (``filterkit.bench.train_step``, random
-clips) for every ``--sizes`` x ``--batches`` x ``--view-synthesis`` setting, in rounds that visit each in turn, so
-that a machine whose speed drifts (a shared CPU) slows them all alike. Prints the median seconds per step and per
-clip. docs/results.md ("Frame size and batch", "Backward view synthesis") puts them beside what stage 1 learns.
+clips) for every ``--sizes`` x ``--batches`` x ``--view-synthesis`` x ``--memory-formats`` setting, in rounds that
+visit each in turn, so that a machine whose speed drifts (a shared CPU) slows them all alike. Prints the median
+seconds per step and per clip. docs/results.md ("Frame size and batch", "Backward view synthesis") puts them beside
+what stage 1 learns; docs/training.md ("Devices") the memory formats.
 
     PYTHONPATH=. python benchmarks/frame_size.py [--recipe R] [--sizes 64x128 96x192] [--batches 8 4]
-        [--view-synthesis forward backward] [--rounds 4]
+        [--view-synthesis forward backward] [--memory-formats channels_last contiguous] [--rounds 4]
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from filterkit.recipe import load_recipe
 
 REPO = Path(__file__).resolve().parents[1]
 STEPS_PER_ROUND = 3
+MEMORY_FORMATS = {"channels_last": torch.channels_last, "contiguous": torch.contiguous_format}
 
 
 def main() -> None:
@@ -35,32 +37,36 @@ def main() -> None:
     parser.add_argument("--batches", type=int, nargs="+", default=[8, 4])
     parser.add_argument("--view-synthesis", nargs="+", default=["forward", "backward"],
                         choices=["forward", "backward"])
+    parser.add_argument("--memory-formats", nargs="+", default=["channels_last"], choices=list(MEMORY_FORMATS),
+                        help="of the weights (build_filter's is channels_last)")
     parser.add_argument("--rounds", type=int, default=4)
     args = parser.parse_args()
     recipe = load_recipe(args.recipe)
     cpu = torch.device("cpu")
-    settings = [(tuple(int(v) for v in size.split("x")), batch, view)
-                for size, batch, view in itertools.product(args.sizes, args.batches, args.view_synthesis)]
+    settings = [(tuple(int(v) for v in size.split("x")), batch, view, fmt) for size, batch, view, fmt in
+                itertools.product(args.sizes, args.batches, args.view_synthesis, args.memory_formats)]
     stages = {view: recipe.stages[0].model_copy(update={"view_synthesis": view}) for view in args.view_synthesis}
-    torch.manual_seed(recipe.seed)
-    model = build_filter(recipe.model)
-    for size, batch, view in settings:  # warm-up
-        training_step(model, stages[view], 0, size, batch, cpu)
+    models = {}
+    for fmt in args.memory_formats:
+        torch.manual_seed(recipe.seed)
+        models[fmt] = build_filter(recipe.model).to(memory_format=MEMORY_FORMATS[fmt])
+    for size, batch, view, fmt in settings:  # warm-up
+        training_step(models[fmt], stages[view], 0, size, batch, cpu)
     seconds: dict = {setting: [] for setting in settings}
     for _ in range(args.rounds):
-        for size, batch, view in settings:
+        for size, batch, view, fmt in settings:
             start = time.perf_counter()
             for _ in range(STEPS_PER_ROUND):
-                training_step(model, stages[view], 0, size, batch, cpu)
-            seconds[(size, batch, view)].append((time.perf_counter() - start) / STEPS_PER_ROUND)
+                training_step(models[fmt], stages[view], 0, size, batch, cpu)
+            seconds[(size, batch, view, fmt)].append((time.perf_counter() - start) / STEPS_PER_ROUND)
     stage = recipe.stages[0]
     print(f"{args.recipe.name} stage 1 ({stage.name}, {len(stage.frames)} frames), {torch.get_num_threads()} "
           f"threads, median of {args.rounds} rounds of {STEPS_PER_ROUND} steps\n")
-    print("| frames | batch | view synthesis | s per step | s per clip |\n|---|---:|---|---:|---:|")
-    for (H, W), batch, view in settings:
-        s = statistics.median(seconds[((H, W), batch, view)])
-        print(f"| {H}x{W} | {batch} | {view} | {s:.3f} | {s / batch:.3f} |")
-
+    print("| frames | batch | view synthesis | weights | s per step | s per clip |\n|---|---:|---|---|---:|---:|")
+    for setting in settings:
+        (H, W), batch, view, fmt = setting
+        s = statistics.median(seconds[setting])
+        print(f"| {H}x{W} | {batch} | {view} | {fmt} | {s:.3f} | {s / batch:.3f} |")
 
 if __name__ == "__main__":
     main()

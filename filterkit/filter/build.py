@@ -31,7 +31,7 @@ def build_filter(spec: BaseModel, registry: Registry | None = None) -> Structure
 
     Every head is sized from the encoder's declared :class:`~filterkit.filter.interfaces.FeatureInfo`. The weights
     are channels-last: the convolutions run faster so on the GPU (with autocast) and on the CPU (a stage-1 step of
-    the synthetic recipe 0.29-0.36 s against 0.32-0.46 s, docs/training.md, "Devices").
+    the synthetic recipe 0.222 s against 0.249 s, docs/training.md, "Devices").
 
     Args:
         spec: the validated ``model`` section.

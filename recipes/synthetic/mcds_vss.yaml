@@ -55,7 +55,7 @@ stages:
     optimizer: {name: adam, lr: 5.0e-4}
     schedule: {name: step, step_size: 2400, gamma: 0.4}  # 2e-4 for the last 400 steps, after depth locked in
     batch_size: 8
-    steps: 2800
+    steps: 2800  # 3400 learned no better depth (docs/results.md, "Faster steps")
   - name: residual_flow
     goal: distillation of object motion (eq. 5)
     frames: [-1, 0]
