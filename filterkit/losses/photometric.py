@@ -21,8 +21,8 @@ def _box_mean_3x3(x: torch.Tensor) -> torch.Tensor:
     """``(B, C, H, W)`` mean of each pixel's 3x3 window, reflection-padded: monodepth2's
     ``AvgPool2d(3, 1)`` after ``ReflectionPad2d(1)``.
 
-    A depthwise convolution with a constant kernel, not ``avg_pool2d``: on the CPU it takes a third of the time,
-    forward and backward (``benchmarks/photometric_speed.py``).
+    A depthwise convolution with a constant kernel, not ``avg_pool2d``: on the CPU it is 2.6-4.2x faster with the
+    backward pass (docs/geometry.md, ``benchmarks/photometric_speed.py``).
     """
     C = x.shape[1]
     kernel = x.new_full((C, 1, 3, 3), 1.0 / 9.0)
