@@ -68,5 +68,6 @@ def main() -> None:
         s = statistics.median(seconds[setting])
         print(f"| {H}x{W} | {batch} | {view} | {fmt} | {s:.3f} | {s / batch:.3f} |")
 
+
 if __name__ == "__main__":
     main()
