@@ -4,6 +4,8 @@ The paper's small variant (appendix "Image Encoder & Segmentation Decoder"): Res
 its stride-32 features stay at stride 8, followed by atrous spatial pyramid pooling. ``h_t`` is the ASPP output
 (256 channels at stride 8 for ResNet18, 15.3M parameters with the ASPP); the stride-4 features are the skip of the
 DeepLabV3+ decoder. Any timm model that supports ``output_stride`` works (``resnet10t`` for the synthetic recipes).
+``extra_skip_indices`` passes further levels after it, e.g. the stride-2 stem for a U-Net depth decoder
+(``depth_head.args.skips``), which on a coarse state grid needs the finer features to draw object edges.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from ._timm import TimmModel, create_features
 
 
 class DeepLabV3PlusEncoder(ImageEncoder):
-    """``h = ASPP(backbone(x))`` at output stride 8 or 16, with the stride-4 features as skip."""
+    """``h = ASPP(backbone(x))`` at output stride 8 or 16; skips: the stride-4 features, then any extra levels."""
 
     class Args(PluginArgs):
         """Arguments of ``deeplabv3plus``.
@@ -32,7 +34,9 @@ class DeepLabV3PlusEncoder(ImageEncoder):
             model: timm backbone name.
             output_stride: stride of ``h`` (the backbone's last stages are dilated).
             out_index: the timm feature level that feeds the ASPP (-1: the last one).
-            low_level_index: the timm feature level of the decoder's skip (1: stride 4 for ResNets).
+            low_level_index: the timm feature level of the decoder's skip (1: stride 4 for ResNets), ``skips[0]``.
+            extra_skip_indices: further timm levels passed as ``skips[1:]`` (0: stride 2 for ResNets), for
+                decoders that read them; the segmentation decoder reads ``skips[0]`` only.
             aspp_channels: channels of the ASPP, hence of ``h`` and of the scene state.
             atrous_rates: ASPP dilation rates (12, 24, 36 at output stride 8; 6, 12, 18 at 16).
             weights: local timm weights file of ``model`` (ImageNet, as in the paper), or None.
@@ -42,20 +46,28 @@ class DeepLabV3PlusEncoder(ImageEncoder):
         output_stride: Literal[8, 16] = 8
         out_index: int = -1
         low_level_index: int = 1
+        extra_skip_indices: tuple[int, ...] = ()
         aspp_channels: int = Field(256, gt=0)
         atrous_rates: tuple[int, int, int] = (12, 24, 36)
         weights: Path | None = None
 
     def __init__(self, args: Args):
         super().__init__()
+        levels = (args.low_level_index, *args.extra_skip_indices, args.out_index)
         self.backbone = create_features(args.model, args.weights, field="model.backbone.args.weights",
-                                        out_indices=(args.low_level_index, args.out_index),
-                                        output_stride=args.output_stride)
-        (low_channels, channels), (low_stride, stride) = (self.backbone.feature_info.channels(),
-                                                          self.backbone.feature_info.reduction())
+                                        out_indices=levels, output_stride=args.output_stride)
+        info = self.backbone.feature_info  # its channels and strides follow ``levels``; the outputs, the network
+        absolute = [level % len(info.info) for level in levels]
+        if len(set(absolute)) != len(levels):
+            raise ValueError(f"backbone deeplabv3plus: low_level_index, extra_skip_indices and out_index must name "
+                             f"distinct feature levels, got {levels}")
+        self._positions = tuple(sorted(absolute).index(a) for a in absolute)  # where each of ``levels`` comes out
+        *skip_channels, channels = info.channels()
+        *skip_strides, stride = info.reduction()
         self.aspp = ASPP(channels, list(args.atrous_rates), args.aspp_channels)
-        self.feature_info = FeatureInfo(args.aspp_channels, stride, (low_channels,), (low_stride,))
+        self.feature_info = FeatureInfo(args.aspp_channels, stride, tuple(skip_channels), tuple(skip_strides))
 
     def forward(self, images: Tensor) -> Features:
-        low, deep = self.backbone(images)
-        return Features(h=self.aspp(deep), skips=(low,))
+        outputs = self.backbone(images)
+        *skips, deep = (outputs[p] for p in self._positions)
+        return Features(h=self.aspp(deep), skips=tuple(skips))

@@ -47,6 +47,21 @@ def test_the_paper_encoders_declare_the_paper_shapes():
     assert abs(sum(p.numel() for p in hrnet.parameters()) - 9.56e6) < 0.01e6
 
 
+@torch.no_grad()
+def test_deeplab_extra_skips_come_after_the_decoders_skip_in_the_order_asked():
+    args = {"model": "resnet10t", "out_index": 2, "aspp_channels": 8, "atrous_rates": [2, 4, 6]}
+    encoder = build("backbones", "deeplabv3plus", {**args, "extra_skip_indices": [0]}).eval()
+    plain = build("backbones", "deeplabv3plus", args).eval()
+    assert (encoder.feature_info.skip_strides, encoder.feature_info.skip_channels) == ((4, 2), (64, 64))
+    plain.load_state_dict(encoder.state_dict())
+    x = torch.rand(1, 3, 32, 64)
+    features, reference = encoder(x), plain(x)
+    assert torch.equal(features.skips[0], reference.skips[0]) and torch.equal(features.h, reference.h)
+    assert torch.equal(features.skips[1], encoder.backbone(x)[0])  # the stride-2 stem, whatever timm's order
+    with pytest.raises(ValueError, match="distinct feature levels, got \\(1, -4\\)"):
+        build("backbones", "deeplabv3plus", {**args, "out_index": -4})  # level 1 again
+
+
 def test_weights_come_from_a_local_file(tmp_path):
     reference = timm.create_model("resnet10t", pretrained=False)
     path = tmp_path / "resnet10t.pth"

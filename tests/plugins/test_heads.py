@@ -69,6 +69,15 @@ def test_depth_decoder_with_skips_reads_the_frame_skip_after_upsampling():
         build("depth_heads", "mcds_vss", {"skips": True}, feature_info=FeatureInfo(16, 8))
 
 
+def test_depth_decoder_with_skips_at_two_strides_reads_each_after_its_upsampling():
+    info = FeatureInfo(16, 8, skip_channels=(6, 3), skip_strides=(4, 2))
+    depth = build("depth_heads", "mcds_vss", {"channels": [8, 8, 4, 4, 4], "skips": True}, feature_info=info)
+    assert depth.block_skips == [None, None, 0, 1, None]
+    scene, skips = torch.rand(2, 16, 4, 8), (torch.rand(2, 6, 8, 16), torch.rand(2, 3, 16, 32))
+    assert depth(scene, (1,), skips)[1].shape == (2, 1, 32, 64)
+    assert not torch.allclose(depth(scene, (1,), skips)[1], depth(scene, (1,), (skips[0], torch.rand(2, 3, 16, 32)))[1])
+
+
 def pose_head(**args):
     args = {"motion_channels": [8, 8, 4], "camera_channels": 6, "decoder_channels": [6, 6, 4, 4], **args}
     return build("pose_heads", "mcds_vss", args, feature_info=INFO)
