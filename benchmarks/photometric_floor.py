@@ -23,7 +23,7 @@ from filterkit.data.sample import collate_clips
 from filterkit.data.synthetic import Nuisance, SplitSizes, SyntheticArgs, SyntheticDataset
 from filterkit.geometry import forward_warp
 from filterkit.geometry.pose import compose, invert_pose
-from filterkit.losses import min_reprojection_loss
+from filterkit.losses import matched_gain, min_reprojection_loss
 
 OFF = {"exposure": 0.0, "white_balance": 0.0, "noise": 0.0, "blur_probability": 0.0, "glitch_probability": 0.0}
 SETTINGS = {
@@ -34,11 +34,6 @@ SETTINGS = {
                                         "white_balance": Nuisance().white_balance},
     "glitches only": {**OFF, "glitch_probability": Nuisance().glitch_probability},
 }
-
-
-def matched_gain(image: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """``image`` scaled per channel so that its mean over ``valid`` pixels is that of ``target``."""
-    return image * (target * valid).sum((2, 3), keepdim=True) / (image * valid).sum((2, 3), keepdim=True).clamp(1e-6)
 
 
 def loss(clip, depths, moving: bool = True, match_gain: bool = False) -> float:

@@ -120,3 +120,12 @@ def test_flow_loss_options_need_the_residual_flow_term(tmp_path, registry):
     misplaced = "photometric: 2.0}\n    flow_loss: {moving_threshold: 0.5}"
     [issue] = issues_of(write(tmp_path, "r.yaml", VALID.replace("photometric: 2.0}", misplaced)), registry)
     assert "stages.0: " in issue and "flow_loss sets options of the residual_flow loss term" in issue
+
+
+def test_photometric_loss_options_need_a_photometric_term(tmp_path, registry):
+    matched = "photometric: 2.0}\n    photometric_loss: {match_gain: true}"
+    recipe = load_recipe(write(tmp_path, "r.yaml", VALID.replace("photometric: 2.0}", matched)), registry)
+    assert recipe.stages[0].photometric_loss.match_gain and not recipe.stages[1].photometric_loss.match_gain
+    misplaced = "losses: {residual_flow: 1.0}\n    photometric_loss: {match_gain: true}"
+    [issue] = issues_of(write(tmp_path, "r.yaml", VALID.replace("losses: {residual_flow: 1.0}", misplaced)), registry)
+    assert "stages.1: " in issue and "photometric_loss sets options of the photometric and ego_photometric" in issue

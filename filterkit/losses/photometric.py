@@ -2,6 +2,8 @@
 
 ``L_Photo = alpha / 2 (1 - SSIM(I_ego, I_t)) + (1 - alpha) |I_ego - I_t|_1``, with monodepth2's SSIM, auto-masking
 and per-pixel minimum over source frames (Godard et al. 2019, ``layers.py`` and ``trainer.py`` of monodepth2).
+Optionally each source is first scaled per colour channel to the target's mean (:func:`matched_gain`), which undoes
+the exposure and white-balance changes of an auto-exposure camera between frames.
 """
 
 from __future__ import annotations
@@ -83,6 +85,28 @@ def photometric_error(pred: torch.Tensor, target: torch.Tensor, alpha: float = 0
     return alpha / 2 * (1 - ssim(pred, target)).mean(1, keepdim=True) + (1 - alpha) * l1
 
 
+def matched_gain(image: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """``image`` times a gain per image and colour channel that gives it ``target``'s mean over the ``valid`` pixels.
+
+    The gain ``sum(valid target) / sum(valid image)`` is a constant of the loss (detached): the loss compares the
+    images after one closed-form brightness correction, as direct methods with per-frame affine brightness do
+    (Engel et al., "Direct Sparse Odometry", 2018), without the offset.
+
+    Args:
+        image: ``(B, C, H, W)``, e.g. a warped source frame.
+        target: ``(B, C, H, W)``.
+        valid: ``(B, 1, H, W)`` weights of the pixels that count (1 where the warp is defined).
+
+    Example:
+        >>> x = torch.rand(1, 3, 4, 4)
+        >>> torch.allclose(matched_gain(0.5 * x, x, torch.ones(1, 1, 4, 4)), x)
+        True
+    """
+    with torch.no_grad():
+        gain = (target * valid).sum((2, 3), keepdim=True) / (image * valid).sum((2, 3), keepdim=True).clamp_min(1e-6)
+    return image * gain
+
+
 def min_reprojection_error(
     warped: Sequence[torch.Tensor],
     valid: Sequence[torch.Tensor],
@@ -90,6 +114,7 @@ def min_reprojection_error(
     target: torch.Tensor,
     alpha: float = 0.85,
     tie_noise: float = 1e-5,
+    match_gain: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-pixel minimum photometric error over source frames, with monodepth2's auto-masking.
 
@@ -101,6 +126,9 @@ def min_reprojection_error(
     Holes of the forward warp never count as a zero error: their error is ``inf``, so they cannot win the minimum.
     A hole also spoils SSIM's 3x3 window, so each pixel within one pixel of a hole counts as one too.
 
+    With ``match_gain`` every source, warped or not, is compared after :func:`matched_gain` to the target (a warped
+    one over the pixels its warp covers), so that a change of exposure between frames is no photometric error.
+
     Args:
         warped: ``S`` source frames warped into the target, each ``(B, 3, H, W)``.
         valid: their validity masks, each ``(B, 1, H, W)`` (1 where the warp is defined).
@@ -108,6 +136,7 @@ def min_reprojection_error(
         target: ``(B, 3, H, W)`` target frame.
         alpha: SSIM weight of :func:`photometric_error`.
         tie_noise: standard deviation of the noise added to the identity errors.
+        match_gain: scale each source per colour channel to the target's mean first.
 
     Returns:
         ``error`` ``(B, 1, H, W)``, the per-pixel minimum (finite), and ``automask`` ``(B, 1, H, W)``, 1.0 where a
@@ -123,6 +152,10 @@ def min_reprojection_error(
         check_same(f"shape of target and warped[{i}]", target=(B, C, H, W), **{f"warped[{i}]": tuple(w.shape)})
         check_same(f"shape of target and sources[{i}]", target=(B, C, H, W), **{f"sources[{i}]": tuple(s.shape)})
         check_same(f"shape of valid[{i}]", expected=(B, 1, H, W), **{f"valid[{i}]": tuple(v.shape)})
+    if match_gain:
+        whole = torch.ones_like(target[:, :1])
+        sources = [matched_gain(s, target, whole) for s in sources]
+        warped = [matched_gain(w, target, v.to(target.dtype)) for w, v in zip(warped, valid)]
     identity = torch.cat([photometric_error(s, target, alpha) for s in sources], 1)
     identity = identity + tie_noise * torch.randn_like(identity)
     reprojection = []
@@ -139,6 +172,7 @@ def min_reprojection_loss(
     sources: Sequence[torch.Tensor],
     target: torch.Tensor,
     alpha: float = 0.85,
+    match_gain: bool = False,
 ) -> torch.Tensor:
     """The paper's ``L_Photo`` over a target frame and its source frames: the mean of
     :func:`min_reprojection_error` over all pixels, as monodepth2 averages it.
@@ -149,9 +183,10 @@ def min_reprojection_loss(
         sources: the ``S`` source frames unwarped, each ``(B, 3, H, W)``.
         target: ``(B, 3, H, W)`` target frame.
         alpha: SSIM weight.
+        match_gain: scale each source per colour channel to the target's mean first (:func:`matched_gain`).
 
     Returns:
         Scalar loss.
     """
-    error, _ = min_reprojection_error(warped, valid, sources, target, alpha)
+    error, _ = min_reprojection_error(warped, valid, sources, target, alpha, match_gain=match_gain)
     return error.mean()

@@ -76,6 +76,14 @@ class FlowLossSpec(Strict):
                                            "over the others (motion-balanced); none: the paper's plain mean")
 
 
+class PhotometricLossSpec(Strict):
+    """Options of ``L_Photo`` (the ``photometric`` and ``ego_photometric`` terms)."""
+
+    match_gain: bool = Field(False, description="scale each source frame per colour channel to the anchor's mean "
+                             "(over the pixels its warp covers) before the loss, which undoes exposure and white-"
+                             "balance changes between frames; false: monodepth2's loss")
+
+
 class StageSpec(Strict):
     """One training stage (paper, appendix table "training stages and hyper-parameters")."""
 
@@ -90,6 +98,7 @@ class StageSpec(Strict):
     steps: int = Field(gt=0)
     grad_clip: float | None = Field(None, gt=0)
     flow_loss: FlowLossSpec = FlowLossSpec()
+    photometric_loss: PhotometricLossSpec = PhotometricLossSpec()
     view_synthesis: Literal["forward", "backward"] = Field(
         "forward", description="how L_Photo renders the anchor from a source: forward, the paper's eq. 1 (the source "
         "splatted with its own depth); backward, monodepth2's inverse warp (the source sampled with the anchor's "
@@ -105,9 +114,13 @@ class StageSpec(Strict):
         return frames
 
     @model_validator(mode="after")
-    def _flow_loss_needs_its_term(self) -> StageSpec:
+    def _loss_options_need_their_terms(self) -> StageSpec:
         if self.flow_loss.moving_threshold is not None and not self.losses.get("residual_flow"):
             raise ValueError("flow_loss sets options of the residual_flow loss term, which this stage does not weight")
+        if self.photometric_loss.match_gain and not (self.losses.get("photometric") or
+                                                     self.losses.get("ego_photometric")):
+            raise ValueError("photometric_loss sets options of the photometric and ego_photometric loss terms, which "
+                             "this stage does not weight")
         return self
 
 

@@ -50,14 +50,15 @@ def segmentation(r: Rollout) -> Tensor:
     return _labelled_ce(r.unrolled_logits().flatten(0, 1), clip.labels.flatten(0, 1), clip.label_mask.flatten())
 
 
-def photometric(r: Rollout) -> Tensor:
+def photometric(r: Rollout, match_gain: bool = False) -> Tensor:
     """``L_Photo`` of the view synthesis (eq. 2-3): per-pixel minimum over the sources of the reprojection error of
     the anchor rendered from each (``x^_t = F_fwd(x_s, D_s, T_{s -> t}, K)``, or the ``backward`` inverse warp), with
-    monodepth2's auto-masking."""
+    monodepth2's auto-masking; each source gain-matched to the anchor with ``match_gain``."""
     warped, valid = zip(*(r.synthesised_anchor(s) for s in r.sources))
     sources = [r.clip.images[:, s] for s in r.sources]
     with full_precision(warped[0]):
-        return min_reprojection_loss(list(warped), list(valid), sources, r.clip.images[:, r.anchor])
+        return min_reprojection_loss(list(warped), list(valid), sources, r.clip.images[:, r.anchor],
+                                     match_gain=match_gain)
 
 
 def smoothness(r: Rollout) -> Tensor:
@@ -87,14 +88,16 @@ def residual_flow(r: Rollout, moving_threshold: float | None = None) -> Tensor:
     return torch.stack(terms).mean()
 
 
-def ego_photometric(r: Rollout) -> Tensor:
+def ego_photometric(r: Rollout, match_gain: bool = False) -> Tensor:
     """``L_Ego`` (eq. 9): ``1/T sum_t L_Photo(x^_t, x_t)`` of the ego-warped images of the unrolled filter, whose
-    poses come from the recurrent camera state; with the auto-masking of stage 1 against the unwarped ``x_{t-1}``."""
+    poses come from the recurrent camera state; with the auto-masking of stage 1 against the unwarped ``x_{t-1}``
+    (and its gain matching with ``match_gain``)."""
     images, terms = r.clip.images, []
     for t in range(1, r.T):
         warped, valid = r.ego_warped_image(t, "ego_photometric")
         with full_precision(warped):
-            terms.append(min_reprojection_loss([warped], [valid], [images[:, t - 1]], images[:, t]))
+            terms.append(min_reprojection_loss([warped], [valid], [images[:, t - 1]], images[:, t],
+                                               match_gain=match_gain))
     return torch.stack(terms).mean()
 
 
@@ -144,6 +147,9 @@ class StageObjective(nn.Module):
         self._terms = {term: TERMS[term] for term in self.terms}
         if "residual_flow" in self._terms:
             self._terms["residual_flow"] = partial(residual_flow, moving_threshold=spec.flow_loss.moving_threshold)
+        for term in ("photometric", "ego_photometric"):
+            if term in self._terms:
+                self._terms[term] = partial(TERMS[term], match_gain=spec.photometric_loss.match_gain)
 
     def rollout(self, clip: Clip) -> Rollout:
         """A rollout of the model over ``clip`` with this stage's frames and teacher."""

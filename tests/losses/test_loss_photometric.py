@@ -4,7 +4,7 @@ import kornia
 import pytest
 import torch
 
-from filterkit.losses import min_reprojection_error, min_reprojection_loss, photometric_error, ssim
+from filterkit.losses import matched_gain, min_reprojection_error, min_reprojection_loss, photometric_error, ssim
 
 C1, C2 = 0.01**2, 0.03**2
 
@@ -120,6 +120,31 @@ def test_gradient_reaches_the_warp_only_where_it_wins():
     min_reprojection_loss([warped], [torch.ones(1, 1, 8, 10)], [src_a], target).backward()
     assert warped.grad[..., :2].eq(0).all()  # pixels 0-2 see only static columns; SSIM reaches one column out
     assert warped.grad[..., 5:].abs().min() > 0
+
+
+def test_matched_gain_undoes_a_gain_per_channel_over_the_valid_pixels_and_is_a_constant():
+    target = torch.rand(2, 3, 6, 8) + 0.1
+    gains = torch.tensor([[1.6, 1.5, 1.7], [0.6, 0.65, 0.55]]).view(2, 3, 1, 1)
+    valid = torch.ones(2, 1, 6, 8)
+    valid[:, :, :, :3] = 0
+    image = (target * gains).requires_grad_()
+    image_outside = image.detach().clone()
+    image_outside[..., :3] = 0.9  # pixels outside the valid area do not change the gain
+    assert torch.allclose(matched_gain(image, target, valid)[..., 3:], target[..., 3:], atol=1e-6)
+    assert torch.allclose(matched_gain(image_outside, target, valid)[..., 3:], target[..., 3:], atol=1e-6)
+    matched_gain(image, target, valid).sum().backward()
+    assert torch.allclose(image.grad, (1 / gains).expand_as(image), rtol=1e-5)  # the gain is not differentiated
+
+
+def test_with_matched_gain_an_exposure_jump_is_no_photometric_error():
+    target, src_a, src_b = frames()
+    ones = torch.ones(1, 1, 8, 10)
+    brighter = target * torch.tensor([1.65, 1.6, 1.7]).view(1, 3, 1, 1)  # a glitch frame, perfectly warped
+    plain, _ = min_reprojection_error([brighter], [ones], [src_a], target)
+    matched, automask = min_reprojection_error([brighter], [ones], [src_a], target, match_gain=True)
+    assert plain.mean() > 0.05 and matched.abs().max() < 1e-5 and automask.eq(1).all()
+    loss = min_reprojection_loss([brighter], [ones], [src_a], target, match_gain=True)
+    assert loss.item() == pytest.approx(matched.mean().item(), abs=1e-7)
 
 
 def test_bad_lists_are_reported():

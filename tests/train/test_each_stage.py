@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from filterkit.data.sample import collate_clips
-from filterkit.losses import flow_distillation_loss
+from filterkit.losses import flow_distillation_loss, min_reprojection_loss
 from filterkit.recipe.load import load_recipe
 from filterkit.registry import build
 from filterkit.train import checkpoint as ckpt
@@ -84,3 +84,26 @@ def test_the_residual_flow_term_follows_the_stages_flow_loss(tiny_recipe):
                                        r.flow_source_image(t, "residual_flow")[1], threshold)
                 for t in range(1, r.T)]).mean()
             assert objective(clip)["residual_flow"].item() == pytest.approx(expected.item(), rel=1e-6)
+
+
+def test_the_photometric_term_follows_the_stages_photometric_loss(tiny_recipe):
+    stages = [{"name": "geometry", "photometric_loss": {"match_gain": True}}]
+    recipe = load_recipe(tiny_recipe(steps=2, stages=stages))
+    model, matched = _build_model(recipe, torch.device("cpu")).eval(), recipe.stages[0]
+    plain = matched.model_copy(update={"photometric_loss": matched.photometric_loss.model_copy(
+        update={"match_gain": False})})
+    clip = collate_clips([build_dataset(recipe.data, "train", matched.frames, 0, True)[i] for i in range(2)])
+    values = []
+    with torch.no_grad():
+        for spec in (matched, plain):
+            objective = StageObjective(model, spec)
+            r = objective.rollout(clip)
+            warped, valid = zip(*(r.synthesised_anchor(s) for s in r.sources))
+            sources = [clip.images[:, s] for s in r.sources]
+            torch.manual_seed(0)
+            expected = min_reprojection_loss(list(warped), list(valid), sources, clip.images[:, r.anchor],
+                                             match_gain=spec.photometric_loss.match_gain)
+            torch.manual_seed(0)
+            values.append(objective(clip)["photometric"].item())
+            assert values[-1] == pytest.approx(expected.item(), rel=1e-6)
+    assert values[0] != pytest.approx(values[1], rel=1e-3)  # the frames' gains differ (the camera nuisance)
