@@ -80,6 +80,7 @@ stages:
     losses: {segmentation: 1.0, temporal_consistency: 1.0}
     trainable: [feature_fusion, segmentation_decoder]
     optimizer: {name: adam, lr: 1.0e-4}
+    schedule: {name: cosine}  # more consistent than a constant rate for three of three seeds (docs/results.md)
     batch_size: 4
     steps: 300
 
