@@ -15,7 +15,7 @@ from filterkit.arguments import add_eval_arguments
 from filterkit.data.sample import collate_clips
 from filterkit.errors import RecipeError
 from filterkit.eval import SUMMARY_COLUMNS, evaluate, model_names
-from filterkit.eval.report import add_shared_class_tc
+from filterkit.eval.report import add_shared_class_tc, shared_class_tc, shared_classes
 from filterkit.eval.run import main
 from filterkit.metrics import DepthMetrics, MeanIoU, RelativePoseError, TemporalConsistency, relative_poses
 from filterkit.recipe import load_recipe
@@ -94,6 +94,22 @@ def test_shared_class_tc_averages_the_classes_every_model_scores(evaluated):
     add_shared_class_tc(apart)
     assert [apart[k]["temporal_consistency"]["tc_shared_classes"] for k in "ab"] == [None, None]
 
+
+
+def test_segmented_class_tc_leaves_out_classes_a_model_does_not_segment():
+    def model(tc: dict, iou: dict) -> dict:
+        return {"temporal_consistency": {"tc_per_class": tc}, "segmentation": {"iou": iou}}
+
+    models = {"a": model({"road": 0.9, "rider": 0.0, "sky": 0.6}, {"road": 0.9, "rider": 0.0, "sky": 0.7}),
+              "b": model({"road": 0.7, "rider": 0.3, "sky": 0.8}, {"road": 0.8, "rider": 0.01, "sky": 0.049}),
+              "no TC": {"segmentation": {"iou": {"road": 0.0}}}}  # not compared
+    assert shared_classes(models) == ["road", "rider", "sky"]
+    assert shared_classes(models, min_iou=0.01) == ["road", "sky"]  # a does not segment riders
+    assert shared_classes(models, min_iou=0.05) == ["road"]  # nor b the sky, at 0.049
+    assert shared_classes(models, min_iou=0.0) == ["road", "rider", "sky"]
+    assert shared_class_tc(models) == pytest.approx({"a": 0.5, "b": 0.6})
+    assert shared_class_tc(models, min_iou=0.05) == pytest.approx({"a": 0.9, "b": 0.7})
+    assert shared_class_tc(models, min_iou=0.95) == {"a": None, "b": None}
 
 def test_every_model_and_reference_is_reported(evaluated):
     results = evaluated["results"]

@@ -51,25 +51,55 @@ def summary(result: dict[str, Any]) -> dict[str, float | None]:
     return row
 
 
-def add_shared_class_tc(models: dict[str, dict[str, Any]]) -> None:
-    """Sets ``temporal_consistency.tc_shared_classes`` of every model: its mean TC over the classes all score.
+def _scored(models: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    return {name: m for name, m in models.items() if "tc_per_class" in m.get("temporal_consistency", {})}
+
+
+def shared_classes(models: dict[str, dict[str, Any]], min_iou: float | None = None) -> list[str]:
+    """The classes that every model with TC scores (and, with ``min_iou``, segments with at least that IoU).
 
     Args:
         models: results of each model, with ``temporal_consistency.tc_per_class`` (class -> TC or None) where TC
             was measured; models without it are left out of the comparison.
+        min_iou: also leave out the classes whose ``segmentation.iou`` is below this for some model: TC of a class
+            a model does not segment measures only how its stray pixels of that class move.
+
+    Example:
+        >>> models = {"a": {"temporal_consistency": {"tc_per_class": {"road": 0.9, "bicycle": 0.0, "sky": 0.8}},
+        ...                 "segmentation": {"iou": {"road": 0.9, "bicycle": 0.0, "sky": 0.02}}},
+        ...           "b": {"temporal_consistency": {"tc_per_class": {"road": 0.7, "bicycle": None, "sky": 0.9}},
+        ...                 "segmentation": {"iou": {"road": 0.8, "bicycle": 0.0, "sky": 0.5}}}}
+        >>> shared_classes(models), shared_classes(models, min_iou=0.05)
+        (['road', 'sky'], ['road'])
+    """
+    scored = list(_scored(models).values())
+
+    def shared(c: str) -> bool:
+        return all(m["temporal_consistency"]["tc_per_class"].get(c) is not None
+                   and (min_iou is None or (m.get("segmentation", {}).get("iou", {}).get(c) or 0.0) >= min_iou)
+                   for m in scored)
+
+    return [c for c in (scored[0]["temporal_consistency"]["tc_per_class"] if scored else {}) if shared(c)]
+
+
+def shared_class_tc(models: dict[str, dict[str, Any]], min_iou: float | None = None) -> dict[str, float | None]:
+    """Each model's mean TC over :func:`shared_classes` (None where no class is shared).
 
     Example:
         >>> models = {"a": {"temporal_consistency": {"tc_per_class": {"road": 0.9, "bicycle": 0.0, "sky": 0.8}}},
         ...           "b": {"temporal_consistency": {"tc_per_class": {"road": 0.7, "bicycle": None, "sky": 0.9}}}}
-        >>> add_shared_class_tc(models)
-        >>> [round(m["temporal_consistency"]["tc_shared_classes"], 3) for m in models.values()]
-        [0.85, 0.8]
+        >>> {name: round(tc, 3) for name, tc in shared_class_tc(models).items()}
+        {'a': 0.85, 'b': 0.8}
     """
-    scored = [m["temporal_consistency"] for m in models.values() if "tc_per_class" in m.get("temporal_consistency", {})]
-    shared = [c for c in (scored[0]["tc_per_class"] if scored else {})
-              if all(tc["tc_per_class"].get(c) is not None for tc in scored)]
-    for tc in scored:
-        tc["tc_shared_classes"] = sum(tc["tc_per_class"][c] for c in shared) / len(shared) if shared else None
+    classes = shared_classes(models, min_iou)
+    return {name: sum(m["temporal_consistency"]["tc_per_class"][c] for c in classes) / len(classes) if classes
+            else None for name, m in _scored(models).items()}
+
+
+def add_shared_class_tc(models: dict[str, dict[str, Any]]) -> None:
+    """Sets ``temporal_consistency.tc_shared_classes`` of every model that has TC (:func:`shared_class_tc`)."""
+    for name, tc in shared_class_tc(models).items():
+        models[name]["temporal_consistency"]["tc_shared_classes"] = tc
 
 
 def _cell(column: str, value: float | None) -> str:
