@@ -68,7 +68,9 @@ stages:
     flow_teacher: {name: ground_truth, args: {kind: residual_flow}}
   - name: ego_filter
     goal: ego-motion filter over clips (eq. 9)
-    frames: [-5, -4, -3, -2, -1, 0]
+    # 12 frames, not 6: the camera state runs longer, as over the evaluation's 30 frames; lower pose errors in 4
+    # of 4 runs (docs/results.md, "Stage 3 on longer clips")
+    frames: [-11, -10, -9, -8, -7, -6, -5, -4, -3, -2, -1, 0]
     losses: {ego_photometric: 1.0}
     trainable: [motion_encoder, motion_update, ego_motion_decoder]
     optimizer: {name: adam, lr: 1.0e-4}
