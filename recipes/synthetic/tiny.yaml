@@ -22,7 +22,7 @@ data:
 stages:
   - {name: geometry, batch_size: 2, steps: 2}
   - {name: residual_flow, batch_size: 2, steps: 2}
-  - {name: ego_filter, batch_size: 2, steps: 2}
+  - {name: ego_filter, frames: [-5, -4, -3, -2, -1, 0], batch_size: 2, steps: 2}  # 6 of its sequences' 8 frames
   - {name: temporal, batch_size: 2, steps: 2}
 
 eval:
