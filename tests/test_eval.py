@@ -95,7 +95,6 @@ def test_shared_class_tc_averages_the_classes_every_model_scores(evaluated):
     assert [apart[k]["temporal_consistency"]["tc_shared_classes"] for k in "ab"] == [None, None]
 
 
-
 def test_segmented_class_tc_leaves_out_classes_a_model_does_not_segment():
     def model(tc: dict, iou: dict) -> dict:
         return {"temporal_consistency": {"tc_per_class": tc}, "segmentation": {"iou": iou}}
@@ -110,6 +109,7 @@ def test_segmented_class_tc_leaves_out_classes_a_model_does_not_segment():
     assert shared_class_tc(models) == pytest.approx({"a": 0.5, "b": 0.6})
     assert shared_class_tc(models, min_iou=0.05) == pytest.approx({"a": 0.9, "b": 0.7})
     assert shared_class_tc(models, min_iou=0.95) == {"a": None, "b": None}
+
 
 def test_every_model_and_reference_is_reported(evaluated):
     results = evaluated["results"]
