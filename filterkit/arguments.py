@@ -44,6 +44,9 @@ def add_eval_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--compare", nargs="+", type=Path, default=[], metavar="CKPT",
                         help="more checkpoints (of any recipe) for the same table")
     parser.add_argument("--names", nargs="+", help="a name per checkpoint for the table")
+    parser.add_argument("--model-recipes", nargs="+", metavar="RECIPE",
+                        help="per checkpoint, a recipe whose filter to build and give the modules the checkpoint has "
+                             "trained (e.g. one without a predict step); '-' rebuilds the checkpoint's own")
     parser.add_argument("--split", help="split to evaluate (default: the recipe's eval.split)")
     parser.add_argument("--out", type=Path, help="output folder (default: <output.dir>/eval)")
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), help="default: the recipe's device")

@@ -13,7 +13,7 @@ from tiny_checkpoints import PER_FRAME, one_thread, save_checkpoint, write_recip
 from filterkit.api import load_model
 from filterkit.arguments import add_eval_arguments
 from filterkit.data.sample import collate_clips
-from filterkit.errors import RecipeError
+from filterkit.errors import FilterkitError, RecipeError
 from filterkit.eval import SUMMARY_COLUMNS, evaluate, model_names
 from filterkit.eval.report import add_shared_class_tc, shared_class_tc, shared_classes
 from filterkit.eval.run import main
@@ -158,3 +158,17 @@ def test_command_line(evaluated, tmp_path, capsys):
     assert main(args) == 0
     assert "| ours |" in capsys.readouterr().out
     assert json.loads((tmp_path / "results.json").read_text())["sequences"] == 1
+
+
+def test_command_line_builds_the_filter_of_another_recipe(evaluated, tmp_path, capsys):
+    parser = argparse.ArgumentParser()
+    add_eval_arguments(parser)
+    per_frame = write_recipe(tmp_path, "per_frame", model=PER_FRAME)
+    common = [str(evaluated["recipe"]), "--checkpoint", str(evaluated["filter"]), "--compare", str(evaluated["filter"]),
+              "--out", str(tmp_path / "out"), "--device", "cpu", "--max-sequences", "1", "--names", "own", "other"]
+    assert main(parser.parse_args([*common, "--model-recipes", "-", str(per_frame)])) == 0
+    models = json.loads((tmp_path / "out" / "results.json").read_text())["models"]
+    assert models["own"]["summary"]["residual EPE (moving)"] is not None  # the checkpoint's own filter, object step
+    assert models["other"]["summary"]["residual EPE (moving)"] is None  # the per-frame filter: no predict step
+    with pytest.raises(FilterkitError, match="expected one per checkpoint \\(2\\), got 1"):
+        main(parser.parse_args([*common, "--model-recipes", str(per_frame)]))

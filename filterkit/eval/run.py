@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from filterkit.api import load_model
 from filterkit.data.sample import collate_clips
-from filterkit.errors import ComponentNotFound, DataError
+from filterkit.errors import ComponentNotFound, DataError, FilterkitError
 from filterkit.eval.flows import ground_truth_teachers, has_flow_ground_truth, sequence_flows, tc_teacher
 from filterkit.eval.meters import ModelMeters, PanelFrame, References
 from filterkit.eval.report import add_shared_class_tc, summary, write_results
@@ -109,8 +109,11 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
     names = names or model_names(checkpoints)
     if len(names) != len(checkpoints) or len(set(names)) != len(names):
         raise ValueError(f"names: expected {len(checkpoints)} distinct names, got {names}")
+    recipes = recipes or [None] * len(checkpoints)
+    if len(recipes) != len(checkpoints):
+        raise FilterkitError(f"model recipes: expected one per checkpoint ({len(checkpoints)}), got {len(recipes)}")
     dev = pick_device(device or recipe.device)
-    models = [load_model(c, dev, r) for c, r in zip(checkpoints, recipes or [None] * len(checkpoints), strict=True)]
+    models = [load_model(c, dev, r) for c, r in zip(checkpoints, recipes)]
     dataset = build_dataset(recipe.data, split, spec.frames, recipe.seed, augment=False)
     count = min(len(dataset), max_sequences or spec.max_sequences or len(dataset))
     if count == 0:
@@ -164,7 +167,8 @@ def main(args: argparse.Namespace) -> int:
     """``filterkit eval``: prints the main table."""
     from filterkit.eval.report import markdown_table
 
+    recipes = [None if r == "-" else load_recipe(r) for r in args.model_recipes] if args.model_recipes else None
     results = evaluate(args.recipe, [args.checkpoint, *args.compare], split=args.split, out=args.out,
-                       names=args.names, device=args.device, max_sequences=args.max_sequences)
+                       names=args.names, device=args.device, max_sequences=args.max_sequences, recipes=recipes)
     print(markdown_table(results))
     return 0
