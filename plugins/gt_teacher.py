@@ -6,7 +6,11 @@ Clips carry forward flow ``F_i`` (frame ``i`` -> ``i+1``, at frame ``i``'s pixel
 * source one frame after the target: ``F_target`` (or ``R_target``) is already that flow;
 * source one frame before the target: the backward flow ``B`` at the target's pixels solves
   ``B(q) = -F_source(q + B(q))``, found by fixed-point iteration from ``-F_source`` (exact where the flow is
-  smooth, a guess in occlusions); the object-motion part is ``-R_source(q + B(q))``.
+  smooth, a guess in occlusions); the object-motion part is ``-R_source(q + B(q))``;
+* a source that a forward warp has moved (``source_warp``: the displacement of each of its frame's pixels, e.g. the
+  filter's ego warp ``x^_t``): the flow of kind ``flow`` points into the warped source,
+  :func:`~filterkit.geometry.flow_into_warped` (what RAFT between ``x^_t`` and ``x_t`` would give, paper eq. 5);
+  kind ``residual_flow`` stays the object motion alone, the residual of the true camera motion.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from torch import Tensor
 from filterkit.data.sample import Clip
 from filterkit.errors import DataError
 from filterkit.filter.interfaces import FlowTeacher
-from filterkit.geometry import backward_warp
+from filterkit.geometry import backward_warp, flow_into_warped
 from filterkit.registry import PluginArgs
 
 
@@ -50,12 +54,13 @@ class GroundTruthFlow(FlowTeacher):
         """Arguments of ``ground_truth``.
 
         Attributes:
-            kind: ``residual_flow`` (object motion only, for the residual flow decoder after ego compensation) or
-                ``flow`` (the whole optical flow, for the flow-only ablation).
+            kind: ``flow`` (the optical flow into the source: the whole flow for the flow-only ablation, into the
+                ego-warped frame the residual the ego warp leaves) or ``residual_flow`` (object motion alone,
+                what the residual would be with exact depth and camera motion).
             inversion_iterations: fixed-point iterations of the flow inversion.
         """
 
-        kind: Literal["flow", "residual_flow"] = "residual_flow"
+        kind: Literal["flow", "residual_flow"] = "flow"
         inversion_iterations: int = Field(10, ge=0)
 
     def __init__(self, args: Args):
@@ -63,7 +68,8 @@ class GroundTruthFlow(FlowTeacher):
         self.kind, self.iterations = args.kind, args.inversion_iterations
 
     @torch.no_grad()
-    def forward(self, source: Tensor, target: Tensor, *, clip: Clip, pair: tuple[int, int]) -> Tensor:
+    def forward(self, source: Tensor, target: Tensor, *, clip: Clip, pair: tuple[int, int],
+                source_warp: Tensor | None = None) -> Tensor:
         i, j = pair
         flow, residual = clip.flow, clip.residual_flow
         if flow is None or (self.kind == "residual_flow" and residual is None):
@@ -79,7 +85,10 @@ class GroundTruthFlow(FlowTeacher):
         else:
             raise DataError(f"flow teacher ground_truth needs consecutive frames, got frame-id gaps {sorted(gap)} "
                             f"between clip frames {i} and {j}")
-        return _resized(out, target.shape[-2:])
+        out = _resized(out, target.shape[-2:])
+        if source_warp is not None and self.kind == "flow":
+            out = flow_into_warped(out, source_warp)
+        return out
 
 
 def _resized(flow: Tensor, size: torch.Size) -> Tensor:

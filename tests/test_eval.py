@@ -118,9 +118,13 @@ def test_every_model_and_reference_is_reported(evaluated):
     assert {"segmentation", "temporal_consistency", "depth", "ego_motion", "residual_flow"} <= set(mcds)
     assert "residual_flow" not in per_frame and "depth" in per_frame  # the per-frame model keeps its depth head
     assert set(results["references"]) == {"layout prior", "constant depth", "identity rotation, mean forward motion",
-                                          "zero residual flow"}
-    zero = results["references"]["zero residual flow"]["residual_flow"]
-    assert zero["epe_static"] < 0.01 < zero["epe_moving"]  # the true residual flow is (almost) 0 off the movers
+                                          "zero residual flow (mcds)"}
+    flow = mcds["residual_flow"]
+    assert results["references"]["zero residual flow (mcds)"]["residual_flow"] == flow["zero"]
+    # the untrained filter's ego warp leaves the static scene misaligned too; the object motion alone is (almost) 0
+    # off the movers, so the residual flow's error against it there is its own length
+    assert flow["zero"]["epe_static"] > 0.01 and flow["zero"]["moving_pixels"] == flow["moving_pixels"] > 0
+    assert flow["object_motion"]["moving_pixels"] == flow["moving_pixels"]
 
 
 def test_files_are_written(evaluated):

@@ -4,9 +4,10 @@
   ``flow_cur_to_prev`` (``teacher(source=x_{t-1}, target=x_t)``) and, for the occlusion mask or the ETC-compatible
   protocol, ``flow_prev_to_cur`` (``teacher(source=x_t, target=x_{t-1})``). Without a teacher in the recipe, the
   ground truth is used where the clips carry it, OpenCV's DIS flow otherwise.
-* For the residual-flow error, where the clips carry ground truth, the filter's convention of it: at the pixels of
-  ``t``, pointing into ``t - 1``, the full flow and its object-motion part (the ``ground_truth`` teacher's
-  ``flow`` and ``residual_flow`` kinds), and the moving pixels of ``t`` (those of ``t - 1`` moved along the flow).
+* For the residual-flow error, where the clips carry ground truth, in the filter's convention (at the pixels of
+  ``t``, pointing into ``t - 1``): the full flow, from which each model's meters compose the residual its own ego
+  warp leaves, and its object-motion part (the ``ground_truth`` teacher's ``flow`` and ``residual_flow`` kinds),
+  and the moving pixels of ``t`` (those of ``t - 1`` moved along the flow).
 """
 
 from __future__ import annotations
@@ -71,7 +72,8 @@ def tc_teacher(spec: BaseModel | None, clip: Clip) -> tuple[nn.Module, str]:
 
 @torch.no_grad()
 def _teacher_flow(teacher: nn.Module, clip: Clip, source: int, target: int) -> Tensor:
-    extra = {"clip": clip, "pair": (source, target)} if getattr(teacher, "needs_clip", False) else {}
+    needs_clip = getattr(teacher, "needs_clip", False)
+    extra = {"clip": clip, "pair": (source, target), "source_warp": None} if needs_clip else {}
     return teacher(clip.images[:, source], clip.images[:, target], **extra).float()
 
 

@@ -7,8 +7,12 @@ Per frame ``t`` of a sequence, after the filter has run online over the frames b
 * depth (ground truth and a depth decoder): the depth of the fused state ``s_t`` decoded at full resolution;
 * ego-motion (ground-truth poses and a pose head): ``T_{t-1 -> t}`` of the filter's ego step, or for a filter
   without one, of its pose head on ``(h_{t-1}, h_t)`` from a zero camera state (as in stage 1);
-* residual flow (ground-truth flow): the step's residual flow, upsampled to the image, against the true residual
-  flow (after an ego step) or the whole flow (the flow-only ablation), on moving and static pixels.
+* residual flow (ground-truth flow): the step's residual flow, upsampled to the image, on moving and static
+  pixels, against the flow from the ego-warped frame ``x^_t`` (``x_{t-1}`` moved by the step's ego warp, with the
+  depth of ``s_{t-1}``) to ``x_t``: the misalignment the ego warp leaves, which the object step is there to undo
+  (:func:`~filterkit.geometry.flow_into_warped`); beside it a zero flow against the same, and the residual flow
+  against the true object motion, which it equals only where depth and camera motion are exact. For a filter
+  without ego step (flow-only), against the whole flow.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from filterkit.data.sample import Clip
 from filterkit.eval.flows import SequenceFlows
 from filterkit.eval.report import per_class
 from filterkit.filter.state import Features, StepOutputs
+from filterkit.geometry import flow_into_warped, rigid_flow
 from filterkit.metrics import (
     DepthMetrics,
     FlowEPE,
@@ -83,7 +88,7 @@ class ModelMeters:
         self.tc = TemporalConsistency(self.num_classes, **self.tc_options)
         self.depth = DepthMetrics(self.min_depth, self.max_depth)
         self.poses = RelativePoseError()
-        self.flow = FlowEPE()
+        self.flow, self.zero_flow, self.object_motion = FlowEPE(), FlowEPE(), FlowEPE()
         self.flow_kind = "residual_flow"
 
     @torch.no_grad()
@@ -102,7 +107,7 @@ class ModelMeters:
         """
         images, K, size = clip.images, clip.K, tuple(clip.images.shape[-2:])
         predicted_poses, panel = [], None
-        previous = previous_features = None
+        previous = previous_features = previous_depth = None
         for t in range(images.shape[1]):
             if t == 0:
                 out, state = model.init(images[:, 0], K)
@@ -116,10 +121,10 @@ class ModelMeters:
             if t > 0:
                 self.tc.update(previous, pred, flows.cur_to_prev[t], flows.prev_to_cur[t])
                 predicted_poses.append(self._pose(model, out, previous_features))
-                self._flow(out, flows, t, size)
+                self._flow(out, flows, t, previous_depth, K)
             if t == panel_at:
                 panel = self._panel(clip, t, out, pred, depth)
-            previous, previous_features = pred, out.features
+            previous, previous_features, previous_depth = pred, out.features, depth
         if clip.poses is not None and predicted_poses and predicted_poses[0] is not None:
             self.poses.update(torch.stack(predicted_poses, 1).cpu(), relative_poses(clip.poses).cpu())
         return panel
@@ -142,12 +147,17 @@ class ModelMeters:
             return None
         return model.estimate_ego_motion(previous_features, out.features).T
 
-    def _flow(self, out: StepOutputs, flows: SequenceFlows, t: int, size: tuple[int, int]) -> None:
-        if out.residual_flow is None or flows.gt_residual[t] is None:
+    def _flow(self, out: StepOutputs, flows: SequenceFlows, t: int, previous_depth: Tensor | None, K: Tensor) -> None:
+        if out.residual_flow is None or flows.gt_flow[t] is None:
             return
+        target, moving = flows.gt_flow[t], flows.gt_moving[t].cpu()
+        pred = upsample_flow(out.residual_flow.float(), tuple(target.shape[-2:])).cpu()
         self.flow_kind = "residual_flow" if out.ego_warped is not None else "optical_flow"
-        target = flows.gt_residual[t] if out.ego_warped is not None else flows.gt_flow[t]
-        self.flow.update(upsample_flow(out.residual_flow.float(), size).cpu(), target.cpu(), flows.gt_moving[t].cpu())
+        if out.ego_warped is not None:
+            self.object_motion.update(pred, flows.gt_residual[t].cpu(), moving)
+            target = flow_into_warped(target, rigid_flow(previous_depth.float(), out.pose.float(), K))
+        self.flow.update(pred, target.cpu(), moving)
+        self.zero_flow.update(torch.zeros_like(pred), target.cpu(), moving)
 
     @staticmethod
     def _panel(clip: Clip, t: int, out: StepOutputs, pred: Tensor, depth: Tensor | None) -> PanelFrame:
@@ -160,7 +170,8 @@ class ModelMeters:
 
     def results(self) -> dict[str, Any]:
         """The scores: ``segmentation``, ``temporal_consistency`` and, where measured, ``depth``, ``ego_motion``,
-        ``residual_flow`` (or ``optical_flow`` for a flow-only filter)."""
+        ``residual_flow`` (or ``optical_flow`` for a flow-only filter), with the scores of a zero flow against the
+        same (``zero``) and, for the residual flow, against the true object motion (``object_motion``)."""
         seg, tc = self.miou.compute(), self.tc.compute()
         out: dict[str, Any] = {
             "segmentation": {**seg, "iou": per_class(seg["iou"])},
@@ -171,14 +182,17 @@ class ModelMeters:
         if self.poses.pairs:
             out["ego_motion"] = self.poses.compute()
         if self.flow.counts["moving"] + self.flow.counts["static"]:
-            out[self.flow_kind] = self.flow.compute()
+            out[self.flow_kind] = {**self.flow.compute(), "zero": self.zero_flow.compute()}
+            if self.object_motion.counts["moving"] + self.object_motion.counts["static"]:
+                out[self.flow_kind]["object_motion"] = self.object_motion.compute()
         return out
 
 
 @dataclass
 class References:
-    """The trivial references of the measures with ground truth: the layout prior and a constant depth map, the
-    identity rotation with constant forward motion, and a zero residual flow.
+    """The trivial references of the measures with ground truth: the layout prior and a constant depth map, and the
+    identity rotation with constant forward motion (a zero residual flow is scored per model, against the residual
+    its own ego warp leaves).
 
     Args:
         prior: ``(1, H, W)`` layout prior (per-pixel median training depth), or None.
@@ -194,10 +208,9 @@ class References:
         self.prior_depth = DepthMetrics(self.min_depth, self.max_depth)
         self.constant_depth = DepthMetrics(self.min_depth, self.max_depth)
         self.trivial_poses = RelativePoseError()
-        self.zero_flow = FlowEPE()
 
     @torch.no_grad()
-    def update(self, clip: Clip, flows: SequenceFlows) -> None:
+    def update(self, clip: Clip) -> None:
         """Scores the references on one evaluation sequence."""
         if clip.depth is not None:
             for t in range(clip.depth.shape[1]):
@@ -208,9 +221,6 @@ class References:
         if clip.poses is not None:
             gt_poses = relative_poses(clip.poses).cpu()
             self.trivial_poses.update(trivial_poses(gt_poses), gt_poses)
-        for residual, moving in zip(flows.gt_residual[1:], flows.gt_moving[1:]):
-            if residual is not None:
-                self.zero_flow.update(torch.zeros_like(residual).cpu(), residual.cpu(), moving.cpu())
 
     def results(self) -> dict[str, dict[str, Any]]:
         """``{reference name: {section: scores}}`` for the references that were scored."""
@@ -221,6 +231,4 @@ class References:
             refs["constant depth"] = {"depth": self.constant_depth.compute()}
         if self.trivial_poses.pairs:
             refs["identity rotation, mean forward motion"] = {"ego_motion": self.trivial_poses.compute()}
-        if self.zero_flow.counts["moving"] + self.zero_flow.counts["static"]:
-            refs["zero residual flow"] = {"residual_flow": self.zero_flow.compute()}
         return refs

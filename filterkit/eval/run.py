@@ -95,7 +95,7 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
         ``models`` (name -> ``checkpoint``, ``stage``, ``recipe_hash``, ``segmentation``,
         ``temporal_consistency``, and where measured ``depth``, ``ego_motion``, ``residual_flow`` |
         ``optical_flow``, and ``summary``: the values of :data:`~filterkit.eval.report.SUMMARY_COLUMNS`), and
-        ``references`` (the trivial predictors' scores).
+        ``references`` (the trivial predictors' scores, a zero residual flow per model with a residual flow).
 
     Raises:
         DataError: the split has no sequence with the evaluation frames.
@@ -138,7 +138,7 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
         clip = (first if i == 0 else collate_clips([dataset[i]])).to(dev)
         flows = sequence_flows(clip, teacher, both_directions=meters[names[0]].tc.needs_flow_prev_to_cur,
                                ground_truth=ground_truth)
-        references.update(clip, flows)
+        references.update(clip)
         T = clip.images.shape[1]
         panel_at = T - 1 if i < spec.panels else None
         panels = {name: meters[name].run_sequence(model, clip, flows, panel_at)
@@ -155,6 +155,9 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
     for name, checkpoint, (_, _, payload) in zip(names, checkpoints, models):
         results["models"][name] = {"checkpoint": str(checkpoint), "stage": payload.get("stage"),
                                    "recipe_hash": payload.get("recipe_hash"), **meters[name].results()}
+    for name, scores in results["models"].items():
+        if "residual_flow" in scores:
+            results["references"][f"zero residual flow ({name})"] = {"residual_flow": scores["residual_flow"]["zero"]}
     add_shared_class_tc(results["models"])
     for scores in results["models"].values():
         scores["summary"] = summary(scores)

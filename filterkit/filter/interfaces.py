@@ -155,8 +155,9 @@ class FlowTeacher(nn.Module, ABC):
 
     Attributes:
         needs_clip: True when the teacher reads ground truth from the clip and is called as
-            ``teacher(source, target, clip=clip, pair=(i, j))`` with ``i``, ``j`` the frame indices of
-            ``source`` and ``target`` in the clip.
+            ``teacher(source, target, clip=clip, pair=(i, j), source_warp=W)`` with ``i``, ``j`` the frame indices
+            of ``source`` and ``target`` in the clip and ``W`` None, or, where ``source`` is frame ``i`` moved by a
+            forward warp (the filter's ego warp), ``(B, 2, H, W)`` the warp's displacement of each of its pixels.
     """
 
     needs_clip: bool = False

@@ -19,7 +19,7 @@ from filterkit.geometry.pose import (
     pose_vec_to_mat,
     rotation_to_euler,
 )
-from filterkit.geometry.warp import backward_warp, forward_warp, rigid_flow
+from filterkit.geometry.warp import backward_warp, flow_into_warped, forward_warp, rigid_flow
 
 __all__ = [
     "backproject",
@@ -28,6 +28,7 @@ __all__ = [
     "crop_intrinsics",
     "euler_to_rotation",
     "flip_intrinsics",
+    "flow_into_warped",
     "forward_warp",
     "invert_pose",
     "pixel_grid",

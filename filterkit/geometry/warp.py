@@ -286,3 +286,32 @@ def rigid_flow(depth: torch.Tensor, T: torch.Tensor, K: torch.Tensor, min_depth:
     moved = (T[:, :3, :3] @ points + T[:, :3, 3:]).view(B, 3, H, W)
     pixels, _ = project(moved, K, min_depth)
     return pixels - pixel_grid(H, W, depth)[:2].view(1, 2, H, W)
+
+
+def flow_into_warped(flow: torch.Tensor, displacement: torch.Tensor) -> torch.Tensor:
+    """The flow into a frame that a forward warp has moved: ``flow(q) + displacement(q + flow(q))``.
+
+    A pixel ``q`` of the target corresponds to ``p = q + flow(q)`` in the source frame, whose point the forward warp
+    moved to ``p + displacement(p)``. So this is the flow from the target into the warped source: for the filter's
+    ego warp (``displacement = rigid_flow(D_{t-1}, T_{t-1 -> t}, K)``) the residual misalignment that the residual
+    flow decoder must correct (paper eq. 5: the teacher's flow from the ego-warped frame ``x^_t`` to ``x_t``), the
+    true object motion only where depth and pose are exact. Valid where ``p`` lies in the source and is the point
+    the forward warp's z-buffer kept at ``q + result(q)`` (not occluded there).
+
+    Args:
+        flow: ``(B, 2, H, W)`` flow at the target's pixels into the source frame, pixels.
+        displacement: ``(B, 2, H, W)`` the warp's displacement of each source pixel, pixels.
+
+    Returns:
+        ``(B, 2, H, W)`` flow at the target's pixels into the warped source.
+
+    Example:
+        >>> flow, displacement = torch.zeros(1, 2, 1, 3), torch.zeros(1, 2, 1, 3)
+        >>> flow[:, 0] = -1.0  # the scene moved 1 px to the right
+        >>> displacement[:, 0] = 1.0  # and so did the warp of the source
+        >>> flow_into_warped(flow, displacement)[0, 0].tolist()  # nothing is left but where no source point came
+        [[-1.0, 0.0, 0.0]]
+    """
+    check_same("shape of displacement", flow=tuple(check_shape("flow", flow, "B 2 H W")),
+               displacement=tuple(check_shape("displacement", displacement, "B 2 H W")))
+    return flow + backward_warp(displacement, flow)[0]

@@ -200,13 +200,28 @@ class Rollout:
         previous = self.clip.images[:, t - 1]
         return previous, torch.ones_like(previous[:, :1])
 
+    def ego_displacement(self, t: int, term: str) -> Tensor:
+        """``(B, 2, H, W)`` where the ego warp of step ``t`` moves each pixel of ``x_{t-1}``: the rigid flow of
+        ``D(s_{t-1})`` under ``T_{t-1 -> t}`` (no gradient)."""
+        pose = self.require(self.outputs[t].pose, "the ego-motion T_{t-1 -> t} (StepOutputs.pose)", term)
+        depth = self.state_depth(t - 1)
+        with torch.no_grad(), full_precision(depth):
+            return rigid_flow(depth.float(), pose.float(), self.clip.K)
+
     def teacher_flow(self, t: int, term: str) -> Tensor:
-        """``(B, 2, H, W)`` the teacher's flow from :meth:`flow_source_image` to the frame ``x_t`` (no gradient)."""
+        """``(B, 2, H, W)`` the teacher's flow from :meth:`flow_source_image` to the frame ``x_t`` (no gradient).
+
+        A teacher that reads the clip's ground truth (``needs_clip``) is also told how the ego warp moved the source
+        (``source_warp``, :meth:`ego_displacement`; None for ``x_{t-1}`` itself)."""
 
         def compute() -> Tensor:
             teacher = self.teacher  # present: check_stage asks for one
             source = self.flow_source_image(t, term)[0].detach()
-            extra = {"clip": self.clip, "pair": (t - 1, t)} if getattr(teacher, "needs_clip", False) else {}
+            extra = {}
+            if getattr(teacher, "needs_clip", False):
+                warped = self.outputs[t].ego_warped is not None
+                extra = {"clip": self.clip, "pair": (t - 1, t),
+                         "source_warp": self.ego_displacement(t, term) if warped else None}
             with torch.no_grad(), full_precision(source):
                 return teacher(source, self.clip.images[:, t], **extra).float()
 

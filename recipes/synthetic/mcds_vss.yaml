@@ -5,8 +5,8 @@
 # recurrent camera state). 64x128, the batch sizes and the step counts were chosen by measured cost
 # (docs/results.md, "Frame size and batch").
 # Loss weights: the paper's lambda_D = 2 and lambda_TC = 1; lambda_Reg = 1e-3 (monodepth2's value) instead of the
-# paper's 1e-5. Learning rates follow the paper's ratios between stages. The flow teacher is the data's ground-truth
-# residual flow. Stage 1 renders the anchor by monodepth2's backward warp, not the paper's forward one: half the cost
+# paper's 1e-5. Learning rates follow the paper's ratios between stages. The flow teacher is the data's ground truth: the
+# exact flow from the ego-warped frame to the current one, as the paper's RAFT between them. Stage 1 renders the anchor by monodepth2's backward warp, not the paper's forward one: half the cost
 # of a step, as accurate over two seeds (docs/results.md, "Backward view synthesis").
 seed: 0
 device: auto
@@ -65,7 +65,9 @@ stages:
     optimizer: {name: adam, lr: 3.0e-4}
     batch_size: 8
     steps: 600
-    flow_teacher: {name: ground_truth, args: {kind: residual_flow}}
+    # the flow from x^_t, the frame moved by the filter's own ego warp, to x_t: what that warp leaves to undo; the
+    # true object motion alone is not what the decoder sees where depth is wrong (docs/results.md)
+    flow_teacher: {name: ground_truth, args: {kind: flow}}
   - name: ego_filter
     goal: ego-motion filter over clips (eq. 9)
     # 12 frames, not 6: the camera state runs longer, as over the evaluation's 30 frames; lower pose errors in 4

@@ -133,3 +133,34 @@ def test_the_photometric_objective_of_self_supervision_is_lowest_at_the_true_geo
     assert true.mean() < smaller.mean() and true.mean() < larger.mean()
     assert np.mean((true < smaller) & (true < larger)) > 0.8
     assert true.mean() < 0.7 * unwarped.mean()
+
+
+def test_the_flow_into_the_exactly_ego_warped_frame_is_the_object_motion(rendered):
+    """With the true depth and camera motion the ego warp leaves only the agents' own motion: the ``ground_truth``
+    teacher's flow into the warped frame (``source_warp``) equals its ``residual_flow``, and a wrong depth leaves a
+    misalignment on the static scene as well."""
+    from filterkit.data.sample import Clip
+    from filterkit.registry import build
+
+    scene, K, frames = rendered
+    f, g = frames[1], frames[2]
+    Kt = torch.from_numpy(K).float()[None]
+    two = lambda a, b: torch.cat([tensor(a), tensor(b)])[None]  # noqa: E731  (1, 2, C, H, W)
+    clip = Clip(images=two(f.rgb, g.rgb), K=Kt, labels=torch.zeros(1, 2, *SIZE, dtype=torch.long),
+                label_mask=torch.zeros(1, 2, dtype=torch.bool), frame_ids=torch.tensor([[1, 2]]),
+                flow=two(f.flow, g.flow), residual_flow=two(f.residual_flow, g.residual_flow))
+    flow, residual = (build("flow_teachers", "ground_truth", {"kind": kind}) for kind in ("flow", "residual_flow"))
+    images = clip.images[:, 0], clip.images[:, 1]
+    object_motion = residual(*images, clip=clip, pair=(0, 1))
+    whole = flow(*images, clip=clip, pair=(0, 1))
+    ego = rigid_flow(tensor(f.depth), relative_pose(scene, 1), Kt)
+    left = flow(*images, clip=clip, pair=(0, 1), source_warp=ego)
+    moving_next = backward_warp(tensor(f.moving.astype(np.float32)), whole, mode="nearest")[0][0, 0] > 0.5
+    error = (left - object_motion).norm(dim=1)[0]
+    # measured: median 5e-6 / 95th percentile 2e-5 px (up to 9 px at occlusion edges); agents move 6.5 px per frame
+    assert error.quantile(0.95) < 0.01
+    assert object_motion.norm(dim=1)[0][moving_next].median() > 3.0
+    assert residual(*images, clip=clip, pair=(0, 1), source_warp=ego).equal(object_motion)  # the residual of the truth
+    off = flow(*images, clip=clip, pair=(0, 1),
+               source_warp=rigid_flow(1.25 * tensor(f.depth), relative_pose(scene, 1), Kt))
+    assert (off - object_motion).norm(dim=1)[0][~moving_next].median() > 0.1  # measured 0.21 px

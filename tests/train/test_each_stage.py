@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from filterkit.data.sample import collate_clips
+from filterkit.geometry import backward_warp
 from filterkit.losses import flow_distillation_loss, min_reprojection_loss
 from filterkit.recipe.load import load_recipe
 from filterkit.registry import build
@@ -66,6 +67,27 @@ def test_a_flow_only_filter_distils_the_whole_flow_from_the_previous_frame(tiny_
     summary = run_stage(make_run(recipe), model, 1)
     assert math.isfinite(summary["loss"]["residual_flow"])
     assert any(not torch.equal(v, before[k]) for k, v in model.residual_flow_decoder.state_dict().items())
+
+
+def test_the_ground_truth_teacher_aligns_the_ego_warped_frame_with_the_current_one(tiny_recipe):
+    """Stage 2's target is the misalignment the filter's own ego warp leaves (paper eq. 5's teacher on ``x^_t``):
+    the ego-warped frame moved by it matches ``x_t`` far better than unmoved or moved by the true object motion."""
+    recipe = load_recipe(tiny_recipe(steps=2))
+    model, spec = _build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
+    clip = collate_clips([build_dataset(recipe.data, "train", spec.frames, 0, False)[i] for i in range(2)])
+    error = {}
+    for kind in ("flow", "residual_flow"):
+        r = StageObjective(model, spec, build("flow_teachers", "ground_truth", {"kind": kind})).rollout(clip)
+        with torch.no_grad():
+            warped, valid = r.ego_warped_image(1, "residual_flow")
+            flow = r.teacher_flow(1, "residual_flow")
+            aligned, inside = backward_warp(warped, flow)
+            both = ((backward_warp(valid, flow)[0] * inside > 0.99) & (valid > 0)).expand_as(warped)
+            error[kind] = (aligned - clip.images[:, 1]).abs()[both].mean().item()
+            error["none"] = (warped - clip.images[:, 1]).abs()[valid.expand_as(warped) > 0].mean().item()
+    # measured: 0.031 against 0.061 unmoved and 0.061 moved by the true object motion (the random depth's misalignment
+    # is everywhere); what is left is the forward warp's rounding of each point to its nearest pixel
+    assert error["flow"] < 0.6 * error["none"] and error["flow"] < 0.6 * error["residual_flow"], error
 
 
 def test_the_residual_flow_term_follows_the_stages_flow_loss(tiny_recipe):
