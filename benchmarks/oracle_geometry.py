@@ -1,0 +1,180 @@
+"""How much temporal consistency the filter gains with perfect geometry: stage 4 trained and evaluated with the
+true depth, camera motion and object motion in place of the learned ones.
+
+The filter's predict steps are replaced, for this script only, by steps that read the ground truth of the clip
+being run: the ego step forward-warps ``s_{t-1}`` with the true depth of frame ``t-1`` (inverse depth averaged
+over each state cell) and the true ``T_{t-1 -> t}``, and the object step backward-warps the result with the true
+object motion (the ``ground_truth`` teacher of kind ``residual_flow``, resized to the state grid), which is the
+flow into the exactly ego-warped frame. The checkpoint's stage 4 (``--stage``) is trained on top of a stage-3
+checkpoint with the recipe's settings (a stage already finished in ``DIR`` is not trained again), then evaluated
+beside the per-frame model, as the README's command does.
+
+``--moved-skips`` also decodes the propagated state for ``L_TC`` with the *previous* frame's skip features, moved
+by the true flow, instead of the current frame's: the propagated segmentation is then a prediction from the past
+alone (with the current skips, ``L_TC`` can be met by a decoder that leans on them).
+
+    PYTHONPATH=. python benchmarks/oracle_geometry.py RECIPE STAGE3_CKPT STAGE1_CKPT --out DIR [--moved-skips]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+import filterkit.api
+import filterkit.eval.meters
+import filterkit.train.engine
+import filterkit.train.rollout
+from filterkit.data.sample import Clip
+from filterkit.eval.flows import ground_truth_teachers
+from filterkit.eval.report import shared_class_tc, shared_classes
+from filterkit.eval.run import evaluate
+from filterkit.filter.build import build_filter
+from filterkit.filter.predict import Prediction, PredictResult, PredictStep
+from filterkit.filter.structured import StructuredFilter
+from filterkit.geometry import backward_warp, forward_warp
+from filterkit.metrics import relative_poses
+from filterkit.recipe import load_recipe
+from filterkit.train.engine import train
+from filterkit.train.rollout import upsample_flow
+
+
+class Truth:
+    """The clip being run, and its exact flows between a frame and the one before it."""
+
+    clip: Clip | None = None
+    flow, object_motion = ground_truth_teachers()
+
+    @classmethod
+    def frame(cls, image: Tensor) -> int:
+        """The index in the clip of the frame ``image`` (the current frame of a filter step)."""
+        for t in range(cls.clip.images.shape[1]):
+            if torch.equal(cls.clip.images[:, t], image):
+                return t
+        raise RuntimeError("the filter runs a frame that is not in the clip of the ground truth")
+
+    @classmethod
+    def backward(cls, teacher: torch.nn.Module, t: int, size: torch.Size) -> Tensor:
+        """The teacher's flow at frame ``t``'s pixels into frame ``t-1``, resized to ``size``."""
+        flow = teacher(cls.clip.images[:, t - 1], cls.clip.images[:, t], clip=cls.clip, pair=(t - 1, t))
+        return upsample_flow(flow, tuple(size))
+
+
+class TrueEgo(PredictStep):
+    """``s_ego = F_fwd(s_{t-1}, D_true, T_true, K)``."""
+
+    def forward(self, model: StructuredFilter, p: Prediction) -> PredictResult:
+        t, clip = Truth.frame(p.features.image), Truth.clip
+        inverse = 1.0 / clip.depth[:, t - 1].clamp(model.min_depth, model.max_depth)
+        D = 1.0 / F.adaptive_avg_pool2d(inverse, p.scene.shape[-2:])
+        T = relative_poses(clip.poses[:, t - 1:t + 1])[:, 0]
+        s_ego, valid = forward_warp(p.scene, D, T, p.K, fill_cracks=True)
+        return PredictResult(s_ego, None, {"depth": D, "pose": T, "ego_warped": s_ego, "ego_valid": valid})
+
+
+class TrueObject(PredictStep):
+    """``s_full = warp(s_ego, R_true)``."""
+
+    def forward(self, model: StructuredFilter, p: Prediction) -> PredictResult:
+        flow = Truth.backward(Truth.object_motion, Truth.frame(p.features.image), p.scene.shape[-2:])
+        s_full, valid = backward_warp(p.scene, flow)
+        return PredictResult(s_full, None, {"residual_flow": flow, "object_warped": s_full, "object_valid": valid})
+
+
+def oracle_filter(spec, **kwargs) -> StructuredFilter:
+    """The recipe's filter, its ego and object steps replaced by the true ones (other filters as they are)."""
+    model = build_filter(spec, **kwargs)
+    if [type(s).__name__ for s in model.predict_steps] == ["EgoCompensation", "ObjectCompensation"]:
+        model.predict_steps = torch.nn.ModuleList([TrueEgo(), TrueObject()])
+    return model
+
+
+def build_oracle_model(recipe, device: torch.device) -> StructuredFilter:
+    """``filterkit.train.engine._build_model`` with :func:`oracle_filter`."""
+    torch.manual_seed(recipe.seed)
+    return oracle_filter(recipe.model).to(device)
+
+
+def step_with_moved_skips(step):
+    """``StructuredFilter.step`` that decodes the propagated state with the previous frame's skips moved by the
+    true flow."""
+
+    def moved(self, frame, K, state, *, decode_propagated=True, decode_ego=False):
+        out, new_state = step(self, frame, K, state, decode_propagated=False, decode_ego=decode_ego)
+        if decode_propagated and out.object_warped is not None:
+            t = Truth.frame(out.features.image)
+            skips = tuple(backward_warp(s, Truth.backward(Truth.flow, t, s.shape[-2:]))[0]
+                          for s in state.features.skips)
+            out.logits_propagated = self.decode_segmentation(out.object_warped, replace(out.features, skips=skips))
+        return out, new_state
+
+    return moved
+
+
+def remembering_clip(method):
+    """Wraps a method whose second argument is the clip the filter is run on."""
+
+    def wrapped(self, model, clip, *args, **kwargs):
+        Truth.clip = clip
+        return method(self, model, clip, *args, **kwargs)
+
+    return wrapped
+
+
+@contextlib.contextmanager
+def true_geometry(moved_skips: bool):
+    """Builds every filter of training and evaluation with the true predict steps while the block runs."""
+    patches = [(filterkit.api, "build_filter", oracle_filter),
+               (filterkit.train.engine, "_build_model", build_oracle_model),
+               (filterkit.train.rollout.Rollout, "__init__", remembering_clip(filterkit.train.rollout.Rollout.__init__)),
+               (filterkit.eval.meters.ModelMeters, "run_sequence",
+                remembering_clip(filterkit.eval.meters.ModelMeters.run_sequence))]
+    if moved_skips:
+        patches.append((StructuredFilter, "step", step_with_moved_skips(StructuredFilter.step)))
+    saved = [(owner, name, getattr(owner, name)) for owner, name, _ in patches]
+    try:
+        for owner, name, value in patches:
+            setattr(owner, name, value)
+        yield
+    finally:
+        for owner, name, value in saved:
+            setattr(owner, name, value)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("recipe", type=Path)
+    parser.add_argument("stage3", type=Path, help="the checkpoint stage 4 starts from")
+    parser.add_argument("stage1", type=Path, help="the stage-1 checkpoint the per-frame model is evaluated from")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--stage", default="temporal")
+    parser.add_argument("--per-frame-recipe", type=Path, default=Path("recipes/synthetic/per_frame.yaml"))
+    parser.add_argument("--moved-skips", action="store_true", help="L_TC decodes with the previous frame's skips")
+    args = parser.parse_args()
+    recipe = load_recipe(args.recipe)
+    with true_geometry(args.moved_skips):
+        final = train(recipe, args.recipe, stage=args.stage, output=args.out, init=args.stage3,
+                      resume=True)["final_checkpoint"]
+        results = evaluate(recipe, [args.stage1, Path(final)], names=["per-frame", "true geometry"],
+                           out=args.out / "eval", recipes=[load_recipe(args.per_frame_recipe), None])
+    models = results["models"]
+    shared, segmented = shared_class_tc(models), shared_class_tc(models, 0.05)
+    print(f"\n| model | mIoU | TC | shared-class TC | TC, classes with IoU >= 0.05 ({len(shared_classes(models, 0.05))}) |")
+    print("|---|---:|---:|---:|---:|")
+    for name, m in models.items():
+        print(f"| {name} | {100 * m['segmentation']['miou']:.1f} | {100 * m['temporal_consistency']['tc']:.1f} | "
+              f"{100 * shared[name]:.1f} | {100 * segmented[name]:.1f} |")
+    (args.out / "oracle.json").write_text(json.dumps({"moved_skips": args.moved_skips, "models": {
+        n: {"miou": m["segmentation"]["miou"], "tc": m["temporal_consistency"]["tc"], "shared_tc": shared[n],
+            "segmented_tc": segmented[n]} for n, m in models.items()}}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
