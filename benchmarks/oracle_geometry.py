@@ -9,11 +9,16 @@ flow into the exactly ego-warped frame. The checkpoint's stage 4 (``--stage``) i
 checkpoint with the recipe's settings (a stage already finished in ``DIR`` is not trained again), then evaluated
 beside the per-frame model, as the README's command does.
 
+``--fixed-gates U ...`` evaluates the trained filter once more for each ``U`` with its update gate replaced by the
+constant ``u = U`` (``s_t = U s_full + (1 - U) h_t``): how consistent the output becomes when it is made of the
+perfectly moved past.
+
 ``--moved-skips`` also decodes the propagated state for ``L_TC`` with the *previous* frame's skip features, moved
 by the true flow, instead of the current frame's: the propagated segmentation is then a prediction from the past
 alone (with the current skips, ``L_TC`` can be met by a decoder that leans on them).
 
     PYTHONPATH=. python benchmarks/oracle_geometry.py RECIPE STAGE3_CKPT STAGE1_CKPT --out DIR [--moved-skips]
+        [--fixed-gates U ...]
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from torch import Tensor
 
 import filterkit.api
 import filterkit.eval.meters
+import filterkit.eval.run
 import filterkit.train.engine
 import filterkit.train.rollout
 from filterkit.data.sample import Clip
@@ -37,6 +43,7 @@ from filterkit.eval.flows import ground_truth_teachers
 from filterkit.eval.report import shared_class_tc, shared_classes
 from filterkit.eval.run import evaluate
 from filterkit.filter.build import build_filter
+from filterkit.filter.fuse import Fusion, FusionResult
 from filterkit.filter.predict import Prediction, PredictResult, PredictStep
 from filterkit.filter.structured import StructuredFilter
 from filterkit.geometry import backward_warp, forward_warp
@@ -96,6 +103,18 @@ def oracle_filter(spec, **kwargs) -> StructuredFilter:
     return model
 
 
+class FixedGate(Fusion):
+    """``s_t = u * s_full + (1 - u) * h_t`` with a constant ``u``."""
+
+    def __init__(self, u: float):
+        super().__init__()
+        self.u = u
+
+    def forward(self, predicted: Tensor, observed: Tensor) -> FusionResult:
+        gate = torch.full_like(predicted, self.u)
+        return FusionResult(gate * predicted + (1 - gate) * observed, {"update_gate": gate})
+
+
 def build_oracle_model(recipe, device: torch.device) -> StructuredFilter:
     """``filterkit.train.engine._build_model`` with :func:`oracle_filter`."""
     torch.manual_seed(recipe.seed)
@@ -128,9 +147,23 @@ def remembering_clip(method):
     return wrapped
 
 
+def loading_with_gate(u: float):
+    """``filterkit.api.load_model`` whose filters (those with predict steps) fuse with :class:`FixedGate` ``u``."""
+    load = filterkit.eval.run.load_model
+
+    def loaded(*args, **kwargs):
+        model, recipe, payload = load(*args, **kwargs)
+        if len(model.predict_steps):
+            model.feature_fusion = FixedGate(u)
+        return model, recipe, payload
+
+    return loaded
+
+
 @contextlib.contextmanager
-def true_geometry(moved_skips: bool):
-    """Builds every filter of training and evaluation with the true predict steps while the block runs."""
+def true_geometry(moved_skips: bool, gate: float | None = None):
+    """Builds every filter of training and evaluation with the true predict steps while the block runs (and
+    evaluates them with the constant update gate ``gate``)."""
     patches = [(filterkit.api, "build_filter", oracle_filter),
                (filterkit.train.engine, "_build_model", build_oracle_model),
                (filterkit.train.rollout.Rollout, "__init__", remembering_clip(filterkit.train.rollout.Rollout.__init__)),
@@ -138,6 +171,8 @@ def true_geometry(moved_skips: bool):
                 remembering_clip(filterkit.eval.meters.ModelMeters.run_sequence))]
     if moved_skips:
         patches.append((StructuredFilter, "step", step_with_moved_skips(StructuredFilter.step)))
+    if gate is not None:
+        patches.append((filterkit.eval.run, "load_model", loading_with_gate(gate)))
     saved = [(owner, name, getattr(owner, name)) for owner, name, _ in patches]
     try:
         for owner, name, value in patches:
@@ -157,23 +192,33 @@ def main() -> None:
     parser.add_argument("--stage", default="temporal")
     parser.add_argument("--per-frame-recipe", type=Path, default=Path("recipes/synthetic/per_frame.yaml"))
     parser.add_argument("--moved-skips", action="store_true", help="L_TC decodes with the previous frame's skips")
+    parser.add_argument("--fixed-gates", type=float, nargs="*", default=[], metavar="U",
+                        help="also evaluate with the update gate fixed at U")
     args = parser.parse_args()
     recipe = load_recipe(args.recipe)
     with true_geometry(args.moved_skips):
         final = train(recipe, args.recipe, stage=args.stage, output=args.out, init=args.stage3,
                       resume=True)["final_checkpoint"]
-        results = evaluate(recipe, [args.stage1, Path(final)], names=["per-frame", "true geometry"],
-                           out=args.out / "eval", recipes=[load_recipe(args.per_frame_recipe), None])
-    models = results["models"]
+    summary = {}
+    for gate, folder in [(None, "eval"), *((u, f"eval_gate_{u}") for u in args.fixed_gates)]:
+        with true_geometry(args.moved_skips, gate):
+            name = "true geometry" if gate is None else f"true geometry, u = {gate}"
+            results = evaluate(recipe, [args.stage1, Path(final)], names=["per-frame", name], out=args.out / folder,
+                               recipes=[load_recipe(args.per_frame_recipe), None], progress=False)
+        summary.update(table(results["models"]))
+    (args.out / "oracle.json").write_text(json.dumps({"moved_skips": args.moved_skips, "models": summary}, indent=2))
+
+
+def table(models: dict) -> dict:
+    """Prints the segmentation and TC of an evaluation's models; returns them by name."""
     shared, segmented = shared_class_tc(models), shared_class_tc(models, 0.05)
     print(f"\n| model | mIoU | TC | shared-class TC | TC, classes with IoU >= 0.05 ({len(shared_classes(models, 0.05))}) |")
     print("|---|---:|---:|---:|---:|")
     for name, m in models.items():
         print(f"| {name} | {100 * m['segmentation']['miou']:.1f} | {100 * m['temporal_consistency']['tc']:.1f} | "
               f"{100 * shared[name]:.1f} | {100 * segmented[name]:.1f} |")
-    (args.out / "oracle.json").write_text(json.dumps({"moved_skips": args.moved_skips, "models": {
-        n: {"miou": m["segmentation"]["miou"], "tc": m["temporal_consistency"]["tc"], "shared_tc": shared[n],
-            "segmented_tc": segmented[n]} for n, m in models.items()}}, indent=2))
+    return {n: {"miou": m["segmentation"]["miou"], "tc": m["temporal_consistency"]["tc"], "shared_tc": shared[n],
+                "segmented_tc": segmented[n]} for n, m in models.items()}
 
 
 if __name__ == "__main__":
