@@ -164,11 +164,11 @@ def loading_with_gate(u: float):
 def true_geometry(moved_skips: bool, gate: float | None = None):
     """Builds every filter of training and evaluation with the true predict steps while the block runs (and
     evaluates them with the constant update gate ``gate``)."""
+    rollout, meters = filterkit.train.rollout.Rollout, filterkit.eval.meters.ModelMeters
     patches = [(filterkit.api, "build_filter", oracle_filter),
                (filterkit.train.engine, "_build_model", build_oracle_model),
-               (filterkit.train.rollout.Rollout, "__init__", remembering_clip(filterkit.train.rollout.Rollout.__init__)),
-               (filterkit.eval.meters.ModelMeters, "run_sequence",
-                remembering_clip(filterkit.eval.meters.ModelMeters.run_sequence))]
+               (rollout, "__init__", remembering_clip(rollout.__init__)),
+               (meters, "run_sequence", remembering_clip(meters.run_sequence))]
     if moved_skips:
         patches.append((StructuredFilter, "step", step_with_moved_skips(StructuredFilter.step)))
     if gate is not None:
@@ -212,7 +212,8 @@ def main() -> None:
 def table(models: dict) -> dict:
     """Prints the segmentation and TC of an evaluation's models; returns them by name."""
     shared, segmented = shared_class_tc(models), shared_class_tc(models, 0.05)
-    print(f"\n| model | mIoU | TC | shared-class TC | TC, classes with IoU >= 0.05 ({len(shared_classes(models, 0.05))}) |")
+    count = len(shared_classes(models, 0.05))
+    print(f"\n| model | mIoU | TC | shared-class TC | TC, classes with IoU >= 0.05 ({count}) |")
     print("|---|---:|---:|---:|---:|")
     for name, m in models.items():
         print(f"| {name} | {100 * m['segmentation']['miou']:.1f} | {100 * m['temporal_consistency']['tc']:.1f} | "

@@ -5,7 +5,8 @@ For a batch of training triplets of the synthetic scenes, prints the view-synthe
 with: ground-truth depth, the batch's per-pixel median depth (a layout prior), a constant depth, and no motion at
 all, once for each nuisance setting; then ground-truth depth with the true translation scaled. The gap between the
 first two columns is all the signal that teaches a model depth beyond the layout, and the gap between the first and
-the last ones all that teaches it the camera's speed. ``--offset G`` takes the neighbours ``G`` frames away (the recipe's stage 1 uses 2);
+the last ones all that teaches it the camera's speed. ``--offset G`` takes the neighbours ``G`` frames away (the
+recipe's stage 1 uses 2);
 ``--match-gain`` scales each source, warped or not, per colour channel to the mean of the middle frame (over the
 pixels the warp covers) before the loss, which undoes the exposure and white-balance flicker between frames.
 docs/results.md quotes the table.
