@@ -10,8 +10,8 @@ checkpoint with the recipe's settings (a stage already finished in ``DIR`` is no
 beside the per-frame model, as the README's command does.
 
 ``--fixed-gates U ...`` evaluates the trained filter once more for each ``U`` with its update gate replaced by the
-constant ``u = U`` (``s_t = U s_full + (1 - U) h_t``): how consistent the output becomes when it is made of the
-perfectly moved past.
+constant ``u = U`` (``s_t = U s_full + (1 - U) h_t``, and ``h_t`` in the holes of the moved state): how consistent
+the output becomes when it is made of the perfectly moved past.
 
 ``--moved-skips`` also decodes the propagated state for ``L_TC`` with the *previous* frame's skip features, moved
 by the true flow, instead of the current frame's: the propagated segmentation is then a prediction from the past
@@ -104,14 +104,16 @@ def oracle_filter(spec, **kwargs) -> StructuredFilter:
 
 
 class FixedGate(Fusion):
-    """``s_t = u * s_full + (1 - u) * h_t`` with a constant ``u``."""
+    """``s_t = u * s_full + (1 - u) * h_t`` with a constant ``u`` where the moved state has a value, ``s_t = h_t`` in
+    its holes (where the forward warp left it exactly zero)."""
 
     def __init__(self, u: float):
         super().__init__()
         self.u = u
 
     def forward(self, predicted: Tensor, observed: Tensor) -> FusionResult:
-        gate = torch.full_like(predicted, self.u)
+        covered = (predicted != 0).any(1, keepdim=True).to(predicted.dtype)
+        gate = (self.u * covered).expand_as(predicted)
         return FusionResult(gate * predicted + (1 - gate) * observed, {"update_gate": gate})
 
 
