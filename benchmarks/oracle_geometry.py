@@ -46,11 +46,10 @@ from filterkit.filter.build import build_filter
 from filterkit.filter.fuse import Fusion, FusionResult
 from filterkit.filter.predict import Prediction, PredictResult, PredictStep
 from filterkit.filter.structured import StructuredFilter
-from filterkit.geometry import backward_warp, forward_warp
+from filterkit.geometry import backward_warp, forward_warp, upsample_flow
 from filterkit.metrics import relative_poses
 from filterkit.recipe import load_recipe
 from filterkit.train.engine import train
-from filterkit.train.rollout import upsample_flow
 
 
 class Truth:

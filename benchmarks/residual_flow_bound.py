@@ -1,7 +1,7 @@
 """How well a flow field on a coarse grid can represent the residual (object) flow at all.
 
 The residual flow decoder predicts its flow on the state grid and the filter upsamples it bilinearly to the image
-(``filterkit.train.rollout.upsample_flow``), so its end-point error on moving pixels is bounded below by what the
+(``filterkit.geometry.upsample_flow``), so its end-point error on moving pixels is bounded below by what the
 grid can express. For held-out frame pairs of a recipe's data with ground-truth residual flow, prints the EPE on
 moving pixels (``filterkit.metrics.motion.FlowEPE``) of: zero flow (the reference of the main table), and the ground
 truth itself average-pooled to each stride and upsampled back: one field that grid can hold, so a decoder at that
@@ -20,11 +20,11 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
 from filterkit.data.sample import collate_clips
+from filterkit.geometry import upsample_flow
 from filterkit.metrics.motion import FlowEPE
 from filterkit.recipe import load_recipe
 from filterkit.registry import build
 from filterkit.train.data import build_dataset
-from filterkit.train.rollout import upsample_flow
 
 
 def main() -> None:

@@ -30,10 +30,9 @@ from torch import Tensor
 from filterkit.eval.run import evaluate
 from filterkit.filter.state import FilterState, StepOutputs
 from filterkit.filter.structured import StructuredFilter
-from filterkit.geometry import backward_warp, forward_warp, scale_intrinsics
+from filterkit.geometry import backward_warp, forward_warp, scale_intrinsics, upsample_flow
 from filterkit.losses import disp_to_depth
 from filterkit.recipe import load_recipe
-from filterkit.train.rollout import upsample_flow
 
 
 def moved_skip(model: StructuredFilter, skip: Tensor, state: FilterState, out: StepOutputs, K: Tensor

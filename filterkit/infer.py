@@ -31,7 +31,7 @@ from filterkit.api import OnlineFilter, load_model, needs_intrinsics
 from filterkit.data.frames import FramesArgs, FramesDataset
 from filterkit.errors import DataError
 from filterkit.filter.state import StepOutputs
-from filterkit.train.rollout import upsample_flow
+from filterkit.geometry import upsample_flow
 from filterkit.viz import (
     colorize_depth,
     colorize_flow,

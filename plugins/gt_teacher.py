@@ -18,14 +18,13 @@ from __future__ import annotations
 from typing import Literal
 
 import torch
-import torch.nn.functional as F
 from pydantic import Field
 from torch import Tensor
 
 from filterkit.data.sample import Clip
 from filterkit.errors import DataError
 from filterkit.filter.interfaces import FlowTeacher
-from filterkit.geometry import backward_warp, flow_into_warped
+from filterkit.geometry import backward_warp, flow_into_warped, upsample_flow
 from filterkit.registry import PluginArgs
 
 
@@ -85,15 +84,8 @@ class GroundTruthFlow(FlowTeacher):
         else:
             raise DataError(f"flow teacher ground_truth needs consecutive frames, got frame-id gaps {sorted(gap)} "
                             f"between clip frames {i} and {j}")
-        out = _resized(out, target.shape[-2:])
+        out = upsample_flow(out, tuple(target.shape[-2:]))
         if source_warp is not None and self.kind == "flow":
             out = flow_into_warped(out, source_warp)
         return out
 
-
-def _resized(flow: Tensor, size: torch.Size) -> Tensor:
-    """Flow resized to ``size``, its vectors scaled with it."""
-    if flow.shape[-2:] == size:
-        return flow
-    scale = flow.new_tensor([size[1] / flow.shape[-1], size[0] / flow.shape[-2]]).view(1, 2, 1, 1)
-    return scale * F.interpolate(flow, size=size, mode="bilinear", align_corners=False)

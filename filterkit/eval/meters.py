@@ -28,7 +28,7 @@ from filterkit.data.sample import Clip
 from filterkit.eval.flows import SequenceFlows
 from filterkit.eval.report import per_class
 from filterkit.filter.state import Features, StepOutputs
-from filterkit.geometry import flow_into_warped, rigid_flow
+from filterkit.geometry import flow_into_warped, rigid_flow, upsample_flow
 from filterkit.metrics import (
     DepthMetrics,
     FlowEPE,
@@ -39,7 +39,6 @@ from filterkit.metrics import (
     relative_poses,
     trivial_poses,
 )
-from filterkit.train.rollout import upsample_flow
 
 
 @dataclass

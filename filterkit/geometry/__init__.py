@@ -19,7 +19,7 @@ from filterkit.geometry.pose import (
     pose_vec_to_mat,
     rotation_to_euler,
 )
-from filterkit.geometry.warp import backward_warp, flow_into_warped, forward_warp, rigid_flow
+from filterkit.geometry.warp import backward_warp, flow_into_warped, forward_warp, rigid_flow, upsample_flow
 
 __all__ = [
     "backproject",
@@ -38,4 +38,5 @@ __all__ = [
     "rigid_flow",
     "rotation_to_euler",
     "scale_intrinsics",
+    "upsample_flow",
 ]

@@ -315,3 +315,20 @@ def flow_into_warped(flow: torch.Tensor, displacement: torch.Tensor) -> torch.Te
     check_same("shape of displacement", flow=tuple(check_shape("flow", flow, "B 2 H W")),
                displacement=tuple(check_shape("displacement", displacement, "B 2 H W")))
     return flow + backward_warp(displacement, flow)[0]
+
+
+def upsample_flow(flow: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """Resizes a flow field bilinearly and rescales its vectors to pixels of the new grid.
+
+    Args:
+        flow: ``(B, 2, h, w)`` flow ``(dx, dy)`` in pixels of the ``h x w`` grid.
+        size: ``(H, W)`` of the output grid.
+
+    Returns:
+        ``(B, 2, H, W)`` flow in pixels of the ``H x W`` grid (``dx * W / w``, ``dy * H / h``).
+    """
+    h, w = flow.shape[-2:]
+    if (h, w) == tuple(size):
+        return flow
+    scale = flow.new_tensor([size[1] / w, size[0] / h]).view(1, 2, 1, 1)
+    return F.interpolate(flow, size=size, mode="bilinear", align_corners=False) * scale

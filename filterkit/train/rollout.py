@@ -22,32 +22,14 @@ from functools import cached_property
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from filterkit.data.sample import Clip
 from filterkit.errors import RecipeError, RecipeIssue
 from filterkit.filter.state import Depth, Features, StepOutputs
-from filterkit.geometry import backward_warp, forward_warp, invert_pose, rigid_flow
+from filterkit.geometry import backward_warp, forward_warp, invert_pose, rigid_flow, upsample_flow
 
 FULL_RES = 1  # stride of the full-resolution depth the image warps use
-
-
-def upsample_flow(flow: Tensor, size: tuple[int, int]) -> Tensor:
-    """Resizes a flow field bilinearly and rescales its vectors to pixels of the new grid.
-
-    Args:
-        flow: ``(B, 2, h, w)`` flow ``(dx, dy)`` in pixels of the ``h x w`` grid.
-        size: ``(H, W)`` of the output grid.
-
-    Returns:
-        ``(B, 2, H, W)`` flow in pixels of the ``H x W`` grid (``dx * W / w``, ``dy * H / h``).
-    """
-    h, w = flow.shape[-2:]
-    if (h, w) == tuple(size):
-        return flow
-    scale = flow.new_tensor([size[1] / w, size[0] / h]).view(1, 2, 1, 1)
-    return F.interpolate(flow, size=size, mode="bilinear", align_corners=False) * scale
 
 
 def full_precision(like: Tensor):
