@@ -16,9 +16,10 @@ from typing import TYPE_CHECKING
 
 import torch.nn.functional as F
 from pydantic import Field
+from torch import Tensor
 
 from filterkit.filter.predict import Prediction, PredictResult, PredictStep
-from filterkit.geometry import forward_warp
+from filterkit.geometry import forward_warp, scale_intrinsics
 from filterkit.losses import disp_to_depth
 from filterkit.registry import PluginArgs
 
@@ -49,12 +50,29 @@ class EgoCompensation(PredictStep):
 
     def forward(self, model: StructuredFilter, p: Prediction) -> PredictResult:
         stride = self.depth_stride or model.stride
-        disp = model.estimate_depth(p.scene, p.previous.features, strides=(stride,)).disp[stride]
-        if stride != model.stride:
-            disp = F.adaptive_avg_pool2d(disp, p.scene.shape[-2:])
+        decoded = model.estimate_depth(p.scene, p.previous.features, strides=(stride,)).disp[stride]
+        disp = disparity_on(decoded, p.scene.shape[-2:])
         D = disp_to_depth(disp, model.min_depth, model.max_depth)
         ego = model.estimate_ego_motion(p.previous.features, p.features, p.camera)
         s_ego, valid = forward_warp(p.scene, D, ego.T, p.K, fill_cracks=self.fill_cracks)
+
+        def move(x: Tensor) -> tuple[Tensor, Tensor]:
+            """``F_fwd(x, D, T, K)`` on ``x``'s grid, with the disparity resampled to it and ``K`` scaled."""
+            h, w = x.shape[-2:]
+            depth = disp_to_depth(disparity_on(decoded, (h, w)), model.min_depth, model.max_depth)
+            K = scale_intrinsics(p.K, w / p.scene.shape[-1], h / p.scene.shape[-2])
+            return forward_warp(x, depth, ego.T, K, fill_cracks=self.fill_cracks)
+
         return PredictResult(s_ego, ego.camera, {
             "depth": D, "disp": disp, "pose_vec": ego.vec, "pose": ego.T, "ego_warped": s_ego, "ego_valid": valid,
-        })
+        }, move)
+
+
+def disparity_on(disp: Tensor, size: tuple[int, int]) -> Tensor:
+    """A disparity map on a grid of ``size``: average-pooled from a finer one (``1 / D`` is affine in the
+    disparity, so this averages inverse depth), bilinearly upsampled from a coarser one."""
+    if tuple(disp.shape[-2:]) == tuple(size):
+        return disp
+    if disp.shape[-1] > size[1]:
+        return F.adaptive_avg_pool2d(disp, size)
+    return F.interpolate(disp, size=size, mode="bilinear", align_corners=False)

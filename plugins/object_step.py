@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 from torch import Tensor
 
 from filterkit.filter.predict import Prediction, PredictResult, PredictStep
-from filterkit.geometry import backward_warp
+from filterkit.geometry import backward_warp, upsample_flow
 from filterkit.registry import PluginArgs
 
 if TYPE_CHECKING:
@@ -37,4 +37,5 @@ class ObjectCompensation(PredictStep):
     def forward(self, model: StructuredFilter, p: Prediction) -> PredictResult:
         flow = model.estimate_residual_flow(self.flow_source(p), p.features.h)
         s_full, valid = backward_warp(p.scene, flow)
-        return PredictResult(s_full, None, {"residual_flow": flow, "object_warped": s_full, "object_valid": valid})
+        return PredictResult(s_full, None, {"residual_flow": flow, "object_warped": s_full, "object_valid": valid},
+                             lambda x: backward_warp(x, upsample_flow(flow, tuple(x.shape[-2:]))))

@@ -61,6 +61,7 @@ def build_filter(spec: BaseModel, registry: Registry | None = None) -> Structure
         num_classes=spec.num_classes,
         min_depth=spec.min_depth,
         max_depth=spec.max_depth,
+        skip_memory=spec.skip_memory,
         **parts,
     )
     return model.to(memory_format=torch.channels_last)

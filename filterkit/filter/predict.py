@@ -13,7 +13,7 @@ Writing a step: subclass :class:`PredictStep`, give it an ``Args`` model, list t
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -52,11 +52,15 @@ class PredictResult:
         scene: ``(B, C, h, w)`` the moved state.
         camera: the new camera state, or None to leave it as it was.
         intermediates: ``StepOutputs`` field name -> tensor, e.g. ``{"ego_warped": s_ego, "pose": T}``.
+        move: the step's motion applied to another map of frame ``t-1``, on a grid of any size (the segmentation
+            decoder's skip, for the filter's ``skip_memory``): ``x -> (moved x, coverage (B, 1, h, w) in [0, 1])``;
+            None for a step that does not offer it.
     """
 
     scene: Tensor
     camera: Tensor | None = None
     intermediates: dict[str, Tensor] = field(default_factory=dict)
+    move: Callable[[Tensor], tuple[Tensor, Tensor]] | None = None
 
 
 class PredictStep(nn.Module, ABC):
@@ -76,7 +80,7 @@ class PredictStep(nn.Module, ABC):
 
 def run_predict_steps(
     steps: Sequence[PredictStep], model: StructuredFilter, p: Prediction
-) -> tuple[Prediction, dict[str, Tensor]]:
+) -> tuple[Prediction, dict[str, Tensor], list[Callable[[Tensor], tuple[Tensor, Tensor]] | None]]:
     """Runs the predict steps in order, collecting their intermediates.
 
     Args:
@@ -85,10 +89,11 @@ def run_predict_steps(
         p: the prediction before any step (``p.scene = s_{t-1}``).
 
     Returns:
-        The prediction after the last step, and what every step reported (a later step's value wins when two
-        report the same name).
+        The prediction after the last step, what every step reported (a later step's value wins when two report
+        the same name), and each step's ``PredictResult.move``.
     """
     intermediates: dict[str, Tensor] = {}
+    moves = []
     for step in steps:
         result = step(model, p)
         unknown = set(result.intermediates) - INTERMEDIATES
@@ -96,6 +101,7 @@ def run_predict_steps(
             raise ValueError(f"predict step {type(step).__name__} reported unknown intermediates {sorted(unknown)}; "
                              f"known: {sorted(INTERMEDIATES)}")
         intermediates.update(result.intermediates)
+        moves.append(result.move)
         camera = p.camera if result.camera is None else result.camera
         p = Prediction(p.previous, p.features, p.K, result.scene, camera)
-    return p, intermediates
+    return p, intermediates, moves

@@ -68,11 +68,14 @@ class FilterState:
         features: ``h_{t-1}`` of the previous frame (the motion encoder compares it with ``h_t``).
         camera: ``(B, C_c, h, w)`` camera state ``c_{t-1}``, or None for zeros (the first frame, paper appendix
             "MCDS-VSS Filter", and filters without an ego-motion step).
+        skips: the filtered skips ``k_{t-1}`` of a filter with ``skip_memory``, or None (then
+            ``features.skips``).
     """
 
     scene: Tensor
     features: Features
     camera: Tensor | None = None
+    skips: tuple[Tensor, ...] | None = None
 
 
 @dataclass

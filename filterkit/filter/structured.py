@@ -10,6 +10,10 @@ Per frame ``x_t``, with scene state ``s``, camera state ``c`` and image features
     s_t = u * s_full + (1 - u) * h_t
     y_t = D_seg(s_t)                                                 segmentation decoder
 
+With ``skip_memory`` (not in the paper) the decoder's skips are filtered too: ``k_t = m v M(k_{t-1}) + (1 - m v)
+skip_t``, ``M`` the predict steps' motion applied to the previous filtered skip (``PredictResult.move``), ``v`` its
+coverage, and ``y_t = D_seg(s_t, k_t)``.
+
 The predict steps and the fusion are plugins (the recipe's ``model.predict`` list and ``model.fusion``), so the
 ablations of the paper's table "filter designs" are recipes. The first frame is segmented directly, ``s_1 = h_1``
 and ``c_1 = 0`` (appendix).
@@ -20,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import replace
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
@@ -50,6 +55,8 @@ class StructuredFilter(nn.Module):
         num_classes: ``K`` of the logits.
         min_depth: ``D_min`` of the disparity-to-depth map, metres.
         max_depth: ``D_max``, metres.
+        skip_memory: ``m`` in ``[0, 1)``: the share of the decoder's skips taken from the previous frame's, moved by
+            the predict steps (0: the current frame's skips alone, as in the paper).
 
     Example:
         >>> model = build_filter(load_recipe("recipes/synthetic/tiny.yaml").model)  # doctest: +SKIP
@@ -71,6 +78,7 @@ class StructuredFilter(nn.Module):
         num_classes: int = 19,
         min_depth: float = 0.1,
         max_depth: float = 100.0,
+        skip_memory: float = 0.0,
     ):
         super().__init__()
         self.image_encoder = image_encoder
@@ -84,6 +92,9 @@ class StructuredFilter(nn.Module):
         self.min_depth = min_depth
         self.max_depth = max_depth
         self.stride = image_encoder.feature_info.stride
+        self.skip_memory = skip_memory
+        if skip_memory and not self.predict_steps:
+            raise FilterkitError("model.skip_memory: a filter without predict steps has nothing to move the skips with")
         for step in self.predict_steps:
             for part in step.requires:
                 if getattr(self, part, None) is None:
@@ -190,16 +201,18 @@ class StructuredFilter(nn.Module):
         H, W = features.image_size
         h, w = features.h.shape[-2:]
         K_state = scale_intrinsics(K, w / W, h / H)
-        predicted, intermediates = run_predict_steps(
+        predicted, intermediates, moves = run_predict_steps(
             self.predict_steps, self, Prediction(state, features, K_state, state.scene, state.camera)
         )
+        skips = self._filtered_skips(state, features, moves) if self.skip_memory else None
         fused = self.feature_fusion(predicted.scene, features.h)  # s_t = u * s_full + (1 - u) * h_t
         unknown = set(fused.intermediates) - INTERMEDIATES
         if unknown:
             raise ValueError(f"fusion {type(self.feature_fusion).__name__} reported unknown intermediates "
                              f"{sorted(unknown)}")
+        decoded = features if skips is None else replace(features, skips=skips)
         out = StepOutputs(
-            logits=self.decode_segmentation(fused.state, features),  # y_t = D_seg(s_t)
+            logits=self.decode_segmentation(fused.state, decoded),  # y_t = D_seg(s_t, k_t)
             state=fused.state,
             features=features,
             **{**intermediates, **fused.intermediates},
@@ -208,7 +221,24 @@ class StructuredFilter(nn.Module):
             out.logits_propagated = self.decode_segmentation(predicted.scene, features)
         if decode_ego and out.ego_warped is not None:
             out.logits_ego = self.decode_segmentation(out.ego_warped, features)
-        return out, FilterState(fused.state, features, predicted.camera)
+        return out, FilterState(fused.state, features, predicted.camera, skips)
+
+    def _filtered_skips(self, state: FilterState, features: Features, moves: list) -> tuple[Tensor, ...]:
+        """``k_t = m v M(k_{t-1}) + (1 - m v) skip_t`` for each skip map (``skip_memory`` ``m``)."""
+        unable = [type(step).__name__ for step, move in zip(self.predict_steps, moves) if move is None]
+        if unable:
+            raise FilterkitError(f"model.skip_memory: predict step(s) {unable} cannot move the decoder's skips "
+                                 "(their PredictResult.move is None)")
+        previous = state.features.skips if state.skips is None else state.skips
+        filtered = []
+        for k, current in zip(previous, features.skips):
+            coverage = torch.ones_like(k[:, :1])
+            for move in moves:
+                k, covered = move(k)
+                coverage = coverage * covered
+            memory = self.skip_memory * coverage
+            filtered.append(memory * k + (1 - memory) * current)
+        return tuple(filtered)
 
     def forward(self, images: Tensor, K: Tensor, **decode: bool) -> list[StepOutputs]:
         """Unrolls the filter over a clip (training): :meth:`init` on the first frame, :meth:`step` on the others.

@@ -222,6 +222,7 @@ def recipe_model(registry: Registry | None = None) -> type[BaseModel]:
         flow_head=(c["flow_heads"] | None, None),
         predict=(list[c["predict_steps"]], []),
         fusion=(c["fusions"], ...),
+        skip_memory=(float, Field(0.0, ge=0.0, lt=1.0)),
     )
     data = create_model(
         "DataSpec",

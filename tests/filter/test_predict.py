@@ -25,17 +25,18 @@ def prediction() -> Prediction:
 
 
 def test_steps_run_in_order_on_the_previous_result():
-    p, intermediates = run_predict_steps([AddOne("ego"), AddOne("keep", "object_warped")], None, prediction())
+    p, intermediates, moves = run_predict_steps([AddOne("ego"), AddOne("keep", "object_warped")], None, prediction())
     assert torch.equal(p.scene, torch.full((1, 2, 3, 4), 2.0))
     assert torch.equal(intermediates["ego_warped"], torch.ones(1, 2, 3, 4))
     assert torch.equal(intermediates["object_warped"], p.scene)
     assert p.camera.item() == 3.0  # set by the first step, kept by the second
+    assert moves == [None, None]
 
 
 def test_no_step_leaves_the_state_unmoved():
     p0 = prediction()
-    p, intermediates = run_predict_steps([], None, p0)
-    assert p.scene is p0.scene and intermediates == {}
+    p, intermediates, moves = run_predict_steps([], None, p0)
+    assert p.scene is p0.scene and intermediates == {} and moves == []
 
 
 def test_unknown_intermediates_are_reported():

@@ -6,6 +6,7 @@ import pytest
 import torch
 from tiny_recipes import REPO, tiny_recipe
 
+from filterkit.errors import FilterkitError, RecipeError
 from filterkit.filter.build import build_filter
 from filterkit.filter.state import INTERMEDIATES
 from filterkit.recipe import load_recipe
@@ -148,3 +149,34 @@ def test_bad_frames_are_reported(model):
         model.encode(torch.rand(1, 3, 28, 64))
     with pytest.raises(ValueError, match=r"images: expected shape \(B, T, 3, H, W\)"):
         model(torch.rand(1, 3, H, W), intrinsics(1))
+
+
+@torch.no_grad()
+def test_skip_memory_blends_the_previous_filtered_skips_moved_by_the_predict_steps(model):
+    # identity motion and zero flow (as above), so the moved skips are the previous ones inside the border
+    last = (model.pose_head.ego_motion_decoder.layers[-1], model.residual_flow_decoder.update_block.flow_head.conv2)
+    for conv in last:
+        conv.weight.zero_()
+        conv.bias.zero_()
+    model.skip_memory = 0.4
+    seen = []
+    model.segmentation_decoder.register_forward_pre_hook(lambda module, args: seen.append(args[1][0]))
+    x, K = frames(), intrinsics()
+    _, state = model.init(x[:, 0], K)
+    skip0, skip1 = model.encode(x[:, 0]).skips[0], model.encode(x[:, 1]).skips[0]
+    out, state = model.step(x[:, 1], K, state, decode_propagated=False)
+    inner = (..., slice(2, -2), slice(2, -2))
+    k1 = seen[-1]
+    assert torch.equal(state.skips[0], k1)
+    assert torch.allclose(k1[inner], (0.4 * skip0 + 0.6 * skip1)[inner], atol=1e-5)
+    _, state = model.step(x[:, 1], K, state, decode_propagated=False)
+    assert torch.allclose(seen[-1][inner], (0.4 * k1 + 0.6 * skip1)[inner], atol=1e-5)  # k_1 is remembered
+
+
+def test_skip_memory_needs_predict_steps_and_a_share_below_one(recipe, tmp_path):
+    with pytest.raises(FilterkitError, match="skip_memory: a filter without predict steps"):
+        build_filter(recipe.model.model_copy(update={"predict": [], "skip_memory": 0.5}))
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(f"extends: {R18}\nmodel: {{skip_memory: 1.0}}\n")
+    with pytest.raises(RecipeError, match="model.skip_memory"):
+        load_recipe(bad)
