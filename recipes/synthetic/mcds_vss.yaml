@@ -35,6 +35,10 @@ model:
     - {name: ego, args: {depth_stride: 1}}  # the level stage 1 trains, pooled to the state grid
     - {name: object}
   fusion: {name: gate}
+  # not in the paper: the decoder's stride-4 skip is filtered too, moved by the predict steps. At 64x128 it decides
+  # what flickers; TC +3.5 / +3.8 on the shared classes, mIoU +0.5 / 0.0, for two seeds (docs/results.md, "Filtering
+  # the decoder's skip too")
+  skip_memory: 0.3
 
 data:
   dataset:

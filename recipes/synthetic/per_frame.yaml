@@ -4,6 +4,7 @@ extends: mcds_vss.yaml
 model:
   flow_head: null
   predict: []
+  skip_memory: 0.0  # nothing moves the skips without predict steps
   fusion: {name: replace}
 
 stages:
