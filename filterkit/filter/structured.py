@@ -56,7 +56,8 @@ class StructuredFilter(nn.Module):
         min_depth: ``D_min`` of the disparity-to-depth map, metres.
         max_depth: ``D_max``, metres.
         skip_memory: ``m`` in ``[0, 1)``: the share of the decoder's skips taken from the previous frame's, moved by
-            the predict steps (0: the current frame's skips alone, as in the paper).
+            the predict steps (0: the current frame's skips alone, as in the paper; a filter without predict steps
+            has nothing to move them with and ignores it).
 
     Example:
         >>> model = build_filter(load_recipe("recipes/synthetic/tiny.yaml").model)  # doctest: +SKIP
@@ -92,9 +93,7 @@ class StructuredFilter(nn.Module):
         self.min_depth = min_depth
         self.max_depth = max_depth
         self.stride = image_encoder.feature_info.stride
-        self.skip_memory = skip_memory
-        if skip_memory and not self.predict_steps:
-            raise FilterkitError("model.skip_memory: a filter without predict steps has nothing to move the skips with")
+        self.skip_memory = skip_memory if self.predict_steps else 0.0  # nothing moves the skips without steps
         for step in self.predict_steps:
             for part in step.requires:
                 if getattr(self, part, None) is None:

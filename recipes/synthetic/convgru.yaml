@@ -4,7 +4,6 @@ extends: mcds_vss.yaml
 model:
   flow_head: null
   predict: []
-  skip_memory: 0.0  # nothing moves the skips without predict steps
   fusion: {name: convgru}
 
 stages:

@@ -6,7 +6,7 @@ import pytest
 import torch
 from tiny_recipes import REPO, tiny_recipe
 
-from filterkit.errors import FilterkitError, RecipeError
+from filterkit.errors import RecipeError
 from filterkit.filter.build import build_filter
 from filterkit.filter.state import INTERMEDIATES
 from filterkit.recipe import load_recipe
@@ -173,9 +173,9 @@ def test_skip_memory_blends_the_previous_filtered_skips_moved_by_the_predict_ste
     assert torch.allclose(seen[-1][inner], (0.4 * k1 + 0.6 * skip1)[inner], atol=1e-5)  # k_1 is remembered
 
 
-def test_skip_memory_needs_predict_steps_and_a_share_below_one(recipe, tmp_path):
-    with pytest.raises(FilterkitError, match="skip_memory: a filter without predict steps"):
-        build_filter(recipe.model.model_copy(update={"predict": [], "skip_memory": 0.5}))
+def test_skip_memory_is_a_share_below_one_and_needs_predict_steps(recipe, tmp_path):
+    per_frame = build_filter(recipe.model.model_copy(update={"predict": [], "skip_memory": 0.5}))
+    assert per_frame.skip_memory == 0.0  # nothing to move the skips with
     bad = tmp_path / "bad.yaml"
     bad.write_text(f"extends: {R18}\nmodel: {{skip_memory: 1.0}}\n")
     with pytest.raises(RecipeError, match="model.skip_memory"):
