@@ -51,13 +51,17 @@ def test_first_frame_is_segmented_directly_and_initialises_the_state(model):
     assert len(calls) == len(model.predict_steps) == 2
 
 
-@torch.no_grad()
-def test_identity_motion_and_zero_flow_predict_the_previous_state(model):
-    # the ego-motion decoder's and the flow head's last convolutions at zero: T = I and Delta = 0
+def identity_motion(model) -> None:
+    """The ego-motion decoder's and the flow head's last convolutions at zero: ``T = I`` and ``Delta = 0``."""
     last = (model.pose_head.ego_motion_decoder.layers[-1], model.residual_flow_decoder.update_block.flow_head.conv2)
     for conv in last:
         conv.weight.zero_()
         conv.bias.zero_()
+
+
+@torch.no_grad()
+def test_identity_motion_and_zero_flow_predict_the_previous_state(model):
+    identity_motion(model)
     x = frames()
     _, state = model.init(x[:, 0], intrinsics())
     out, _ = model.step(x[:, 1], intrinsics(), state)
@@ -153,11 +157,7 @@ def test_bad_frames_are_reported(model):
 
 @torch.no_grad()
 def test_skip_memory_blends_the_previous_filtered_skips_moved_by_the_predict_steps(model):
-    # identity motion and zero flow (as above), so the moved skips are the previous ones inside the border
-    last = (model.pose_head.ego_motion_decoder.layers[-1], model.residual_flow_decoder.update_block.flow_head.conv2)
-    for conv in last:
-        conv.weight.zero_()
-        conv.bias.zero_()
+    identity_motion(model)  # so the moved skips are the previous ones inside the border
     model.skip_memory = 0.4
     seen = []
     model.segmentation_decoder.register_forward_pre_hook(lambda module, args: seen.append(args[1][0]))
