@@ -13,6 +13,9 @@ beside the per-frame model, as the README's command does.
 constant ``u = U`` (``s_t = U s_full + (1 - U) h_t``, and ``h_t`` in the holes of the moved state): how consistent
 the output becomes when it is made of the perfectly moved past.
 
+The true steps also move the decoder's skips for a recipe with ``model.skip_memory``; the tables of
+docs/results.md were measured with recipes without it.
+
 ``--moved-skips`` also decodes the propagated state for ``L_TC`` with the *previous* frame's skip features, moved
 by the true flow, instead of the current frame's: the propagated segmentation is then a prediction from the past
 alone (with the current skips, ``L_TC`` can be met by a decoder that leans on them).
@@ -46,7 +49,7 @@ from filterkit.filter.build import build_filter
 from filterkit.filter.fuse import Fusion, FusionResult
 from filterkit.filter.predict import Prediction, PredictResult, PredictStep
 from filterkit.filter.structured import StructuredFilter
-from filterkit.geometry import backward_warp, forward_warp, upsample_flow
+from filterkit.geometry import backward_warp, forward_warp, scale_intrinsics, upsample_flow
 from filterkit.metrics import relative_poses
 from filterkit.recipe import load_recipe
 from filterkit.train.engine import train
@@ -79,19 +82,28 @@ class TrueEgo(PredictStep):
     def forward(self, model: StructuredFilter, p: Prediction) -> PredictResult:
         t, clip = Truth.frame(p.features.image), Truth.clip
         inverse = 1.0 / clip.depth[:, t - 1].clamp(model.min_depth, model.max_depth)
-        D = 1.0 / F.adaptive_avg_pool2d(inverse, p.scene.shape[-2:])
         T = relative_poses(clip.poses[:, t - 1:t + 1])[:, 0]
-        s_ego, valid = forward_warp(p.scene, D, T, p.K, fill_cracks=True)
-        return PredictResult(s_ego, None, {"depth": D, "pose": T, "ego_warped": s_ego, "ego_valid": valid})
+
+        def move(x: Tensor) -> tuple[Tensor, Tensor]:
+            """``F_fwd(x, D_true, T_true, K)`` on ``x``'s grid (inverse depth averaged over its cells)."""
+            h, w = x.shape[-2:]
+            K = scale_intrinsics(p.K, w / p.scene.shape[-1], h / p.scene.shape[-2])
+            return forward_warp(x, 1.0 / F.adaptive_avg_pool2d(inverse, (h, w)), T, K, fill_cracks=True)
+
+        s_ego, valid = move(p.scene)
+        D = 1.0 / F.adaptive_avg_pool2d(inverse, p.scene.shape[-2:])
+        return PredictResult(s_ego, None, {"depth": D, "pose": T, "ego_warped": s_ego, "ego_valid": valid}, move)
 
 
 class TrueObject(PredictStep):
     """``s_full = warp(s_ego, R_true)``."""
 
     def forward(self, model: StructuredFilter, p: Prediction) -> PredictResult:
-        flow = Truth.backward(Truth.object_motion, Truth.frame(p.features.image), p.scene.shape[-2:])
+        t = Truth.frame(p.features.image)
+        flow = Truth.backward(Truth.object_motion, t, p.scene.shape[-2:])
         s_full, valid = backward_warp(p.scene, flow)
-        return PredictResult(s_full, None, {"residual_flow": flow, "object_warped": s_full, "object_valid": valid})
+        return PredictResult(s_full, None, {"residual_flow": flow, "object_warped": s_full, "object_valid": valid},
+                             lambda x: backward_warp(x, Truth.backward(Truth.object_motion, t, x.shape[-2:])))
 
 
 def oracle_filter(spec, **kwargs) -> StructuredFilter:
