@@ -59,8 +59,8 @@ def add_infer_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True, type=Path, help="checkpoint written by filterkit train")
     parser.add_argument("--out", required=True, type=Path, help="output folder")
     parser.add_argument("--intrinsics", type=parse_intrinsics, metavar="fx,fy,cx,cy",
-                        help="pixels of the stored frames (default: camera.json in the frames folder / beside the "
-                             "video)")
+                        help="pixels of the stored frames (default: camera.json in the frames folder or the one "
+                             "above it / beside the video)")
     parser.add_argument("--point-cloud", action="store_true", help="also write RGB and semantic PLY point clouds")
     parser.add_argument("--size", type=parse_size, metavar="HxW",
                         help="resize the frames (default: their size floored to the filter's stride)")

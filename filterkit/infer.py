@@ -28,7 +28,7 @@ from PIL import Image
 from tqdm import tqdm
 
 from filterkit.api import OnlineFilter, load_model, needs_intrinsics
-from filterkit.data.frames import FramesArgs, FramesDataset
+from filterkit.data.frames import FramesArgs, FramesDataset, default_camera_json, default_camera_jsons
 from filterkit.errors import DataError
 from filterkit.filter.state import StepOutputs
 from filterkit.geometry import upsample_flow
@@ -57,11 +57,11 @@ def open_frames(path: Path, intrinsics: tuple[float, float, float, float] | None
     """
     if not path.exists():
         raise DataError(f"missing input: no video file or folder of frames at {path}")
-    camera_json = (path.parent if path.is_file() else path) / "camera.json"
-    if intrinsics is None and not camera_json.is_file():
+    if intrinsics is None and default_camera_json(path) is None:
         if need_K:
             raise DataError(f"no intrinsics for {path}: the filter warps with depth and ego-motion (or point clouds "
-                            f"were asked for); pass --intrinsics fx,fy,cx,cy or put a camera.json at {camera_json}")
+                            f"were asked for); pass --intrinsics fx,fy,cx,cy or put a camera.json at "
+                            f"{' or '.join(map(str, default_camera_jsons(path)))}")
         intrinsics = (1.0, 1.0, 0.0, 0.0)  # a placeholder the filter never reads
     args = FramesArgs(path=path, intrinsics=intrinsics)
     if size is None:
@@ -140,7 +140,7 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
         input: a video file or a folder of frames.
         out: the output folder (created).
         intrinsics: ``(fx, fy, cx, cy)`` in pixels of the stored frames; default: ``camera.json`` in the frames
-            folder (beside a video file).
+            folder or the folder above it (beside a video file), :func:`~filterkit.data.frames.default_camera_jsons`.
         point_clouds: also write an RGB and a semantic point cloud per frame.
         size: ``(H, W)`` the frames are resized to (intrinsics follow); default: the stored size floored to a
             multiple of the filter's stride.

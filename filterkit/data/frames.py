@@ -5,7 +5,8 @@ of images (``.png``, ``.jpg``, ... in natural order: ``frame_2`` before ``frame_
 decodes. The intrinsics, in pixels of the frames as stored, come from the recipe (``intrinsics: [fx, fy, cx, cy]``),
 from a camera JSON file (Cityscapes' or filterkit's layout, :func:`~filterkit.data.io.read_camera_json`), from a
 KITTI ``calib_cam_to_cam.txt`` (:func:`~filterkit.data.io.read_kitti_intrinsics`), or by default from a
-``camera.json`` inside the frames folder (beside a video file). Labels are optional: a folder of 8-bit PNGs named
+``camera.json`` inside the frames folder or the folder above it (the layout ``filterkit synth`` writes:
+``<sequence>/rgb/`` beside ``<sequence>/camera.json``), or beside a video file. Labels are optional: a folder of 8-bit PNGs named
 like the frames (``labels/<frame stem>.png``; for a video ``labels/<frame index:06d>.png``); frames without one are
 unlabelled (all 255, ``label_mask`` False).
 
@@ -76,6 +77,17 @@ class FramesArgs(PluginArgs):
         if len(given) > 1:
             raise ValueError(f"give the intrinsics one way, not {' and '.join(given)}")
         return self
+
+
+def default_camera_jsons(path: Path) -> list[Path]:
+    """Where the intrinsics of the frames at ``path`` are looked for when none are given, in order: beside a video
+    file; in a frames folder, then in the folder above it."""
+    return [path.parent / "camera.json"] if path.is_file() else [path / "camera.json", path.parent / "camera.json"]
+
+
+def default_camera_json(path: Path) -> Path | None:
+    """The first of :func:`default_camera_jsons` that exists, or None."""
+    return next((p for p in default_camera_jsons(path) if p.is_file()), None)
 
 
 def _natural_key(path: Path) -> list:
@@ -164,8 +176,9 @@ class FramesDataset(RecordedClips):
             return read_kitti_intrinsics(args.kitti_calib, args.kitti_camera)
         if args.camera_json is not None:
             return read_camera_json(args.camera_json)
-        default = (args.path.parent if self.video else args.path) / "camera.json"
-        if not default.is_file():
+        default = default_camera_json(args.path)
+        if default is None:
             raise DataError(f"no intrinsics for {args.path}: give `intrinsics: [fx, fy, cx, cy]`, `camera_json` or "
-                            f"`kitti_calib` in the recipe, or put a camera.json at {default}")
+                            f"`kitti_calib` in the recipe, or put a camera.json at "
+                            f"{' or '.join(map(str, default_camera_jsons(args.path)))}")
         return read_camera_json(default)
