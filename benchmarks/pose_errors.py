@@ -4,7 +4,12 @@ pose head run from a zero camera state on each frame pair, beside the trivial re
 
 Runs the checkpoint's filter online over the clips of ``--frames`` consecutive frames of the evaluation split of its
 own recipe (30: the whole synthetic sequences, as ``filterkit eval`` does; fewer: every window of that length) and
-prints one table. docs/results.md quotes it.
+prints three tables: the errors; the errors by place in the clip, with the sideways share of each predicted
+translation (``|t_x| / |t|``, zero for a car) beside the true yaw; and the speed of the pose head on frame pairs
+``g = 1 ... 4`` apart against the true speed and against the scale of the depth of the pair's later frame (the
+spread over a clip of ``log(|t_pred| / |t_gt|)``, of the median-scaling factor of that depth, and their
+correlation: if the pose followed the depth's scale, each clip's speed error would be the depth's).
+docs/results.md quotes them.
 
     PYTHONPATH=. python benchmarks/pose_errors.py CHECKPOINT [--frames N]
 """
@@ -14,12 +19,16 @@ from __future__ import annotations
 import argparse
 
 import torch
+import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
 from filterkit.api import load_model
 from filterkit.data.sample import collate_clips
+from filterkit.geometry import compose, invert_pose
 from filterkit.metrics import pose_errors, relative_poses, translation_error_parts, trivial_poses
 from filterkit.train.data import build_dataset
+
+GAPS = (1, 2, 3, 4)
 
 
 @torch.no_grad()
@@ -40,6 +49,50 @@ def predicted_poses(model: torch.nn.Module, dataset) -> tuple[torch.Tensor, torc
         stateless.append(torch.stack(poses0, 1))
         truth.append(relative_poses(clip.poses))
     return torch.cat(recurrent), torch.cat(stateless), torch.cat(truth)
+
+
+def correlation(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Pearson correlation along the last dimension."""
+    a, b = a - a.mean(-1, keepdim=True), b - b.mean(-1, keepdim=True)
+    return (a * b).sum(-1) / (a.square().sum(-1) * b.square().sum(-1)).sqrt().clamp(min=1e-24)
+
+
+@torch.no_grad()
+def speed_against_depth_scale(model: torch.nn.Module, dataset, gap: int) -> dict[str, float]:
+    """The pose head on the pairs ``(t - gap, t)`` of each clip: spread of ``log(|t_pred| / |t_gt|)``, its correlation
+    with the true speed, the spread of ``log`` of frame ``t``'s median-scaling factor, and the correlation of the
+    two logs (a pose that follows the depth's scale: -1). Means over clips."""
+    measures = []
+    for clip in DataLoader(dataset, batch_size=1, collate_fn=collate_clips):
+        images, poses, depth = clip.images[0], clip.poses[0], clip.depth[0]
+        later = torch.arange(gap, len(images))
+        earlier, features = model.encode(images[later - gap]), model.encode(images[later])
+        t_pred = model.estimate_ego_motion(earlier, features).T[:, :3, 3].norm(dim=-1)
+        t_gt = compose(poses[later - gap], invert_pose(poses[later]))[:, :3, 3].norm(dim=-1)
+        pred = model.estimate_depth(features.h, features, (1,)).depth[1]
+        gt = F.interpolate(depth[later], size=pred.shape[-2:], mode="nearest")
+        keep = (gt > 1e-3) & (gt < 80)
+        scale = torch.stack([g[k].median() / p[k].median() for p, g, k in zip(pred, gt, keep)])
+        log_speed, log_scale = (t_pred / t_gt).log(), scale.log()
+        measures.append([log_speed.std(), correlation(t_pred, t_gt), log_scale.std(),
+                         correlation(log_speed, log_scale)])
+    return dict(zip(("speed spread", "speed corr", "depth scale spread", "corr with depth scale"),
+                    torch.tensor(measures).mean(0).tolist()))
+
+
+def by_place(poses: dict[str, torch.Tensor], gt: torch.Tensor, parts: int = 4) -> None:
+    """Prints the t-err and the sideways share of each set of poses over ``parts`` stretches of the clips."""
+    errors = {name: pose_errors(p, gt)[0] for name, p in poses.items()}
+    sideways = {name: (p[..., 0, 3].abs() / p[..., :3, 3].norm(dim=-1).clamp(min=1e-12)) for name, p in poses.items()}
+    yaw = torch.rad2deg(torch.atan2(gt[..., 0, 2], gt[..., 2, 2])).abs()
+    print("| pairs | " + " | ".join(f"t-err, {n}" for n in poses) + " | " +
+          " | ".join(f"sideways share, {n}" for n in poses) + " | true yaw (deg) |")
+    print("|---|" + "---:|" * (2 * len(poses) + 1))
+    for chunk in torch.arange(gt.shape[1]).tensor_split(parts):
+        first, last = int(chunk[0]) + 1, int(chunk[-1]) + 1
+        cells = [errors[n][:, chunk].mean() for n in poses] + [sideways[n][:, chunk].mean() for n in poses]
+        print(f"| {first}-{last} | " + " | ".join(f"{float(v):.4f}" for v in cells) +
+              f" | {float(yaw[:, chunk].mean()):.3f} |")
 
 
 def row(name: str, pred: torch.Tensor, gt: torch.Tensor) -> str:
@@ -70,6 +123,15 @@ def main() -> None:
     print(row("the filter (recurrent camera state)", recurrent, gt))
     print(row("its pose head from a zero camera state", stateless, gt))
     print(row("identity rotation, constant forward motion", trivial_poses(gt), gt))
+    print("\nBy place in the clip (pair 1 is frames 0 -> 1):\n")
+    by_place({"filter": recurrent, "zero state": stateless}, gt)
+    print("\nThe pose head from a zero camera state on pairs g frames apart, against the true speed and the depth of "
+          "the later frame:\n")
+    names = ("speed spread", "speed corr", "depth scale spread", "corr with depth scale")
+    print("| g | " + " | ".join(names) + " |\n|---:|" + "---:|" * len(names))
+    for gap in GAPS:
+        measures = speed_against_depth_scale(model, dataset, gap)
+        print(f"| {gap} | " + " | ".join(f"{measures[n]:.4f}" for n in names) + " |")
 
 
 if __name__ == "__main__":
