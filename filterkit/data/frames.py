@@ -6,9 +6,9 @@ decodes. The intrinsics, in pixels of the frames as stored, come from the recipe
 from a camera JSON file (Cityscapes' or filterkit's layout, :func:`~filterkit.data.io.read_camera_json`), from a
 KITTI ``calib_cam_to_cam.txt`` (:func:`~filterkit.data.io.read_kitti_intrinsics`), or by default from a
 ``camera.json`` inside the frames folder or the folder above it (the layout ``filterkit synth`` writes:
-``<sequence>/rgb/`` beside ``<sequence>/camera.json``), or beside a video file. Labels are optional: a folder of 8-bit PNGs named
-like the frames (``labels/<frame stem>.png``; for a video ``labels/<frame index:06d>.png``); frames without one are
-unlabelled (all 255, ``label_mask`` False).
+``<sequence>/rgb/`` beside ``<sequence>/camera.json``), or beside a video file. Labels are optional: a folder of
+8-bit PNGs named like the frames (``labels/<frame stem>.png``; for a video ``labels/<frame index:06d>.png``); frames
+without one are unlabelled (all 255, ``label_mask`` False).
 
 Every anchor from which all ``offsets`` fall inside the video is an item, every ``anchor_stride``-th of them;
 ``frame_ids`` are positions in the video (0 = first frame). The frames are one sequence whatever the ``split``.

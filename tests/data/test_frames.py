@@ -84,7 +84,7 @@ def test_camera_json_default_and_explicit(tmp_path):
     with pytest.raises(DataError, match=f"no intrinsics .*camera.json at {re.escape(str(folder / 'camera.json'))} or "
                                         f"{re.escape(str(tmp_path / 'camera.json'))}"):
         frames(folder)
-    K_above = [[9.0, 0.0, 1.0], [0.0, 9.0, 2.0], [0.0, 0.0, 1.0]]  # filterkit synth's <seq>/camera.json beside <seq>/rgb
+    K_above = [[9.0, 0.0, 1.0], [0.0, 9.0, 2.0], [0.0, 0.0, 1.0]]  # as filterkit synth's <seq>/camera.json by <seq>/rgb
     (tmp_path / "camera.json").write_text(json.dumps({"K": K_above, "poses": []}))
     torch.testing.assert_close(frames(folder)[0].K, torch.tensor(K_above))
     (folder / "camera.json").write_text(json.dumps({"intrinsic": {"fx": 1.0, "fy": 2.0, "u0": 3.0, "v0": 4.0}}))
