@@ -5,7 +5,7 @@
 # recurrent camera state). 64x128, the batch sizes and the step counts were chosen by measured cost
 # (docs/results.md, "Frame size and batch").
 # Loss weights: the paper's lambda_D = 2 and lambda_TC = 1; lambda_Reg = 1e-3 (monodepth2's value) instead of the
-# paper's 1e-5. Learning rates follow the paper's ratios between stages. The flow teacher is the data's ground truth: the
+# paper's 1e-5. Learning rates follow the paper's ratios between stages but stage 3's (below). The flow teacher is the data's ground truth: the
 # exact flow from the ego-warped frame to the current one, as the paper's RAFT between them. Stage 1 renders the anchor by monodepth2's backward warp, not the paper's forward one: half the cost
 # of a step, as accurate over two seeds (docs/results.md, "Backward view synthesis").
 seed: 0
@@ -79,7 +79,11 @@ stages:
     frames: [-11, -10, -9, -8, -7, -6, -5, -4, -3, -2, -1, 0]
     losses: {ego_photometric: 1.0}
     trainable: [motion_encoder, motion_update, ego_motion_decoder]
-    optimizer: {name: adam, lr: 1.0e-4}
+    # twice stage 1's rate (the paper's is 0.4 times), annealed: in 140 steps 1e-4 left the camera state drifting
+    # sideways over 30 frames; 1e-3 with the cosine lowers both pose errors for both seeds (docs/results.md, "The
+    # camera state drifts sideways")
+    optimizer: {name: adam, lr: 1.0e-3}
+    schedule: {name: cosine}
     batch_size: 4
     steps: 140
   - name: temporal
