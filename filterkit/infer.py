@@ -28,7 +28,7 @@ from PIL import Image
 from tqdm import tqdm
 
 from filterkit.api import OnlineFilter, load_model, needs_intrinsics
-from filterkit.data.frames import FramesArgs, FramesDataset, default_camera_json, default_camera_jsons
+from filterkit.data.frames import FramesArgs, FramesDataset, camera_json_places, default_camera_json
 from filterkit.errors import DataError
 from filterkit.filter.state import StepOutputs
 from filterkit.geometry import upsample_flow
@@ -61,7 +61,7 @@ def open_frames(path: Path, intrinsics: tuple[float, float, float, float] | None
         if need_K:
             raise DataError(f"no intrinsics for {path}: the filter warps with depth and ego-motion (or point clouds "
                             f"were asked for); pass --intrinsics fx,fy,cx,cy or put a camera.json at "
-                            f"{' or '.join(map(str, default_camera_jsons(path)))}")
+                            f"{camera_json_places(path)}")
         intrinsics = (1.0, 1.0, 0.0, 0.0)  # a placeholder the filter never reads
     args = FramesArgs(path=path, intrinsics=intrinsics)
     if size is None:

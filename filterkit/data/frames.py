@@ -90,6 +90,11 @@ def default_camera_json(path: Path) -> Path | None:
     return next((p for p in default_camera_jsons(path) if p.is_file()), None)
 
 
+def camera_json_places(path: Path) -> str:
+    """:func:`default_camera_jsons` for an error message: ``"A or B"``."""
+    return " or ".join(map(str, default_camera_jsons(path)))
+
+
 def _natural_key(path: Path) -> list:
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
 
@@ -179,6 +184,5 @@ class FramesDataset(RecordedClips):
         default = default_camera_json(args.path)
         if default is None:
             raise DataError(f"no intrinsics for {args.path}: give `intrinsics: [fx, fy, cx, cy]`, `camera_json` or "
-                            f"`kitti_calib` in the recipe, or put a camera.json at "
-                            f"{' or '.join(map(str, default_camera_jsons(args.path)))}")
+                            f"`kitti_calib` in the recipe, or put a camera.json at {camera_json_places(args.path)}")
         return read_camera_json(default)
