@@ -129,3 +129,16 @@ def test_photometric_loss_options_need_a_photometric_term(tmp_path, registry):
     misplaced = "losses: {residual_flow: 1.0}\n    photometric_loss: {match_gain: true}"
     [issue] = issues_of(write(tmp_path, "r.yaml", VALID.replace("losses: {residual_flow: 1.0}", misplaced)), registry)
     assert "stages.1: " in issue and "photometric_loss sets options of the photometric and ego_photometric" in issue
+
+
+def test_photometric_strides_include_full_resolution_and_need_the_photometric_term(tmp_path, registry):
+    scales = "photometric: 2.0}\n    photometric_loss: {strides: [1, 2, 4, 8]}"
+    recipe = load_recipe(write(tmp_path, "r.yaml", VALID.replace("photometric: 2.0}", scales)), registry)
+    assert recipe.stages[0].photometric_loss.strides == [1, 2, 4, 8] and recipe.stages[1].photometric_loss.strides == [1]
+    for strides in ("[2, 4]", "[1, 3]", "[1, 1]"):
+        bad = f"photometric: 2.0}}\n    photometric_loss: {{strides: {strides}}}"
+        [issue] = issues_of(write(tmp_path, "r.yaml", VALID.replace("photometric: 2.0}", bad)), registry)
+        assert "stages.0.photometric_loss.strides" in issue and "distinct powers of two that include 1" in issue
+    misplaced = "losses: {residual_flow: 1.0}\n    photometric_loss: {strides: [1, 2]}"
+    [issue] = issues_of(write(tmp_path, "r.yaml", VALID.replace("losses: {residual_flow: 1.0}", misplaced)), registry)
+    assert "stages.1: " in issue and "photometric_loss.strides sets the scales of the photometric loss term" in issue

@@ -82,6 +82,17 @@ class PhotometricLossSpec(Strict):
     match_gain: bool = Field(False, description="scale each source frame per colour channel to the anchor's mean "
                              "(over the pixels its warp covers) before the loss, which undoes exposure and white-"
                              "balance changes between frames; false: monodepth2's loss")
+    strides: list[int] = Field([1], min_length=1, description="the depth decoder's strides whose depth renders the "
+                               "anchor in stage 1, each upsampled to the image first; the photometric and smoothness "
+                               "terms are means over them (monodepth2's multi-scale loss, the smoothness at a "
+                               "stride weighted 1/stride); must include 1")
+
+    @field_validator("strides")
+    @classmethod
+    def _full_resolution_and_powers_of_two(cls, strides: list[int]) -> list[int]:
+        if 1 not in strides or len(set(strides)) != len(strides) or any(s < 1 or s & (s - 1) for s in strides):
+            raise ValueError(f"expected distinct powers of two that include 1, got {strides}")
+        return strides
 
 
 class StageSpec(Strict):
@@ -121,6 +132,9 @@ class StageSpec(Strict):
                                                      self.losses.get("ego_photometric")):
             raise ValueError("photometric_loss sets options of the photometric and ego_photometric loss terms, which "
                              "this stage does not weight")
+        if self.photometric_loss.strides != [1] and not self.losses.get("photometric"):
+            raise ValueError("photometric_loss.strides sets the scales of the photometric loss term, which this stage "
+                             "does not weight")
         return self
 
 

@@ -24,7 +24,7 @@ from filterkit.losses import (
     temporal_consistency_loss,
 )
 from filterkit.recipe.schema import StageSpec
-from filterkit.train.rollout import FULL_RES, Rollout, full_precision
+from filterkit.train.rollout import Rollout, full_precision
 from filterkit.train.stages import active_terms
 
 
@@ -53,22 +53,35 @@ def segmentation(r: Rollout) -> Tensor:
 def photometric(r: Rollout, match_gain: bool = False) -> Tensor:
     """``L_Photo`` of the view synthesis (eq. 2-3): per-pixel minimum over the sources of the reprojection error of
     the anchor rendered from each (``x^_t = F_fwd(x_s, D_s, T_{s -> t}, K)``, or the ``backward`` inverse warp), with
-    monodepth2's auto-masking; each source gain-matched to the anchor with ``match_gain``."""
-    warped, valid = zip(*(r.synthesised_anchor(s) for s in r.sources))
+    monodepth2's auto-masking; each source gain-matched to the anchor with ``match_gain``. With several synthesis
+    strides, the mean over them of the loss of each one's depth upsampled to the image (monodepth2's scales)."""
     sources = [r.clip.images[:, s] for s in r.sources]
-    with full_precision(warped[0]):
-        return min_reprojection_loss(list(warped), list(valid), sources, r.clip.images[:, r.anchor],
-                                     match_gain=match_gain)
+    terms = []
+    for stride in r.synthesis_strides:
+        warped, valid = zip(*(r.synthesised_anchor(s, stride) for s in r.sources))
+        with full_precision(warped[0]):
+            terms.append(min_reprojection_loss(list(warped), list(valid), sources, r.clip.images[:, r.anchor],
+                                               match_gain=match_gain))
+    return torch.stack(terms).mean()
 
 
 def smoothness(r: Rollout) -> Tensor:
-    """``L_Reg`` (eq. 4): edge-aware smoothness of the mean-normalised disparity that the view synthesis warps with
-    (each source's ``d_s^-1``, averaged; the anchor's with the ``backward`` view synthesis)."""
+    """``L_Reg`` (eq. 4): edge-aware smoothness of the mean-normalised disparity ``1 / D`` that the view synthesis
+    warps with (each source's, averaged; the anchor's with the ``backward`` view synthesis). With several synthesis
+    strides, monodepth2's mean over them of each stride's term against the image area-downsampled to it, divided by
+    the stride.
+
+    The disparity is the inverse depth, as Godard et al. smooth it, not the decoder's sigmoid ``sigma``: under the
+    paper's ``1/D = 1/D_min + (1/D_max - 1/D_min) sigma`` the sigmoid grows with depth, and its mean-normalised
+    gradients are about 1/175 of the inverse depth's on the synthetic scenes and halve when the depth doubles, so
+    that the term would push the scale outwards instead of being blind to it."""
     terms = []
     for s in r.synthesis_depth_frames:
-        disp = r.frame_depth(s).disp[FULL_RES]
-        with full_precision(disp):
-            terms.append(edge_aware_smoothness(disp.float(), r.clip.images[:, s]))
+        for stride in r.synthesis_strides:
+            depth = r.frame_depth(s).depth[stride]
+            with full_precision(depth):
+                image = F.avg_pool2d(r.clip.images[:, s].float(), stride)
+                terms.append(edge_aware_smoothness(1.0 / depth.float(), image) / stride)
     return torch.stack(terms).mean()
 
 
@@ -143,6 +156,7 @@ class StageObjective(nn.Module):
         self.model = model
         self.frames, self.terms, self.loc = list(spec.frames), tuple(active_terms(spec)), loc
         self.view_synthesis = spec.view_synthesis
+        self.synthesis_strides = tuple(spec.photometric_loss.strides)
         self._teacher = (teacher,)
         self._terms = {term: TERMS[term] for term in self.terms}
         if "residual_flow" in self._terms:
@@ -154,7 +168,8 @@ class StageObjective(nn.Module):
     def rollout(self, clip: Clip) -> Rollout:
         """A rollout of the model over ``clip`` with this stage's frames and teacher."""
         return Rollout(self.model, clip, self.frames, self._teacher[0], self.loc,
-                       decode_propagated="temporal_consistency" in self.terms, view_synthesis=self.view_synthesis)
+                       decode_propagated="temporal_consistency" in self.terms, view_synthesis=self.view_synthesis,
+                       synthesis_strides=self.synthesis_strides)
 
     def forward(self, clip: Clip) -> dict[str, Tensor]:
         r = self.rollout(clip)

@@ -22,6 +22,7 @@ from functools import cached_property
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from filterkit.data.sample import Clip
@@ -54,12 +55,16 @@ class Rollout:
         loc: the stage's place in the recipe (``stages.1``), for error messages.
         decode_propagated: the unrolled filter also decodes its propagated states (``L_TC`` needs them).
         view_synthesis: ``forward`` or ``backward`` (:meth:`synthesised_anchor`).
+        synthesis_strides: the depth decoder's strides whose depth renders the anchor (monodepth2's scales); they
+            include ``FULL_RES``.
     """
 
     def __init__(self, model: nn.Module, clip: Clip, frames: list[int], teacher: nn.Module | None = None,
-                 loc: str = "stages", decode_propagated: bool = True, view_synthesis: str = "forward"):
+                 loc: str = "stages", decode_propagated: bool = True, view_synthesis: str = "forward",
+                 synthesis_strides: tuple[int, ...] = (FULL_RES,)):
         self.model, self.clip, self.teacher, self.loc = model, clip, teacher, loc
         self.decode_propagated, self.view_synthesis = decode_propagated, view_synthesis
+        self.synthesis_strides = synthesis_strides
         self.anchor = frames.index(0)
         self.causal = is_causal(frames)
         self.T = clip.images.shape[1]
@@ -90,9 +95,20 @@ class Rollout:
         return self._cached(("features", i), lambda: self.model.encode(self.clip.images[:, i]))
 
     def frame_depth(self, i: int) -> Depth:
-        """Depth of frame ``i`` from its own features (the scene state of a single frame is ``s = h``)."""
+        """Depth of frame ``i`` at the :attr:`synthesis_strides` from its own features (the scene state of a single
+        frame is ``s = h``)."""
         features = self.features(i)
-        return self._cached(("frame_depth", i), lambda: self.model.estimate_depth(features.h, features, (FULL_RES,)))
+        return self._cached(("frame_depth", i),
+                            lambda: self.model.estimate_depth(features.h, features, self.synthesis_strides))
+
+    def synthesis_depth(self, i: int, stride: int) -> Tensor:
+        """``(B, 1, H, W)`` float32 depth of frame ``i`` at ``stride``, its inverse upsampled bilinearly to the image
+        (monodepth2 upsamples each scale's disparity before the warp; ``1/D`` is affine in the decoder's sigmoid)."""
+        depth = self.frame_depth(i).depth[stride].float()
+        if stride == FULL_RES:
+            return depth
+        with full_precision(depth):
+            return 1.0 / F.interpolate(1.0 / depth, size=self.size, mode="bilinear", align_corners=False)
 
     def frame_logits(self, i: int) -> Tensor:
         """``(B, K, H, W)`` per-frame segmentation of frame ``i``."""
@@ -130,8 +146,9 @@ class Rollout:
         (``backward``)."""
         return [self.anchor] if self.view_synthesis == "backward" else self.sources
 
-    def synthesised_anchor(self, s: int) -> tuple[Tensor, Tensor]:
-        """The anchor rendered from source ``s``: ``(warped, valid)``, ``(B, 3, H, W)`` and ``(B, 1, H, W)``.
+    def synthesised_anchor(self, s: int, stride: int = FULL_RES) -> tuple[Tensor, Tensor]:
+        """The anchor rendered from source ``s`` with the depth of ``stride`` (:meth:`synthesis_depth`):
+        ``(warped, valid)``, ``(B, 3, H, W)`` and ``(B, 1, H, W)``.
 
         ``forward``: paper eq. 1, ``F_fwd(x_s, D_s, T_{s -> anchor}, K)``. ``backward``: monodepth2's inverse warp,
         ``x_s`` sampled at the rigid flow of the anchor's depth under ``T_{anchor -> s}``.
@@ -140,14 +157,14 @@ class Rollout:
         def compute() -> tuple[Tensor, Tensor]:
             images, K = self.clip.images, self.clip.K
             if self.view_synthesis == "backward":
-                depth, pose = self.frame_depth(self.anchor).depth[FULL_RES], self.pose_from_anchor(s)
+                depth, pose = self.synthesis_depth(self.anchor, stride), self.pose_from_anchor(s)
                 with full_precision(depth):
-                    return backward_warp(images[:, s], rigid_flow(depth.float(), pose.float(), K))
-            depth, pose = self.frame_depth(s).depth[FULL_RES], self.pose_to_anchor(s)
+                    return backward_warp(images[:, s], rigid_flow(depth, pose.float(), K))
+            depth, pose = self.synthesis_depth(s, stride), self.pose_to_anchor(s)
             with full_precision(depth):
-                return forward_warp(images[:, s], depth.float(), pose.float(), K)
+                return forward_warp(images[:, s], depth, pose.float(), K)
 
-        return self._cached(("synthesised", s), compute)
+        return self._cached(("synthesised", s, stride), compute)
 
     # ---- unrolled: stages 2 to 4 -------------------------------------------------------------------------------
 
