@@ -4,10 +4,11 @@
 # update gate, narrower; an ego-motion filter that reads pixels (`pixels`: monodepth2's pose network with a
 # recurrent camera state). 64x128, the batch sizes and the step counts were chosen by measured cost
 # (docs/results.md, "Frame size and batch").
-# Loss weights: the paper's lambda_D = 2 and lambda_TC = 1; lambda_Reg = 1e-3 (monodepth2's value) instead of the
-# paper's 1e-5. Learning rates follow the paper's ratios between stages but stage 3's (below). The flow teacher is the data's ground truth: the
-# exact flow from the ego-warped frame to the current one, as the paper's RAFT between them. Stage 1 renders the anchor by monodepth2's backward warp, not the paper's forward one: half the cost
-# of a step, as accurate over two seeds (docs/results.md, "Backward view synthesis").
+# Loss weights: the paper's lambda_D = 2, lambda_Reg = 1e-5 and lambda_TC = 1. Learning rates follow the paper's
+# ratios between stages but stage 3's (below). The flow teacher is the data's ground truth: the exact flow from the
+# ego-warped frame to the current one, as the paper's RAFT between them. Stage 1 renders the anchor by monodepth2's
+# backward warp, not the paper's forward one: half the cost of a step, as accurate over two seeds (docs/results.md,
+# "Backward view synthesis").
 seed: 0
 device: auto
 
@@ -53,7 +54,9 @@ stages:
     goal: segmentation and self-supervised depth and ego-motion (eqs. 2-4)
     frames: [-2, 0, 2]  # twice the parallax of neighbours: abs-rel 0.25, not 0.37, after 750 steps (docs/results.md)
     view_synthesis: backward  # the anchor's depth; the sources are not encoded
-    losses: {segmentation: 1.0, photometric: 2.0, smoothness: 2.0e-3}  # lambda_Reg 1e-3 (monodepth2), see docs/results.md
+    # smoothness = lambda_D * lambda_Reg, of the inverse depth; monodepth2's lambda_Reg = 1e-3 learned worse depth for
+    # two seeds (docs/results.md, "Smoothness of the inverse depth")
+    losses: {segmentation: 1.0, photometric: 2.0, smoothness: 2.0e-5}
     trainable: [image_encoder, motion_encoder, motion_update, ego_motion_decoder, depth_decoder,
                 segmentation_decoder]
     optimizer: {name: adam, lr: 5.0e-4}
