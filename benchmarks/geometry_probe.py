@@ -10,9 +10,10 @@ bring nearer.
 A pose head that predicts the same motion for every input shows a yaw deviation far below the ground truth's and a
 correlation near zero; depth then stops improving. Nothing is written besides the table; docs/results.md quotes it.
 
-``--supervised-depth`` replaces the view synthesis (eqs. 2-3, and with it the pose's only signal) by Eigen et al.'s
-scale-invariant log loss against the true depth, at the photometric term's weight: what the recipe's depth decoder
-and encoder learn in the same steps from a perfect signal, a bound on what the self-supervised loss can reach.
+``--supervised-depth`` replaces the view synthesis (eqs. 2-3, and with it the pose's only signal) by the SILog loss
+of supervised depth networks against the true depth, at the photometric term's weight: what the recipe's depth
+decoder and encoder learn in the same steps from a perfect signal, a reference for what the self-supervised loss
+can reach.
 
     OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/geometry_probe.py RECIPE [--steps N] [--every K]
         [--supervised-depth]
@@ -74,9 +75,10 @@ def depth_scale(objective: StageObjective, batches: list) -> dict[str, float]:
 
 
 def supervised_depth(r: Rollout, match_gain: bool = False) -> torch.Tensor:
-    """Eigen et al.'s (NeurIPS 2014) scale-invariant log loss of the anchor's depth, ``sqrt(mean d^2 - 0.85 (mean
-    d)^2)`` with ``d = log D - log D*`` over the pixels with ground truth in ``(D_min, D_max)``, as monodepth2's
-    evaluation keeps them; half of it, as the photometric term is weighted twice. ``match_gain`` is not used."""
+    """The SILog loss of the anchor's depth (Lee et al., "From Big to Small", 2019: Eigen et al.'s scale-invariant
+    log error with ``lambda = 0.85``, which leaves a little of the scale in), ``sqrt(mean d^2 - 0.85 (mean d)^2)``
+    with ``d = log D - log D*`` over the pixels with ground truth in ``(D_min, D_max)``, as monodepth2's evaluation
+    keeps them; half of it, as the photometric term is weighted twice. ``match_gain`` is not used."""
     model, a = r.model, r.anchor
     pred, gt = r.frame_depth(a).depth[FULL_RES].float(), r.clip.depth[:, a].float()
     keep = ((gt > model.min_depth) & (gt < model.max_depth)).float()
@@ -110,8 +112,8 @@ def main() -> None:
     scheduler = build_scheduler(optimizer, spec)
     loader = DataLoader(train, batch_size=spec.batch_size, shuffle=True, collate_fn=collate_clips, drop_last=True)
     weights = {k: w for k, w in spec.losses.items() if w}
-    print("| step | s | depth abs-rel | delta<1.25 | mIoU | tz corr | tz std | tz gt std | ry corr | ry std | ry gt std "
-          "| scale | at D_min |")
+    print("| step | s | depth abs-rel | delta<1.25 | mIoU | tz corr | tz std | tz gt std | ry corr | ry std "
+          "| ry gt std | scale | at D_min |")
     print("|" + "---:|" * 13)
     step, start = 0, time.perf_counter()
     while step < args.steps:
