@@ -6,7 +6,8 @@ eval`` scales it, beside the layout prior of the training set. Errors are averag
 evaluation averages each image first), so the total differs a little from the evaluation's. For each class and depth range
 it prints the share of the pixels, the abs-rel of the model and of the prior, the class's share of the model's
 total error, and the mean log ratio of scaled prediction to ground truth (> 0: too far). The last rows score the
-road alone with a scale fitted to the road: what remains of the road's error once the image's scale is right.
+road alone with a scale fitted to the road: what remains of the road's error once the image's scale is right; on
+the synthetic scenes, a last line gives the mean image abs-rel of each validation sequence.
 
     PYTHONPATH=. python benchmarks/depth_by_class.py CHECKPOINT [--frames 192]
 """
@@ -16,7 +17,7 @@ from __future__ import annotations
 import argparse
 
 import torch
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, Subset
 
 from filterkit.api import load_model
 from filterkit.data.labels import CLASS_NAMES
@@ -39,14 +40,14 @@ def median_scaled(pred: torch.Tensor, gt: torch.Tensor, keep: torch.Tensor, lo: 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint")
-    parser.add_argument("--frames", type=int, default=192, help="validation frames (a multiple of 16)")
+    parser.add_argument("--frames", type=int, default=192, help="validation frames, drawn at random")
     args = parser.parse_args()
     model, recipe, _ = load_model(args.checkpoint, device="cpu")
     data = build_dataset(recipe.data, recipe.data.val_split, [0], recipe.seed, False)
-    loader = DataLoader(data, batch_size=16, shuffle=True, generator=torch.Generator().manual_seed(0),
-                        collate_fn=collate_clips)
+    drawn = torch.randperm(len(data), generator=torch.Generator().manual_seed(0))[:args.frames]
+    loader = DataLoader(Subset(data, drawn.tolist()), batch_size=16, collate_fn=collate_clips)
     preds, gts, labels = [], [], []
-    for _, clip in zip(range(args.frames // 16), loader):
+    for clip in loader:
         features = model.encode(clip.images[:, 0])
         preds.append(model.estimate_depth(features.h, features, (FULL_RES,)).depth[FULL_RES])
         gts.append(clip.depth[:, 0])
@@ -74,6 +75,11 @@ def main() -> None:
         fitted = median_scaled(pred[has_road], gt[has_road], road[has_road], model.min_depth, model.max_depth)
         err = ((fitted - gt[has_road]).abs() / gt[has_road])[road[has_road]].mean()
         print(f"road scaled by the road alone, {name}: abs-rel {err:.3f}")
+    if hasattr(data, "items"):  # the synthetic scenes: (sequence, anchor) of every item
+        sequence = torch.tensor([data.items[i][0] for i in drawn.tolist()])
+        image = torch.stack([e[k].mean() for e, k in zip(error["model"], keep)])
+        print("by sequence, the mean image abs-rel (as the evaluation averages) over its frames: " + ", ".join(
+            f"{s} {image[sequence == s].mean():.3f}" for s in sequence.unique().tolist()))
 
 
 if __name__ == "__main__":
