@@ -35,7 +35,7 @@ from filterkit.train.data import build_dataset
 from filterkit.train.engine import _build_model
 from filterkit.train.objectives import TERMS, StageObjective
 from filterkit.train.rollout import FULL_RES, Rollout
-from filterkit.train.stages import build_optimizer, build_scheduler, weights_at
+from filterkit.train.stages import build_optimizer, build_scheduler
 from filterkit.train.validate import validate
 
 POSE_TERMS = {"tz": 2, "ry": 4}
@@ -111,6 +111,7 @@ def main() -> None:
     optimizer = build_optimizer(model.parameters(), spec.optimizer)
     scheduler = build_scheduler(optimizer, spec)
     loader = DataLoader(train, batch_size=spec.batch_size, shuffle=True, collate_fn=collate_clips, drop_last=True)
+    weights = {k: w for k, w in spec.losses.items() if w}
     print("| step | s | depth abs-rel | delta<1.25 | mIoU | tz corr | tz std | tz gt std | ry corr | ry std "
           "| ry gt std | scale | at D_min |")
     print("|" + "---:|" * 13)
@@ -121,7 +122,7 @@ def main() -> None:
         for clip in loader:
             model.train()
             terms = objective(clip)
-            loss = sum(w * terms[k] for k, w in weights_at(spec, step).items())
+            loss = sum(weights[k] * v for k, v in terms.items())
             optimizer.zero_grad()
             loss.backward()
             if spec.grad_clip is not None:

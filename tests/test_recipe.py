@@ -142,17 +142,3 @@ def test_photometric_strides_include_full_resolution_and_need_the_photometric_te
     misplaced = "losses: {residual_flow: 1.0}\n    photometric_loss: {strides: [1, 2]}"
     [issue] = issues_of(write(tmp_path, "r.yaml", VALID.replace("losses: {residual_flow: 1.0}", misplaced)), registry)
     assert "stages.1: " in issue and "photometric_loss.strides sets the scales of the photometric loss term" in issue
-
-
-def test_loss_start_holds_a_weighted_term_at_zero_until_its_step(tmp_path, registry):
-    from filterkit.train.stages import weights_at
-
-    delayed = "photometric: 2.0}\n    loss_start: {photometric: 4}"
-    stage = load_recipe(write(tmp_path, "r.yaml", VALID.replace("photometric: 2.0}", delayed)), registry).stages[0]
-    assert weights_at(stage, 3) == {"segmentation": 1.0, "photometric": 0.0}
-    assert weights_at(stage, 4) == {"segmentation": 1.0, "photometric": 2.0}
-    for start, why in (("{smoothness: 1}", "loss_start.smoothness: the stage does not weight smoothness"),
-                       ("{photometric: 10}", r"loss_start.photometric: expected a step in [0, steps = 10), got 10")):
-        bad = f"photometric: 2.0}}\n    loss_start: {start}"
-        [issue] = issues_of(write(tmp_path, "r.yaml", VALID.replace("photometric: 2.0}", bad)), registry)
-        assert "stages.0: " in issue and why in issue

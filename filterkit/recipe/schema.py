@@ -109,9 +109,6 @@ class StageSpec(Strict):
     batch_size: int = Field(gt=0)
     steps: int = Field(gt=0)
     grad_clip: float | None = Field(None, gt=0)
-    loss_start: dict[Literal[LOSS_TERMS], int] = Field(  # type: ignore[valid-type]
-        default_factory=dict, description="the step from which a term counts (0 before it), e.g. a term whose "
-        "degenerate optimum a model falls into before the view synthesis has shaped its depth")
     flow_loss: FlowLossSpec = FlowLossSpec()
     photometric_loss: PhotometricLossSpec = PhotometricLossSpec()
     view_synthesis: Literal["forward", "backward"] = Field(
@@ -136,11 +133,6 @@ class StageSpec(Strict):
                                                      self.losses.get("ego_photometric")):
             raise ValueError("photometric_loss sets options of the photometric and ego_photometric loss terms, which "
                              "this stage does not weight")
-        for term, start in self.loss_start.items():
-            if not self.losses.get(term):
-                raise ValueError(f"loss_start.{term}: the stage does not weight {term}")
-            if not 0 <= start < self.steps:
-                raise ValueError(f"loss_start.{term}: expected a step in [0, steps = {self.steps}), got {start}")
         if self.photometric_loss.strides != [1] and not self.losses.get("photometric"):
             raise ValueError("photometric_loss.strides sets the scales of the photometric loss term, which this stage "
                              "does not weight")

@@ -42,7 +42,6 @@ from filterkit.train.stages import (
     check_stage,
     freeze,
     set_modes,
-    weights_at,
 )
 from filterkit.train.validate import validate_stage
 
@@ -147,7 +146,7 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
         clip = clip.to(ctx.device, non_blocking=True)
         with _autocast(ctx.device):
             terms = stage.trainer(clip)
-        loss = sum(w * terms[k].float() for k, w in weights_at(spec, step).items())
+        loss = sum(w * terms[k].float() for k, w in weights.items())
         if dist.any_rank(not bool(torch.isfinite(loss)), ctx):
             if spec.on_nonfinite == "stop":
                 raise _nonfinite(stage, step + 1, terms)
@@ -165,7 +164,7 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
         done = step + 1
         if done % out.log_every == 0 or done == spec.steps:
             steps, means, now = meter.count, meter.mean(ctx), time.perf_counter()
-            last = {"loss": sum(weights_at(spec, step)[k] * v for k, v in means.items()), **means,
+            last = {"loss": sum(weights[k] * v for k, v in means.items()), **means,
                     "lr": stage.scheduler.get_last_lr()[0],
                     "samples_per_s": steps * spec.batch_size / (now - tick), "skipped": skipped}
             progress.log(done, last)

@@ -154,12 +154,6 @@ def active_terms(spec: StageSpec) -> dict[str, float]:
     return {term: weight for term, weight in spec.losses.items() if weight != 0}
 
 
-def weights_at(spec: StageSpec, step: int) -> dict[str, float]:
-    """The weights of :func:`active_terms` at the 0-based ``step``: 0 for a term before its ``loss_start``."""
-    return {term: weight if step >= spec.loss_start.get(term, 0) else 0.0
-            for term, weight in active_terms(spec).items()}
-
-
 #: Terms computed on the unrolled filter, which needs a causal clip ending at the anchor.
 UNROLLED_TERMS = ("residual_flow", "ego_photometric", "temporal_consistency")
 #: Terms of the view synthesis, which need a source frame besides the anchor.

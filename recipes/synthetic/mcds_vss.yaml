@@ -58,10 +58,7 @@ stages:
     # two seeds (docs/results.md, "Smoothness of the inverse depth")
     # ground_contact is not in the paper: standing pixels as deep as the road at their foot, for the vehicles that
     # move with the camera and get no depth from the view synthesis (docs/results.md, "Ground contact")
-    # from step 1000, after depth and pose have locked in: from the start, a flat depth map, which the term asks
-    # nothing of, is where the decoder went for two seeds, and it stayed there (docs/results.md, "Ground contact")
     losses: {segmentation: 1.0, photometric: 2.0, smoothness: 2.0e-5, ground_contact: 0.5}
-    loss_start: {ground_contact: 1000}
     trainable: [image_encoder, motion_encoder, motion_update, ego_motion_decoder, depth_decoder,
                 segmentation_decoder]
     optimizer: {name: adam, lr: 5.0e-4}
