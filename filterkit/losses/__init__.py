@@ -1,7 +1,6 @@
 """Losses of MCDS-VSS, each a plain function citing the paper's equation it implements."""
 
 from filterkit.losses.flow import flow_distillation_loss
-from filterkit.losses.ground_contact import ground_contact_depth, ground_contact_loss
 from filterkit.losses.masked import masked_mean
 from filterkit.losses.photometric import (
     matched_gain,
@@ -18,8 +17,6 @@ __all__ = [
     "disp_to_depth",
     "edge_aware_smoothness",
     "flow_distillation_loss",
-    "ground_contact_depth",
-    "ground_contact_loss",
     "masked_mean",
     "matched_gain",
     "min_reprojection_error",

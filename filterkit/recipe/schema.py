@@ -36,7 +36,6 @@ LOSS_TERMS = (
     "segmentation",  # L_Segm, cross entropy on labelled frames
     "photometric",  # L_Photo of the SSL view synthesis, min-reprojection with auto-masking (eq. 2-3)
     "smoothness",  # L_Reg, edge-aware disparity smoothness (eq. 4)
-    "ground_contact",  # not in the paper: standing pixels as deep as the ground at their foot (losses/ground_contact)
     "residual_flow",  # L_Flow, L1 distillation of the teacher's flow (eq. 5)
     "ego_photometric",  # L_Ego, photometric loss of the ego-warped state over a clip (eq. 9)
     "temporal_consistency",  # L_TC between decoded propagated state and prediction (eq. 10)

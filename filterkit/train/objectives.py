@@ -19,13 +19,12 @@ from filterkit.data.sample import Clip
 from filterkit.losses import (
     edge_aware_smoothness,
     flow_distillation_loss,
-    ground_contact_loss,
     min_reprojection_loss,
     segmentation_loss,
     temporal_consistency_loss,
 )
 from filterkit.recipe.schema import StageSpec
-from filterkit.train.rollout import FULL_RES, Rollout, full_precision
+from filterkit.train.rollout import Rollout, full_precision
 from filterkit.train.stages import active_terms
 
 
@@ -86,18 +85,6 @@ def smoothness(r: Rollout) -> Tensor:
     return torch.stack(terms).mean()
 
 
-def ground_contact(r: Rollout) -> Tensor:
-    """Ground contact (not in the paper; :mod:`filterkit.losses.ground_contact`): on the labelled anchors, the
-    depth of every pixel of a standing class pulled to the depth of the ground at the foot of its column, which
-    the view synthesis learns; a vehicle that moves with the camera gets no depth from ``L_Photo`` otherwise."""
-    a, labelled = r.anchor, r.clip.label_mask[:, r.anchor]
-    depth = r.frame_depth(a).depth[FULL_RES]
-    if not bool(labelled.any()):
-        return depth.sum() * 0.0
-    with full_precision(depth):
-        return ground_contact_loss(depth[labelled].float(), r.clip.labels[:, a][labelled])
-
-
 def residual_flow(r: Rollout, moving_threshold: float | None = None) -> Tensor:
     """``L_Flow`` (eq. 5): L1 between the residual flow ``Delta_t`` decoded from ``(s_ego, h_t)``, upsampled to the
     image, and the teacher's flow from the ego-warped image ``x^_t`` to ``x_t``, on the pixels the warp covers
@@ -146,7 +133,6 @@ TERMS: dict[str, Callable[[Rollout], Tensor]] = {
     "segmentation": segmentation,
     "photometric": photometric,
     "smoothness": smoothness,
-    "ground_contact": ground_contact,
     "residual_flow": residual_flow,
     "ego_photometric": ego_photometric,
     "temporal_consistency": temporal_consistency,

@@ -56,9 +56,7 @@ stages:
     view_synthesis: backward  # the anchor's depth; the sources are not encoded
     # smoothness = lambda_D * lambda_Reg, of the inverse depth; monodepth2's lambda_Reg = 1e-3 learned worse depth for
     # two seeds (docs/results.md, "Smoothness of the inverse depth")
-    # ground_contact is not in the paper: standing pixels as deep as the road at their foot, for the vehicles that
-    # move with the camera and get no depth from the view synthesis (docs/results.md, "Ground contact")
-    losses: {segmentation: 1.0, photometric: 2.0, smoothness: 2.0e-5, ground_contact: 0.5}
+    losses: {segmentation: 1.0, photometric: 2.0, smoothness: 2.0e-5}
     trainable: [image_encoder, motion_encoder, motion_update, ego_motion_decoder, depth_decoder,
                 segmentation_decoder]
     optimizer: {name: adam, lr: 5.0e-4}
