@@ -29,13 +29,14 @@ from torch.utils.data import DataLoader
 
 from filterkit.data.sample import collate_clips
 from filterkit.geometry.pose import pose_mat_to_vec
+from filterkit.metrics.depth import DepthMetrics
 from filterkit.metrics.motion import relative_poses
 from filterkit.recipe import load_recipe
 from filterkit.train.data import build_dataset
 from filterkit.train.engine import _build_model
 from filterkit.train.objectives import TERMS, StageObjective
 from filterkit.train.rollout import FULL_RES, Rollout
-from filterkit.train.stages import build_optimizer, build_scheduler
+from filterkit.train.stages import active_terms, build_optimizer, build_scheduler
 from filterkit.train.validate import validate
 
 POSE_TERMS = {"tz": 2, "ry": 4}
@@ -61,17 +62,16 @@ def pose_agreement(objective: StageObjective, batches: list) -> dict[str, float]
 @torch.no_grad()
 def depth_scale(objective: StageObjective, batches: list) -> dict[str, float]:
     """The median-scaling factor of the anchors' depth (median over the anchors) and the share of pixels at D_min."""
-    objective.model.eval()
-    factors, at_min, pixels = [], 0, 0
+    model = objective.model
+    model.eval()
+    meter, at_min, pixels = DepthMetrics(model.min_depth, model.max_depth), 0, 0  # scaled as the evaluation scales
     for clip in batches:
         r = objective.rollout(clip)
-        pred, gt = r.frame_depth(r.anchor).depth[FULL_RES].float(), clip.depth[:, r.anchor]
-        for p, g in zip(pred, gt):
-            keep = (g > objective.model.min_depth) & (g < objective.model.max_depth)  # as the evaluation keeps
-            factors.append(float(g[keep].median() / p[keep].median()))
-        at_min += int((pred < 1.05 * objective.model.min_depth).sum())
+        pred = r.frame_depth(r.anchor).depth[FULL_RES].float()
+        meter.update(pred, clip.depth[:, r.anchor])
+        at_min += int((pred < 1.05 * model.min_depth).sum())
         pixels += pred.numel()
-    return {"scale": float(torch.tensor(factors).median()), "at D_min": at_min / pixels}
+    return {"scale": meter.compute()["scale_median"], "at D_min": at_min / pixels}
 
 
 def supervised_depth(r: Rollout, match_gain: bool = False) -> torch.Tensor:
@@ -111,7 +111,7 @@ def main() -> None:
     optimizer = build_optimizer(model.parameters(), spec.optimizer)
     scheduler = build_scheduler(optimizer, spec)
     loader = DataLoader(train, batch_size=spec.batch_size, shuffle=True, collate_fn=collate_clips, drop_last=True)
-    weights = {k: w for k, w in spec.losses.items() if w}
+    weights = active_terms(spec)
     print("| step | s | depth abs-rel | delta<1.25 | mIoU | tz corr | tz std | tz gt std | ry corr | ry std "
           "| ry gt std | scale | at D_min |")
     print("|" + "---:|" * 13)
