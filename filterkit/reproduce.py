@@ -14,13 +14,11 @@ one training folder per recipe.
 from __future__ import annotations
 
 import json
-import platform
 import time
 from pathlib import Path
 from typing import Any
 
-import torch
-
+from filterkit.environment import describe, environment
 from filterkit.eval.report import SUMMARY_COLUMNS, markdown_table
 from filterkit.recipe import load_recipe
 from filterkit.viz.curves import plot_loss_curves
@@ -85,7 +83,7 @@ def reproduce(out: Path, *, ablations: bool = False, recipes: Path = RECIPES, lo
                    for n in checkpoints},
         "references": results.get("references", {}),
         "wall_time_s": {"total": round(time.perf_counter() - started, 1), "evaluation": eval_time},
-        "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads, {platform.python_version()}",
+        "machine": environment(),
         "split": results["split"], "sequences": results["sequences"], "frames": results["frames"],
     }
     (out / "results.json").write_text(json.dumps(summary, indent=2))
@@ -104,4 +102,4 @@ def _report(table: str, summary: dict[str, Any]) -> str:
             f"Columns: {', '.join(SUMMARY_COLUMNS)}; mIoU and the TCs in percent on the {summary['split']} split "
             f"({summary['sequences']} sequences, {summary['frames']} frames). Rows in italics are reference "
             f"predictors.\n\nWall time per stage:\n{times}\n* evaluation: {summary['wall_time_s']['evaluation']:.0f} s"
-            f"\n* total: {summary['wall_time_s']['total']:.0f} s on {summary['machine']}\n")
+            f"\n* total: {summary['wall_time_s']['total']:.0f} s on {describe(summary['machine'])}\n")

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Creates (or reuses) the virtual environment .venv and installs filterkit with its test extras into it.
-# Re-installs only when pyproject.toml changed since the last install.
+# Re-installs only when pyproject.toml or scripts/constraints.txt (the fixed versions of the libraries) changed
+# since the last install.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-$(command -v python3.11 || command -v python3)}
@@ -9,10 +10,11 @@ if [ ! -x .venv/bin/python ]; then
   "$PYTHON" -m venv .venv
 fi
 stamp=.venv/.filterkit-installed
-want=$(sha256sum pyproject.toml | cut -d' ' -f1)
+want=$(cat pyproject.toml scripts/constraints.txt | sha256sum | cut -d' ' -f1)
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ] || ! .venv/bin/python -c "import filterkit" 2>/dev/null; then
   echo "installing filterkit and its dependencies into .venv (the first time takes a few minutes)"
   .venv/bin/python -m pip install --quiet --disable-pip-version-check "setuptools>=68" wheel
-  .venv/bin/python -m pip install --quiet --disable-pip-version-check --no-build-isolation -e ".[test]"
+  .venv/bin/python -m pip install --quiet --disable-pip-version-check --no-build-isolation \
+    -c scripts/constraints.txt -e ".[test]"
   echo "$want" > "$stamp"
 fi

@@ -6,7 +6,12 @@ Accuracy is not asserted here: it is measured by the main job itself (docs/resul
 from __future__ import annotations
 
 import json
+import platform
+from importlib.metadata import version
 
+import torch
+
+from filterkit.environment import cpu_name
 from filterkit.eval.report import SUMMARY_COLUMNS
 from filterkit.reproduce import reproduce
 from tests.conftest import REPO
@@ -55,3 +60,14 @@ def test_the_main_job_runs_every_stage_and_writes_its_outputs(tmp_path):
     assert again["models"]["MCDS-VSS"]["stage_wall_time_s"] == {s: round(t, 1) for s, t in recorded.items()}
     assert again["models"]["MCDS-VSS"]["stage_wall_time_s"] == summary["models"]["MCDS-VSS"]["stage_wall_time_s"]
     assert all(t > 0 for t in recorded.values())
+    machine = results["machine"]
+    assert machine["packages"]["torch"] == version("torch") and machine["packages"]["timm"] == version("timm")
+    assert machine["cpu_kernels"] == torch.backends.cpu.get_cpu_capability()
+    assert f"{machine['threads']} torch threads" in table and f"torch {version('torch')}" in table
+
+
+def test_cpu_name_reads_the_model_name_of_cpuinfo(tmp_path):
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC 9R14\nflags\t\t: fpu\n")
+    assert cpu_name(cpuinfo) == "AMD EPYC 9R14"
+    assert cpu_name(tmp_path / "missing") == (platform.processor() or platform.machine())

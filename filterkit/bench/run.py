@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -31,6 +30,7 @@ from filterkit.bench.timing import (
     timed_modules,
 )
 from filterkit.bench.train_step import random_clip, training_step
+from filterkit.environment import cpu_name
 from filterkit.errors import FilterkitError
 from filterkit.filter.build import build_filter
 from filterkit.recipe import load_recipe
@@ -142,7 +142,7 @@ def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[in
 
 
 def _device_name(device: torch.device) -> str:
-    return torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or platform.machine()
+    return torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name()
 
 
 def _fps(ms: float) -> float:

@@ -1,0 +1,48 @@
+"""What a run's numbers depend on besides its recipe and seed: the CPU, the kernels PyTorch picks for it, the thread
+count and the library versions. The same recipe gives the same table only where all of these agree
+(docs/results.md, "Reproducing a run elsewhere")."""
+
+from __future__ import annotations
+
+import platform
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+import torch
+
+PACKAGES = ("torch", "torchvision", "timm", "kornia", "numpy", "opencv-python-headless", "pydantic")
+
+
+def cpu_name(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """The CPU's model name (the ``model name`` of Linux's ``cpuinfo``), else what ``platform`` knows of it."""
+    if cpuinfo.is_file():
+        for line in cpuinfo.read_text(errors="replace").splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
+def _version(package: str) -> str | None:
+    try:
+        return version(package)
+    except PackageNotFoundError:
+        return None
+
+
+def environment() -> dict:
+    """The machine and software a run ran on, for ``results.json``."""
+    return {
+        "cpu": cpu_name(),
+        "architecture": platform.machine(),
+        "cpu_kernels": torch.backends.cpu.get_cpu_capability(),  # AVX2, AVX512, ...: which kernels torch runs
+        "threads": torch.get_num_threads(),
+        "python": platform.python_version(),
+        "packages": {name: _version(name) for name in PACKAGES},
+    }
+
+
+def describe(env: dict) -> str:
+    """One line of :func:`environment`, for reports."""
+    packages = ", ".join(f"{name} {v}" for name, v in env["packages"].items() if v is not None)
+    return (f"{env['cpu']} ({env['architecture']}, {env['cpu_kernels']} kernels), {env['threads']} torch threads, "
+            f"Python {env['python']}; {packages}")
