@@ -7,8 +7,8 @@ ablations (``convgru``, ``flow_only``, ``geom_only``) from the same stage-1 mode
 table does. A killed run continues where it stopped when run again.
 
 Outputs under ``OUT``: ``results.md`` and ``results.json`` (one object per model with the table's columns, plus
-the wall time of each stage), ``eval/`` (the evaluation's own results and the panels), ``loss_curves.png``, and
-one training folder per recipe.
+the wall time of each stage, and what the run ran on: ``machine``, :func:`filterkit.environment.environment`),
+``eval/`` (the evaluation's own results and the panels), ``loss_curves.png``, and one training folder per recipe.
 """
 
 from __future__ import annotations
