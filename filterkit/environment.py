@@ -10,7 +10,9 @@ from pathlib import Path
 
 import torch
 
-PACKAGES = ("torch", "torchvision", "timm", "kornia", "numpy", "opencv-python-headless", "pydantic")
+# the libraries scripts/constraints.txt fixes
+PACKAGES = ("torch", "torchvision", "timm", "kornia", "kornia_rs", "numpy", "opencv-python-headless", "pillow",
+            "pydantic")
 
 
 def cpu_name(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:

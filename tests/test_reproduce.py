@@ -11,7 +11,7 @@ from importlib.metadata import version
 
 import torch
 
-from filterkit.environment import cpu_name
+from filterkit.environment import PACKAGES, cpu_name
 from filterkit.eval.report import SUMMARY_COLUMNS
 from filterkit.reproduce import reproduce
 from tests.conftest import REPO
@@ -71,3 +71,9 @@ def test_cpu_name_reads_the_model_name_of_cpuinfo(tmp_path):
     cpuinfo.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC 9R14\nflags\t\t: fpu\n")
     assert cpu_name(cpuinfo) == "AMD EPYC 9R14"
     assert cpu_name(tmp_path / "missing") == (platform.processor() or platform.machine())
+
+
+def test_the_machine_record_names_every_library_setup_fixes():
+    pinned = [line.split("==")[0] for line in (REPO / "scripts" / "constraints.txt").read_text().splitlines()
+              if line and not line.startswith("#")]
+    assert sorted(pinned) == sorted(PACKAGES)
