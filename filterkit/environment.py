@@ -32,12 +32,14 @@ def _version(package: str) -> str | None:
 
 
 def environment() -> dict:
-    """The machine and software a run ran on, for ``results.json``."""
+    """The machine and software a run ran on, for the ``summary.json`` of each training stage and the
+    ``results.json`` of ``filterkit eval`` and ``filterkit reproduce``."""
     return {
         "cpu": cpu_name(),
         "architecture": platform.machine(),
         "cpu_kernels": torch.backends.cpu.get_cpu_capability(),  # AVX2, AVX512, ...: which kernels torch runs
         "threads": torch.get_num_threads(),
+        "gpu": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
         "python": platform.python_version(),
         "packages": {name: _version(name) for name in PACKAGES},
     }
@@ -46,5 +48,6 @@ def environment() -> dict:
 def describe(env: dict) -> str:
     """One line of :func:`environment`, for reports."""
     packages = ", ".join(f"{name} {v}" for name, v in env["packages"].items() if v is not None)
-    return (f"{env['cpu']} ({env['architecture']}, {env['cpu_kernels']} kernels), {env['threads']} torch threads, "
-            f"Python {env['python']}; {packages}")
+    gpu = f", {env['gpu']}" if env["gpu"] else ""
+    return (f"{env['cpu']} ({env['architecture']}, {env['cpu_kernels']} kernels), {env['threads']} torch "
+            f"threads{gpu}, Python {env['python']}; {packages}")

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from filterkit.environment import describe, environment
+from filterkit.environment import describe
 from filterkit.eval.report import SUMMARY_COLUMNS, markdown_table
 from filterkit.recipe import load_recipe
 from filterkit.viz.curves import plot_loss_curves
@@ -83,7 +83,7 @@ def reproduce(out: Path, *, ablations: bool = False, recipes: Path = RECIPES, lo
                    for n in checkpoints},
         "references": results.get("references", {}),
         "wall_time_s": {"total": round(time.perf_counter() - started, 1), "evaluation": eval_time},
-        "machine": environment(),
+        "machine": results["machine"],
         "split": results["split"], "sequences": results["sequences"], "frames": results["frames"],
     }
     (out / "results.json").write_text(json.dumps(summary, indent=2))

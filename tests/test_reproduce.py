@@ -64,6 +64,8 @@ def test_the_main_job_runs_every_stage_and_writes_its_outputs(tmp_path):
     assert machine["packages"]["torch"] == version("torch") and machine["packages"]["timm"] == version("timm")
     assert machine["cpu_kernels"] == torch.backends.cpu.get_cpu_capability()
     assert f"{machine['threads']} torch threads" in table and f"torch {version('torch')}" in table
+    stage = json.loads((out / "mcds_vss" / "geometry" / "summary.json").read_text())
+    assert stage["machine"]["packages"] == machine["packages"] and stage["machine"]["cpu"] == machine["cpu"]
 
 
 def test_cpu_name_reads_the_model_name_of_cpuinfo(tmp_path):

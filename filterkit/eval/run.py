@@ -20,6 +20,7 @@ from pydantic import BaseModel
 from tqdm import tqdm
 
 from filterkit.api import load_model
+from filterkit.environment import environment
 from filterkit.data.sample import collate_clips
 from filterkit.errors import ComponentNotFound, DataError, FilterkitError
 from filterkit.eval.flows import ground_truth_teachers, has_flow_ground_truth, sequence_flows, tc_teacher
@@ -150,7 +151,7 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
         "split": split, "sequences": count, "frames": frames,
         "protocol": {"frames": list(spec.frames), "tc_flow": teacher_name,
                      "tc_occlusion_mask": spec.tc_occlusion_mask, "etc_compatible": spec.etc_compatible},
-        "models": {}, "references": references.results(),
+        "models": {}, "references": references.results(), "machine": environment(),
     }
     for name, checkpoint, (_, _, payload) in zip(names, checkpoints, models):
         results["models"][name] = {"checkpoint": str(checkpoint), "stage": payload.get("stage"),

@@ -6,7 +6,7 @@ Output layout (``OUTPUT`` = ``--output`` or the recipe's ``output.dir``)::
     OUTPUT/metrics.jsonl             one line per logged step of every stage
     OUTPUT/<stage>/step_0000200.pt   the two newest step checkpoints of a running stage
     OUTPUT/<stage>/final.pt          the stage's last step; the next stage starts from its weights
-    OUTPUT/<stage>/summary.json      wall time, samples/s, last losses, validation numbers
+    OUTPUT/<stage>/summary.json      wall time, samples/s, last losses, validation numbers, the machine
 
 ``--stage N`` (1-based index or name) runs one stage, starting from the previous stage's ``final.pt``. ``--resume``
 continues every stage that is not finished from its newest complete checkpoint and passes over finished ones.

@@ -24,6 +24,7 @@ from torch import nn
 from tqdm import tqdm
 
 from filterkit.data.sample import Clip
+from filterkit.environment import environment
 from filterkit.errors import DataError, FilterkitError
 from filterkit.registry import build
 from filterkit.train import checkpoint as ckpt
@@ -217,7 +218,7 @@ def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None =
         summary = {"stage": spec.name, "index": index + 1, "steps": spec.steps, "start_step": stage.start,
                    "wall_s": wall, "samples_per_s": steps * spec.batch_size / wall if wall > 0 else float("nan"),
                    "skipped": stats["skipped"], "loss": stats["loss"], "checkpoint": str(folder / ckpt.FINAL_NAME),
-                   "validation": {}}
+                   "validation": {}, "machine": environment()}
         if ctx.is_main:
             summary["validation"] = _validate(run, stage.objective, spec, write)
             (folder / "summary.json").write_text(json.dumps(summary, indent=2))
