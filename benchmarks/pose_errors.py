@@ -8,8 +8,10 @@ prints three tables: the errors; the errors by place in the clip, with the sidew
 translation (``|t_x| / |t|``, zero for a car) beside the true yaw; and the speed of the pose head on frame pairs
 ``g = 1 ... 4`` apart against the true speed and against the scale of the depth of the pair's later frame (the
 spread over a clip of ``log(|t_pred| / |t_gt|)``, of the median-scaling factor of that depth, and their
-correlation: if the pose followed the depth's scale, each clip's speed error would be the depth's).
-docs/results.md quotes them.
+correlation: if the pose followed the depth's scale, each clip's speed error would be the depth's); and, for each
+rotation angle (pitch ``rx``, yaw ``ry``, roll ``rz`` about the camera's axes), the gain and offset of the line
+through the predicted against the true angles, their correlation, and the correlation of the yaw's error with the
+sideways share of the translation (a turn read partly as sideways motion: negative). docs/results.md quotes them.
 
     PYTHONPATH=. python benchmarks/pose_errors.py CHECKPOINT [--frames N]
 """
@@ -24,7 +26,7 @@ from torch.utils.data import DataLoader
 
 from filterkit.api import load_model
 from filterkit.data.sample import collate_clips
-from filterkit.geometry import compose, invert_pose
+from filterkit.geometry import compose, invert_pose, pose_mat_to_vec
 from filterkit.metrics import pose_errors, relative_poses, translation_error_parts, trivial_poses
 from filterkit.train.data import build_dataset
 
@@ -95,6 +97,21 @@ def by_place(poses: dict[str, torch.Tensor], gt: torch.Tensor, parts: int = 4) -
               f" | {float(yaw[:, chunk].mean()):.3f} |")
 
 
+def angle_fits(pred: torch.Tensor, gt: torch.Tensor) -> dict[str, list[float]]:
+    """Per angle ``rx, ry, rz`` (degrees): gain and offset of the least-squares line ``pred ~ gain * gt + offset``
+    over all pairs, and the correlation; then the correlation of the yaw error with the sideways share
+    ``t_x / |t|``."""
+    vec_pred, vec_gt = (pose_mat_to_vec(p.reshape(-1, 4, 4)) for p in (pred, gt))
+    fits = {}
+    for i, name in zip((3, 4, 5), ("pitch rx", "yaw ry", "roll rz")):
+        a, b = torch.rad2deg(vec_pred[:, i]), torch.rad2deg(vec_gt[:, i])
+        gain, offset = torch.linalg.lstsq(torch.stack((b, torch.ones_like(b)), 1), a[:, None]).solution.flatten()
+        fits[name] = [float(gain), float(offset), float(correlation(a, b))]
+    sideways = vec_pred[:, 0] / vec_pred[:, :3].norm(dim=-1).clamp(min=1e-12)
+    fits["yaw error against sideways share"] = [float(correlation(vec_pred[:, 4] - vec_gt[:, 4], sideways))]
+    return fits
+
+
 def row(name: str, pred: torch.Tensor, gt: torch.Tensor) -> str:
     t_err, r_err = pose_errors(pred, gt)
     parts = translation_error_parts(pred, gt)
@@ -125,6 +142,13 @@ def main() -> None:
     print(row("identity rotation, constant forward motion", trivial_poses(gt), gt))
     print("\nBy place in the clip (pair 1 is frames 0 -> 1):\n")
     by_place({"filter": recurrent, "zero state": stateless}, gt)
+    print("\nThe rotation against the truth, degrees (gain, offset and correlation of the line through the pairs), "
+          "and the correlation of the yaw error with the sideways share:\n")
+    print("| poses | pitch rx | yaw ry | roll rz | yaw error / sideways share |\n|---|---|---|---|---:|")
+    for name, poses in (("filter", recurrent), ("zero state", stateless)):
+        fits = angle_fits(poses, gt)
+        cells = [" / ".join(f"{v:.3f}" for v in fits[n]) for n in fits]
+        print(f"| {name} | " + " | ".join(cells) + " |")
     print("\nThe pose head from a zero camera state on pairs g frames apart, against the true speed and the depth of "
           "the later frame:\n")
     names = ("speed spread", "speed corr", "depth scale spread", "corr with depth scale")

@@ -22,7 +22,7 @@ from torch import Tensor, nn
 from torchvision.models.optical_flow.raft import ConvGRU
 from torchvision.ops import Conv2dNormActivation
 
-from filterkit.filter.interfaces import FeatureInfo, PoseHead
+from filterkit.filter.interfaces import FeatureInfo, MotionModel, MotionName, PoseHead
 from filterkit.filter.state import Features
 from filterkit.registry import PluginArgs
 
@@ -45,22 +45,25 @@ class MotionEncoder(nn.Module):
 
 
 class EgoMotionDecoder(nn.Module):
-    """``T = D_ego(c_t)``: ``(B, C_c, h, w)`` -> ``(B, 6)`` ``[tx, ty, tz, rx, ry, rz]``."""
+    """``T = D_ego(c_t)``: ``(B, C_c, h, w)`` -> ``(B, 6)`` ``[tx, ty, tz, rx, ry, rz]``, completed by the motion
+    model from what it predicts (:class:`~filterkit.filter.interfaces.MotionModel`)."""
 
-    def __init__(self, in_channels: int, channels: tuple[int, ...], output_scale: float):
+    def __init__(self, in_channels: int, channels: tuple[int, ...], output_scale: float,
+                 motion: MotionName = "free"):
         super().__init__()
+        self.motion = MotionModel(motion)
         *blocks, last = channels
         layers, c = [], in_channels
         for out in blocks:
             layers.append(Conv2dNormActivation(c, out, 3))
             c = out
         layers += [nn.Conv2d(c, last, 3, padding=1), nn.MaxPool2d(2, ceil_mode=True), nn.ReLU(inplace=True),
-                   nn.Conv2d(last, 6, 1)]
+                   nn.Conv2d(last, self.motion.outputs, 1)]
         self.layers = nn.Sequential(*layers)
         self.output_scale = output_scale
 
     def forward(self, camera: Tensor) -> Tensor:
-        return self.output_scale * self.layers(camera).mean(dim=(2, 3))
+        return self.motion(self.output_scale * self.layers(camera).mean(dim=(2, 3)))
 
 
 class MCDSPoseHead(PoseHead):
@@ -75,6 +78,8 @@ class MCDSPoseHead(PoseHead):
             camera_channels: channels of the camera state ``c``.
             decoder_channels: channels of the ego-motion decoder's four blocks (appendix table).
             output_scale: factor on the decoder's output (small, so that the initial motion is near identity).
+            motion: ``free`` (the paper's six degrees of freedom) or ``vehicle`` (a camera on a car that does not
+                skid: the translation runs along the chord of the turn; ``MotionModel``).
         """
 
         motion_channels: tuple[int, ...] = Field((512, 512, 128), min_length=1)
@@ -82,6 +87,7 @@ class MCDSPoseHead(PoseHead):
         camera_channels: int = Field(256, gt=0)
         decoder_channels: tuple[int, ...] = Field((256, 256, 128, 128), min_length=2)
         output_scale: float = Field(0.01, gt=0)
+        motion: MotionName = "free"
 
     def __init__(self, args: Args, *, feature_info: FeatureInfo):
         super().__init__()
@@ -91,7 +97,8 @@ class MCDSPoseHead(PoseHead):
         self.motion_encoder = MotionEncoder(feature_info.channels, args.motion_channels, args.motion_kernels)
         self.motion_update = ConvGRU(input_size=args.motion_channels[-1], hidden_size=args.camera_channels,
                                      kernel_size=3, padding=1)
-        self.ego_motion_decoder = EgoMotionDecoder(args.camera_channels, args.decoder_channels, args.output_scale)
+        self.ego_motion_decoder = EgoMotionDecoder(args.camera_channels, args.decoder_channels, args.output_scale,
+                                                   args.motion)
         self.camera_channels = args.camera_channels
 
     def forward(self, previous: Features, current: Features, camera: Tensor | None) -> tuple[Tensor, Tensor]:

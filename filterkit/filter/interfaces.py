@@ -17,9 +17,12 @@ from abc import ABC, abstractmethod
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from typing import Literal
+
 from torch import Tensor, nn
 
 from filterkit.filter.state import Features
+from filterkit.geometry import vehicle_pose_vec
 
 
 @dataclass(frozen=True)
@@ -132,6 +135,34 @@ class PoseHead(nn.Module, ABC):
         Returns:
             ``(B, 6)`` pose vector of ``T_{t-1 -> t}`` and the camera state ``c_t``.
         """
+
+
+MotionName = Literal["free", "vehicle"]
+
+
+class MotionModel(nn.Module):
+    """What an ego-motion decoder predicts of the pose vector ``[tx, ty, tz, rx, ry, rz]`` of ``T_{t-1 -> t}``.
+
+    * ``free``: all six numbers (the paper's and monodepth2's decoders);
+    * ``vehicle``: a camera on a car that does not skid, ``[ty, tz, rx, ry, rz]``; ``tx`` follows from the turn
+      (:func:`filterkit.geometry.vehicle_pose_vec`), so that a sideways translation cannot stand in for part of
+      the yaw.
+
+    A decoder predicts :attr:`outputs` numbers and passes them through the module.
+    """
+
+    OUTPUTS = {"free": 6, "vehicle": 5}
+
+    def __init__(self, name: MotionName = "free"):
+        super().__init__()
+        self.name, self.outputs = name, self.OUTPUTS[name]
+
+    def forward(self, predicted: Tensor) -> Tensor:
+        """``(B, outputs)`` -> ``(B, 6)`` pose vector."""
+        return vehicle_pose_vec(predicted) if self.name == "vehicle" else predicted
+
+    def extra_repr(self) -> str:
+        return self.name
 
 
 class FlowHead(nn.Module, ABC):

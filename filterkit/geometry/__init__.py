@@ -18,6 +18,7 @@ from filterkit.geometry.pose import (
     pose_mat_to_vec,
     pose_vec_to_mat,
     rotation_to_euler,
+    vehicle_pose_vec,
 )
 from filterkit.geometry.warp import backward_warp, flow_into_warped, forward_warp, rigid_flow, upsample_flow
 
@@ -39,4 +40,5 @@ __all__ = [
     "rotation_to_euler",
     "scale_intrinsics",
     "upsample_flow",
+    "vehicle_pose_vec",
 ]

@@ -80,6 +80,30 @@ def pose_vec_to_mat(vec: torch.Tensor) -> torch.Tensor:
     return torch.cat((top, bottom), dim=1)
 
 
+def vehicle_pose_vec(motion: torch.Tensor) -> torch.Tensor:
+    """The 6-vector of ``T_{t-1 -> t}`` of a camera on a vehicle that does not skid, from all of it but ``tx``.
+
+    Such a vehicle moves along the chord of its turn: the centre of camera ``t``, seen from camera ``t-1``, lies
+    straight ahead turned by half the yaw. With ``X_t = R X_{t-1} + t`` and ``ry`` the yaw of ``R`` (about the
+    camera's y axis), the sideways motion follows from the forward one, ``tx = tz tan(ry / 2)``; the vertical
+    motion ``ty`` stays free (a camera pitched on its mount, the road's slope, bumps).
+
+    Args:
+        motion: ``(B, 5)`` ``[ty, tz, rx, ry, rz]``, metres and radians.
+
+    Returns:
+        ``(B, 6)`` ``[tx, ty, tz, rx, ry, rz]`` (:func:`pose_vec_to_mat`).
+
+    Example:
+        >>> vec = vehicle_pose_vec(torch.tensor([[0.0, -1.0, 0.0, torch.pi / 2, 0.0]]))  # a quarter turn
+        >>> vec[0, :3].tolist()  # the chord runs at 45 degrees
+        [-1.0, 0.0, -1.0]
+    """
+    check_shape("motion", motion, "B 5")
+    tx = motion[:, 1:2] * (motion[:, 3:4] / 2).tan()
+    return torch.cat((tx, motion), dim=1)
+
+
 def pose_mat_to_vec(T: torch.Tensor) -> torch.Tensor:
     """6-vector ``[tx, ty, tz, rx, ry, rz]`` of a 4x4 pose, the inverse of :func:`pose_vec_to_mat`.
 

@@ -2,8 +2,8 @@
 # The paper's model families at 64x128: a DeepLabV3+ encoder with a ResNet10-T backbone (timm `resnet10t` up to its
 # stride-8 stage, no dilation) and a 64-channel state on an 8x16 grid; the paper's depth decoder, lite RAFT and
 # update gate, narrower; an ego-motion filter that reads pixels (`pixels`: monodepth2's pose network with a
-# recurrent camera state). 64x128, the batch sizes and the step counts were chosen by measured cost
-# (docs/results.md, "Frame size and batch").
+# recurrent camera state) and moves as a car does. 64x128, the batch sizes and the step counts were chosen by
+# measured cost (docs/results.md, "Frame size and batch").
 # Loss weights: the paper's lambda_D = 2, lambda_Reg = 1e-5 and lambda_TC = 1. Learning rates follow the paper's
 # ratios between stages but stage 3's (below). The flow teacher is the data's ground truth: the exact flow from the
 # ego-warped frame to the current one, as the paper's RAFT between them. Stage 1 renders the anchor by monodepth2's
@@ -25,9 +25,12 @@ model:
   depth_head:
     name: mcds_vss
     args: {channels: [32, 32, 16, 16, 8]}
-  pose_head:  # reads the frames: from the 8x16 state grid alone the rotation was not learned (docs/results.md)
+  # reads the frames: from the 8x16 state grid alone the rotation was not learned; moves as a car does (the sideways
+  # translation follows from the turn): with six free numbers a sideways translation stood in for part of the yaw
+  # (docs/results.md, "A camera on a car")
+  pose_head:
     name: pixels
-    args: {channels: [32, 64, 64, 128, 128], camera_channels: 128}
+    args: {channels: [32, 64, 64, 128, 128], camera_channels: 128, motion: vehicle}
   flow_head:
     name: lite_raft
     args: {feature_channels: 64, hidden_channels: 48, context_channels: 32, corr_levels: 3, corr_radius: 3,

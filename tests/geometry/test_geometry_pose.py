@@ -1,4 +1,4 @@
-"""Poses: Euler conversions (against kornia), inversion and composition."""
+"""Poses: Euler conversions (against kornia), inversion and composition, the motion of a camera on a car."""
 
 import math
 
@@ -13,6 +13,7 @@ from filterkit.geometry import (
     pose_mat_to_vec,
     pose_vec_to_mat,
     rotation_to_euler,
+    vehicle_pose_vec,
 )
 
 
@@ -76,6 +77,43 @@ def test_compose_follows_the_chain_of_frames():
     torch.testing.assert_close(compose(T_ab, T_bc) @ X_a, T_bc @ (T_ab @ X_a))
     assert not torch.allclose(compose(T_ab, T_bc), compose(T_bc, T_ab))
     torch.testing.assert_close(compose(T_ab, invert_pose(T_ab)), torch.eye(4, dtype=torch.float64).expand(4, 4, 4))
+
+
+def camera_on_a_circle(heading: torch.Tensor, radius: float, pitch: float = 0.0) -> torch.Tensor:
+    """``(N, 4, 4)`` camera-to-world poses of a camera on a car driving a circle (OpenCV axes, turning about y),
+    pitched by ``pitch`` on its mount: position ``r (1 - cos a, 0, sin a)``, heading ``Ry(a) e_z``, its tangent."""
+    c, s = heading.cos(), heading.sin()
+    zero, one = torch.zeros_like(c), torch.ones_like(c)
+    Ry = torch.stack((c, zero, s, zero, one, zero, -s, zero, c), dim=-1).view(-1, 3, 3)
+    Rx = euler_to_rotation(torch.tensor([[pitch, 0.0, 0.0]], dtype=heading.dtype))
+    P = torch.eye(4, dtype=heading.dtype).repeat(len(heading), 1, 1)
+    P[:, :3, :3] = Ry @ Rx
+    P[:, :3, 3] = radius * torch.stack((1 - c, zero, s), dim=-1)
+    return P
+
+
+@pytest.mark.parametrize("radius", [8.0, -30.0, 500.0])  # right and left turns
+def test_vehicle_pose_vec_is_the_chord_of_a_turn(radius):
+    P = camera_on_a_circle(torch.linspace(0.0, 0.6, 7, dtype=torch.float64), radius)  # 0.1 rad per step
+    T = compose(P[:-1], invert_pose(P[1:]))  # T_{t-1 -> t}: camera t-1 to the world to camera t
+    vec = pose_mat_to_vec(T)
+    assert (vec[:, 0].abs() > 0.04 * vec[:, 2].abs()).all()  # the car does move sideways in its camera
+    torch.testing.assert_close(vehicle_pose_vec(vec[:, 1:]), vec, atol=1e-12, rtol=0)
+
+
+def test_vehicle_pose_vec_of_a_pitched_camera_is_close():
+    """A camera pitched down by 5 degrees on its mount: ``tx`` within 1% (0.76%, about ``2 (1 - cos 5 deg)``)."""
+    P = camera_on_a_circle(torch.linspace(0.0, 0.3, 4, dtype=torch.float64), 6.0, pitch=-math.radians(5))
+    vec = pose_mat_to_vec(compose(P[:-1], invert_pose(P[1:])))
+    error = (vehicle_pose_vec(vec[:, 1:])[:, 0] - vec[:, 0]).abs() / vec[:, 0].abs()
+    assert 0.005 < error.max() < 0.01
+
+
+def test_vehicle_pose_vec_mirrors_with_the_scene():
+    """Mirrored frames turn the other way (``F T F``: ``tx, ry, rz`` change sign); so does the derived ``tx``."""
+    motion = random_vec(8)[:, 1:]
+    mirrored = motion * torch.tensor([1.0, 1.0, 1.0, -1.0, -1.0], dtype=torch.float64)
+    torch.testing.assert_close(vehicle_pose_vec(mirrored)[:, 0], -vehicle_pose_vec(motion)[:, 0])
 
 
 def test_pose_vec_to_mat_gradcheck():

@@ -128,3 +128,22 @@ def test_pixel_pose_head_reads_the_frames_and_carries_a_camera_state():
     assert torch.allclose(scaled[0], vec, atol=1e-6)  # batch norm of the inputs: scale and offset free
     with pytest.raises(ValueError, match="Features.image"):
         head(Features(F0.h), Features(F1.h), None)
+
+
+@pytest.mark.parametrize("name, args", [
+    ("pixels", {"channels": [8, 8, 8], "camera_channels": 6}),
+    ("mcds_vss", {"motion_channels": [8, 8, 4], "camera_channels": 6, "decoder_channels": [6, 6, 4, 4]}),
+])
+def test_pose_head_of_a_vehicle_moves_along_the_chord_of_its_turn(name, args):
+    torch.manual_seed(0)
+    head = build("pose_heads", name, {**args, "output_scale": 1.0, "motion": "vehicle"}, feature_info=INFO).train()
+    decoder = head.ego_motion_decoder
+    last = [m for m in decoder.modules() if isinstance(m, torch.nn.Conv2d)][-1]
+    assert last.out_channels == 5  # tx is not predicted
+    F0, F1 = (Features(torch.rand(4, 16, 4, 6), image=torch.rand(4, 3, 32, 48)) for _ in range(2))
+    vec, _ = head(F0, F1, None)
+    assert vec.shape == (4, 6) and vec[:, 4].abs().min() > 1e-4  # turning
+    torch.testing.assert_close(vec[:, 0], vec[:, 2] * (vec[:, 4] / 2).tan())
+    vec[:, 0].sum().backward()  # the sideways motion teaches the length and the yaw, nothing else
+    grad = last.weight.grad.abs().sum(dim=(1, 2, 3))
+    assert grad[[1, 3]].min() > 0 and grad[[0, 2, 4]].max() == 0  # of [ty, tz, rx, ry, rz]: tz and ry
