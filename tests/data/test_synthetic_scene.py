@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from filterkit.data.synthetic import Nuisance, Renderer, cityscapes_intrinsics, make_scene
 from filterkit.data.synthetic.noise import band, bilinear, noise, pyramid, stripes
@@ -12,6 +13,7 @@ from filterkit.data.synthetic.paths import STEP, Grid, lane_path
 from filterkit.data.synthetic.primitives import TrainId
 from filterkit.data.synthetic.render import NEAR
 from filterkit.data.synthetic.trajectory import Driving, Mount, camera_poses, drive
+from filterkit.geometry import pose_mat_to_vec, vehicle_pose_vec
 
 GRID = Grid((70.0, 80.0), 8.4, 3.5, 6.0)  # turns start a = 8.4 + 6 = 14.4 m before an intersection's centre
 
@@ -63,6 +65,15 @@ def test_camera_poses_are_rigid_level_on_average_and_turn_at_the_path_yaw_rate()
     relative = np.linalg.inv(poses[1:]) @ poses[:-1]
     angle = np.degrees(np.arccos(np.clip((np.trace(relative[:, :3, :3], axis1=1, axis2=2) - 1) / 2, -1, 1)))
     assert angle.max() > 1.0  # degrees per frame in the turn (v / R = 4.4 m/s / 12.8 m = 1.2 deg per frame)
+
+
+def test_the_camera_moves_as_a_car_does_along_the_chord_of_its_turns():
+    """The pose heads' ``motion: vehicle`` model (``tx = tz tan(ry / 2)``) holds for the synthetic drives."""
+    camera = make_scene(2, 30).camera  # a drive through a turn of up to 1.5 degrees per frame
+    vec = pose_mat_to_vec(torch.from_numpy(np.linalg.inv(camera[1:]) @ camera[:-1]))
+    sideways = vec[:, 0].abs()
+    assert np.degrees(vec[:, 4].abs().max()) > 1.0 and sideways.max() > 0.005  # metres per frame
+    assert (vehicle_pose_vec(vec[:, 1:])[:, 0] - vec[:, 0]).abs().max() < 0.1 * sideways.max()
 
 
 def test_stripes_and_band_are_box_filters():
