@@ -82,13 +82,12 @@ def test_compose_follows_the_chain_of_frames():
 def camera_on_a_circle(heading: torch.Tensor, radius: float, pitch: float = 0.0) -> torch.Tensor:
     """``(N, 4, 4)`` camera-to-world poses of a camera on a car driving a circle (OpenCV axes, turning about y),
     pitched by ``pitch`` on its mount: position ``r (1 - cos a, 0, sin a)``, heading ``Ry(a) e_z``, its tangent."""
-    c, s = heading.cos(), heading.sin()
-    zero, one = torch.zeros_like(c), torch.ones_like(c)
-    Ry = torch.stack((c, zero, s, zero, one, zero, -s, zero, c), dim=-1).view(-1, 3, 3)
+    zero = torch.zeros_like(heading)
+    Ry = euler_to_rotation(torch.stack((zero, heading, zero), dim=-1))
     Rx = euler_to_rotation(torch.tensor([[pitch, 0.0, 0.0]], dtype=heading.dtype))
     P = torch.eye(4, dtype=heading.dtype).repeat(len(heading), 1, 1)
     P[:, :3, :3] = Ry @ Rx
-    P[:, :3, 3] = radius * torch.stack((1 - c, zero, s), dim=-1)
+    P[:, :3, 3] = radius * torch.stack((1 - heading.cos(), zero, heading.sin()), dim=-1)
     return P
 
 

@@ -72,7 +72,9 @@ def test_a_flow_only_filter_distils_the_whole_flow_from_the_previous_frame(tiny_
 def test_the_ground_truth_teacher_aligns_the_ego_warped_frame_with_the_current_one(tiny_recipe):
     """Stage 2's target is the misalignment the filter's own ego warp leaves (paper eq. 5's teacher on ``x^_t``):
     the ego-warped frame moved by it matches ``x_t`` far better than unmoved or moved by the true object motion."""
-    recipe = load_recipe(tiny_recipe(steps=2))
+    # the untrained pose head with six free numbers moves the frame sideways too, so that its misalignment is
+    # everywhere and well above the forward warp's rounding
+    recipe = load_recipe(tiny_recipe(steps=2, model={"pose_head": {"args": {"motion": "free"}}}))
     model, spec = _build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
     clip = collate_clips([build_dataset(recipe.data, "train", spec.frames, 0, False)[i] for i in range(2)])
     error = {}
