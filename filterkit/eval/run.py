@@ -20,8 +20,8 @@ from pydantic import BaseModel
 from tqdm import tqdm
 
 from filterkit.api import load_model
-from filterkit.environment import environment
 from filterkit.data.sample import collate_clips
+from filterkit.environment import environment
 from filterkit.errors import ComponentNotFound, DataError, FilterkitError
 from filterkit.eval.flows import ground_truth_teachers, has_flow_ground_truth, sequence_flows, tc_teacher
 from filterkit.eval.meters import ModelMeters, PanelFrame, References
