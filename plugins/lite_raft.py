@@ -63,20 +63,13 @@ class LiteRAFT(RAFT, FlowHeadInterface):
             raise ValueError(f"flow_head lite_raft: flow_stride {flow_stride} must be a multiple of the state's "
                              f"stride {feature_info.stride}")
         corr_block = CorrBlock(num_levels=args.corr_levels, radius=args.corr_radius)
-        motion_encoder = MotionEncoder(in_channels_corr=corr_block.out_channels, corr_layers=(96,),
-                                       flow_layers=(64, 32), out_channels=82)
-        update_block = UpdateBlock(
-            motion_encoder=motion_encoder,
-            recurrent_block=RecurrentBlock(input_size=motion_encoder.out_channels + args.context_channels,
-                                           hidden_size=args.hidden_channels, kernel_size=(3,), padding=(1,)),
-            flow_head=FlowHead(in_channels=args.hidden_channels, hidden_size=128),
-        )
+        updates = update_block(corr_block, args.hidden_channels, args.context_channels)
         inputs = 2 * feature_info.channels  # the "single convolutional block" over concat(h_t, s_ego)
         super().__init__(
             feature_encoder=nn.Conv2d(inputs, 2 * args.feature_channels, 3, padding=1),
             context_encoder=nn.Conv2d(inputs, args.hidden_channels + args.context_channels, 3, padding=1),
             corr_block=corr_block,
-            update_block=update_block,
+            update_block=updates,
         )
         self.iterations = args.iterations
         self.pool = flow_stride // feature_info.stride
@@ -86,27 +79,58 @@ class LiteRAFT(RAFT, FlowHeadInterface):
         x = torch.cat([target, source], dim=1)  # RAFT's image1 is the frame the flow is defined at
         if self.pool > 1:
             x = F.avg_pool2d(x, self.pool)
-        B, _, h, w = x.shape
-        side = 2 * 2 ** (self.corr_block.num_levels - 1)
-        if min(h, w) < side:
-            raise ValueError(f"flow_head lite_raft: a {h}x{w} grid is too small for corr_levels="
-                             f"{self.corr_block.num_levels} (each level halves it and the coarsest needs >= 2 px "
-                             f"per side, so >= {side} px); use fewer corr_levels or larger frames")
         fmap1, fmap2 = self.feature_encoder(x).chunk(2, dim=1)
-        self.corr_block.build_pyramid(fmap1, fmap2)
-        hidden, context = self.context_encoder(x).split(
-            [self.update_block.hidden_state_size, self.context_encoder.out_channels
-             - self.update_block.hidden_state_size], dim=1)
-        hidden, context = torch.tanh(hidden), F.relu(context)
-
-        coords0 = make_coords_grid(B, h, w, device=x.device).to(x.dtype)
-        coords1 = coords0
-        for _ in range(self.iterations):
-            coords1 = coords1.detach()  # as RAFT: no gradient through the lookup coordinates
-            corr = self.corr_block.index_pyramid(centroids_coords=coords1)
-            hidden, delta = self.update_block(hidden, context, corr, coords1 - coords0)
-            coords1 = coords1 + delta  # F^{k+1} = F^k + Delta F^k
-        flow = coords1 - coords0
+        flow = refine(self, fmap1, fmap2, self.context_encoder(x), self.iterations, "lite_raft")
         if self.pool > 1:
             flow = self.pool * F.interpolate(flow, scale_factor=self.pool, mode="bilinear", align_corners=False)
         return flow
+
+
+def update_block(corr_block: CorrBlock, hidden_channels: int, context_channels: int) -> UpdateBlock:
+    """RAFT-small's update block (motion encoder, ConvGRU, flow head) for a correlation block and state sizes."""
+    motion_encoder = MotionEncoder(in_channels_corr=corr_block.out_channels, corr_layers=(96,), flow_layers=(64, 32),
+                                   out_channels=82)
+    return UpdateBlock(
+        motion_encoder=motion_encoder,
+        recurrent_block=RecurrentBlock(input_size=motion_encoder.out_channels + context_channels,
+                                       hidden_size=hidden_channels, kernel_size=(3,), padding=(1,)),
+        flow_head=FlowHead(in_channels=hidden_channels, hidden_size=128),
+    )
+
+
+def refine(raft: RAFT, fmap1: Tensor, fmap2: Tensor, context: Tensor, iterations: int, name: str) -> Tensor:
+    """RAFT's iterative refinement ``F^{k+1} = F^k + Delta F^k`` from ``F^0 = 0`` on the grid of ``fmap1``.
+
+    Args:
+        raft: the RAFT whose correlation and update blocks to use.
+        fmap1: ``(B, C, h, w)`` correlation features of the frame the flow is defined at (RAFT's image 1).
+        fmap2: ``(B, C, h, w)`` those of the frame it points into.
+        context: ``(B, hidden + context, h, w)`` the context encoder's output, split into the initial hidden
+            state (tanh) and the context (ReLU).
+        iterations: refinement iterations.
+        name: the flow head's registered name, for the error.
+
+    Returns:
+        ``(B, 2, h, w)`` flow in pixels of the grid.
+
+    Raises:
+        ValueError: the grid is too small for the correlation pyramid.
+    """
+    B, _, h, w = fmap1.shape
+    side = 2 * 2 ** (raft.corr_block.num_levels - 1)
+    if min(h, w) < side:
+        raise ValueError(f"flow_head {name}: a {h}x{w} grid is too small for corr_levels={raft.corr_block.num_levels} "
+                         f"(each level halves it and the coarsest needs >= 2 px per side, so >= {side} px); use fewer "
+                         "corr_levels or larger frames")
+    raft.corr_block.build_pyramid(fmap1, fmap2)
+    hidden_size = raft.update_block.hidden_state_size
+    hidden, context = context.split([hidden_size, context.shape[1] - hidden_size], dim=1)
+    hidden, context = torch.tanh(hidden), F.relu(context)
+    coords0 = make_coords_grid(B, h, w, device=fmap1.device).to(fmap1.dtype)
+    coords1 = coords0
+    for _ in range(iterations):
+        coords1 = coords1.detach()  # as RAFT: no gradient through the lookup coordinates
+        corr = raft.corr_block.index_pyramid(centroids_coords=coords1)
+        hidden, delta = raft.update_block(hidden, context, corr, coords1 - coords0)
+        coords1 = coords1 + delta  # F^{k+1} = F^k + Delta F^k
+    return coords1 - coords0

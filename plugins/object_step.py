@@ -2,7 +2,9 @@
 Compensation").
 
 ``Delta_t = D_flow(s_ego, h_t)`` and ``s_full = warp(s_ego, Delta_t)`` with bilinear sampling: moves the features of
-independently moving objects and corrects residual misalignment of the ego warp.
+independently moving objects and corrects residual misalignment of the ego warp. A flow head that reads pixels
+(``FlowHead.reads_pixels``) compares the frames instead, ``Delta_t = D_flow(x^_t, x_t)`` with ``x^_t`` the previous
+frame moved by the ego step (eq. 5's images), and its flow is resized to the state grid.
 """
 
 from __future__ import annotations
@@ -35,7 +37,14 @@ class ObjectCompensation(PredictStep):
         return p.scene
 
     def forward(self, model: StructuredFilter, p: Prediction) -> PredictResult:
-        flow = model.estimate_residual_flow(self.flow_source(p), p.features.h)
+        if model.residual_flow_decoder.reads_pixels:  # present: `requires`
+            if p.previous.features.image is None or p.features.image is None:
+                raise ValueError("a flow head that reads pixels needs the frames (Features.image, set by "
+                                 "StructuredFilter.encode)")
+            source, target = p.moved(p.previous.features.image)[0], p.features.image
+        else:
+            source, target = self.flow_source(p), p.features.h
+        flow = upsample_flow(model.estimate_residual_flow(source, target), tuple(p.scene.shape[-2:]))
         s_full, valid = backward_warp(p.scene, flow)
         return PredictResult(s_full, None, {"residual_flow": flow, "object_warped": s_full, "object_valid": valid},
                              lambda x: backward_warp(x, upsample_flow(flow, tuple(x.shape[-2:]))))

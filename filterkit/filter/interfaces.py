@@ -165,18 +165,28 @@ class MotionModel(nn.Module):
 
 
 class FlowHead(nn.Module, ABC):
-    """The residual flow decoder ``D_flow``. Built as ``cls(args, feature_info=...)``."""
+    """The residual flow decoder ``D_flow``. Built as ``cls(args, feature_info=...)``.
+
+    Attributes:
+        reads_pixels: False (the paper's) for a head that compares feature maps, the state as the predict steps
+            before it left it (``s_ego``) with ``h_t``; True for one that compares frames, ``x_{t-1}`` moved as those
+            steps moved the state (the ego-warped frame ``x^_t``) with ``x_t``, as the flow teacher does.
+    """
+
+    reads_pixels: bool = False
 
     @abstractmethod
     def forward(self, source: Tensor, target: Tensor) -> Tensor:
         """Flow that aligns ``source`` to ``target``: ``backward_warp(source, flow) ~ target``.
 
         Args:
-            source: ``(B, C, h, w)`` the state to be moved (``s_ego``, or ``h_{t-1}`` for flow-only).
-            target: ``(B, C, h, w)`` the current features ``h_t``.
+            source: ``(B, C, h, w)`` the state to be moved (``s_ego``, or ``h_{t-1}`` for flow-only); with
+                :attr:`reads_pixels`, ``(B, 3, H, W)`` the moved frame (``x^_t``, or ``x_{t-1}`` for flow-only).
+            target: ``(B, C, h, w)`` the current features ``h_t``; with :attr:`reads_pixels` the frame ``x_t``.
 
         Returns:
-            ``(B, 2, h, w)`` flow in pixels of the input grid, at the pixels of ``target``.
+            ``(B, 2, h', w')`` flow at the pixels of ``target``, in pixels of its own grid (the input grid, or for
+            a head that reads pixels the grid it estimates on); the predict step resizes it to the state grid.
         """
 
 

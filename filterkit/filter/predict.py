@@ -17,12 +17,16 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import torch
 from torch import Tensor, nn
 
 from filterkit.filter.state import INTERMEDIATES, Features, FilterState
 
 if TYPE_CHECKING:
     from filterkit.filter.structured import StructuredFilter
+
+
+Move = Callable[[Tensor], tuple[Tensor, Tensor]]
 
 
 @dataclass
@@ -35,6 +39,7 @@ class Prediction:
         K: ``(B, 3, 3)`` intrinsics of the state grid.
         scene: ``(B, C, h, w)`` the state as the steps before this one left it (``s_{t-1}`` for the first step).
         camera: the camera state as the steps before this one left it (``c_{t-1}``, None for zeros).
+        moves: the ``PredictResult.move`` of each step before this one (None for a step that offers none).
     """
 
     previous: FilterState
@@ -42,6 +47,12 @@ class Prediction:
     K: Tensor
     scene: Tensor
     camera: Tensor | None = None
+    moves: tuple[Move | None, ...] = ()
+
+    def moved(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """A map of frame ``t-1`` on any grid (e.g. the frame ``x_{t-1}`` itself) moved as the steps before this one
+        moved the state, and its coverage: ``x_{t-1}`` after the ego step is the ego-warped frame ``x^_t``."""
+        return apply_moves(self.moves, x)
 
 
 @dataclass
@@ -60,7 +71,22 @@ class PredictResult:
     scene: Tensor
     camera: Tensor | None = None
     intermediates: dict[str, Tensor] = field(default_factory=dict)
-    move: Callable[[Tensor], tuple[Tensor, Tensor]] | None = None
+    move: Move | None = None
+
+
+def apply_moves(moves: Sequence[Move | None], x: Tensor) -> tuple[Tensor, Tensor]:
+    """``x`` moved by each of ``moves`` in turn, and the product of their coverages ``(B, 1, h, w)`` in [0, 1].
+
+    Raises:
+        ValueError: a move is None (its step cannot move maps other than the state).
+    """
+    coverage = torch.ones_like(x[:, :1])
+    for move in moves:
+        if move is None:
+            raise ValueError("a predict step cannot move maps other than the state (its PredictResult.move is None)")
+        x, covered = move(x)
+        coverage = coverage * covered
+    return x, coverage
 
 
 class PredictStep(nn.Module, ABC):
@@ -80,7 +106,7 @@ class PredictStep(nn.Module, ABC):
 
 def run_predict_steps(
     steps: Sequence[PredictStep], model: StructuredFilter, p: Prediction
-) -> tuple[Prediction, dict[str, Tensor], list[Callable[[Tensor], tuple[Tensor, Tensor]] | None]]:
+) -> tuple[Prediction, dict[str, Tensor], tuple[Move | None, ...]]:
     """Runs the predict steps in order, collecting their intermediates.
 
     Args:
@@ -93,7 +119,6 @@ def run_predict_steps(
         the same name), and each step's ``PredictResult.move``.
     """
     intermediates: dict[str, Tensor] = {}
-    moves = []
     for step in steps:
         result = step(model, p)
         unknown = set(result.intermediates) - INTERMEDIATES
@@ -101,7 +126,6 @@ def run_predict_steps(
             raise ValueError(f"predict step {type(step).__name__} reported unknown intermediates {sorted(unknown)}; "
                              f"known: {sorted(INTERMEDIATES)}")
         intermediates.update(result.intermediates)
-        moves.append(result.move)
         camera = p.camera if result.camera is None else result.camera
-        p = Prediction(p.previous, p.features, p.K, result.scene, camera)
-    return p, intermediates, moves
+        p = Prediction(p.previous, p.features, p.K, result.scene, camera, (*p.moves, result.move))
+    return p, intermediates, p.moves

@@ -24,14 +24,13 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import replace
 
-import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from filterkit.errors import FilterkitError
 from filterkit.filter.fuse import Fusion
 from filterkit.filter.interfaces import DepthHead, FlowHead, ImageEncoder, PoseHead, SegmentationHead
-from filterkit.filter.predict import Prediction, PredictStep, run_predict_steps
+from filterkit.filter.predict import Move, Prediction, PredictStep, apply_moves, run_predict_steps
 from filterkit.filter.state import INTERMEDIATES, Depth, EgoMotion, Features, FilterState, StepOutputs
 from filterkit.geometry import pose_vec_to_mat, scale_intrinsics
 from filterkit.geometry.shapes import check_shape
@@ -222,7 +221,8 @@ class StructuredFilter(nn.Module):
             out.logits_ego = self.decode_segmentation(out.ego_warped, features)
         return out, FilterState(fused.state, features, predicted.camera, skips)
 
-    def _filtered_skips(self, state: FilterState, features: Features, moves: list) -> tuple[Tensor, ...]:
+    def _filtered_skips(self, state: FilterState, features: Features, moves: tuple[Move | None, ...]
+                       ) -> tuple[Tensor, ...]:
         """``k_t = m v M(k_{t-1}) + (1 - m v) skip_t`` for each skip map (``skip_memory`` ``m``)."""
         unable = [type(step).__name__ for step, move in zip(self.predict_steps, moves) if move is None]
         if unable:
@@ -231,10 +231,7 @@ class StructuredFilter(nn.Module):
         previous = state.features.skips if state.skips is None else state.skips
         filtered = []
         for k, current in zip(previous, features.skips):
-            coverage = torch.ones_like(k[:, :1])
-            for move in moves:
-                k, covered = move(k)
-                coverage = coverage * covered
+            k, coverage = apply_moves(moves, k)
             memory = self.skip_memory * coverage
             filtered.append(memory * k + (1 - memory) * current)
         return tuple(filtered)

@@ -1,8 +1,9 @@
 # MCDS-VSS on the synthetic street scenes, small enough to train all four stages on a 2-core CPU in under 30 minutes.
 # The paper's model families at 64x128: a DeepLabV3+ encoder with a ResNet10-T backbone (timm `resnet10t` up to its
-# stride-8 stage, no dilation) and a 64-channel state on an 8x16 grid; the paper's depth decoder, lite RAFT and
-# update gate, narrower; an ego-motion filter that reads pixels (`pixels`: monodepth2's pose network with a
-# recurrent camera state) and moves as a car does. 64x128, the batch sizes and the step counts were chosen by
+# stride-8 stage, no dilation) and a 64-channel state on an 8x16 grid; the paper's depth decoder and update gate,
+# narrower; an ego-motion filter that reads pixels (`pixels`: monodepth2's pose network with a recurrent camera
+# state) and moves as a car does; a residual flow decoder that reads pixels (`pixels`: RAFT-small between the
+# ego-warped frame and the current one, at stride 4). 64x128, the batch sizes and the step counts were chosen by
 # measured cost (docs/results.md, "Frame size and batch").
 # Loss weights: the paper's lambda_D = 2, lambda_Reg = 1e-5 and lambda_TC = 1. Learning rates follow the paper's
 # ratios between stages but stage 3's (below). The flow teacher is the data's ground truth: the exact flow from the
@@ -31,10 +32,13 @@ model:
   pose_head:
     name: pixels
     args: {channels: [32, 64, 64, 128, 128], camera_channels: 128, motion: vehicle}
+  # compares the ego-warped frame with the current one, as the teacher does: the misalignment left on moving objects
+  # is a fifth of a state cell, which the paper's decoder over (s_ego, h_t) hardly saw (docs/results.md, "A residual
+  # flow decoder that reads pixels")
   flow_head:
-    name: lite_raft
-    args: {feature_channels: 64, hidden_channels: 48, context_channels: 32, corr_levels: 3, corr_radius: 3,
-           iterations: 8}
+    name: pixels
+    args: {stride: 4, encoder_channels: [16, 16, 32, 32], feature_channels: 64, hidden_channels: 48,
+           context_channels: 32, corr_levels: 4, corr_radius: 3, iterations: 4}
   predict:
     - {name: ego, args: {depth_stride: 1}}  # the level stage 1 trains, pooled to the state grid
     - {name: object}

@@ -13,7 +13,8 @@ model:
   pose_head:
     args: {channels: [8, 8, 8, 8, 8], camera_channels: 8}
   flow_head:
-    args: {feature_channels: 8, hidden_channels: 8, context_channels: 8, corr_levels: 2, iterations: 2}
+    args: {encoder_channels: [4, 4, 8, 8], feature_channels: 8, hidden_channels: 8, context_channels: 8, corr_levels: 2,
+           iterations: 2}
 
 data:
   dataset:

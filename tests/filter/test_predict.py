@@ -30,13 +30,44 @@ def test_steps_run_in_order_on_the_previous_result():
     assert torch.equal(intermediates["ego_warped"], torch.ones(1, 2, 3, 4))
     assert torch.equal(intermediates["object_warped"], p.scene)
     assert p.camera.item() == 3.0  # set by the first step, kept by the second
-    assert moves == [None, None]
+    assert moves == (None, None)
 
 
 def test_no_step_leaves_the_state_unmoved():
     p0 = prediction()
     p, intermediates, moves = run_predict_steps([], None, p0)
-    assert p.scene is p0.scene and intermediates == {} and moves == []
+    assert p.scene is p0.scene and intermediates == {} and moves == ()
+
+
+class Shift(PredictStep):
+    """Moves any map one pixel left, covering all but its last column; records what it was shown."""
+
+    def __init__(self):
+        super().__init__()
+        self.seen = []
+
+    def forward(self, model, p):
+        self.seen.append(p)
+
+        def move(x):
+            coverage = torch.ones_like(x[:, :1])
+            coverage[..., -1] = 0.0
+            return torch.roll(x, -1, dims=-1), coverage
+
+        return PredictResult(move(p.scene)[0], None, {}, move)
+
+
+def test_each_step_can_move_any_map_as_the_steps_before_it_moved_the_state():
+    first, second = Shift(), Shift()
+    _, _, moves = run_predict_steps([first, second, AddOne("keep")], None, prediction())
+    assert first.seen[0].moves == () and len(second.seen[0].moves) == 1 and len(moves) == 3 and moves[-1] is None
+    image = torch.arange(8.0).view(1, 1, 1, 8).expand(1, 3, 2, 8)  # a map on another grid than the state's
+    assert torch.equal(first.seen[0].moved(image)[0], image)
+    moved, coverage = run_predict_steps([Shift(), Shift()], None, prediction())[0].moved(image)
+    assert torch.equal(moved, torch.roll(image, -2, dims=-1))
+    assert coverage[0, 0, 0].tolist() == [1.0] * 7 + [0.0]  # the product of the coverages
+    with pytest.raises(ValueError, match=r"cannot move maps other than the state \(its PredictResult.move is None\)"):
+        run_predict_steps([AddOne("keep"), Shift()], None, prediction())[0].moved(image)
 
 
 def test_unknown_intermediates_are_reported():

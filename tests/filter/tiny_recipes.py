@@ -27,6 +27,8 @@ TINY_ARGS = {
     ("pose_head", "pixels"): {"channels": [8, 8, 8, 8, 8], "camera_channels": 8},
     ("flow_head", "lite_raft"): {"feature_channels": 8, "hidden_channels": 8, "context_channels": 8,
                                  "corr_levels": 2, "iterations": 2},
+    ("flow_head", "pixels"): {"encoder_channels": [4, 4, 8, 8], "feature_channels": 8, "hidden_channels": 8,
+                              "context_channels": 8, "corr_levels": 2, "iterations": 2},
 }
 
 

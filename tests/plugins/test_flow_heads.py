@@ -1,4 +1,5 @@
-"""Residual flow decoders: lite RAFT on feature grids, the distiller; shapes, strides, the pyramid limit."""
+"""Residual flow decoders: lite RAFT on feature grids, RAFT-small on pixels, the distiller; shapes, strides, the
+pyramid limit."""
 
 from __future__ import annotations
 
@@ -49,6 +50,39 @@ def test_every_pyramid_level_keeps_two_pixels():
     with pytest.raises(ValueError, match=r"a 12x24 grid is too small for corr_levels=4 .* >= 16 px"):
         raft(torch.rand(1, 12, 12, 24), torch.rand(1, 12, 12, 24))
     assert torch.isfinite(raft(torch.rand(1, 12, 16, 16), torch.rand(1, 12, 16, 16))).all()
+
+
+def test_pixel_raft_reads_frames_and_estimates_on_rafts_grid():
+    torch.manual_seed(0)
+    raft = build("flow_heads", "pixels", {**SMALL, "encoder_channels": [4, 4, 8, 8], "corr_levels": 2},
+                 feature_info=FeatureInfo(12, 8))
+    assert raft.reads_pixels and not build("flow_heads", "lite_raft", SMALL, feature_info=FeatureInfo(12, 8)).reads_pixels
+    flow = raft(torch.rand(2, 3, 64, 96), torch.rand(2, 3, 64, 96))
+    assert flow.shape == (2, 2, 8, 12) and torch.isfinite(flow).all()
+    flow.abs().mean().backward()
+    for encoder in (raft.feature_encoder, raft.context_encoder):
+        assert encoder.convnormrelu[0].weight.grad.abs().sum() > 0 and encoder.conv.weight.grad.abs().sum() > 0
+    head = raft.update_block.flow_head.conv2
+    torch.nn.init.zeros_(head.weight)
+    torch.nn.init.constant_(head.bias, -0.5)  # 3 iterations of Delta F = -0.5 px of the stride-8 grid
+    assert torch.allclose(raft(torch.rand(1, 3, 32, 32), torch.rand(1, 3, 32, 32)), torch.full((1, 2, 4, 4), -1.5))
+    with pytest.raises(ValueError, match=r"expected two frames \(B, 3, H, W\) of one shape, got source \(1, 12, 8, 8\)"):
+        raft(torch.rand(1, 12, 8, 8), torch.rand(1, 12, 8, 8))
+
+
+@pytest.mark.parametrize(("stride", "channels"), [(8, [4, 4, 8, 12]), (4, [4, 4, 8, 8])])
+def test_pixel_raft_estimates_at_its_own_stride_whatever_the_state_stride(stride, channels):
+    raft = build("flow_heads", "pixels", {**SMALL, "stride": stride, "encoder_channels": channels, "corr_levels": 2},
+                 feature_info=FeatureInfo(12, 4))
+    assert raft(torch.rand(1, 3, 64, 96), torch.rand(1, 3, 64, 96)).shape == (1, 2, 64 // stride, 96 // stride)
+
+
+def test_pixel_raft_stages_of_stride_one_keep_their_channels():
+    with pytest.raises(ValueError, match=r"stage 3 has stride 1 at stride 4 and must keep the 8 channels before it, "
+                                          r"got 12"):
+        build("flow_heads", "pixels", {"stride": 4, "encoder_channels": [4, 4, 8, 12]}, feature_info=FeatureInfo(12, 4))
+    with pytest.raises(ValueError, match=r"stage 1 has stride 1 at stride 8 and must keep the 4 channels"):
+        build("flow_heads", "pixels", {"encoder_channels": [4, 8, 8, 8]}, feature_info=FeatureInfo(12, 8))
 
 
 def test_distiller_predicts_no_motion_before_training():

@@ -92,6 +92,30 @@ def test_the_ground_truth_teacher_aligns_the_ego_warped_frame_with_the_current_o
     assert error["flow"] < 0.6 * error["none"] and error["flow"] < 0.6 * error["residual_flow"], error
 
 
+def test_a_flow_head_that_reads_pixels_compares_the_ego_warped_frame_with_the_current_one(tiny_recipe, make_run):
+    """The pixel flow head sees what its teacher sees, ``x^_t`` (the rollout's, from the same depth and pose) and
+    ``x_t``, and stage 2 trains it."""
+    head = {"name": "pixels", "args": {"encoder_channels": [4, 4, 8, 8], "feature_channels": 8,
+                                       "hidden_channels": 8, "context_channels": 8, "corr_levels": 2,
+                                       "iterations": 2}}
+    recipe = load_recipe(tiny_recipe(steps=2, model={"flow_head": head}))
+    model, spec = _build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
+    clip = collate_clips([build_dataset(recipe.data, "train", spec.frames, 0, False)[0]])
+    seen = []
+    hook = model.residual_flow_decoder.register_forward_hook(lambda module, inputs, output: seen.append(inputs))
+    with torch.no_grad():
+        warped, _ = StageObjective(model, spec).rollout(clip).ego_warped_image(1, "residual_flow")
+    hook.remove()
+    ((source, target),) = seen
+    assert torch.equal(target, clip.images[:, 1])
+    assert torch.allclose(source, warped, atol=1e-6) and (source - clip.images[:, 0]).abs().mean() > 1e-3
+
+    before = {k: v.clone() for k, v in model.residual_flow_decoder.state_dict().items()}
+    summary = run_stage(make_run(recipe), model.train(), 1)
+    assert math.isfinite(summary["loss"]["residual_flow"])
+    assert any(not torch.equal(v, before[k]) for k, v in model.residual_flow_decoder.state_dict().items())
+
+
 def test_the_residual_flow_term_follows_the_stages_flow_loss(tiny_recipe):
     stages = [{"name": "residual_flow", "flow_loss": {"moving_threshold": 0.5}}]
     recipe = load_recipe(tiny_recipe(steps=2, stages=stages))
