@@ -1,54 +1,95 @@
-"""How well a flow field on a coarse grid can represent the residual (object) flow at all.
+"""How well a flow field on a coarse grid can represent the residual flow at all.
 
-The residual flow decoder predicts its flow on the state grid and the filter upsamples it bilinearly to the image
-(``filterkit.geometry.upsample_flow``), so its end-point error on moving pixels is bounded below by what the
-grid can express. For held-out frame pairs of a recipe's data with ground-truth residual flow, prints the EPE on
-moving pixels (``filterkit.metrics.motion.FlowEPE``) of: zero flow (the reference of the main table), and the ground
-truth itself average-pooled to each stride and upsampled back: one field that grid can hold, so a decoder at that
-stride can do at least as well. If the pooled ground truth at the state's stride is far below zero flow, a
-decoder that stays at zero is limited by what it learned, not by its grid. docs/results.md quotes the table.
+The residual flow decoder predicts its flow on a grid (the state's, or its own) and the filter upsamples it
+bilinearly to the image (``filterkit.geometry.upsample_flow``), so its end-point error on moving pixels is bounded
+below by what the grid can express. Prints the EPE on moving pixels (``filterkit.metrics.motion.FlowEPE``) of zero
+flow (the reference of the main table) and of the target itself average-pooled to each stride and upsampled back:
+one field that grid can hold, so a decoder at that stride can do at least as well. If the pooled target at the
+decoder's stride is far below zero flow, a decoder that stays near zero is limited by what it learned, not by its
+grid. docs/results.md quotes the tables.
 
-    PYTHONPATH=. python benchmarks/residual_flow_bound.py [--recipe R] [--strides 8 4 2] [--batches 8]
+The target is, without ``--checkpoint``, the true object motion of held-out frame pairs; with it, what the
+evaluation scores the checkpoint's residual flow against: the misalignment that the filter's own ego warp leaves,
+the filter run online over the whole evaluation sequences as ``filterkit eval`` runs it
+(:mod:`filterkit.eval.meters`).
+
+    PYTHONPATH=. python benchmarks/residual_flow_bound.py [--recipe R | --checkpoint CKPT] [--strides 8 4 2]
+        [--batches 8]
 """
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterator
 
 import torch
 import torch.nn.functional as F
+from torch import Tensor
 from torch.utils.data import DataLoader
 
+from filterkit.api import load_model
 from filterkit.data.sample import collate_clips
-from filterkit.geometry import upsample_flow
+from filterkit.eval.flows import ground_truth_teachers, sequence_flows
+from filterkit.geometry import flow_into_warped, rigid_flow, upsample_flow
 from filterkit.metrics.motion import FlowEPE
 from filterkit.recipe import load_recipe
 from filterkit.registry import build
 from filterkit.train.data import build_dataset
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--recipe", default="recipes/synthetic/mcds_vss.yaml")
-    parser.add_argument("--strides", type=int, nargs="+", default=(8, 4, 2))
-    parser.add_argument("--batches", type=int, default=8, help="validation batches of 8 frame pairs")
-    args = parser.parse_args()
-    recipe = load_recipe(args.recipe)
+def object_motion(recipe, batches: int) -> Iterator[tuple[Tensor, Tensor]]:
+    """``(target, moving)`` of held-out frame pairs: the true object motion and the moving pixels."""
     data = build_dataset(recipe.data, recipe.data.val_split, [-1, 0], recipe.seed, False)
     teacher = build("flow_teachers", "ground_truth", {"kind": "residual_flow"})
     loader = DataLoader(data, batch_size=8, shuffle=True, generator=torch.Generator().manual_seed(0),
                         collate_fn=collate_clips)
-    meters = {"zero flow": FlowEPE(), **{f"ground truth pooled to stride {s}": FlowEPE() for s in args.strides}}
-    moving = []
-    for _, clip in zip(range(args.batches), loader):
-        truth = teacher(clip.images[:, 0], clip.images[:, 1], clip=clip, pair=(0, 1))
-        mask = clip.moving[:, 1]
+    for _, clip in zip(range(batches), loader):
+        yield teacher(clip.images[:, 0], clip.images[:, 1], clip=clip, pair=(0, 1)), clip.moving[:, 1]
+
+
+@torch.no_grad()
+def ego_misalignment(model, recipe) -> Iterator[tuple[Tensor, Tensor]]:
+    """``(target, moving)`` of every step of the filter over the evaluation sequences: the flow from the frame
+    its ego warp moved (``x_{t-1}`` with the full-resolution depth of ``s_{t-1}``) to ``x_t``."""
+    frames = list(range(recipe.data.dataset.args.frames_per_sequence))
+    data = build_dataset(recipe.data, recipe.eval.split, frames, recipe.seed, augment=False)
+    truth = ground_truth_teachers()
+    for clip in DataLoader(data, batch_size=1, collate_fn=collate_clips):
+        flows = sequence_flows(clip, truth[0], both_directions=False, ground_truth=truth)
+        out, state = model.init(clip.images[:, 0], clip.K)
+        for t in range(1, clip.images.shape[1]):
+            depth = model.estimate_depth(out.state, out.features, strides=(1,)).depth[1]
+            out, state = model.step(clip.images[:, t], clip.K, state, decode_propagated=False)
+            if out.pose is None:
+                raise SystemExit("--checkpoint: its filter has no ego step, so no ego warp leaves a misalignment")
+            yield flow_into_warped(flows.gt_flow[t], rigid_flow(depth, out.pose, clip.K)), flows.gt_moving[t]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--recipe", default="recipes/synthetic/mcds_vss.yaml")
+    parser.add_argument("--checkpoint", help="score the misalignment this filter's ego warp leaves instead")
+    parser.add_argument("--strides", type=int, nargs="+", default=(8, 4, 2))
+    parser.add_argument("--batches", type=int, default=8, help="validation batches of 8 frame pairs (without "
+                                                              "--checkpoint)")
+    args = parser.parse_args()
+    if args.checkpoint:
+        model, recipe, _ = load_model(args.checkpoint, device="cpu")
+        pairs, split = ego_misalignment(model, recipe), recipe.eval.split
+        what = f"the misalignment that the ego warp of {args.checkpoint} leaves"
+    else:
+        recipe = load_recipe(args.recipe)
+        pairs, split, what = object_motion(recipe, args.batches), recipe.data.val_split, "the true object motion"
+    meters = {"zero flow": FlowEPE(), **{f"target pooled to stride {s}": FlowEPE() for s in args.strides}}
+    moving, count = [], 0
+    for target, mask in pairs:
         moving.append(mask.float().mean())
-        meters["zero flow"].update(torch.zeros_like(truth), truth, mask)
+        count += target.shape[0]
+        meters["zero flow"].update(torch.zeros_like(target), target, mask)
         for s in args.strides:
-            coarse = F.avg_pool2d(truth, s) / s  # in pixels of the stride-s grid
-            meters[f"ground truth pooled to stride {s}"].update(upsample_flow(coarse, truth.shape[-2:]), truth, mask)
-    print(f"{len(moving) * 8} frame pairs of {args.recipe}'s {recipe.data.val_split} split, "
+            coarse = F.avg_pool2d(target, s) / s  # in pixels of the stride-s grid
+            meters[f"target pooled to stride {s}"].update(upsample_flow(coarse, target.shape[-2:]), target, mask)
+    print(f"target: {what}; {count} frame pairs of the {split} split, "
           f"{100 * float(torch.stack(moving).mean()):.1f}% of their pixels moving")
     print("| flow | EPE on moving pixels (px) |\n|---|---:|")
     for name, meter in meters.items():

@@ -4,13 +4,14 @@ Compensation").
 ``Delta_t = D_flow(s_ego, h_t)`` and ``s_full = warp(s_ego, Delta_t)`` with bilinear sampling: moves the features of
 independently moving objects and corrects residual misalignment of the ego warp. A flow head that reads pixels
 (``FlowHead.reads_pixels``) compares the frames instead, ``Delta_t = D_flow(x^_t, x_t)`` with ``x^_t`` the previous
-frame moved by the ego step (eq. 5's images), and its flow is resized to the state grid.
+frame moved by the ego step (eq. 5's images, without gradient), and its flow is resized to the state grid.
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import torch
 from torch import Tensor
 
 from filterkit.filter.predict import Prediction, PredictResult, PredictStep
@@ -41,7 +42,11 @@ class ObjectCompensation(PredictStep):
             if p.previous.features.image is None or p.features.image is None:
                 raise ValueError("a flow head that reads pixels needs the frames (Features.image, set by "
                                  "StructuredFilter.encode)")
-            source, target = p.moved(p.previous.features.image)[0], p.features.image
+            # frames are measurements: the decoder learns from L_Flow alone, and no gradient reaches the depth and
+            # pose that moved x^_t through it (the teacher's x^_t is detached alike)
+            with torch.no_grad():
+                source = p.moved(p.previous.features.image)[0]
+            target = p.features.image
         else:
             source, target = self.flow_source(p), p.features.h
         flow = upsample_flow(model.estimate_residual_flow(source, target), tuple(p.scene.shape[-2:]))

@@ -162,9 +162,10 @@ class StructuredFilter(nn.Module):
         vec, camera = self._part("pose_head")(previous, current, camera_state)
         return EgoMotion(vec, pose_vec_to_mat(vec), camera)
 
-    def estimate_residual_flow(self, scene_ego: Tensor, h_cur: Tensor) -> Tensor:
-        """``Delta_t = D_flow(s_ego, h_t)``: ``(B, 2, h, w)`` pixels, ``warp(s_ego, Delta_t) ~ h_t``."""
-        return self._part("residual_flow_decoder")(scene_ego, h_cur)
+    def estimate_residual_flow(self, source: Tensor, target: Tensor) -> Tensor:
+        """``Delta_t = D_flow(s_ego, h_t)``: ``(B, 2, h, w)`` pixels, ``warp(s_ego, Delta_t) ~ h_t``; for a decoder
+        that reads pixels (``FlowHead.reads_pixels``) ``D_flow(x^_t, x_t)``, on the decoder's own grid."""
+        return self._part("residual_flow_decoder")(source, target)
 
     # --- the filter ---------------------------------------------------------------------------------------------
 

@@ -38,7 +38,7 @@ model:
   flow_head:
     name: pixels
     args: {stride: 4, encoder_channels: [16, 16, 32, 32], feature_channels: 64, hidden_channels: 48,
-           context_channels: 32, corr_levels: 4, corr_radius: 3, iterations: 4}
+           context_channels: 32, corr_levels: 4, corr_radius: 3, iterations: 2}
   predict:
     - {name: ego, args: {depth_stride: 1}}  # the level stage 1 trains, pooled to the state grid
     - {name: object}

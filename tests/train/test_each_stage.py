@@ -94,7 +94,7 @@ def test_the_ground_truth_teacher_aligns_the_ego_warped_frame_with_the_current_o
 
 def test_a_flow_head_that_reads_pixels_compares_the_ego_warped_frame_with_the_current_one(tiny_recipe, make_run):
     """The pixel flow head sees what its teacher sees, ``x^_t`` (the rollout's, from the same depth and pose) and
-    ``x_t``, and stage 2 trains it."""
+    ``x_t``, without the gradient of the depth and pose that moved it, and stage 2 trains it."""
     head = {"name": "pixels", "args": {"encoder_channels": [4, 4, 8, 8], "feature_channels": 8,
                                        "hidden_channels": 8, "context_channels": 8, "corr_levels": 2,
                                        "iterations": 2}}
@@ -103,12 +103,12 @@ def test_a_flow_head_that_reads_pixels_compares_the_ego_warped_frame_with_the_cu
     clip = collate_clips([build_dataset(recipe.data, "train", spec.frames, 0, False)[0]])
     seen = []
     hook = model.residual_flow_decoder.register_forward_hook(lambda module, inputs, output: seen.append(inputs))
-    with torch.no_grad():
-        warped, _ = StageObjective(model, spec).rollout(clip).ego_warped_image(1, "residual_flow")
+    warped, _ = StageObjective(model, spec).rollout(clip).ego_warped_image(1, "residual_flow")
     hook.remove()
     ((source, target),) = seen
     assert torch.equal(target, clip.images[:, 1])
     assert torch.allclose(source, warped, atol=1e-6) and (source - clip.images[:, 0]).abs().mean() > 1e-3
+    assert warped.requires_grad and not source.requires_grad
 
     before = {k: v.clone() for k, v in model.residual_flow_decoder.state_dict().items()}
     summary = run_stage(make_run(recipe), model.train(), 1)
