@@ -32,29 +32,37 @@ from filterkit.filter.interfaces import FlowHead as FlowHeadInterface
 from filterkit.registry import PluginArgs
 
 
+class RAFTArgs(PluginArgs):
+    """The arguments of a RAFT-small refinement (defaults: torchvision's ``raft_small``).
+
+    Attributes:
+        feature_channels: channels of each correlation feature map.
+        hidden_channels: channels of the update block's ConvGRU state.
+        context_channels: channels of the context.
+        corr_levels: levels of the correlation pyramid; the coarsest must keep >= 2 pixels per side.
+        corr_radius: lookup radius per level.
+        iterations: refinement iterations (12 in the paper).
+    """
+
+    feature_channels: int = Field(128, gt=0)
+    hidden_channels: int = Field(96, gt=0)
+    context_channels: int = Field(64, gt=0)
+    corr_levels: int = Field(4, ge=1)
+    corr_radius: int = Field(3, ge=1)
+    iterations: int = Field(12, ge=1)
+
+
 class LiteRAFT(RAFT, FlowHeadInterface):
     """RAFT-small refinement on the state grid; ``backward_warp(source, flow) ~ target``."""
 
-    class Args(PluginArgs):
+    class Args(RAFTArgs):
         """Arguments of ``lite_raft`` (defaults: torchvision's ``raft_small``).
 
         Attributes:
-            feature_channels: channels of each correlation feature map.
-            hidden_channels: channels of the update block's ConvGRU state.
-            context_channels: channels of the context.
-            corr_levels: levels of the correlation pyramid; the coarsest must keep >= 2 pixels per side.
-            corr_radius: lookup radius per level.
-            iterations: refinement iterations (12 in the paper).
             flow_stride: stride (w.r.t. the frame) at which the flow is estimated; the inputs are average-pooled
                 to it and the flow upsampled back. None: the state's own stride.
         """
 
-        feature_channels: int = Field(128, gt=0)
-        hidden_channels: int = Field(96, gt=0)
-        context_channels: int = Field(64, gt=0)
-        corr_levels: int = Field(4, ge=1)
-        corr_radius: int = Field(3, ge=1)
-        iterations: int = Field(12, ge=1)
         flow_stride: int | None = Field(None, gt=0)
 
     def __init__(self, args: Args, *, feature_info: FeatureInfo):

@@ -17,15 +17,14 @@ from __future__ import annotations
 from typing import Literal
 
 import torch
-from pydantic import Field, PositiveInt, model_validator
+from pydantic import PositiveInt, model_validator
 from torch import Tensor, nn
 from torchvision.models.optical_flow.raft import RAFT, BottleneckBlock, CorrBlock, FeatureEncoder
 
 from filterkit.filter.interfaces import FeatureInfo
 from filterkit.filter.interfaces import FlowHead as FlowHeadInterface
-from filterkit.registry import PluginArgs
 
-from .lite_raft import refine, update_block
+from .lite_raft import RAFTArgs, refine, update_block
 
 
 STRIDES = {8: (2, 1, 2, 2), 4: (2, 1, 2, 1)}  # of the encoders' stem and stages; 8: RAFT-small's
@@ -36,7 +35,7 @@ class PixelRAFT(RAFT, FlowHeadInterface):
 
     reads_pixels = True
 
-    class Args(PluginArgs):
+    class Args(RAFTArgs):
         """Arguments of ``pixels`` (defaults: torchvision's ``raft_small``).
 
         Attributes:
@@ -44,22 +43,10 @@ class PixelRAFT(RAFT, FlowHeadInterface):
             encoder_channels: channels of the stem and the three stages of the feature and context encoders, whose
                 strides are ``(2, 1, 2, 2)`` (``(2, 1, 2, 1)`` for stride 4); a stage of stride 1 keeps the channels
                 of the one before it.
-            feature_channels: channels of each correlation feature map.
-            hidden_channels: channels of the update block's ConvGRU state.
-            context_channels: channels of the context.
-            corr_levels: levels of the correlation pyramid; the coarsest must keep >= 2 pixels per side.
-            corr_radius: lookup radius per level.
-            iterations: refinement iterations.
         """
 
         stride: Literal[4, 8] = 8
         encoder_channels: tuple[PositiveInt, PositiveInt, PositiveInt, PositiveInt] = (32, 32, 64, 96)
-        feature_channels: int = Field(128, gt=0)
-        hidden_channels: int = Field(96, gt=0)
-        context_channels: int = Field(64, gt=0)
-        corr_levels: int = Field(4, ge=1)
-        corr_radius: int = Field(3, ge=1)
-        iterations: int = Field(12, ge=1)
 
         @model_validator(mode="after")
         def _stride_one_stages_keep_their_channels(self) -> PixelRAFT.Args:
