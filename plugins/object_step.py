@@ -4,7 +4,8 @@ Compensation").
 ``Delta_t = D_flow(s_ego, h_t)`` and ``s_full = warp(s_ego, Delta_t)`` with bilinear sampling: moves the features of
 independently moving objects and corrects residual misalignment of the ego warp. A flow head that reads pixels
 (``FlowHead.reads_pixels``) compares the frames instead, ``Delta_t = D_flow(x^_t, x_t)`` with ``x^_t`` the previous
-frame moved by the ego step (eq. 5's images, without gradient), and its flow is resized to the state grid.
+frame moved by the ego step (eq. 5's images, without gradient). Its flow stays on the head's own grid (``L_Flow``
+and the evaluation read it there) and is resized to the grid of whatever it moves: the state, the decoder's skip.
 """
 
 from __future__ import annotations
@@ -49,7 +50,11 @@ class ObjectCompensation(PredictStep):
             target = p.features.image
         else:
             source, target = self.flow_source(p), p.features.h
-        flow = upsample_flow(model.estimate_residual_flow(source, target), tuple(p.scene.shape[-2:]))
-        s_full, valid = backward_warp(p.scene, flow)
+        flow = model.estimate_residual_flow(source, target)
+
+        def move(x: Tensor) -> tuple[Tensor, Tensor]:
+            return backward_warp(x, upsample_flow(flow, tuple(x.shape[-2:])))
+
+        s_full, valid = move(p.scene)
         return PredictResult(s_full, None, {"residual_flow": flow, "object_warped": s_full, "object_valid": valid},
-                             lambda x: backward_warp(x, upsample_flow(flow, tuple(x.shape[-2:]))))
+                             move)

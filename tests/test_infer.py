@@ -105,7 +105,8 @@ def test_load_api_steps_frame_by_frame(workspace):
     first = online.step(workspace["images"][0])
     second = online.step((workspace["images"][1].permute(1, 2, 0) * 255).round().byte().numpy())
     assert first.logits.shape == (1, 19, H, W) and first.pose is None
-    assert second.pose.shape == (1, 4, 4) and second.residual_flow.shape == (1, 2, H // 8, W // 8)
+    # the residual flow on the grid of the recipe's flow head, which reads pixels at stride 4
+    assert second.pose.shape == (1, 4, 4) and second.residual_flow.shape == (1, 2, H // 4, W // 4)
     online.reset()
     assert online.step(workspace["images"][2]).pose is None  # a new video starts
     with pytest.raises(ValueError, match="needs the camera intrinsics"):

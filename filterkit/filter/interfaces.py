@@ -186,7 +186,8 @@ class FlowHead(nn.Module, ABC):
 
         Returns:
             ``(B, 2, h', w')`` flow at the pixels of ``target``, in pixels of its own grid (the input grid, or for
-            a head that reads pixels the grid it estimates on); the predict step resizes it to the state grid.
+            a head that reads pixels the grid it estimates on); the predict step resizes it to the grid of each
+            map it moves (the state, the decoder's skip).
         """
 
 

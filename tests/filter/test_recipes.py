@@ -23,6 +23,8 @@ def test_every_recipe_runs_a_clip(path, tmp_path):
     K = torch.tensor([[25.0, 0.0, 31.5], [0.0, 25.0, 15.5], [0.0, 0.0, 1.0]]).expand(B, 3, 3)
     outs = model(torch.rand(B, T, 3, H, W), K)
     assert len(outs) == T
+    flow = model.residual_flow_decoder  # a head that reads pixels estimates on a grid of its own stride
+    f = recipe.model.flow_head.args.stride if flow is not None and flow.reads_pixels else s
     expected = {
         "logits": (B, 19, H, W), "state": (B, C, H // s, W // s),
         "logits_propagated": (B, 19, H, W) if steps else None,
@@ -30,7 +32,7 @@ def test_every_recipe_runs_a_clip(path, tmp_path):
         "pose": (B, 4, 4) if "ego" in steps else None,
         "pose_vec": (B, 6) if "ego" in steps else None,
         "ego_warped": (B, C, H // s, W // s) if "ego" in steps else None,
-        "residual_flow": (B, 2, H // s, W // s) if {"object", "flow"} & set(steps) else None,
+        "residual_flow": (B, 2, H // f, W // f) if {"object", "flow"} & set(steps) else None,
         "object_warped": (B, C, H // s, W // s) if {"object", "flow"} & set(steps) else None,
         "update_gate": (B, C, H // s, W // s) if recipe.model.fusion.name == "gate" else None,
     }
