@@ -11,7 +11,9 @@ grid. docs/results.md quotes the tables.
 The target is, without ``--checkpoint``, the true object motion of held-out frame pairs; with it, what the
 evaluation scores the checkpoint's residual flow against: the misalignment that the filter's own ego warp leaves,
 the filter run online over the whole evaluation sequences as ``filterkit eval`` runs it
-(:mod:`filterkit.eval.meters`).
+(:mod:`filterkit.eval.meters`). With it the table also scores the filter's own residual flow, and a second table
+splits the moving pixels by the length of their target: where the decoder removes misalignment and where it adds
+some.
 
     PYTHONPATH=. python benchmarks/residual_flow_bound.py [--recipe R | --checkpoint CKPT] [--strides 8 4 2]
         [--batches 8]
@@ -37,20 +39,24 @@ from filterkit.registry import build
 from filterkit.train.data import build_dataset
 
 
-def object_motion(recipe, batches: int) -> Iterator[tuple[Tensor, Tensor]]:
-    """``(target, moving)`` of held-out frame pairs: the true object motion and the moving pixels."""
+LENGTHS = (0.0, 0.5, 1.0, 2.0, 4.0, float("inf"))  # px: the bins of the target's length on moving pixels
+
+
+def object_motion(recipe, batches: int) -> Iterator[tuple[Tensor, Tensor, None]]:
+    """``(target, moving, None)`` of held-out frame pairs: the true object motion and the moving pixels."""
     data = build_dataset(recipe.data, recipe.data.val_split, [-1, 0], recipe.seed, False)
     teacher = build("flow_teachers", "ground_truth", {"kind": "residual_flow"})
     loader = DataLoader(data, batch_size=8, shuffle=True, generator=torch.Generator().manual_seed(0),
                         collate_fn=collate_clips)
     for _, clip in zip(range(batches), loader):
-        yield teacher(clip.images[:, 0], clip.images[:, 1], clip=clip, pair=(0, 1)), clip.moving[:, 1]
+        yield teacher(clip.images[:, 0], clip.images[:, 1], clip=clip, pair=(0, 1)), clip.moving[:, 1], None
 
 
 @torch.no_grad()
-def ego_misalignment(model, recipe) -> Iterator[tuple[Tensor, Tensor]]:
-    """``(target, moving)`` of every step of the filter over the evaluation sequences: the flow from the frame
-    its ego warp moved (``x_{t-1}`` with the full-resolution depth of ``s_{t-1}``) to ``x_t``."""
+def ego_misalignment(model, recipe) -> Iterator[tuple[Tensor, Tensor, Tensor | None]]:
+    """``(target, moving, residual flow)`` of every step of the filter over the evaluation sequences: the flow from
+    the frame its ego warp moved (``x_{t-1}`` with the full-resolution depth of ``s_{t-1}``) to ``x_t``, and the
+    filter's residual flow upsampled to the frame (None without an object step)."""
     frames = list(range(recipe.data.dataset.args.frames_per_sequence))
     data = build_dataset(recipe.data, recipe.eval.split, frames, recipe.seed, augment=False)
     truth = ground_truth_teachers()
@@ -62,7 +68,9 @@ def ego_misalignment(model, recipe) -> Iterator[tuple[Tensor, Tensor]]:
             out, state = model.step(clip.images[:, t], clip.K, state, decode_propagated=False)
             if out.pose is None:
                 raise SystemExit("--checkpoint: its filter has no ego step, so no ego warp leaves a misalignment")
-            yield flow_into_warped(flows.gt_flow[t], rigid_flow(depth, out.pose, clip.K)), flows.gt_moving[t]
+            target = flow_into_warped(flows.gt_flow[t], rigid_flow(depth, out.pose, clip.K))
+            residual = None if out.residual_flow is None else upsample_flow(out.residual_flow, target.shape[-2:])
+            yield target, flows.gt_moving[t], residual
 
 
 def main() -> None:
@@ -81,19 +89,36 @@ def main() -> None:
         recipe = load_recipe(args.recipe)
         pairs, split, what = object_motion(recipe, args.batches), recipe.data.val_split, "the true object motion"
     meters = {"zero flow": FlowEPE(), **{f"target pooled to stride {s}": FlowEPE() for s in args.strides}}
+    by_length = {bounds: (FlowEPE(), FlowEPE()) for bounds in zip(LENGTHS, LENGTHS[1:])}  # zero flow, the filter's
     moving, count = [], 0
-    for target, mask in pairs:
+    for target, mask, residual in pairs:
         moving.append(mask.float().mean())
         count += target.shape[0]
         meters["zero flow"].update(torch.zeros_like(target), target, mask)
+        if residual is not None:
+            meters.setdefault("the filter's residual flow", FlowEPE()).update(residual, target, mask)
+            length = target.norm(dim=1, keepdim=True)
+            for (low, high), (zero, ours) in by_length.items():
+                inside = mask & (length >= low) & (length < high)
+                zero.update(torch.zeros_like(target), target, inside)
+                ours.update(residual, target, inside)
         for s in args.strides:
             coarse = F.avg_pool2d(target, s) / s  # in pixels of the stride-s grid
             meters[f"target pooled to stride {s}"].update(upsample_flow(coarse, target.shape[-2:]), target, mask)
     print(f"target: {what}; {count} frame pairs of the {split} split, "
           f"{100 * float(torch.stack(moving).mean()):.1f}% of their pixels moving")
-    print("| flow | EPE on moving pixels (px) |\n|---|---:|")
+    print("| flow | EPE on moving pixels (px) | on static pixels |\n|---|---:|---:|")
     for name, meter in meters.items():
-        print(f"| {name} | {meter.compute()['epe_moving']:.3f} |")
+        scores = meter.compute()
+        print(f"| {name} | {scores['epe_moving']:.3f} | {scores['epe_static']:.3f} |")
+    total = sum(zero.counts["moving"] for zero, _ in by_length.values())
+    if total:
+        print("\n| target length on moving pixels (px) | share | zero flow | the filter's residual flow |\n"
+              "|---|---:|---:|---:|")
+        for (low, high), (zero, ours) in by_length.items():
+            if zero.counts["moving"]:
+                print(f"| {low:g}-{high:g} | {zero.counts['moving'] / total:.3f} | {zero.compute()['epe_moving']:.3f} "
+                      f"| {ours.compute()['epe_moving']:.3f} |")
 
 
 if __name__ == "__main__":

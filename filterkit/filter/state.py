@@ -97,8 +97,9 @@ class StepOutputs:
         pose: ``(B, 4, 4)`` ``T_{t-1 -> t}``.
         residual_flow: ``(B, 2, h', w')`` flow in pixels of the grid its decoder estimates it on (the state grid
             for the paper's decoder, a finer one for a decoder that reads pixels), defined at the pixels of ``t``
-            and pointing into the state it warps (resized to the state grid to warp it): the residual (object) flow ``Delta_t`` after ego compensation, or the
-            whole optical flow between ``h_{t-1}`` and ``h_t`` in the flow-only ablation.
+            and pointing into the state it warps (resized to the state grid to warp it): the residual (object) flow
+            ``Delta_t`` after ego compensation, or the whole optical flow between ``h_{t-1}`` and ``h_t`` in the
+            flow-only ablation.
         ego_warped: ``(B, C, h, w)`` ego-compensated state ``s_ego``.
         ego_valid: ``(B, 1, h, w)`` 1 where the forward warp landed a point, 0 in holes.
         object_warped: ``(B, C, h, w)`` state after the flow warp, ``s_full``.

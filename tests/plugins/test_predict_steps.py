@@ -102,7 +102,8 @@ def test_a_flow_head_that_reads_pixels_compares_the_moved_previous_frame_with_th
     # 1 m right at 5 m is 2 px of the 8x8 state grid, 8 px of the 32x32 frame: x^_t is x_{t-1} moved 8 px left
     assert torch.equal(target, frames[1]) and torch.allclose(source[..., :24], frames[0][..., 8:], atol=1e-4)
     # reported on the head's 4x4 grid; its 2 px are 4 px of the state's: sampled 4 columns to the right
-    assert torch.equal(result.intermediates["residual_flow"], torch.tensor([2.0, 0.0]).view(1, 2, 1, 1).expand(1, 2, 4, 4))
+    flow = result.intermediates["residual_flow"]
+    assert torch.equal(flow, torch.tensor([2.0, 0.0]).view(1, 2, 1, 1).expand(1, 2, 4, 4))
     assert torch.allclose(result.scene[..., :4], ego.scene[..., 4:])
     flow_only = build("predict_steps", "flow", {})(world, p)  # nothing moved the frame before it: x_{t-1} itself
     assert torch.equal(world.calls[-1][1], frames[0]) and flow_only.scene.shape == p.scene.shape
