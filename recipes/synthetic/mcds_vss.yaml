@@ -74,7 +74,9 @@ stages:
     goal: distillation of object motion (eq. 5)
     frames: [-1, 0]
     losses: {residual_flow: 1.0}
-    flow_loss: {moving_threshold: 0.5}  # motion-balanced: the plain L1 learned zero flow (docs/results.md)
+    # motion-balanced: with it the paper's decoder learned more than zero flow; this decoder learns as much from
+    # either (0.74x and 0.75x of zero, docs/results.md "The residual flow on its decoder's grid")
+    flow_loss: {moving_threshold: 0.5}
     trainable: [residual_flow_decoder]
     optimizer: {name: adam, lr: 3.0e-4}
     batch_size: 8
