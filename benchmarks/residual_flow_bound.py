@@ -13,15 +13,18 @@ evaluation scores the checkpoint's residual flow against: the misalignment that 
 the filter run online over the whole evaluation sequences as ``filterkit eval`` runs it
 (:mod:`filterkit.eval.meters`). With it the table also scores the filter's own residual flow, and a second table
 splits the moving pixels by the length of their target: where the decoder removes misalignment and where it adds
-some.
+some. ``--teacher NAME=ARGS`` (with ``--checkpoint``, repeatable) also scores a flow teacher that needs only the frames
+(``opencv_dis``) between the same two frames the teacher of eq. 5 compares, ``x^_t`` (``x_{t-1}`` moved by the
+filter's ego warp) and ``x_t``: what a classical flow finds in them.
 
     PYTHONPATH=. python benchmarks/residual_flow_bound.py [--recipe R | --checkpoint CKPT] [--strides 8 4 2]
-        [--batches 8]
+        [--batches 8] [--teacher 'opencv_dis={"finest_scale": 0}']
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 from collections.abc import Iterator
 
 import torch
@@ -32,7 +35,7 @@ from torch.utils.data import DataLoader
 from filterkit.api import load_model
 from filterkit.data.sample import collate_clips
 from filterkit.eval.flows import ground_truth_teachers, sequence_flows
-from filterkit.geometry import flow_into_warped, rigid_flow, upsample_flow
+from filterkit.geometry import flow_into_warped, forward_warp, rigid_flow, upsample_flow
 from filterkit.metrics.motion import FlowEPE
 from filterkit.recipe import load_recipe
 from filterkit.registry import build
@@ -42,21 +45,21 @@ from filterkit.train.data import build_dataset
 LENGTHS = (0.0, 0.5, 1.0, 2.0, 4.0, float("inf"))  # px: the bins of the target's length on moving pixels
 
 
-def object_motion(recipe, batches: int) -> Iterator[tuple[Tensor, Tensor, None]]:
-    """``(target, moving, None)`` of held-out frame pairs: the true object motion and the moving pixels."""
+def object_motion(recipe, batches: int) -> Iterator[tuple[Tensor, Tensor, None, None]]:
+    """``(target, moving, None, None)`` of held-out frame pairs: the true object motion and the moving pixels."""
     data = build_dataset(recipe.data, recipe.data.val_split, [-1, 0], recipe.seed, False)
     teacher = build("flow_teachers", "ground_truth", {"kind": "residual_flow"})
     loader = DataLoader(data, batch_size=8, shuffle=True, generator=torch.Generator().manual_seed(0),
                         collate_fn=collate_clips)
     for _, clip in zip(range(batches), loader):
-        yield teacher(clip.images[:, 0], clip.images[:, 1], clip=clip, pair=(0, 1)), clip.moving[:, 1], None
+        yield teacher(clip.images[:, 0], clip.images[:, 1], clip=clip, pair=(0, 1)), clip.moving[:, 1], None, None
 
 
 @torch.no_grad()
-def ego_misalignment(model, recipe) -> Iterator[tuple[Tensor, Tensor, Tensor | None]]:
-    """``(target, moving, residual flow)`` of every step of the filter over the evaluation sequences: the flow from
-    the frame its ego warp moved (``x_{t-1}`` with the full-resolution depth of ``s_{t-1}``) to ``x_t``, and the
-    filter's residual flow upsampled to the frame (None without an object step)."""
+def ego_misalignment(model, recipe) -> Iterator[tuple[Tensor, Tensor, Tensor | None, tuple[Tensor, Tensor]]]:
+    """``(target, moving, residual flow, (x^_t, x_t))`` of every step of the filter over the evaluation sequences:
+    the flow from the frame its ego warp moved (``x^_t``: ``x_{t-1}`` with the full-resolution depth of ``s_{t-1}``) to
+    ``x_t``, the filter's residual flow upsampled to the frame (None without an object step), and the two frames."""
     frames = list(range(recipe.data.dataset.args.frames_per_sequence))
     data = build_dataset(recipe.data, recipe.eval.split, frames, recipe.seed, augment=False)
     truth = ground_truth_teachers()
@@ -70,7 +73,8 @@ def ego_misalignment(model, recipe) -> Iterator[tuple[Tensor, Tensor, Tensor | N
                 raise SystemExit("--checkpoint: its filter has no ego step, so no ego warp leaves a misalignment")
             target = flow_into_warped(flows.gt_flow[t], rigid_flow(depth, out.pose, clip.K))
             residual = None if out.residual_flow is None else upsample_flow(out.residual_flow, target.shape[-2:])
-            yield target, flows.gt_moving[t], residual
+            moved = forward_warp(clip.images[:, t - 1], depth, out.pose, clip.K)[0]
+            yield target, flows.gt_moving[t], residual, (moved, clip.images[:, t])
 
 
 def main() -> None:
@@ -80,7 +84,16 @@ def main() -> None:
     parser.add_argument("--strides", type=int, nargs="+", default=(8, 4, 2))
     parser.add_argument("--batches", type=int, default=8, help="validation batches of 8 frame pairs (without "
                                                               "--checkpoint)")
+    parser.add_argument("--teacher", action="append", default=[], metavar="NAME=ARGS",
+                        help="with --checkpoint: also score this flow teacher (JSON arguments) from x^_t to x_t")
     args = parser.parse_args()
+    if args.teacher and not args.checkpoint:
+        parser.error("--teacher needs --checkpoint: it compares the frames the filter's ego warp moved")
+    teachers = {}
+    for spec in args.teacher:
+        name, _, teacher_args = spec.partition("=")
+        teachers[f"{name} {teacher_args or '{}'} from x^_t to x_t"] = build("flow_teachers", name,
+                                                                            json.loads(teacher_args or "{}"))
     if args.checkpoint:
         model, recipe, _ = load_model(args.checkpoint, device="cpu")
         pairs, split = ego_misalignment(model, recipe), recipe.eval.split
@@ -88,11 +101,14 @@ def main() -> None:
     else:
         recipe = load_recipe(args.recipe)
         pairs, split, what = object_motion(recipe, args.batches), recipe.data.val_split, "the true object motion"
-    meters = {"zero flow": FlowEPE(), **{f"target pooled to stride {s}": FlowEPE() for s in args.strides}}
+    meters = {"zero flow": FlowEPE(), **{f"target pooled to stride {s}": FlowEPE() for s in args.strides},
+              **{name: FlowEPE() for name in teachers}}
     by_length = {bounds: (FlowEPE(), FlowEPE()) for bounds in zip(LENGTHS, LENGTHS[1:])}  # zero flow, the filter's
     moving, count = [], 0
-    for target, mask, residual in pairs:
+    for target, mask, residual, frames in pairs:
         moving.append(mask.float().mean())
+        for name, teacher in teachers.items():
+            meters[name].update(teacher(*frames), target, mask)
         count += target.shape[0]
         meters["zero flow"].update(torch.zeros_like(target), target, mask)
         if residual is not None:

@@ -11,6 +11,7 @@ from typing import Literal
 import cv2
 import numpy as np
 import torch
+from pydantic import Field
 from torch import Tensor
 
 from filterkit.filter.interfaces import FlowTeacher
@@ -33,16 +34,22 @@ class DISFlow(FlowTeacher):
 
         Attributes:
             preset: OpenCV's speed/quality preset.
+            finest_scale: the finest pyramid level the flow is refined on, 0 being the frame itself; None: the
+                preset's (1 for ``medium``, half the frame). Small frames need 0: at 64x128 the residual flow of
+                moving objects is 0.612 px from the truth with 0, 0.742 with 1 (docs/results.md).
         """
 
         preset: Literal["ultrafast", "fast", "medium"] = "medium"
+        finest_scale: int | None = Field(None, ge=0)
 
     def __init__(self, args: Args):
         super().__init__()
-        self.preset = PRESETS[args.preset]
+        self.preset, self.finest_scale = PRESETS[args.preset], args.finest_scale
 
     @torch.no_grad()
     def forward(self, source: Tensor, target: Tensor) -> Tensor:
         dis = cv2.DISOpticalFlow_create(self.preset)
+        if self.finest_scale is not None:
+            dis.setFinestScale(self.finest_scale)
         flows = [torch.from_numpy(dis.calc(_grey(t), _grey(s), None)) for s, t in zip(source, target)]
         return torch.stack(flows).permute(0, 3, 1, 2).to(device=target.device, dtype=target.dtype)

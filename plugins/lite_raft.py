@@ -106,8 +106,9 @@ def update_block(corr_block: CorrBlock, hidden_channels: int, context_channels: 
     )
 
 
-def refine(raft: RAFT, fmap1: Tensor, fmap2: Tensor, context: Tensor, iterations: int, name: str) -> Tensor:
-    """RAFT's iterative refinement ``F^{k+1} = F^k + Delta F^k`` from ``F^0 = 0`` on the grid of ``fmap1``.
+def refine(raft: RAFT, fmap1: Tensor, fmap2: Tensor, context: Tensor, iterations: int, name: str,
+           start: Tensor | None = None) -> Tensor:
+    """RAFT's iterative refinement ``F^{k+1} = F^k + Delta F^k`` from ``F^0`` on the grid of ``fmap1``.
 
     Args:
         raft: the RAFT whose correlation and update blocks to use.
@@ -117,6 +118,7 @@ def refine(raft: RAFT, fmap1: Tensor, fmap2: Tensor, context: Tensor, iterations
             state (tanh) and the context (ReLU).
         iterations: refinement iterations.
         name: the flow head's registered name, for the error.
+        start: ``(B, 2, h, w)`` ``F^0`` in pixels of the grid (RAFT's warm start, no gradient); None: zero.
 
     Returns:
         ``(B, 2, h, w)`` flow in pixels of the grid.
@@ -135,7 +137,7 @@ def refine(raft: RAFT, fmap1: Tensor, fmap2: Tensor, context: Tensor, iterations
     hidden, context = context.split([hidden_size, context.shape[1] - hidden_size], dim=1)
     hidden, context = torch.tanh(hidden), F.relu(context)
     coords0 = make_coords_grid(B, h, w, device=fmap1.device).to(fmap1.dtype)
-    coords1 = coords0
+    coords1 = coords0 if start is None else coords0 + start.detach()
     for _ in range(iterations):
         coords1 = coords1.detach()  # as RAFT: no gradient through the lookup coordinates
         corr = raft.corr_block.index_pyramid(centroids_coords=coords1)

@@ -9,25 +9,38 @@ pixels"). It compares what eq. 5's teacher compares, ``x^_t`` (``x_{t-1}`` moved
 torchvision's RAFT-small (Teed & Deng, 2020): its feature encoder (bottleneck blocks, instance norm) and context
 encoder from the frames in ``[-1, 1]`` to RAFT's stride-8 grid (or a finer stride-4 one), the correlation pyramid,
 and the update block of :mod:`lite_raft`; ``F^{k+1} = F^k + Delta F^k`` on that grid, which the predict step resizes
-to the state's.
+to the state's. ``F^0`` is zero (RAFT's) or, with ``initial_flow``, a classical flow between the same two frames
+average-pooled to the grid (RAFT's warm start): the refinement then learns what that flow gets wrong, and its flow head
+starts at ``Delta F = 0``, so that the untrained decoder returns the classical flow (not in the paper; docs/results.md,
+"A classical flow as the decoder's start").
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import torch
-from pydantic import PositiveInt, model_validator
+import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, PositiveInt, model_validator
 from torch import Tensor, nn
 from torchvision.models.optical_flow.raft import RAFT, BottleneckBlock, CorrBlock, FeatureEncoder
 
 from filterkit.filter.interfaces import FeatureInfo
 from filterkit.filter.interfaces import FlowHead as FlowHeadInterface
+from filterkit.registry import build
 
 from .lite_raft import RAFTArgs, refine, update_block
 
 
 STRIDES = {8: (2, 1, 2, 2), 4: (2, 1, 2, 1)}  # of the encoders' stem and stages; 8: RAFT-small's
+
+
+class InitialFlow(BaseModel):
+    """A flow teacher that needs nothing but the two frames (``filterkit.flow_teachers``), e.g. ``opencv_dis``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    name: str
+    args: dict[str, Any] = {}
 
 
 class PixelRAFT(RAFT, FlowHeadInterface):
@@ -43,10 +56,12 @@ class PixelRAFT(RAFT, FlowHeadInterface):
             encoder_channels: channels of the stem and the three stages of the feature and context encoders, whose
                 strides are ``(2, 1, 2, 2)`` (``(2, 1, 2, 1)`` for stride 4); a stage of stride 1 keeps the channels
                 of the one before it.
+            initial_flow: the flow teacher whose flow between the two frames is ``F^0``; None: ``F^0 = 0``.
         """
 
         stride: Literal[4, 8] = 8
         encoder_channels: tuple[PositiveInt, PositiveInt, PositiveInt, PositiveInt] = (32, 32, 64, 96)
+        initial_flow: InitialFlow | None = None
 
         @model_validator(mode="after")
         def _stride_one_stages_keep_their_channels(self) -> PixelRAFT.Args:
@@ -69,7 +84,16 @@ class PixelRAFT(RAFT, FlowHeadInterface):
             corr_block=corr_block,
             update_block=update_block(corr_block, args.hidden_channels, args.context_channels),
         )
-        self.iterations = args.iterations
+        self.iterations, self.stride = args.iterations, args.stride
+        self.initial_flow = None
+        if args.initial_flow is not None:
+            self.initial_flow = build("flow_teachers", args.initial_flow.name, args.initial_flow.args)
+            if self.initial_flow.needs_clip:
+                raise ValueError(f"flow_head pixels: initial_flow {args.initial_flow.name!r} reads the clip's ground "
+                                 "truth, which the filter does not have at inference; use one that needs only the "
+                                 "frames (opencv_dis)")
+            nn.init.zeros_(self.update_block.flow_head.conv2.weight)
+            nn.init.zeros_(self.update_block.flow_head.conv2.bias)
 
     def forward(self, source: Tensor, target: Tensor) -> Tensor:  # type: ignore[override]
         """Flow ``(B, 2, H/s, W/s)`` at ``target``'s pixels pointing into ``source`` (frames ``(B, 3, H, W)`` in
@@ -77,6 +101,9 @@ class PixelRAFT(RAFT, FlowHeadInterface):
         if source.shape[1] != 3 or target.shape != source.shape:
             raise ValueError(f"flow_head pixels: expected two frames (B, 3, H, W) of one shape, got source "
                              f"{tuple(source.shape)} and target {tuple(target.shape)}")
+        start = None
+        if self.initial_flow is not None:
+            start = F.avg_pool2d(self.initial_flow(source, target).to(target.dtype), self.stride) / self.stride
         target, source = 2 * target - 1, 2 * source - 1  # RAFT's input range
         fmap1, fmap2 = self.feature_encoder(torch.cat([target, source])).chunk(2, dim=0)
-        return refine(self, fmap1, fmap2, self.context_encoder(target), self.iterations, "pixels")
+        return refine(self, fmap1, fmap2, self.context_encoder(target), self.iterations, "pixels", start)

@@ -85,6 +85,39 @@ def test_pixel_raft_stages_of_stride_one_keep_their_channels():
         build("flow_heads", "pixels", {"encoder_channels": [4, 8, 8, 8]}, feature_info=FeatureInfo(12, 8))
 
 
+def shifted_texture(shift: int, H: int = 64, W: int = 96) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(source, target)`` with ``target(p) = source(p + shift)`` along x: the flow is ``shift`` px everywhere."""
+    noise = torch.rand(1, 3, H // 4, W // 4, generator=torch.Generator().manual_seed(0))
+    target = torch.nn.functional.interpolate(noise, size=(H, W), mode="bicubic", align_corners=False).clamp(0, 1)
+    return torch.roll(target, shifts=shift, dims=-1), target
+
+
+def test_pixel_raft_starts_from_its_initial_flow_and_learns_a_correction():
+    torch.manual_seed(0)
+    args = {**SMALL, "stride": 4, "encoder_channels": [4, 4, 8, 8], "corr_levels": 2,
+            "initial_flow": {"name": "opencv_dis", "args": {"finest_scale": 0}}}
+    raft = build("flow_heads", "pixels", args, feature_info=FeatureInfo(12, 8))
+    source, target = shifted_texture(4)
+    flow = raft(source, target)  # untrained: Delta F = 0, so F = F^0, DIS's 4 px pooled to 1 px of the stride-4 grid
+    inner = flow[0, :, 3:-3, 3:-3]
+    assert flow.shape == (1, 2, 16, 24)
+    assert torch.allclose(inner[0], torch.tensor(1.0), atol=0.1) and inner[1].abs().max() < 0.1
+    flow.sum().backward()  # the flow head's last layer is zero but learns; the layers before it wait for it
+    assert raft.update_block.flow_head.conv2.weight.grad.abs().sum() > 0
+    assert raft.feature_encoder.convnormrelu[0].weight.grad.abs().sum() == 0
+    torch.nn.init.constant_(raft.update_block.flow_head.conv2.bias, 0.25)  # F^0 + 3 x 0.25 px
+    assert torch.allclose(raft(source, target)[0, :, 3:-3, 3:-3], inner + torch.tensor([0.75, 0.75])[:, None, None],
+                          atol=1e-5)
+    zero_start = build("flow_heads", "pixels", {k: v for k, v in args.items() if k != "initial_flow"},
+                       feature_info=FeatureInfo(12, 8))
+    assert zero_start.initial_flow is None and zero_start.update_block.flow_head.conv2.weight.abs().sum() > 0
+
+
+def test_pixel_raft_initial_flow_needs_only_the_frames():
+    with pytest.raises(ValueError, match="initial_flow 'ground_truth' reads the clip's ground truth"):
+        build("flow_heads", "pixels", {"initial_flow": {"name": "ground_truth"}}, feature_info=FeatureInfo(12, 8))
+
+
 def test_distiller_predicts_no_motion_before_training():
     distiller = build("flow_heads", "distiller", {"channels": [8, 12]}, feature_info=FeatureInfo(12, 8))
     flow = distiller(torch.rand(2, 12, 7, 9), torch.rand(2, 12, 7, 9))

@@ -31,6 +31,17 @@ def test_opencv_dis_recovers_a_shift():
     assert (warped - target)[inner].abs().mean() < 0.02
 
 
+def test_opencv_dis_refines_to_its_finest_scale():
+    target = texture(64, 96)
+    source = torch.roll(target, shifts=2, dims=-1)
+    dis = build("flow_teachers", "opencv_dis", {"finest_scale": 0})
+    assert dis.finest_scale == 0 and build("flow_teachers", "opencv_dis", {}).finest_scale is None
+    flow = dis(source, target)
+    assert torch.allclose(flow[0, 0, 8:-8, 8:-8], torch.tensor(2.0), atol=0.2)
+    with pytest.raises(ValueError, match="finest_scale"):
+        build("flow_teachers", "opencv_dis", {"finest_scale": -1})
+
+
 def clip(flow: torch.Tensor, residual: torch.Tensor, ids=(4, 5)) -> Clip:
     B, _, H, W = flow.shape
     return Clip(images=torch.rand(B, 2, 3, H, W), K=torch.eye(3).expand(B, 3, 3), labels=torch.zeros(B, 2, H, W),
