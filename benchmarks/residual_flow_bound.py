@@ -56,10 +56,12 @@ def object_motion(recipe, batches: int) -> Iterator[tuple[Tensor, Tensor, None, 
 
 
 @torch.no_grad()
-def ego_misalignment(model, recipe) -> Iterator[tuple[Tensor, Tensor, Tensor | None, tuple[Tensor, Tensor]]]:
+def ego_misalignment(model, recipe, frames_too: bool) -> Iterator[
+        tuple[Tensor, Tensor, Tensor | None, tuple[Tensor, Tensor] | None]]:
     """``(target, moving, residual flow, (x^_t, x_t))`` of every step of the filter over the evaluation sequences:
     the flow from the frame its ego warp moved (``x^_t``: ``x_{t-1}`` with the full-resolution depth of ``s_{t-1}``) to
-    ``x_t``, the filter's residual flow upsampled to the frame (None without an object step), and the two frames."""
+    ``x_t``, the filter's residual flow upsampled to the frame (None without an object step), and, with
+    ``frames_too``, the two frames (else None)."""
     frames = list(range(recipe.data.dataset.args.frames_per_sequence))
     data = build_dataset(recipe.data, recipe.eval.split, frames, recipe.seed, augment=False)
     truth = ground_truth_teachers()
@@ -73,8 +75,10 @@ def ego_misalignment(model, recipe) -> Iterator[tuple[Tensor, Tensor, Tensor | N
                 raise SystemExit("--checkpoint: its filter has no ego step, so no ego warp leaves a misalignment")
             target = flow_into_warped(flows.gt_flow[t], rigid_flow(depth, out.pose, clip.K))
             residual = None if out.residual_flow is None else upsample_flow(out.residual_flow, target.shape[-2:])
-            moved = forward_warp(clip.images[:, t - 1], depth, out.pose, clip.K)[0]
-            yield target, flows.gt_moving[t], residual, (moved, clip.images[:, t])
+            frames = None
+            if frames_too:
+                frames = forward_warp(clip.images[:, t - 1], depth, out.pose, clip.K)[0], clip.images[:, t]
+            yield target, flows.gt_moving[t], residual, frames
 
 
 def main() -> None:
@@ -96,7 +100,7 @@ def main() -> None:
                                                                             json.loads(teacher_args or "{}"))
     if args.checkpoint:
         model, recipe, _ = load_model(args.checkpoint, device="cpu")
-        pairs, split = ego_misalignment(model, recipe), recipe.eval.split
+        pairs, split = ego_misalignment(model, recipe, bool(teachers)), recipe.eval.split
         what = f"the misalignment that the ego warp of {args.checkpoint} leaves"
     else:
         recipe = load_recipe(args.recipe)
