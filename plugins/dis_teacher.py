@@ -1,11 +1,15 @@
 """Flow teacher ``opencv_dis``: OpenCV's DIS optical flow (Kroeger et al., 2016), a real teacher without weights.
 
 ``cv2.DISOpticalFlow.calc(I0, I1)`` returns ``f`` with ``I0(x) ~ I1(x + f(x))``, so ``calc(target, source)`` is
-the teacher's flow. Runs on the CPU, one image pair at a time, on grey values.
+the teacher's flow. Runs on the CPU, on grey values, the pairs of a batch on as many threads as torch's
+(``torch.get_num_threads()``): OpenCV releases the GIL, and at 64x128 one pair hardly keeps two cores busy
+(``benchmarks/teacher_speed.py``).
 """
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+from functools import cache
 from typing import Literal
 
 import cv2
@@ -19,6 +23,12 @@ from filterkit.registry import PluginArgs
 
 PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
            "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}
+
+
+@cache
+def _pool(workers: int) -> ThreadPoolExecutor:
+    """A thread pool of ``workers`` threads, shared by every DIS teacher of the process."""
+    return ThreadPoolExecutor(workers, thread_name_prefix="opencv_dis")
 
 
 def _grey(image: Tensor) -> np.ndarray:
@@ -46,10 +56,17 @@ class DISFlow(FlowTeacher):
         super().__init__()
         self.preset, self.finest_scale = PRESETS[args.preset], args.finest_scale
 
-    @torch.no_grad()
-    def forward(self, source: Tensor, target: Tensor) -> Tensor:
+    def _flow(self, source: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """``(H, W, 2)`` flow of one grey pair; a DIS object of its own, as the pairs run on several threads."""
         dis = cv2.DISOpticalFlow_create(self.preset)
         if self.finest_scale is not None:
             dis.setFinestScale(self.finest_scale)
-        flows = [torch.from_numpy(dis.calc(_grey(t), _grey(s), None)) for s, t in zip(source, target)]
-        return torch.stack(flows).permute(0, 3, 1, 2).to(device=target.device, dtype=target.dtype)
+        return dis.calc(target, source, None)
+
+    @torch.no_grad()
+    def forward(self, source: Tensor, target: Tensor) -> Tensor:
+        pairs = [(_grey(s), _grey(t)) for s, t in zip(source, target)]
+        workers = min(len(pairs), torch.get_num_threads())
+        run = map if workers < 2 else _pool(workers).map
+        flows = torch.stack([torch.from_numpy(f) for f in run(lambda p: self._flow(*p), pairs)])
+        return flows.permute(0, 3, 1, 2).to(device=target.device, dtype=target.dtype)

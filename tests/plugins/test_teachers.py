@@ -42,6 +42,23 @@ def test_opencv_dis_refines_to_its_finest_scale():
         build("flow_teachers", "opencv_dis", {"finest_scale": -1})
 
 
+def test_opencv_dis_spreads_a_batch_over_threads_and_keeps_its_order():
+    target = texture(64, 96).expand(3, -1, -1, -1)
+    source = torch.stack([torch.roll(target[i], shifts=i + 1, dims=-1) for i in range(3)])  # shifts 1, 2, 3 px
+    dis = build("flow_teachers", "opencv_dis", {"finest_scale": 0})
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        alone = dis(source, target)
+        torch.set_num_threads(2)
+        pooled = dis(source, target)
+    finally:
+        torch.set_num_threads(threads)
+    assert torch.equal(pooled, alone)
+    for i in range(3):
+        assert torch.allclose(pooled[i, 0, 8:-8, 8:-8], torch.tensor(i + 1.0), atol=0.2)
+
+
 def clip(flow: torch.Tensor, residual: torch.Tensor, ids=(4, 5)) -> Clip:
     B, _, H, W = flow.shape
     return Clip(images=torch.rand(B, 2, 3, H, W), K=torch.eye(3).expand(B, 3, 3), labels=torch.zeros(B, 2, H, W),
