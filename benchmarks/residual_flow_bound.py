@@ -15,10 +15,12 @@ the filter run online over the whole evaluation sequences as ``filterkit eval`` 
 splits the moving pixels by the length of their target: where the decoder removes misalignment and where it adds
 some. ``--teacher NAME=ARGS`` (with ``--checkpoint``, repeatable) also scores a flow teacher that needs only the frames
 (``opencv_dis``) between the same two frames the teacher of eq. 5 compares, ``x^_t`` (``x_{t-1}`` moved by the
-filter's ego warp) and ``x_t``: what a classical flow finds in them.
+filter's ego warp) and ``x_t``: what a classical flow finds in them. ``--split`` and ``--sequences`` (with
+``--checkpoint``) run the filter over other sequences than the evaluation's, e.g. the first 8 of the training split,
+so that a teacher's settings are not chosen on the sequences the main table scores.
 
     PYTHONPATH=. python benchmarks/residual_flow_bound.py [--recipe R | --checkpoint CKPT] [--strides 8 4 2]
-        [--batches 8] [--teacher 'opencv_dis={"finest_scale": 0}']
+        [--batches 8] [--teacher 'opencv_dis={"finest_scale": 0}'] [--split train --sequences 8]
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from collections.abc import Iterator
 import torch
 import torch.nn.functional as F
 from torch import Tensor
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, Subset
 
 from filterkit.api import load_model
 from filterkit.data.sample import collate_clips
@@ -56,14 +58,16 @@ def object_motion(recipe, batches: int) -> Iterator[tuple[Tensor, Tensor, None, 
 
 
 @torch.no_grad()
-def ego_misalignment(model, recipe, frames_too: bool) -> Iterator[
+def ego_misalignment(model, recipe, frames_too: bool, split: str, sequences: int | None) -> Iterator[
         tuple[Tensor, Tensor, Tensor | None, tuple[Tensor, Tensor] | None]]:
-    """``(target, moving, residual flow, (x^_t, x_t))`` of every step of the filter over the evaluation sequences:
+    """``(target, moving, residual flow, (x^_t, x_t))`` of every step of the filter over whole sequences of ``split`` (the first ``sequences``):
     the flow from the frame its ego warp moved (``x^_t``: ``x_{t-1}`` with the full-resolution depth of ``s_{t-1}``) to
     ``x_t``, the filter's residual flow upsampled to the frame (None without an object step), and, with
     ``frames_too``, the two frames (else None)."""
     frames = list(range(recipe.data.dataset.args.frames_per_sequence))
-    data = build_dataset(recipe.data, recipe.eval.split, frames, recipe.seed, augment=False)
+    data = build_dataset(recipe.data, split, frames, recipe.seed, augment=False)
+    if sequences is not None:
+        data = Subset(data, range(min(sequences, len(data))))
     truth = ground_truth_teachers()
     for clip in DataLoader(data, batch_size=1, collate_fn=collate_clips):
         flows = sequence_flows(clip, truth[0], both_directions=False, ground_truth=truth)
@@ -90,6 +94,9 @@ def main() -> None:
                                                               "--checkpoint)")
     parser.add_argument("--teacher", action="append", default=[], metavar="NAME=ARGS",
                         help="with --checkpoint: also score this flow teacher (JSON arguments) from x^_t to x_t")
+    parser.add_argument("--split", help="with --checkpoint: the split to run the filter over (default: the "
+                                        "evaluation's)")
+    parser.add_argument("--sequences", type=int, help="with --checkpoint: only the first N sequences of the split")
     args = parser.parse_args()
     if args.teacher and not args.checkpoint:
         parser.error("--teacher needs --checkpoint: it compares the frames the filter's ego warp moved")
@@ -100,7 +107,8 @@ def main() -> None:
                                                                             json.loads(teacher_args or "{}"))
     if args.checkpoint:
         model, recipe, _ = load_model(args.checkpoint, device="cpu")
-        pairs, split = ego_misalignment(model, recipe, bool(teachers)), recipe.eval.split
+        split = args.split or recipe.eval.split
+        pairs = ego_misalignment(model, recipe, bool(teachers), split, args.sequences)
         what = f"the misalignment that the ego warp of {args.checkpoint} leaves"
     else:
         recipe = load_recipe(args.recipe)

@@ -23,6 +23,9 @@ from filterkit.registry import PluginArgs
 
 PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
            "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}
+SETTERS = {"finest_scale": "setFinestScale", "patch_size": "setPatchSize", "patch_stride": "setPatchStride",
+           "gradient_descent_iterations": "setGradientDescentIterations",
+           "variational_refinement_iterations": "setVariationalRefinementIterations"}  # Args field -> DIS setter
 
 
 @cache
@@ -40,27 +43,38 @@ class DISFlow(FlowTeacher):
     """Dense inverse search flow, target -> source."""
 
     class Args(PluginArgs):
-        """Arguments of ``opencv_dis``.
+        """Arguments of ``opencv_dis``; each but ``preset`` overrides the preset's setting (None keeps it).
 
         Attributes:
             preset: OpenCV's speed/quality preset.
             finest_scale: the finest pyramid level the flow is refined on, 0 being the frame itself; None: the
                 preset's (1 for ``medium``, half the frame). Small frames need 0: at 64x128 the residual flow of
                 moving objects is 0.612 px from the truth with 0, 0.742 with 1 (docs/results.md).
+            patch_size: side of the patches matched by inverse search (8 for ``medium``).
+            patch_stride: pixels between patches (3 for ``medium``).
+            gradient_descent_iterations: per patch and level (25 for ``medium``).
+            variational_refinement_iterations: of the smoothing that follows the search at each level (5 for
+                ``medium``; 0 turns it off).
         """
 
         preset: Literal["ultrafast", "fast", "medium"] = "medium"
         finest_scale: int | None = Field(None, ge=0)
+        patch_size: int | None = Field(None, ge=2)
+        patch_stride: int | None = Field(None, ge=1)
+        gradient_descent_iterations: int | None = Field(None, ge=1)
+        variational_refinement_iterations: int | None = Field(None, ge=0)
 
     def __init__(self, args: Args):
         super().__init__()
-        self.preset, self.finest_scale = PRESETS[args.preset], args.finest_scale
+        self.preset = PRESETS[args.preset]
+        self.settings = {setter: getattr(args, name) for name, setter in SETTERS.items()
+                         if getattr(args, name) is not None}
 
     def _flow(self, source: np.ndarray, target: np.ndarray) -> np.ndarray:
         """``(H, W, 2)`` flow of one grey pair; a DIS object of its own, as the pairs run on several threads."""
         dis = cv2.DISOpticalFlow_create(self.preset)
-        if self.finest_scale is not None:
-            dis.setFinestScale(self.finest_scale)
+        for setter, value in self.settings.items():
+            getattr(dis, setter)(value)
         return dis.calc(target, source, None)
 
     @torch.no_grad()

@@ -35,11 +35,25 @@ def test_opencv_dis_refines_to_its_finest_scale():
     target = texture(64, 96)
     source = torch.roll(target, shifts=2, dims=-1)
     dis = build("flow_teachers", "opencv_dis", {"finest_scale": 0})
-    assert dis.finest_scale == 0 and build("flow_teachers", "opencv_dis", {}).finest_scale is None
+    assert dis.settings == {"setFinestScale": 0} and build("flow_teachers", "opencv_dis", {}).settings == {}
     flow = dis(source, target)
     assert torch.allclose(flow[0, 0, 8:-8, 8:-8], torch.tensor(2.0), atol=0.2)
     with pytest.raises(ValueError, match="finest_scale"):
         build("flow_teachers", "opencv_dis", {"finest_scale": -1})
+
+
+def test_opencv_dis_settings_override_the_preset():
+    target = texture(64, 96)
+    source = torch.roll(target, shifts=2, dims=-1)
+    preset = build("flow_teachers", "opencv_dis", {"finest_scale": 0})(source, target)
+    larger = build("flow_teachers", "opencv_dis", {"finest_scale": 0, "patch_size": 12,
+                                                   "variational_refinement_iterations": 15})
+    assert larger.settings == {"setFinestScale": 0, "setPatchSize": 12, "setVariationalRefinementIterations": 15}
+    flow = larger(source, target)
+    assert not torch.equal(flow, preset)  # the settings reach OpenCV
+    assert torch.allclose(flow[0, 0, 8:-8, 8:-8], torch.tensor(2.0), atol=0.2)
+    with pytest.raises(ValueError, match="patch_size"):
+        build("flow_teachers", "opencv_dis", {"patch_size": 1})
 
 
 def test_opencv_dis_spreads_a_batch_over_threads_and_keeps_its_order():
