@@ -4,15 +4,18 @@ The synthetic recipe's residual flow decoder starts from DIS between ``x^_t`` an
 ``pixels`` flow head), so its cost is paid at every step of stages 2-4 and of inference. Frames are smooth random
 textures shifted by two pixels, in batches of each of ``--batches`` pairs, which the teacher spreads over torch's
 ``--threads`` threads; OpenCV on ``--threads`` threads too; the median of ``--repeats`` calls after one warm-up call,
-per frame pair. docs/results.md quotes the table.
+per frame pair. ``--teacher ARGS`` (repeatable, JSON arguments of ``opencv_dis``) times those settings instead of
+the presets. docs/results.md quotes the tables.
 
     PYTHONPATH=. python benchmarks/teacher_speed.py [--sizes 64x128 1024x2048] [--batches 1 8] [--threads 2]
+        [--teacher '{"finest_scale": 0, "patch_size": 12}']
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import statistics
 import time
 
@@ -39,12 +42,14 @@ def main() -> None:
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 8])
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--teacher", action="append", type=json.loads, metavar="ARGS",
+                        help="JSON arguments of opencv_dis to time instead of the presets")
     args = parser.parse_args()
     cv2.setNumThreads(args.threads)
     torch.set_num_threads(args.threads)
     print(f"OpenCV and torch threads: {args.threads}; median of {args.repeats} calls\n")
     print("| frames | pairs per call | teacher | ms per frame pair |\n|---|---:|---|---:|")
-    for size, batch, setting in itertools.product(args.sizes, args.batches, SETTINGS):
+    for size, batch, setting in itertools.product(args.sizes, args.batches, args.teacher or SETTINGS):
         source, target = frames(*map(int, size.split("x")), batch)
         teacher = build("flow_teachers", "opencv_dis", setting)
         teacher(source, target)

@@ -36,12 +36,14 @@ model:
   # is a fifth of a state cell, which the paper's decoder over (s_ego, h_t) hardly saw (docs/results.md, "A residual
   # flow decoder that reads pixels"); starts from OpenCV's DIS flow between the two frames, which finds in them what
   # 600 steps of RAFT from zero did not (docs/results.md, "A classical flow as the decoder's start"); one refinement
-  # of that start is as good as two and costs two thirds (docs/results.md, "One refinement of the classical start")
+  # of that start is as good as two and costs two thirds (docs/results.md, "One refinement of the classical start");
+  # DIS on patches of 12 every 4 px, not 8 every 3: closer to the truth on training sequences, at the same cost
+  # (docs/results.md, "DIS's own settings")
   flow_head:
     name: pixels
     args: {stride: 4, encoder_channels: [16, 16, 32, 32], feature_channels: 64, hidden_channels: 48,
            context_channels: 32, corr_levels: 4, corr_radius: 3, iterations: 1,
-           initial_flow: {name: opencv_dis, args: {finest_scale: 0}}}
+           initial_flow: {name: opencv_dis, args: {finest_scale: 0, patch_size: 12, patch_stride: 4}}}
   predict:
     - {name: ego, args: {depth_stride: 1}}  # the level stage 1 trains, pooled to the state grid
     - {name: object}
