@@ -60,10 +60,10 @@ def object_motion(recipe, batches: int) -> Iterator[tuple[Tensor, Tensor, None, 
 @torch.no_grad()
 def ego_misalignment(model, recipe, frames_too: bool, split: str, sequences: int | None) -> Iterator[
         tuple[Tensor, Tensor, Tensor | None, tuple[Tensor, Tensor] | None]]:
-    """``(target, moving, residual flow, (x^_t, x_t))`` of every step of the filter over whole sequences of ``split`` (the first ``sequences``):
-    the flow from the frame its ego warp moved (``x^_t``: ``x_{t-1}`` with the full-resolution depth of ``s_{t-1}``) to
-    ``x_t``, the filter's residual flow upsampled to the frame (None without an object step), and, with
-    ``frames_too``, the two frames (else None)."""
+    """``(target, moving, residual flow, (x^_t, x_t))`` of every step of the filter over the whole sequences of
+    ``split`` (the first ``sequences`` of them, or all): the flow from the frame its ego warp moved (``x^_t``:
+    ``x_{t-1}`` with the full-resolution depth of ``s_{t-1}``) to ``x_t``, the filter's residual flow upsampled to the
+    frame (None without an object step), and, with ``frames_too``, the two frames (else None)."""
     frames = list(range(recipe.data.dataset.args.frames_per_sequence))
     data = build_dataset(recipe.data, split, frames, recipe.seed, augment=False)
     if sequences is not None:
