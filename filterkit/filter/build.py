@@ -6,6 +6,7 @@ from typing import Any
 
 import torch
 from pydantic import BaseModel
+from torch import Tensor, nn
 
 from filterkit.errors import PluginLoadError
 from filterkit.filter.fuse import Fusion
@@ -64,4 +65,22 @@ def build_filter(spec: BaseModel, registry: Registry | None = None) -> Structure
         skip_memory=spec.skip_memory,
         **parts,
     )
-    return model.to(memory_format=torch.channels_last)
+    return channels_last(model)
+
+
+def _contiguous_input(conv: nn.Conv2d, inputs: tuple[Tensor, ...]) -> tuple[Tensor, ...]:
+    return (inputs[0].contiguous(), *inputs[1:])
+
+
+def channels_last(model: nn.Module) -> nn.Module:
+    """``model`` with channels-last weights, but for its strided 1x1 convolutions of fewer than 8 input channels
+    per group, which keep contiguous weights and read contiguous inputs: the CPU backward of such a convolution in
+    channels-last (oneDNN's, torch 2.14.1) corrupts the heap on the project's AMD EPYC machine, which has no
+    AVX-512 (RAFT's downsampling shortcut with 4 channels crashed the tiny recipe's stage 2)."""
+    model = model.to(memory_format=torch.channels_last)
+    for conv in model.modules():
+        if (isinstance(conv, nn.Conv2d) and conv.kernel_size == (1, 1) and conv.stride != (1, 1)
+                and conv.in_channels // conv.groups < 8):
+            conv.weight.data = conv.weight.data.clone(memory_format=torch.contiguous_format)
+            conv.register_forward_pre_hook(_contiguous_input)
+    return model

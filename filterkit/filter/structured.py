@@ -169,20 +169,22 @@ class StructuredFilter(nn.Module):
 
     # --- the filter ---------------------------------------------------------------------------------------------
 
-    def init(self, frame: Tensor, K: Tensor) -> tuple[StepOutputs, FilterState]:
+    def init(self, frame: Tensor, K: Tensor, decode_segmentation: bool = True) -> tuple[StepOutputs, FilterState]:
         """The first frame: segmented directly, ``s_1 = h_1``, ``c_1 = 0`` (appendix "MCDS-VSS Filter").
 
         Args:
             frame: ``(B, 3, H, W)``.
             K: ``(B, 3, 3)`` intrinsics of ``frame``.
+            decode_segmentation: as in :meth:`step`.
         """
         check_shape("K", K, "B 3 3")
         features = self.encode(frame)
-        logits = self.decode_segmentation(features.h, features)
+        logits = self.decode_segmentation(features.h, features) if decode_segmentation else None
         return StepOutputs(logits=logits, state=features.h, features=features), FilterState(features.h, features)
 
     def step(
-        self, frame: Tensor, K: Tensor, state: FilterState, *, decode_propagated: bool = True, decode_ego: bool = False
+        self, frame: Tensor, K: Tensor, state: FilterState, *, decode_segmentation: bool = True,
+        decode_propagated: bool = True, decode_ego: bool = False
     ) -> tuple[StepOutputs, FilterState]:
         """One filter step at a frame after the first.
 
@@ -190,6 +192,8 @@ class StructuredFilter(nn.Module):
             frame: ``(B, 3, H, W)`` frame ``x_t``.
             K: ``(B, 3, 3)`` intrinsics of ``frame``; scaled to the state grid here.
             state: the state after frame ``t-1``.
+            decode_segmentation: decode the fused state (``logits``; the decoder's skips are filtered only for
+                it). Training stages whose terms read no segmentation leave it out.
             decode_propagated: also decode the predicted state (``logits_propagated``, for ``L_TC``).
             decode_ego: also decode ``s_ego`` (``logits_ego``, the appendix figure "effect of each stage").
 
@@ -203,7 +207,7 @@ class StructuredFilter(nn.Module):
         predicted, intermediates, moves = run_predict_steps(
             self.predict_steps, self, Prediction(state, features, K_state, state.scene, state.camera)
         )
-        skips = self._filtered_skips(state, features, moves) if self.skip_memory else None
+        skips = self._filtered_skips(state, features, moves) if self.skip_memory and decode_segmentation else None
         fused = self.feature_fusion(predicted.scene, features.h)  # s_t = u * s_full + (1 - u) * h_t
         unknown = set(fused.intermediates) - INTERMEDIATES
         if unknown:
@@ -211,7 +215,7 @@ class StructuredFilter(nn.Module):
                              f"{sorted(unknown)}")
         decoded = features if skips is None else replace(features, skips=skips)
         out = StepOutputs(
-            logits=self.decode_segmentation(fused.state, decoded),  # y_t = D_seg(s_t, k_t)
+            logits=self.decode_segmentation(fused.state, decoded) if decode_segmentation else None,  # D_seg(s_t, k_t)
             state=fused.state,
             features=features,
             **{**intermediates, **fused.intermediates},
@@ -243,13 +247,13 @@ class StructuredFilter(nn.Module):
         Args:
             images: ``(B, T, 3, H, W)``.
             K: ``(B, 3, 3)`` intrinsics of the frames.
-            **decode: ``decode_propagated`` / ``decode_ego`` of :meth:`step`.
+            **decode: ``decode_segmentation`` / ``decode_propagated`` / ``decode_ego`` of :meth:`step`.
 
         Returns:
             ``T`` step outputs.
         """
         check_shape("images", images, "B T 3 H W")
-        out, state = self.init(images[:, 0], K)
+        out, state = self.init(images[:, 0], K, decode.get("decode_segmentation", True))
         outputs = [out]
         for t in range(1, images.shape[1]):
             out, state = self.step(images[:, t], K, state, **decode)

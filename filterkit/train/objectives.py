@@ -168,6 +168,7 @@ class StageObjective(nn.Module):
     def rollout(self, clip: Clip) -> Rollout:
         """A rollout of the model over ``clip`` with this stage's frames and teacher."""
         return Rollout(self.model, clip, self.frames, self._teacher[0], self.loc,
+                       decode_segmentation=bool({"segmentation", "temporal_consistency"} & set(self.terms)),
                        decode_propagated="temporal_consistency" in self.terms, view_synthesis=self.view_synthesis,
                        synthesis_strides=self.synthesis_strides)
 

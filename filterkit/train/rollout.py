@@ -53,6 +53,8 @@ class Rollout:
             frame in Cityscapes).
         teacher: the stage's flow teacher, or None.
         loc: the stage's place in the recipe (``stages.1``), for error messages.
+        decode_segmentation: the unrolled filter decodes the segmentation of its states (``L_Segm`` and ``L_TC``
+            need it; stages 2 and 3 do not).
         decode_propagated: the unrolled filter also decodes its propagated states (``L_TC`` needs them).
         view_synthesis: ``forward`` or ``backward`` (:meth:`synthesised_anchor`).
         synthesis_strides: the depth decoder's strides whose depth renders the anchor (monodepth2's scales); they
@@ -60,10 +62,11 @@ class Rollout:
     """
 
     def __init__(self, model: nn.Module, clip: Clip, frames: list[int], teacher: nn.Module | None = None,
-                 loc: str = "stages", decode_propagated: bool = True, view_synthesis: str = "forward",
-                 synthesis_strides: tuple[int, ...] = (FULL_RES,)):
+                 loc: str = "stages", decode_segmentation: bool = True, decode_propagated: bool = True,
+                 view_synthesis: str = "forward", synthesis_strides: tuple[int, ...] = (FULL_RES,)):
         self.model, self.clip, self.teacher, self.loc = model, clip, teacher, loc
-        self.decode_propagated, self.view_synthesis = decode_propagated, view_synthesis
+        self.decode_segmentation, self.decode_propagated = decode_segmentation, decode_propagated
+        self.view_synthesis = view_synthesis
         self.synthesis_strides = synthesis_strides
         self.anchor = frames.index(0)
         self.causal = is_causal(frames)
@@ -171,12 +174,18 @@ class Rollout:
     @cached_property
     def outputs(self) -> list[StepOutputs]:
         """The filter's outputs of every frame: ``init`` on the first, ``step`` on each next one."""
-        return self.model(self.clip.images, self.clip.K, decode_propagated=self.decode_propagated)
+        return self.model(self.clip.images, self.clip.K, decode_segmentation=self.decode_segmentation,
+                          decode_propagated=self.decode_propagated)
 
-    def state_depth(self, t: int) -> Tensor:
-        """``(B, 1, H, W)`` full-resolution depth of the fused state ``s_t``."""
-        out = self.outputs[t]
-        return self._cached(("state_depth", t),
+    def warp_depth(self, t: int) -> Tensor:
+        """``(B, 1, H, W)`` full-resolution ``D(s_{t-1})`` of the ego warp of step ``t``: the depth the ego step
+        decoded (``StepOutputs.warp_depth``) where it read the full-resolution level, else decoded from ``s_{t-1}``
+        here."""
+        decoded = self.outputs[t].warp_depth
+        if decoded is not None and tuple(decoded.shape[-2:]) == self.size:
+            return decoded
+        out = self.outputs[t - 1]
+        return self._cached(("warp_depth", t),
                             lambda: self.model.estimate_depth(out.state, out.features, (FULL_RES,)).depth[FULL_RES])
 
     def ego_warped_image(self, t: int, term: str) -> tuple[Tensor, Tensor]:
@@ -184,7 +193,7 @@ class Rollout:
 
         def compute() -> tuple[Tensor, Tensor]:
             pose = self.require(self.outputs[t].pose, "the ego-motion T_{t-1 -> t} (StepOutputs.pose)", term)
-            depth = self.state_depth(t - 1)
+            depth = self.warp_depth(t)
             with full_precision(depth):
                 return forward_warp(self.clip.images[:, t - 1], depth.float(), pose.float(), self.clip.K)
 
@@ -203,7 +212,7 @@ class Rollout:
         """``(B, 2, H, W)`` where the ego warp of step ``t`` moves each pixel of ``x_{t-1}``: the rigid flow of
         ``D(s_{t-1})`` under ``T_{t-1 -> t}`` (no gradient)."""
         pose = self.require(self.outputs[t].pose, "the ego-motion T_{t-1 -> t} (StepOutputs.pose)", term)
-        depth = self.state_depth(t - 1)
+        depth = self.warp_depth(t)
         with torch.no_grad(), full_precision(depth):
             return rigid_flow(depth.float(), pose.float(), self.clip.K)
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import copy
+import subprocess
+import sys
 from importlib.metadata import EntryPoint
 from types import SimpleNamespace
 
@@ -12,7 +14,7 @@ from torch import nn
 from tiny_recipes import REPO, tiny_recipe
 
 from filterkit.errors import FilterkitError, PluginLoadError
-from filterkit.filter.build import build_filter
+from filterkit.filter.build import build_filter, channels_last
 from filterkit.registry import Registry, default_registry
 
 
@@ -54,3 +56,32 @@ def test_the_weights_are_channels_last_and_compute_what_contiguous_ones_do(tmp_p
         torch.testing.assert_close(ours.h, theirs.h, atol=1e-5, rtol=1e-4)
         torch.testing.assert_close(model.decode_segmentation(ours.h, ours),
                                    contiguous.decode_segmentation(theirs.h, theirs), atol=1e-5, rtol=1e-4)
+
+
+SHORTCUT = """
+import copy, torch
+from torch import nn
+from filterkit.filter.build import channels_last
+torch.manual_seed(0)
+reference = nn.Sequential(nn.Conv2d(3, 4, 3, padding=1), nn.InstanceNorm2d(4), nn.Conv2d(4, 8, 1, stride=2))
+net = channels_last(copy.deepcopy(reference))
+x = torch.rand(2, 3, 32, 64)
+for model in (reference, net):
+    for _ in range(5):
+        model.zero_grad()
+        model(x.to(memory_format=torch.channels_last)).square().sum().backward()
+print(max((a.grad - b.grad).abs().max().item() for a, b in zip(reference.parameters(), net.parameters())))
+"""
+
+
+def test_strided_1x1_convolutions_of_few_channels_stay_contiguous():
+    """oneDNN's CPU backward of a strided 1x1 convolution of 2-7 channels in channels-last corrupts the heap (RAFT's
+    downsampling shortcut); those convolutions keep contiguous weights and inputs, the others are channels-last."""
+    net = channels_last(nn.Sequential(nn.Conv2d(3, 4, 3), nn.Conv2d(4, 8, 1, stride=2), nn.Conv2d(8, 16, 1, stride=2),
+                                      nn.Conv2d(4, 8, 1)))
+    assert net[0].weight.stride() == (27, 1, 9, 3)  # channels-last
+    assert net[1].weight.stride() == (4, 1, 1, 1)  # contiguous
+    assert net[2].weight.stride() == (8, 1, 8, 8) and net[3].weight.stride() == (4, 1, 4, 4)
+    run = subprocess.run([sys.executable, "-c", SHORTCUT], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert float(run.stdout) < 1e-4  # the gradients of contiguous weights

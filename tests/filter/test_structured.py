@@ -88,7 +88,7 @@ def test_depth_of_the_ego_step_is_the_state_stride_level_only(tmp_path):
         block.register_forward_hook(lambda *a: ran.append(1))
     out, _ = model.step(x[:, 1], intrinsics(), state)
     assert len(ran) == 2  # blocks 1-2 of 5: the stride-8 level, no full-resolution decoding
-    assert out.depth.shape == (2, 1, H // 8, W // 8)
+    assert out.depth.shape == (2, 1, H // 8, W // 8) and out.warp_depth is out.depth
     full = model.estimate_depth(state.scene, state.features)
     assert sorted(full.disp) == [1, 2, 4, 8] and full.depth[1].shape == (2, 1, H, W)
     assert torch.allclose(full.depth[8], out.depth)
@@ -98,9 +98,26 @@ def test_depth_of_the_ego_step_is_the_state_stride_level_only(tmp_path):
 
 
 @torch.no_grad()
-def test_decoding_flags(model):
+def test_the_ego_step_reports_the_full_resolution_depth_it_warped_with(model):
     x = frames()
     _, state = model.init(x[:, 0], intrinsics())
+    out, _ = model.step(x[:, 1], intrinsics(), state)
+    full = model.estimate_depth(state.scene, state.features, (1,)).depth[1]
+    assert out.warp_depth.shape == (2, 1, H, W) and torch.equal(out.warp_depth, full)
+    # the state grid's depth averages its inverse over each cell
+    assert torch.allclose(1 / out.depth, torch.nn.functional.avg_pool2d(1 / full, 8), rtol=1e-5)
+
+
+@torch.no_grad()
+def test_decoding_flags(model):
+    x = frames()
+    first, state = model.init(x[:, 0], intrinsics())
+    blind, blind_state = model.init(x[:, 0], intrinsics(), decode_segmentation=False)
+    assert blind.logits is None and torch.equal(blind_state.scene, state.scene)
+    out, after = model.step(x[:, 1], intrinsics(), state)
+    blind, blind_after = model.step(x[:, 1], intrinsics(), state, decode_segmentation=False)
+    assert blind.logits is None and blind.logits_propagated is not None
+    assert torch.equal(blind_after.scene, after.scene) and torch.equal(blind.pose, out.pose)
     out, _ = model.step(x[:, 1], intrinsics(), state, decode_propagated=False)
     assert out.logits_propagated is None and out.logits_ego is None
     out, _ = model.step(x[:, 1], intrinsics(), state, decode_ego=True)

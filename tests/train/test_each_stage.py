@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from filterkit.data.sample import collate_clips
-from filterkit.geometry import backward_warp
+from filterkit.geometry import backward_warp, forward_warp
 from filterkit.losses import flow_distillation_loss, min_reprojection_loss
 from filterkit.recipe.load import load_recipe
 from filterkit.registry import build
@@ -114,6 +114,32 @@ def test_a_flow_head_that_reads_pixels_compares_the_ego_warped_frame_with_the_cu
     summary = run_stage(make_run(recipe), model.train(), 1)
     assert math.isfinite(summary["loss"]["residual_flow"])
     assert any(not torch.equal(v, before[k]) for k, v in model.residual_flow_decoder.state_dict().items())
+
+
+def test_the_ego_filter_stage_decodes_each_state_once_and_no_segmentation(tiny_recipe):
+    """Stage 3's ``L_Ego`` warps with the full-resolution depth the ego step decoded (no second decoding) and,
+    reading no segmentation, runs no segmentation decoder; its value is that of decoding everything."""
+    recipe = load_recipe(tiny_recipe(steps=2))
+    model, spec = _build_model(recipe, torch.device("cpu")).eval(), recipe.stages[2]
+    assert set(spec.losses) == {"ego_photometric"} and model.predict_steps[0].depth_stride == 1
+    clip = collate_clips([build_dataset(recipe.data, "train", spec.frames, 0, False)[i] for i in range(2)])
+    calls = {"depth_decoder": 0, "segmentation_decoder": 0}
+    hooks = [getattr(model, name).register_forward_hook(lambda *a, n=name: calls.__setitem__(n, calls[n] + 1))
+             for name in calls]
+    with torch.no_grad():
+        loss = StageObjective(model, spec)(clip)["ego_photometric"]
+    for hook in hooks:
+        hook.remove()
+    T = len(spec.frames)
+    assert calls == {"depth_decoder": T - 1, "segmentation_decoder": 0}
+    terms = []
+    with torch.no_grad():
+        outputs = model(clip.images, clip.K)
+        for t in range(1, T):
+            depth = model.estimate_depth(outputs[t - 1].state, outputs[t - 1].features, (1,)).depth[1]
+            warped, valid = forward_warp(clip.images[:, t - 1], depth, outputs[t].pose, clip.K)
+            terms.append(min_reprojection_loss([warped], [valid], [clip.images[:, t - 1]], clip.images[:, t]))
+    assert torch.allclose(loss, torch.stack(terms).mean(), rtol=1e-5)
 
 
 def test_the_residual_flow_term_follows_the_stages_flow_loss(tiny_recipe):
