@@ -75,8 +75,8 @@ def _contiguous_input(conv: nn.Conv2d, inputs: tuple[Tensor, ...]) -> tuple[Tens
 def channels_last(model: nn.Module) -> nn.Module:
     """``model`` with channels-last weights, but for its strided 1x1 convolutions of fewer than 8 input channels
     per group, which keep contiguous weights and read contiguous inputs: the CPU backward of such a convolution in
-    channels-last (oneDNN's, torch 2.14.1) corrupts the heap on the project's AMD EPYC machine, which has no
-    AVX-512 (RAFT's downsampling shortcut with 4 channels crashed the tiny recipe's stage 2)."""
+    channels-last (oneDNN's, torch 2.14.1) corrupts the heap on the project's AMD EPYC machine whose kernels are
+    AVX2 (RAFT's downsampling shortcut with 4 channels crashed the tiny recipe's stage 2; docs/training.md)."""
     model = model.to(memory_format=torch.channels_last)
     for conv in model.modules():
         if (isinstance(conv, nn.Conv2d) and conv.kernel_size == (1, 1) and conv.stride != (1, 1)
