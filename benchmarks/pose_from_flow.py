@@ -26,11 +26,11 @@ import argparse
 import torch
 from torch.utils.data import DataLoader
 
-from benchmarks.pose_errors import predicted_poses
+from benchmarks.pose_errors import predicted_poses, row
 from filterkit.api import load_model
 from filterkit.data.sample import collate_clips
 from filterkit.geometry import pose_vec_to_mat
-from filterkit.metrics import pose_errors, relative_poses, translation_error_parts, trivial_poses
+from filterkit.metrics import relative_poses, trivial_poses
 from filterkit.registry import build
 from filterkit.train.data import build_dataset
 
@@ -126,13 +126,6 @@ def flow_poses(model: torch.nn.Module, dataset, sequences: int) -> dict[str, tor
     return {name: torch.cat(p) for name, p in poses.items()}
 
 
-def row(name: str, pred: torch.Tensor, gt: torch.Tensor) -> str:
-    t_err, r_err = pose_errors(pred, gt)
-    parts = translation_error_parts(pred, gt)
-    return (f"| {name} | {float(t_err.mean()):.4f} | {float(r_err.mean()):.3f} | {float(parts['direction'].mean()):.4f}"
-            f" | {float(parts['speed'].mean()):.4f} | {float(parts['speed_corr'].mean()):.3f} |")
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint")
@@ -146,8 +139,8 @@ def main() -> None:
     recurrent, stateless, _ = predicted_poses(model, dataset)
     count = len(gt)
     print(f"{count} sequences of {len(frames)} frames\n")
-    print("| poses | t-err (m) | r-err (deg) | t-err, direction only | t-err, speed only | speed corr |")
-    print("|---|---:|---:|---:|---:|---:|")
+    print("| poses | t-err (m) | r-err (deg) | t-err, direction only | t-err, speed only | speed corr | speed spread |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for name, pred in poses.items():
         print(row(f"DIS flow + {name}", pred, gt))
     print(row("the filter (recurrent camera state)", recurrent[:count].double(), gt))
