@@ -29,7 +29,7 @@ from torch.utils.data import DataLoader
 from benchmarks.pose_errors import predicted_poses, row
 from filterkit.api import load_model
 from filterkit.data.sample import collate_clips
-from filterkit.geometry import pose_vec_to_mat
+from filterkit.geometry import backproject, pixel_grid, pose_vec_to_mat, project
 from filterkit.metrics import relative_poses, trivial_poses
 from filterkit.registry import build
 from filterkit.train.data import build_dataset
@@ -39,14 +39,19 @@ ROAD = 0  # train id of the road
 HUBER_PX = 1.0
 
 
-def project(vec: torch.Tensor, points: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Pixels ``(N, 2)`` of the points ``(N, 3)`` of camera ``t - 1`` moved by the pose ``vec`` ``(6,)``, and their
-    depths ``(N,)`` in camera ``t``."""
+def moved_pixels(vec: torch.Tensor, points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Pixels ``(N, 2)`` of the points ``(N, 3)`` of camera ``t - 1`` moved by the pose ``vec`` ``(6,)``."""
     T = pose_vec_to_mat(vec[None])[0]
     moved = points @ T[:3, :3].T + T[:3, 3]
-    z = moved[:, 2]
-    pixels = (moved @ K.T)[:, :2] / z.clamp(min=1e-3)[:, None]
-    return pixels, z
+    return project(moved.T.reshape(1, 3, -1, 1), K[None])[0][0, :, :, 0].T
+
+
+def lifted(depth: torch.Tensor, K: torch.Tensor, where: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The pixels ``(N, 2)`` of ``depth`` ``(H, W)`` where ``where`` and their 3D points ``(N, 3)``, in float64."""
+    H, W = depth.shape
+    pixels = pixel_grid(H, W, depth.double())[:2].view(2, H, W)[:, where].T
+    points = backproject(depth.double()[None, None], K.double()[None])[0][:, where].T
+    return pixels, points
 
 
 def solve_pose(depth: torch.Tensor, flow: torch.Tensor, K: torch.Tensor, use: torch.Tensor,
@@ -55,22 +60,16 @@ def solve_pose(depth: torch.Tensor, flow: torch.Tensor, K: torch.Tensor, use: to
 
     Gauss-Newton on the reprojection error of every ``step``-th pixel in each direction where ``use`` ``(H, W)``,
     with Huber weights; the border of 4 pixels is left out (DIS extrapolates there)."""
-    H, W = depth.shape
-    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
-    keep = use.clone()
-    keep[:4], keep[-4:], keep[:, :4], keep[:, -4:] = False, False, False, False
-    sub = torch.zeros_like(keep)
-    sub[::step, ::step] = True
-    keep &= sub
-    p = torch.stack([u[keep], v[keep]], 1)
+    keep = torch.zeros_like(use)
+    keep[4:-4:step, 4:-4:step] = True
+    keep &= use
+    p, points = lifted(depth, K, keep)
     target = p + flow[:, keep].T.double()
     K = K.double()
-    rays = torch.cat([p, torch.ones_like(p[:, :1])], 1) @ torch.linalg.inv(K).T
-    points = rays * depth[keep].double()[:, None]
     vec = torch.zeros(6, dtype=torch.float64)
 
     def residual(x: torch.Tensor) -> torch.Tensor:
-        return (project(x, points, K)[0] - target).flatten()
+        return (moved_pixels(x, points, K) - target).flatten()
 
     for _ in range(iterations):
         r = residual(vec)
@@ -85,10 +84,7 @@ def solve_pose(depth: torch.Tensor, flow: torch.Tensor, K: torch.Tensor, use: to
 def camera_height(depth: torch.Tensor, K: torch.Tensor, road: torch.Tensor) -> torch.Tensor:
     """Distance from the camera to the plane fitted (least squares, by SVD) to the points of ``depth`` where
     ``road``."""
-    H, W = depth.shape
-    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
-    p = torch.stack([u[road], v[road], torch.ones_like(u[road])], 1)
-    points = (p @ torch.linalg.inv(K.double()).T) * depth[road].double()[:, None]
+    points = lifted(depth, K, road)[1]
     centre = points.mean(0)
     normal = torch.linalg.svd(points - centre, full_matrices=False).Vh[-1]
     return (centre @ normal).abs()
