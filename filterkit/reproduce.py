@@ -82,6 +82,7 @@ def reproduce(out: Path, *, ablations: bool = False, recipes: Path = RECIPES, lo
         "models": {NAMES[n]: {**results["models"][NAMES[n]]["summary"], "stage_wall_time_s": wall_times[n]}
                    for n in checkpoints},
         "references": results.get("references", {}),
+        "warnings": stage1_warnings(results),
         "wall_time_s": {"total": round(time.perf_counter() - started, 1), "evaluation": eval_time},
         "machine": results["machine"],
         "split": results["split"], "sequences": results["sequences"], "frames": results["frames"],
@@ -90,9 +91,28 @@ def reproduce(out: Path, *, ablations: bool = False, recipes: Path = RECIPES, lo
     table = markdown_table(results)
     (out / "results.md").write_text(_report(table, summary))
     print(table)
+    for warning in summary["warnings"]:
+        log(f"reproduce: warning: {warning}")
     log(f"reproduce: total {summary['wall_time_s']['total']:.0f} s; wrote {out / 'results.md'}, "
         f"{out / 'results.json'}, {out / 'loss_curves.png'}, panels in {out / 'eval' / 'panels'}")
     return summary
+
+
+def stage1_warnings(results: dict[str, Any]) -> list[str]:
+    """What says that stage 1 failed: its depth (the per-frame model's) no better than the layout prior's.
+
+    Self-supervised depth and pose learn together or not at all, and whether they do depends on the seed and on the
+    path of the run (docs/results.md, "How reliably stage 1 locks in"); a stage 1 that did not leaves a pose head
+    that predicts one motion for every clip and a depth worse than the training set's median map, and every later
+    stage inherits it.
+    """
+    depth = results["models"][NAMES["per_frame"]]["summary"]["depth abs-rel"]
+    prior = results.get("references", {}).get("layout prior", {}).get("depth", {}).get("abs_rel")
+    if depth is None or prior is None or depth < prior:
+        return []
+    return [f"stage 1 did not learn depth: the per-frame model's depth abs-rel {depth:.3f} is no better than the "
+            f"layout prior's {prior:.3f}, so its depth and ego-motion did not lock in (docs/results.md, \"How "
+            f"reliably stage 1 locks in\"); train again with another seed"]
 
 
 def _report(table: str, summary: dict[str, Any]) -> str:
@@ -102,4 +122,5 @@ def _report(table: str, summary: dict[str, Any]) -> str:
             f"Columns: {', '.join(SUMMARY_COLUMNS)}; mIoU and the TCs in percent on the {summary['split']} split "
             f"({summary['sequences']} sequences, {summary['frames']} frames). Rows in italics are reference "
             f"predictors.\n\nWall time per stage:\n{times}\n* evaluation: {summary['wall_time_s']['evaluation']:.0f} s"
-            f"\n* total: {summary['wall_time_s']['total']:.0f} s on {describe(summary['machine'])}\n")
+            f"\n* total: {summary['wall_time_s']['total']:.0f} s on {describe(summary['machine'])}\n"
+            + "".join(f"\n**Warning:** {warning}\n" for warning in summary["warnings"]))

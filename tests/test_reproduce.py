@@ -13,7 +13,7 @@ import torch
 
 from filterkit.environment import PACKAGES, cpu_name
 from filterkit.eval.report import SUMMARY_COLUMNS
-from filterkit.reproduce import reproduce
+from filterkit.reproduce import reproduce, stage1_warnings
 from tests.conftest import REPO
 
 TINY = REPO / "recipes" / "synthetic" / "tiny.yaml"
@@ -50,6 +50,8 @@ def test_the_main_job_runs_every_stage_and_writes_its_outputs(tmp_path):
     assert ("| model | mIoU (%) | TC (%) | shared-class TC (%) | depth abs-rel | delta<1.25 | pose t-err | pose r-err "
             "| residual EPE (moving) |") in table
     assert "| per-frame |" in table and "| MCDS-VSS |" in table
+    assert results["warnings"] == stage1_warnings(json.loads((out / "eval" / "results.json").read_text()))
+    assert table.count("**Warning:**") == len(results["warnings"])
     assert (out / "loss_curves.png").stat().st_size > 10_000
     assert list((out / "eval" / "panels").glob("*_MCDS-VSS_vs_per-frame.png"))
 
@@ -79,3 +81,17 @@ def test_the_machine_record_names_every_library_setup_fixes():
     pinned = [line.split("==")[0] for line in (REPO / "scripts" / "constraints.txt").read_text().splitlines()
               if line and not line.startswith("#")]
     assert sorted(pinned) == sorted(PACKAGES)
+
+
+def _results(depth: float | None, prior: float | None) -> dict:
+    references = {} if prior is None else {"layout prior": {"depth": {"abs_rel": prior}}}
+    return {"models": {"per-frame": {"summary": {"depth abs-rel": depth}}}, "references": references}
+
+
+def test_a_stage_1_whose_depth_is_no_better_than_the_layout_prior_is_reported():
+    (warning,) = stage1_warnings(_results(2.209, 0.409))
+    assert "2.209" in warning and "0.409" in warning and "another seed" in warning
+    assert stage1_warnings(_results(0.409, 0.409)) == [warning.replace("2.209", "0.409")]
+    assert stage1_warnings(_results(0.227, 0.409)) == []
+    assert stage1_warnings(_results(None, 0.409)) == []  # data without depth
+    assert stage1_warnings(_results(0.5, None)) == []
