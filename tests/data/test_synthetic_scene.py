@@ -72,7 +72,7 @@ def test_the_camera_moves_as_a_car_does_along_the_chord_of_its_turns():
     camera = make_scene(2, 30).camera  # a drive through a turn of up to 1.5 degrees per frame
     vec = pose_mat_to_vec(torch.from_numpy(np.linalg.inv(camera[1:]) @ camera[:-1]))
     sideways = vec[:, 0].abs()
-    assert np.degrees(vec[:, 4].abs().max()) > 1.0 and sideways.max() > 0.005  # metres per frame
+    assert vec[:, 4].abs().max().rad2deg() > 1.0 and sideways.max() > 0.005  # metres per frame
     assert (vehicle_pose_vec(vec[:, 1:])[:, 0] - vec[:, 0]).abs().max() < 0.1 * sideways.max()
 
 
