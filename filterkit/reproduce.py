@@ -99,12 +99,14 @@ def reproduce(out: Path, *, ablations: bool = False, recipes: Path = RECIPES, lo
 
 
 def stage1_warnings(results: dict[str, Any]) -> list[str]:
-    """What says that stage 1 failed: its depth (the per-frame model's) no better than the layout prior's.
+    """A warning when stage 1 failed: the per-frame model's depth (stage 1's) no better than the layout prior's.
 
-    Self-supervised depth and pose learn together or not at all, and whether they do depends on the seed and on the
-    path of the run (docs/results.md, "How reliably stage 1 locks in"); a stage 1 that did not leaves a pose head
-    that predicts one motion for every clip and a depth worse than the training set's median map, and every later
-    stage inherits it.
+    Whether self-supervised depth and pose lock in depends on the seed and on the path of the run (docs/results.md,
+    "How reliably stage 1 locks in"); a stage 1 that did not leaves a depth worse than the training set's median
+    map, and every later stage inherits it.
+
+    Returns:
+        The messages: none where stage 1 learned depth or where the data have no depth.
     """
     depth = results["models"][NAMES["per_frame"]]["summary"]["depth abs-rel"]
     prior = results.get("references", {}).get("layout prior", {}).get("depth", {}).get("abs_rel")
