@@ -1,6 +1,6 @@
 """What a run's numbers depend on besides its recipe and seed: the CPU, the kernels PyTorch picks for it, the thread
 count and the library versions. The same recipe gives the same table only where all of these agree
-(docs/results.md, "The same command on another machine")."""
+(docs/results-history.md, "The same command on another machine")."""
 
 from __future__ import annotations
 
