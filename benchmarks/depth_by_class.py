@@ -7,7 +7,9 @@ evaluation averages each image first), so the total differs a little from the ev
 it prints the share of the pixels, the abs-rel of the model and of the prior, the class's share of the model's
 total error, and the mean log ratio of scaled prediction to ground truth (> 0: too far). The last rows score the
 road alone with a scale fitted to the road: what remains of the road's error once the image's scale is right; on
-the synthetic scenes, a last line gives the mean image abs-rel of each validation sequence.
+the synthetic scenes, a last line gives the mean image abs-rel of each validation sequence. A first line gives the
+depth's own scale: the median over the frames of the median-scaling factor, and the share of pixels the model
+puts within twice ``min_depth``, where the decoder's sigmoid flattens and median scaling cannot bring them nearer.
 
     PYTHONPATH=. python benchmarks/depth_by_class.py CHECKPOINT [--frames 192]
 """
@@ -30,10 +32,14 @@ DEPTH_RANGES = ((0, 5), (5, 10), (10, 20), (20, 40), (40, 100))
 ROAD = CLASS_NAMES.index("road")
 
 
+def median_scales(pred: torch.Tensor, gt: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+    """``median(gt) / median(pred)`` over each image's ``keep`` pixels, ``(B,)``."""
+    return torch.stack([g[k].median() / p[k].median() for p, g, k in zip(pred, gt, keep)])
+
+
 def median_scaled(pred: torch.Tensor, gt: torch.Tensor, keep: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
-    """``pred`` times ``median(gt) / median(pred)`` over each image's ``keep`` pixels, clamped to ``[lo, hi]``."""
-    scale = torch.stack([g[k].median() / p[k].median() for p, g, k in zip(pred, gt, keep)])
-    return (pred * scale.view(-1, 1, 1, 1)).clamp(lo, hi)
+    """``pred`` times its :func:`median_scales`, clamped to ``[lo, hi]``."""
+    return (pred * median_scales(pred, gt, keep).view(-1, 1, 1, 1)).clamp(lo, hi)
 
 
 @torch.no_grad()
@@ -59,6 +65,9 @@ def main() -> None:
     error = {k: (v - gt).abs() / gt for k, v in scaled.items()}
     total = error["model"][keep].sum()
     print(f"{len(gt)} frames: abs-rel {error['model'][keep].mean():.3f}, layout prior {error['prior'][keep].mean():.3f}")
+    factor = median_scales(rows["model"], gt, keep).median()
+    near = (rows["model"] < 2 * model.min_depth).float().mean()
+    print(f"the depth's own scale: median-scaling factor {factor:.1f}, share of pixels within 2 min_depth {near:.3f}")
     print("| pixels | share | abs-rel | prior abs-rel | share of the error | mean log(pred / gt) |")
     print("|---|---:|---:|---:|---:|---:|")
     groups = {CLASS_NAMES[c]: label == c for c in label[keep].unique().tolist() if c < len(CLASS_NAMES)}
