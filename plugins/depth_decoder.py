@@ -13,7 +13,6 @@ depth of a frame then also reads that frame's finer features, which matters wher
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 
 import torch
@@ -50,13 +49,10 @@ class DepthDecoder(DepthHead):
         Attributes:
             channels: output channels of the five blocks (appendix table).
             skips: concatenate the encoder's skip of a block's stride after its upsampling (U-Net).
-            initial_disparity: the sigmoid disparity ``sigma_0`` in ``(0, 1)`` training starts near, or None for
-                the convolutions' default initialisation (``sigma`` near 0.5).
         """
 
         channels: tuple[int, ...] = Field((256, 128, 64, 32, 16), min_length=1)
         skips: bool = False
-        initial_disparity: float | None = Field(None, gt=0.0, lt=1.0)
 
     def __init__(self, args: Args, *, feature_info: FeatureInfo):
         super().__init__()
@@ -91,10 +87,6 @@ class DepthDecoder(DepthHead):
             for s, i in last.items()
         })
         self._last_block = last
-        if args.initial_disparity is not None:
-            bias = math.log(args.initial_disparity / (1.0 - args.initial_disparity))
-            for head in self.disp_convs.values():
-                nn.init.constant_(head[1].bias, bias)
 
     def forward(self, scene: Tensor, strides: Iterable[int], skips: tuple[Tensor, ...] = ()) -> dict[int, Tensor]:
         wanted = sorted(set(strides), reverse=True)

@@ -54,19 +54,6 @@ def test_depth_decoder_runs_only_the_blocks_a_stride_needs():
     assert ran == [0, 1, 2, 3, 4] and list(fine) == [1]
 
 
-def test_depth_decoder_starts_near_its_initial_disparity():
-    torch.manual_seed(0)
-    args = {"channels": [8, 8, 4, 4, 4]}
-    scene = torch.rand(2, 16, 4, 8)
-    default = build("depth_heads", "mcds_vss", args, feature_info=INFO)(scene, (8, 1))
-    started = build("depth_heads", "mcds_vss", {**args, "initial_disparity": 0.9}, feature_info=INFO)(scene, (8, 1))
-    for s in (8, 1):
-        assert abs(default[s].median() - 0.5) < 0.05
-        assert abs(started[s].median() - 0.9) < 0.02  # the weights' own spread moves it a little
-    with pytest.raises(ValueError, match="initial_disparity"):
-        build("depth_heads", "mcds_vss", {"initial_disparity": 1.0}, feature_info=INFO)
-
-
 def test_depth_decoder_with_skips_reads_the_frame_skip_after_upsampling():
     torch.manual_seed(0)
     depth = build("depth_heads", "mcds_vss", {"channels": [8, 8, 4, 4, 4], "skips": True}, feature_info=INFO)
