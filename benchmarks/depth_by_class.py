@@ -7,9 +7,10 @@ evaluation averages each image first), so the total differs a little from the ev
 it prints the share of the pixels, the abs-rel of the model and of the prior, the class's share of the model's
 total error, and the mean log ratio of scaled prediction to ground truth (> 0: too far). The last rows score the
 road alone with a scale fitted to the road: what remains of the road's error once the image's scale is right; on
-the synthetic scenes, a last line gives the mean image abs-rel of each validation sequence. The line after the total gives
-the depth's own scale: the median over the frames of the median-scaling factor, and the share of pixels the model
-puts within twice ``min_depth``, where the decoder's sigmoid flattens and median scaling cannot bring them nearer.
+the synthetic scenes, a last line gives the mean image abs-rel of each validation sequence. The line after the
+total gives the depth's own scale: the median over the frames of the median-scaling factor, and the share of pixels
+the model puts within twice ``min_depth``, where the decoder's sigmoid flattens and median scaling cannot bring them
+nearer.
 
     PYTHONPATH=. python benchmarks/depth_by_class.py CHECKPOINT [--frames 192]
 """
