@@ -88,7 +88,7 @@ stages:
     optimizer: {name: adam, lr: 1.0e-4}
     batch_size: 8
     # half of the 600 that learned 0.45x of zero: 0.45x again, and 125 s that the budget needs on the machine whose
-    # kernels are AVX2 (docs/results.md, "A shorter stage 2")
+    # kernels are AVX2 (docs/results.md, "Decoding only what a stage reads, and a shorter stage 2")
     steps: 300
     # the flow from x^_t, the frame moved by the filter's own ego warp, to x_t: what that warp leaves to undo; the
     # true object motion alone is not what the decoder sees where depth is wrong (docs/results.md)
