@@ -101,7 +101,7 @@ def write_frame(out: Path, name: str, image: torch.Tensor, K: torch.Tensor, step
         point_clouds: also write the RGB and semantic PLY files.
 
     Returns:
-        ``(H + TITLE_HEIGHT, 5 W, 3)`` uint8 stage panel.
+        ``(f H + TITLE_HEIGHT, 5 f W, 3)`` uint8 stage panel (``f`` the enlargement of ``tile_images``).
     """
     size = tuple(image.shape[-2:])
     labels = step.logits.argmax(1)[0]

@@ -17,9 +17,10 @@ from filterkit.arguments import add_infer_arguments, parse_intrinsics, parse_siz
 from filterkit.data.synthetic.dataset import SyntheticArgs, SyntheticDataset
 from filterkit.errors import DataError
 from filterkit.infer import infer, main
-from filterkit.viz.panels import TITLE_HEIGHT
+from filterkit.viz.panels import MIN_TILE_WIDTH, TITLE_HEIGHT
 
 H, W, FRAMES = 64, 128, 3
+F = -(-MIN_TILE_WIDTH // W)  # the panels' enlargement
 
 @pytest.fixture(scope="module", autouse=True)
 def _one_thread():
@@ -57,7 +58,7 @@ def test_infer_writes_every_output_with_the_frame_size(workspace, tmp_path):
         depth = np.load(out / "depth" / f"{name}.npy")
         assert depth.shape == (H, W) and depth.dtype == np.float32 and 0.1 <= depth.min() <= depth.max() <= 100.0
         assert np.array(Image.open(out / "depth" / f"{name}.png")).shape == (H, W, 3)
-        assert np.array(Image.open(out / "stages" / f"{name}.png")).shape == (H + TITLE_HEIGHT, 5 * W, 3)
+        assert np.array(Image.open(out / "stages" / f"{name}.png")).shape == (F * H + TITLE_HEIGHT, 5 * F * W, 3)
         for kind in ("rgb", "semantic"):
             header = (out / "points" / f"{name}_{kind}.ply").read_bytes().split(b"end_header\n")[0].decode()
             vertices = int(header.split("element vertex ")[1].split()[0])
@@ -68,8 +69,8 @@ def test_infer_writes_every_output_with_the_frame_size(workspace, tmp_path):
         assert np.array(Image.open(out / kind / "f_9.png")).shape == (H, W, 3)
     video = cv2.VideoCapture(str(out / "panels.mp4"))
     assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == FRAMES
-    assert (int(video.get(cv2.CAP_PROP_FRAME_WIDTH)), int(video.get(cv2.CAP_PROP_FRAME_HEIGHT))) == (5 * W,
-                                                                                                  H + TITLE_HEIGHT)
+    assert (int(video.get(cv2.CAP_PROP_FRAME_WIDTH)), int(video.get(cv2.CAP_PROP_FRAME_HEIGHT))) == (
+        5 * F * W, F * H + TITLE_HEIGHT)
 
 
 def test_infer_reads_a_video_file_and_resizes(workspace, tmp_path):

@@ -20,6 +20,11 @@ from filterkit.viz.colorize import colorize_depth, colorize_flow, colorize_gate,
 TITLE_HEIGHT = 18
 """Height in pixels of the bar above each tile that holds its title."""
 
+MIN_TILE_WIDTH = 256
+"""Tiles narrower than this are enlarged by the smallest integer factor that makes them at least this wide, nearest
+neighbour, so that a panel of small frames (the synthetic recipes' 64 x 128) is readable and its pixels stay
+sharp."""
+
 _MISSING_GREY = 96
 
 
@@ -34,7 +39,8 @@ def _titled(tile: np.ndarray, title: str) -> np.ndarray:
 
 
 def tile_images(tiles: Sequence[np.ndarray | None], titles: Sequence[str], columns: int) -> np.ndarray:
-    """Lays out pictures on a grid, each resized (nearest) to the size of the first and titled above.
+    """Lays out pictures on a grid, each resized (nearest) to the size of the first, enlarged to at least
+    :data:`MIN_TILE_WIDTH`, and titled above.
 
     Args:
         tiles: ``(H, W, 3)`` uint8 pictures; None draws a grey "n/a" tile. The first must not be None.
@@ -42,11 +48,12 @@ def tile_images(tiles: Sequence[np.ndarray | None], titles: Sequence[str], colum
         columns: tiles per row; the last row is padded with white.
 
     Returns:
-        ``(rows * (H + TITLE_HEIGHT), columns * W, 3)`` uint8.
+        ``(rows * (f H + TITLE_HEIGHT), columns * f W, 3)`` uint8, ``f = ceil(MIN_TILE_WIDTH / W)`` (at least 1).
     """
     if len(tiles) != len(titles) or not tiles or tiles[0] is None:
         raise ValueError("tile_images: expected as many titles as tiles and a first tile that is not None")
-    h, w = tiles[0].shape[:2]
+    factor = max(1, -(-MIN_TILE_WIDTH // tiles[0].shape[1]))
+    h, w = factor * tiles[0].shape[0], factor * tiles[0].shape[1]
     cells = []
     for tile, title in zip(tiles, titles):
         if tile is None:
@@ -77,7 +84,7 @@ def stage_panel(image: Tensor, seg_ego: Tensor | None, seg_object: Tensor | None
         update_gate: ``(C, h, w)`` update gate ``u``, or None (shown as its channel mean, upsampled).
 
     Returns:
-        ``(H + TITLE_HEIGHT, 5 W, 3)`` uint8.
+        ``(f H + TITLE_HEIGHT, 5 f W, 3)`` uint8, ``f`` the enlargement of :func:`tile_images`.
     """
     tiles = [to_uint8_image(image), _overlay(image, seg_ego), _overlay(image, seg_object),
              overlay_labels(image, seg_fused), None if update_gate is None else colorize_gate(update_gate)]
@@ -101,7 +108,7 @@ def comparison_panel(image: Tensor, seg_per_frame: Tensor | None, seg_filter: Te
         max_flow: flow magnitude shown fully saturated (default: the largest in the frame).
 
     Returns:
-        ``(2 (H + TITLE_HEIGHT), 3 W, 3)`` uint8, two rows of three tiles.
+        ``(2 (f H + TITLE_HEIGHT), 3 f W, 3)`` uint8, two rows of three tiles, ``f`` as in :func:`tile_images`.
     """
     tiles = [to_uint8_image(image), _overlay(image, seg_per_frame), overlay_labels(image, seg_filter),
              None if depth is None else colorize_depth(depth),
