@@ -12,6 +12,13 @@ total gives the depth's own scale: the median over the frames of the median-scal
 the model puts within twice ``min_depth``, where the decoder's sigmoid flattens and median scaling cannot bring them
 nearer.
 
+The last table asks what the road users (people, riders and vehicles) cost, by sequence: the abs-rel with their
+pixels given the true depth (the image's scale taken from the other pixels), without their pixels, and with their
+depth replaced by that of their ground contact (:func:`ground_contact`), their pixels found by the labels or by the
+model's own segmentation, beside the same contact rule applied to the true depth (what the rule itself costs);
+and, for comparison, the depth averaged in inverse depth with that of the mirrored image, mirrored back (monodepth's
+post-processing, without its ramps at the borders).
+
     PYTHONPATH=. python benchmarks/depth_by_class.py CHECKPOINT [--frames 192]
 """
 
@@ -31,6 +38,8 @@ from filterkit.train.rollout import FULL_RES
 
 DEPTH_RANGES = ((0, 5), (5, 10), (10, 20), (20, 40), (40, 100))
 ROAD = CLASS_NAMES.index("road")
+ROAD_USERS = tuple(CLASS_NAMES.index(c) for c in ("person", "rider", "car", "truck", "bus", "motorcycle", "bicycle"))
+GROUND = tuple(CLASS_NAMES.index(c) for c in ("road", "sidewalk", "terrain"))
 
 
 def median_scales(pred: torch.Tensor, gt: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
@@ -43,6 +52,65 @@ def median_scaled(pred: torch.Tensor, gt: torch.Tensor, keep: torch.Tensor, lo: 
     return (pred * median_scales(pred, gt, keep).view(-1, 1, 1, 1)).clamp(lo, hi)
 
 
+def ground_plane(depth: torch.Tensor, ground: torch.Tensor, iterations: int = 5) -> torch.Tensor:
+    """``(a, b)`` of the line ``1 / D = a v + b`` through the inverse depth of the ``ground`` pixels of one image
+    ``(H, W)`` against their row ``v``: the ground plane seen from a level camera. Least squares, then reweighted by
+    Huber weights at 1.5 robust standard deviations (1.4826 median absolute residuals), so that pixels wrongly
+    labelled ground count less."""
+    rows = torch.arange(depth.shape[0], dtype=depth.dtype).view(-1, 1).expand_as(depth)[ground]
+    A, inverse = torch.stack((rows, torch.ones_like(rows)), 1), 1.0 / depth[ground]
+    weight = torch.ones_like(inverse)
+    for _ in range(iterations + 1):
+        line = torch.linalg.lstsq(A * weight.sqrt()[:, None], (inverse * weight.sqrt())[:, None]).solution.flatten()
+        residual = (A @ line - inverse).abs()
+        weight = 1.0 / (residual / (1.5 * 1.4826 * residual.median().clamp(min=1e-12))).clamp(min=1.0)
+    return line
+
+
+def ground_contact(depth: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """``depth`` ``(B, 1, H, W)`` with the road users of ``labels`` ``(B, 1, H, W)`` standing on the ground: every
+    pixel of a vertical run of road-user pixels takes the depth of the :func:`ground_plane` (fitted to the same
+    depth map) at the lower edge of the run's lowest pixel. Images with fewer than 20 ground pixels keep their
+    depth, and so do runs whose contact would lie at or above the horizon."""
+    out = depth.clone()
+    users, H = torch.isin(labels[:, 0], torch.tensor(ROAD_USERS)), depth.shape[-2]
+    rows = torch.arange(H).view(1, H, 1).expand_as(users)
+    below = torch.where(users, H, rows).flip(1).cummin(1).values.flip(1)  # the first row at or below that is no user
+    for b, ground in enumerate(torch.isin(labels[:, 0], torch.tensor(GROUND))):
+        if ground.sum() < 20:
+            continue
+        a, c = ground_plane(depth[b, 0].double(), ground)
+        inverse = a * (below[b] - 0.5) + c
+        stand = users[b] & (inverse > 0)
+        out[b, 0][stand] = (1.0 / inverse[stand]).to(depth.dtype)
+    return out
+
+
+def road_user_rows(pred: torch.Tensor, mirrored: torch.Tensor, own: torch.Tensor, gt: torch.Tensor, label: torch.Tensor,
+                   keep: torch.Tensor, sequence: torch.Tensor, lo: float, hi: float) -> None:
+    """Prints the table of what the road users cost (module docstring), by sequence."""
+    users = torch.isin(label, torch.tensor(ROAD_USERS))
+    others = keep & ~users
+    true_users = torch.where(users, gt / median_scales(pred, gt, others).view(-1, 1, 1, 1), pred)
+    rows = {"as predicted": (pred, keep), "road users given the true depth": (true_users, keep),
+            "without the road users": (pred, others),
+            "road users at their ground contact, from the labels": (ground_contact(pred, label), keep),
+            "road users at their ground contact, from its own segmentation": (ground_contact(pred, own), keep),
+            "the true depth with its road users at their ground contact": (ground_contact(gt, label), keep),
+            "averaged with the mirrored image's": (2.0 / (1.0 / pred + 1.0 / mirrored), keep)}
+    sequences = sequence.unique().tolist()
+    print(f"\n| depth ({len(gt)} frames) | all | " + " | ".join(f"sequence {s}" for s in sequences) + " |")
+    print("|---|---:|" + "---:|" * len(sequences))
+    shares = [users[keep].float().mean()] + [users[sequence == s][keep[sequence == s]].float().mean()
+                                             for s in sequences]
+    print("| share of road users | " + " | ".join(f"{v:.3f}" for v in shares) + " |")
+    for name, (depth, valid) in rows.items():
+        error = (median_scaled(depth, gt, valid, lo, hi) - gt).abs() / gt
+        image = torch.stack([e[k].mean() for e, k in zip(error, valid)])
+        means = [image.mean()] + [image[sequence == s].mean() for s in sequences]
+        print(f"| {name} | " + " | ".join(f"{v:.3f}" for v in means) + " |")
+
+
 @torch.no_grad()
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -53,10 +121,13 @@ def main() -> None:
     data = build_dataset(recipe.data, recipe.data.val_split, [0], recipe.seed, False)
     drawn = torch.randperm(len(data), generator=torch.Generator().manual_seed(0))[:args.frames]
     loader = DataLoader(Subset(data, drawn.tolist()), batch_size=16, collate_fn=collate_clips)
-    preds, gts, labels = [], [], []
+    preds, mirrored_preds, segmentations, gts, labels = [], [], [], [], []
     for clip in loader:
         features = model.encode(clip.images[:, 0])
         preds.append(model.estimate_depth(features.h, features, (FULL_RES,)).depth[FULL_RES])
+        segmentations.append(model.decode_segmentation(features.h, features).argmax(1, keepdim=True))
+        mirrored = model.encode(clip.images[:, 0].flip(-1))
+        mirrored_preds.append(model.estimate_depth(mirrored.h, mirrored, (FULL_RES,)).depth[FULL_RES].flip(-1))
         gts.append(clip.depth[:, 0])
         labels.append(clip.labels[:, 0].unsqueeze(1))
     gt, label = torch.cat(gts), torch.cat(labels)
@@ -90,6 +161,8 @@ def main() -> None:
         image = torch.stack([e[k].mean() for e, k in zip(error["model"], keep)])
         print("by sequence, the mean image abs-rel (as the evaluation averages) over its frames: " + ", ".join(
             f"{s} {image[sequence == s].mean():.3f}" for s in sequence.unique().tolist()))
+        road_user_rows(rows["model"], torch.cat(mirrored_preds), torch.cat(segmentations), gt, label, keep, sequence,
+                       model.min_depth, model.max_depth)
 
 
 if __name__ == "__main__":
