@@ -65,17 +65,14 @@ def open_frames(path: Path, intrinsics: tuple[float, float, float, float] | None
         intrinsics = (1.0, 1.0, 0.0, 0.0)  # a placeholder the filter never reads
     args = FramesArgs(path=path, intrinsics=intrinsics)
     if size is None:
-        first = FramesDataset(args, split="infer", offsets=(0,))[0].images
-        size = (first.shape[-2] // stride * stride, first.shape[-1] // stride * stride)
+        height, width = FramesDataset(args, split="infer", offsets=(0,))[0].images.shape[-2:]
+        if min(height, width) < stride:
+            raise DataError(f"{path}: frames of {height}x{width} are smaller than the filter's stride {stride}")
+        size = (height // stride * stride, width // stride * stride)
     if size[0] % stride or size[1] % stride or min(size) < stride:
         raise DataError(f"--size {size[0]}x{size[1]}: height and width must be positive multiples of the filter's "
                         f"stride {stride}")
     return FramesDataset(args.model_copy(update={"size": size}), split="infer", offsets=(0,))
-
-
-def frame_name(frames: FramesDataset, index: int) -> str:
-    """The output name of frame ``index``: its file's stem, or its 6-digit index in a video."""
-    return frames.frame_paths[index].stem if frames.frame_paths else f"{index:06d}"
 
 
 def _file(out: Path, kind: str, name: str) -> Path:
@@ -109,8 +106,7 @@ def write_frame(out: Path, name: str, image: torch.Tensor, K: torch.Tensor, step
     _save(out, "overlay", f"{name}.png", overlay_labels(image, labels))
     depth = None
     if model.depth_decoder is not None:
-        depth = model.estimate_depth(step.state, step.features, strides=(1,)).depth[1]
-        depth = F.interpolate(depth, size=size, mode="bilinear", align_corners=False)[0]
+        depth = model.estimate_depth(step.state, step.features, strides=(1,)).depth[1][0]  # the frame's size
         np.save(_file(out, "depth", f"{name}.npy"), depth[0].float().cpu().numpy())
         _save(out, "depth", f"{name}.png", colorize_depth(depth))
     if step.residual_flow is not None:
@@ -158,6 +154,7 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
     model, recipe, _ = load_model(checkpoint, device)
     frames = open_frames(Path(input), intrinsics, size, model.stride, needs_intrinsics(model) or point_clouds)
     online = OnlineFilter(model, recipe, decode_stages=True)
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     video_path = out / "panels.mp4"
     writer, size = None, None
@@ -168,7 +165,7 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
             size = [int(n) for n in image.shape[-2:]]
             step = online.step(image, K=K)
             with torch.no_grad():
-                panel = write_frame(out, frame_name(frames, int(clip.frame_ids[0])), image.to(online.device),
+                panel = write_frame(out, frames.frame_stem(int(clip.frame_ids[0])), image.to(online.device),
                                     K.to(online.device), step, model, point_clouds=point_clouds)
             if writer is None:
                 writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter_fourcc(*"mp4v"), fps,

@@ -97,8 +97,13 @@ def test_missing_intrinsics_is_a_clear_error_only_when_needed(workspace, tmp_pat
         infer(workspace["filter"], bare, tmp_path / "a", progress=False)
     with pytest.raises(DataError, match="no video file or folder of frames at"):
         infer(workspace["filter"], tmp_path / "nowhere", tmp_path / "a", progress=False)
-    summary = infer(workspace["per_frame"], bare, tmp_path / "b", progress=False)  # no ego step: no K needed
+    summary = infer(workspace["per_frame"], bare, str(tmp_path / "b"), progress=False)  # no ego step: no K needed
     assert summary["frames"] == FRAMES and not (tmp_path / "b" / "residual_flow").exists()
+    tiny = tmp_path / "tiny"
+    tiny.mkdir()
+    Image.fromarray(np.zeros((4, 6, 3), np.uint8)).save(tiny / "f_0.png")
+    with pytest.raises(DataError, match=r"tiny: frames of 4x6 are smaller than the filter's stride 8"):
+        infer(workspace["per_frame"], tiny, tmp_path / "c", progress=False)
 
 
 def test_load_api_steps_frame_by_frame(workspace):

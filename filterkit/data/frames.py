@@ -160,7 +160,8 @@ class FramesDataset(RecordedClips):
             raise DataError(f"no image files ({', '.join(IMAGE_SUFFIXES)}) in the frames folder {folder}")
         return frames
 
-    def _frame_stem(self, frame: int) -> str:
+    def frame_stem(self, frame: int) -> str:
+        """The name of frame ``frame``: its file's stem, or its 6-digit index in a video."""
         return f"{frame:06d}" if self.video else self.frame_paths[frame].stem
 
     def _find_labels(self) -> dict[int, Path]:
@@ -170,8 +171,8 @@ class FramesDataset(RecordedClips):
         if not folder.is_dir():
             raise DataError(f"missing labels folder: {folder}")
         names = {p.name for p in folder.iterdir()}
-        return {f: folder / f"{self._frame_stem(f)}.png" for f in range(self.num_frames)
-                if f"{self._frame_stem(f)}.png" in names}
+        return {f: folder / f"{self.frame_stem(f)}.png" for f in range(self.num_frames)
+                if f"{self.frame_stem(f)}.png" in names}
 
     def _read_intrinsics(self) -> torch.Tensor:
         args = self.args

@@ -172,10 +172,11 @@ def read_kitti_intrinsics(calib_path: Path, camera: int = 2) -> Tensor:
 
 
 class VideoFile:
-    """Random access to the frames of a video file through OpenCV (FFmpeg backend).
+    """Access to the frames of a video file through OpenCV (FFmpeg backend), fastest in order.
 
-    The capture is opened per :meth:`read` so that a dataset holding a ``VideoFile`` can be sent to DataLoader
-    worker processes.
+    The capture stays open between reads: a read that starts at the frame after the last one read decodes on without
+    seeking (online inference reads every frame once, in order, and gets each exactly), any other start opens the
+    file again and seeks. A copy sent to a DataLoader worker process opens its own capture.
 
     Args:
         path: the video file (any container/codec OpenCV's FFmpeg backend decodes: mp4, avi, mkv, mov...).
@@ -193,6 +194,11 @@ class VideoFile:
         capture.release()
         if self.num_frames <= 0:
             raise DataError(f"cannot tell the number of frames of video file (unsupported container?): {self.path}")
+        self._capture: cv2.VideoCapture | None = None
+        self._next = 0  # the frame the open capture decodes next
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_capture": None}  # a capture cannot be pickled; each process opens its own
 
     def _open(self) -> cv2.VideoCapture:
         capture = cv2.VideoCapture(str(self.path))
@@ -200,11 +206,17 @@ class VideoFile:
             raise DataError(f"cannot open video file (corrupt or unsupported codec): {self.path}")
         return capture
 
+    def close(self) -> None:
+        """Releases the open capture, if any (the next read opens it again)."""
+        if self._capture is not None:
+            self._capture.release()
+            self._capture = None
+
     def __len__(self) -> int:
         return self.num_frames
 
     def read(self, indices: list[int]) -> Tensor:
-        """Decodes frames ``indices`` (sorted or not), seeking once to the first and reading forward.
+        """Decodes frames ``indices`` (sorted or not), reading forward from the first.
 
         Returns:
             ``(len(indices), 3, H, W)`` float32 RGB in ``[0, 1]``.
@@ -213,17 +225,18 @@ class VideoFile:
             DataError: a frame cannot be decoded (the message names the file and the frame index).
         """
         first, last = min(indices), max(indices)
-        capture = self._open()
-        try:
-            capture.set(cv2.CAP_PROP_POS_FRAMES, first)
-            decoded = {}
-            for index in range(first, last + 1):
-                ok, bgr = capture.read()
-                if not ok:
-                    raise DataError(f"cannot decode frame {index} of video file ({self.num_frames} frames): "
-                                    f"{self.path}")
-                decoded[index] = bgr
-        finally:
-            capture.release()
+        if self._capture is None or self._next != first:
+            self.close()
+            self._capture = self._open()
+            if first:
+                self._capture.set(cv2.CAP_PROP_POS_FRAMES, first)
+        decoded = {}
+        for index in range(first, last + 1):
+            ok, bgr = self._capture.read()
+            if not ok:
+                self.close()
+                raise DataError(f"cannot decode frame {index} of video file ({self.num_frames} frames): {self.path}")
+            decoded[index] = bgr
+        self._next = last + 1
         frames = np.stack([decoded[i][..., ::-1] for i in indices])
         return torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).float().div_(255.0)

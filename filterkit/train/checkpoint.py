@@ -90,9 +90,32 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+def _alive(pid: int) -> bool:
+    if sys.platform == "win32":  # os.kill there terminates the process: keep every file
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # a process of another user
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder: Path) -> None:
+    """Deletes the temporary files (``.<name>.<pid>.tmp``) that writers killed mid-write left in ``folder``: those of
+    processes no longer alive on this machine."""
+    for tmp in folder.glob(".*.tmp"):
+        pid = tmp.name[:-len(".tmp")].rpartition(".")[2]
+        if pid.isdigit() and not _alive(int(pid)):
+            tmp.unlink(missing_ok=True)
+
+
 def save_atomic(payload: dict[str, Any], path: Path) -> Path:
-    """Writes ``payload`` with ``torch.save`` to ``path`` atomically (temp file, fsync, ``os.replace``, dir fsync)."""
+    """Writes ``payload`` with ``torch.save`` to ``path`` atomically (temp file, fsync, ``os.replace``, dir fsync),
+    first deleting what killed writers left in the folder (:func:`remove_stale_temporaries`)."""
     path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(path.parent)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, "wb") as f:
@@ -179,11 +202,13 @@ def check_compatible(model: nn.Module, checkpoint: dict[str, Any]) -> None:
         if tuple(own[key].shape) != tuple(theirs[key].shape):
             problems.setdefault(_owner(key, ours_p), []).append(
                 f"{key!r} has shape {tuple(theirs[key].shape)} in the checkpoint, {tuple(own[key].shape)} here")
+    for found in problems.values():
+        found.sort()
     for paper in set(theirs_p) ^ set(ours_p):
         where = "the checkpoint" if paper in theirs_p else "this model"
         problems.setdefault(paper, []).insert(0, f"present only in {where}")
     if problems:
-        lines = [f"  {m}: {len(p)} problem(s), e.g. {'; '.join(sorted(p)[:2])}" for m, p in sorted(problems.items())]
+        lines = [f"  {m}: {len(p)} problem(s), e.g. {'; '.join(p[:2])}" for m, p in sorted(problems.items())]
         raise CheckpointError(
             f"{checkpoint.get('path', 'checkpoint')} (stage {checkpoint['stage']!r}, recipe "
             f"{checkpoint['recipe_hash'][:12]}) does not fit this model; mismatching paper modules: "
@@ -212,7 +237,14 @@ def load_weights(model: nn.Module, path: str | Path) -> dict[str, Any]:
 
 
 def trained_modules(checkpoint: dict[str, Any]) -> list[str]:
-    """The paper modules that the checkpoint's stage and the stages before it trained (from its stored recipe)."""
+    """The paper modules that the checkpoint's stage and the stages before it trained (from its stored recipe).
+
+    Raises:
+        CheckpointError: the checkpoint stores no recipe.
+    """
+    if "recipe" not in checkpoint:
+        raise CheckpointError(f"{checkpoint.get('path', 'checkpoint')}: stores no recipe, so which modules its stages "
+                              "trained is unknown")
     stages = yaml.safe_load(checkpoint["recipe"])["stages"][: checkpoint["stage_index"] + 1]
     return sorted({m for stage in stages for m in stage["trainable"]})
 
@@ -231,6 +263,7 @@ def load_trained_modules(model: nn.Module, path: str | Path) -> list[str]:
         CheckpointError: a trained module of the checkpoint that the model has does not fit it tensor for tensor.
     """
     checkpoint = read_checkpoint(Path(path))
+    checkpoint.setdefault("path", str(path))
     own, theirs = model.state_dict(), checkpoint["model"]
     ours_p, theirs_p = module_prefixes(model), checkpoint["module_prefixes"]
     loaded, problems = [], []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pickle
 import re
 from pathlib import Path
 
@@ -13,7 +14,7 @@ import pytest
 import torch
 
 from filterkit.data.frames import FramesArgs, FramesDataset
-from filterkit.data.io import intrinsics_matrix, read_camera_json, read_kitti_intrinsics
+from filterkit.data.io import VideoFile, intrinsics_matrix, read_camera_json, read_kitti_intrinsics
 from filterkit.errors import DataError
 
 H, W = 32, 64
@@ -133,6 +134,25 @@ def test_video_file_is_read_with_seeking(tmp_path):
     assert grey_levels(clip.images) == pytest.approx([90.0, 100.0], abs=3.0)  # MJPG is lossy
     with pytest.raises(DataError, match=f"spans 17 frames, more than the 16 frames of {re.escape(str(path))}"):
         frames(path, offsets=range(17))
+
+
+def test_video_file_reads_on_without_reopening_and_pickles_without_its_capture(tmp_path):
+    path = tmp_path / "drive.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
+    for i in range(8):
+        writer.write(frame_image(i))
+    writer.release()
+    video = VideoFile(path)
+    opened = []
+    open_capture = video._open
+    video._open = lambda: opened.append(1) or open_capture()
+    in_order = [grey_levels(video.read([i]))[0] for i in range(8)]  # online inference: one frame at a time
+    assert in_order == pytest.approx([10.0 * i for i in range(8)], abs=3.0) and len(opened) == 1
+    assert grey_levels(video.read([5, 3])) == pytest.approx([50.0, 30.0], abs=3.0) and len(opened) == 2  # seeks back
+    del video._open
+    copy = pickle.loads(pickle.dumps(video))  # what a DataLoader worker receives
+    assert copy._capture is None and grey_levels(copy.read([6])) == pytest.approx([60.0], abs=3.0)
+    video.close()
 
 
 def test_labels_folder_marks_labelled_frames_and_converts_label_ids(tmp_path):

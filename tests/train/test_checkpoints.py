@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import random
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -25,6 +28,17 @@ def test_roundtrip_with_weights_only(tmp_path, two_module_filter):
     assert raw["step"] == 3 and torch.equal(raw["model"]["decoder.weight"], model.decoder.weight)
     assert raw["module_prefixes"] == {"image_encoder": "encoder", "segmentation_decoder": "decoder"}
     assert [p.name for p in (tmp_path / "s").iterdir()] == ["step_0000003.pt"]  # no temporary file left
+
+
+def test_temporaries_of_killed_writers_are_deleted_at_the_next_save(tmp_path, two_module_filter):
+    folder = tmp_path / "s"
+    folder.mkdir()
+    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                              text=True, check=True).stdout)
+    (folder / f".step_0000006.pt.{dead}.tmp").write_bytes(b"partial")  # its writer was killed
+    (folder / f".step_0000002.pt.{os.getpid()}.tmp").write_bytes(b"partial")  # a writer still at work
+    ckpt.save_atomic(payload(two_module_filter(), 4), folder / ckpt.STEP_NAME.format(step=4))
+    assert sorted(p.name for p in folder.iterdir()) == [f".step_0000002.pt.{os.getpid()}.tmp", "step_0000004.pt"]
 
 
 def test_truncated_newest_is_skipped(tmp_path, two_module_filter):
@@ -88,8 +102,15 @@ def test_mismatch_of_a_missing_module(tmp_path, two_module_filter):
 
     path = ckpt.save_atomic(payload(WithDepth(), 1), tmp_path / "a.pt")
     with pytest.raises(CheckpointError, match=r"mismatching paper modules: depth_decoder\n  depth_decoder: 3 "
-                                              r"problem\(s\), e.g. 'depth.bias' not in this model"):
+                                              r"problem\(s\), e.g. present only in the checkpoint; 'depth.bias' not "
+                                              r"in this model"):
         ckpt.load_weights(two_module_filter(), path)
+
+
+def test_a_checkpoint_without_its_recipe_cannot_say_what_it_trained(tmp_path, two_module_filter):
+    path = ckpt.save_atomic(payload(two_module_filter(), 1), tmp_path / "a.pt")
+    with pytest.raises(CheckpointError, match=r"a.pt: stores no recipe, so which modules its stages trained"):
+        ckpt.load_trained_modules(two_module_filter(), path)
 
 
 def test_rng_state_roundtrip():
