@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from filterkit.api import OnlineFilter, load_model, needs_intrinsics
 from filterkit.data.frames import FramesArgs, FramesDataset, camera_json_places, default_camera_json
-from filterkit.errors import DataError
+from filterkit.errors import CheckpointError, DataError
 from filterkit.filter.state import StepOutputs
 from filterkit.geometry import upsample_flow
 from filterkit.viz import (
@@ -149,9 +149,13 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
 
     Raises:
         DataError: the input cannot be read, or the filter needs intrinsics and none are given.
-        CheckpointError: the checkpoint cannot be loaded.
+        CheckpointError: the checkpoint cannot be loaded, or point clouds are asked of a filter without a depth
+            decoder.
     """
     model, recipe, _ = load_model(checkpoint, device)
+    if point_clouds and model.depth_decoder is None:
+        raise CheckpointError(f"{checkpoint}: its filter has no depth decoder, so there is no depth to lift into the "
+                              "point clouds asked for")
     frames = open_frames(Path(input), intrinsics, size, model.stride, needs_intrinsics(model) or point_clouds)
     online = OnlineFilter(model, recipe, decode_stages=True)
     out = Path(out)

@@ -20,6 +20,7 @@ import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from importlib import metadata
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict
 
@@ -163,6 +164,12 @@ class Registry:
                 raise PluginLoadError(self._errors[key]) from exc
         return self._loaded[key]
 
+    def build(self, group: str, name: str, args: BaseModel | dict | None = None, **context: Any) -> Any:
+        """Builds the plugin ``name`` of ``group`` from its arguments (its ``Args``, or a mapping validated into
+        them) and the pipeline context (keyword arguments of its constructor)."""
+        cls = self.get(group, name)
+        return cls(args if isinstance(args, cls.Args) else cls.Args.model_validate(args or {}), **context)
+
     def load_error(self, group: str, name: str) -> str | None:
         """Tries to load a plugin; returns the error text, or None when it loads."""
         try:
@@ -182,11 +189,12 @@ def _conflict(claims: list[PluginEntry]) -> PluginConflict:
 
 
 def _validated(entry: PluginEntry, obj: object) -> type:
+    if not isinstance(obj, type):
+        raise PluginLoadError(f"{entry.target} is not a plugin class (got a {type(obj).__name__})")
     args = getattr(obj, "Args", None)
-    if not isinstance(obj, type) or not (isinstance(args, type) and issubclass(args, BaseModel)):
-        raise PluginLoadError(
-            f"{entry.target} is not a plugin class with an `Args` pydantic model (got {type(obj).__name__})"
-        )
+    if not (isinstance(args, type) and issubclass(args, BaseModel)):
+        raise PluginLoadError(f"{entry.target}: the class {obj.__name__} has no `Args` pydantic model (a nested "
+                              f"class deriving from filterkit.registry.PluginArgs)")
     return obj
 
 
@@ -206,9 +214,6 @@ def get(group: str, name: str) -> type:
     return default_registry().get(group, name)
 
 
-def build(group: str, name: str, args: BaseModel | dict | None = None, **context):
-    """Builds the plugin ``name`` of ``group`` from its (validated or raw) arguments and the pipeline context."""
-    cls = get(group, name)
-    if not isinstance(args, cls.Args):
-        args = cls.Args(**(args or {}))
-    return cls(args, **context)
+def build(group: str, name: str, args: BaseModel | dict | None = None, **context: Any) -> Any:
+    """Shortcut for ``default_registry().build(group, name, args, **context)``."""
+    return default_registry().build(group, name, args, **context)

@@ -58,7 +58,8 @@ def test_broken_plugin_is_reported_and_others_still_load(acme):
 
 
 def test_plugin_without_args_model_is_a_load_error(acme):
-    with pytest.raises(PluginLoadError, match="not a plugin class with an `Args` pydantic model"):
+    with pytest.raises(PluginLoadError, match="acme_components:NotAPlugin: the class NotAPlugin has no `Args` pydantic "
+                                              "model"):
         Registry().get("backbones", "noargs")
 
 

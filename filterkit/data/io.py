@@ -127,10 +127,15 @@ def read_camera_json(path: Path) -> Tensor:
     intrinsic = data.get("intrinsic") if isinstance(data, dict) else None
     if not isinstance(intrinsic, dict):
         raise DataError(f"camera file has neither 'intrinsic' {{fx, fy, u0, v0}} nor 'K' (3x3): {path}")
-    missing = [k for k in ("fx", "fy", "u0", "v0") if not isinstance(intrinsic.get(k), int | float)]
+    missing = [k for k in ("fx", "fy", "u0", "v0") if not _is_number(intrinsic.get(k))]
     if missing:
         raise DataError(f"camera file field 'intrinsic' lacks numeric {', '.join(missing)}: {path}")
     return intrinsics_matrix(intrinsic["fx"], intrinsic["fy"], intrinsic["u0"], intrinsic["v0"])
+
+
+def _is_number(value: object) -> bool:
+    """An int or float of JSON, not a boolean (which Python counts as an int)."""
+    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 def _is_3x3(value: object) -> bool:
@@ -138,7 +143,7 @@ def _is_3x3(value: object) -> bool:
         isinstance(value, list)
         and len(value) == 3
         and all(isinstance(row, list) and len(row) == 3 for row in value)
-        and all(isinstance(v, int | float) for row in value for v in row)
+        and all(_is_number(v) for row in value for v in row)
     )
 
 

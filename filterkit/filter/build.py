@@ -18,9 +18,7 @@ from filterkit.registry import Registry, default_registry
 
 def _build(registry: Registry, group: str, where: str, component: Any, interface: type, **context: Any) -> Any:
     """Builds one component ``{name, args}`` of ``group`` and checks that it implements ``interface``."""
-    cls = registry.get(group, component.name)
-    args = component.args if isinstance(component.args, cls.Args) else cls.Args.model_validate(component.args)
-    built = cls(args, **context)
+    built = registry.build(group, component.name, component.args, **context)
     if not isinstance(built, interface):
         raise PluginLoadError(f"{where}: plugin {component.name!r} of group 'filterkit.{group}' built a "
                               f"{type(built).__name__}, which is not a {interface.__module__}.{interface.__name__}")

@@ -102,6 +102,12 @@ def test_camera_json_errors_name_the_file_and_field(tmp_path):
     bad.write_text(json.dumps({"intrinsic": {"fx": 1.0, "fy": 2.0}}))
     with pytest.raises(DataError, match=f"lacks numeric u0, v0: {re.escape(str(bad))}"):
         read_camera_json(bad)
+    bad.write_text(json.dumps({"intrinsic": {"fx": True, "fy": 2.0, "u0": 1.0, "v0": 1.0}}))  # a boolean is no number
+    with pytest.raises(DataError, match="lacks numeric fx"):
+        read_camera_json(bad)
+    bad.write_text(json.dumps({"K": [[1, 0, 0], [0, 1, 0], [0, 0, True]]}))
+    with pytest.raises(DataError, match="'K' must be a 3x3 matrix of numbers"):
+        read_camera_json(bad)
     bad.write_text("{not json")
     with pytest.raises(DataError, match="not valid JSON"):
         read_camera_json(bad)
