@@ -126,12 +126,17 @@ def test_kitti_calibration_gives_the_rectified_intrinsics(tmp_path):
         read_kitti_intrinsics(calib, camera=1)
 
 
-def test_video_file_is_read_with_seeking(tmp_path):
-    path = tmp_path / "drive.avi"
+def make_video(path: Path, n: int) -> Path:
+    """An MJPG video of ``n`` frames ``frame_image(0 .. n - 1)``."""
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
-    for i in range(16):
+    for i in range(n):
         writer.write(frame_image(i))
     writer.release()
+    return path
+
+
+def test_video_file_is_read_with_seeking(tmp_path):
+    path = make_video(tmp_path / "drive.avi", 16)
     (tmp_path / "camera.json").write_text(json.dumps({"intrinsic": dict(zip(("fx", "fy", "u0", "v0"), INTRINSICS))}))
     data = frames(path, offsets=(0, 1))
     assert len(data) == 15
@@ -143,12 +148,7 @@ def test_video_file_is_read_with_seeking(tmp_path):
 
 
 def test_video_file_reads_on_without_reopening_and_pickles_without_its_capture(tmp_path):
-    path = tmp_path / "drive.avi"
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
-    for i in range(8):
-        writer.write(frame_image(i))
-    writer.release()
-    video = VideoFile(path)
+    video = VideoFile(make_video(tmp_path / "drive.avi", 8))
     opened = []
     open_capture = video._open
     video._open = lambda: opened.append(1) or open_capture()
