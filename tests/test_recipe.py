@@ -113,6 +113,28 @@ def test_extends_cycle_is_an_error(tmp_path, registry):
     assert "extend each other in a cycle" in issue
 
 
+def test_extends_keeps_a_stage_fields_under_another_optimiser_and_refuses_to_skip_an_unknown_stage(tmp_path,
+                                                                                                      registry):
+    write(tmp_path, "base.yaml", VALID)
+    child = write(tmp_path, "child.yaml", """\
+        extends: base.yaml
+        stages:
+          - name: first
+            optimizer: {name: adamw}
+        """)
+    [first, _] = load_recipe(child, registry).stages
+    base_first = load_recipe(tmp_path / "base.yaml", registry).stages[0]
+    assert (first.optimizer.name, first.optimizer.lr) == ("adamw", base_first.optimizer.lr)  # not a component
+    typo = write(tmp_path, "typo.yaml", """\
+        extends: base.yaml
+        stages:
+          - {name: secnd, skip: true}
+        """)
+    [issue] = issues_of(typo, registry)
+    assert issue.startswith(f"{typo}:3: stages.0.name: skip: no stage 'secnd' in the recipe this one extends")
+    assert "(its stages: first, second)" in issue
+
+
 def test_flow_loss_options_need_the_residual_flow_term(tmp_path, registry):
     balanced = "losses: {residual_flow: 1.0}\n    flow_loss: {moving_threshold: 0.5}"
     recipe = load_recipe(write(tmp_path, "r.yaml", VALID.replace("losses: {residual_flow: 1.0}", balanced)), registry)

@@ -42,7 +42,7 @@ def confusion_matrix(pred: Tensor, target: Tensor, num_classes: int, ignore_inde
     pred, target = pred.long(), target.long()
     keep = (target != ignore_index) & (target >= 0) & (target < num_classes) & (pred >= 0) & (pred < num_classes)
     if valid is not None:
-        check_shape("valid", valid, "B H W")
+        check_same("valid and pred shape", valid=check_shape("valid", valid, "B H W"), pred=(b, h, w))
         keep &= valid.bool()
     index = target[keep] * num_classes + pred[keep]
     return torch.bincount(index, minlength=num_classes * num_classes).reshape(num_classes, num_classes).cpu()

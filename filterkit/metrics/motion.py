@@ -79,7 +79,8 @@ def translation_error_parts(pred: Tensor, gt: Tensor) -> dict[str, Tensor]:
     """Splits the translation error of :func:`pose_errors` into what the direction and the length of each
     predicted translation cost, and says how well the predicted speed follows the true one within each clip.
 
-    * ``direction``: ``t_err`` of each predicted translation scaled to the true length (only its direction wrong);
+    * ``direction``: ``t_err`` of the predicted directions at the true lengths (only the directions wrong), with the
+      same per-clip scale alignment (which then scales a right pair too where other pairs turn away);
     * ``speed``: ``t_err`` of the true direction at the predicted length (only the speed wrong), with the same
       per-clip scale alignment;
     * ``speed_corr``: the correlation over the pairs of a clip of the predicted and the true lengths (0 where
@@ -205,6 +206,8 @@ class FlowEPE:
         b, _, h, w = shape
         check_same("moving and flow size", moving=check_shape("moving", moving, "B 1 H W"), flow=(b, 1, h, w))
         epe = (pred.double() - gt.double()).norm(dim=1, keepdim=True)
+        if valid is not None:
+            check_same("valid and flow size", valid=check_shape("valid", valid, "B 1 H W"), flow=(b, 1, h, w))
         keep = torch.ones_like(moving, dtype=torch.bool) if valid is None else valid.bool()
         for name, mask in (("moving", keep & moving.bool()), ("static", keep & ~moving.bool())):
             self.sums[name] += float(epe[mask].sum())

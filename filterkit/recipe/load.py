@@ -1,8 +1,10 @@
 """Reading recipes: YAML with line numbers, ``extends``, validation with every error at once.
 
 A recipe may start with ``extends: <other recipe file>`` (relative to itself) and override fields. Mappings merge
-key by key, except that a component given another ``name`` replaces the parent's component with its arguments; ``stages`` merge by stage ``name`` (a stage that the child names again is merged into the parent's, a
-new name is appended, ``skip: true`` drops one); every other list, and every scalar, is replaced.
+key by key, except that a component (a key of :data:`COMPONENT_KEYS`) given another ``name`` replaces the parent's
+component with its arguments; ``stages`` merge by stage ``name`` (a stage that the child names again is merged into
+the parent's, a new name is appended, ``skip: true`` drops one, and skipping a name the parent lacks is an error);
+every other list, and every scalar, is replaced.
 
 Each value remembers the file and line it came from, so a validation error reads
 ``recipe.yaml:5: model.backbone.args.depth: extra inputs are not permitted``.
@@ -92,8 +94,8 @@ def read_yaml(path: Path) -> Any:
 
 
 def _merge(base: Any, over: Any, key: Any = None) -> Any:
-    if isinstance(base, dict) and isinstance(over, dict) and base.get("name", over.get("name")) != over.get("name",
-                                                                                                      base.get("name")):
+    if (key in COMPONENT_KEYS and isinstance(base, dict) and isinstance(over, dict)
+            and base.get("name", over.get("name")) != over.get("name", base.get("name"))):
         return over  # another component: its arguments are not the parent component's
     if isinstance(base, dict) and isinstance(over, dict):
         out = LocatedDict(base, where=getattr(base, "where", {}))
@@ -116,6 +118,10 @@ def _merge_stages(base: list, over: list) -> LocatedList:
         if name in index:
             out[index[name]] = _merge(base[index[name]], stage)
             out.where[index[name]] = where
+        elif isinstance(stage, dict) and stage.get("skip") is True:
+            file, line = where or (None, None)
+            raise RecipeError([RecipeIssue(file, line, f"stages.{i}.name", f"skip: no stage {name!r} in the recipe "
+                                           f"this one extends (its stages: {', '.join(map(str, index))})")])
         else:
             out.append(stage)
             out.where.append(where)

@@ -16,6 +16,8 @@ Without ``--resume``, a stage whose folder already holds checkpoints is an error
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -69,16 +71,26 @@ def _finished_summary(folder: Path, checkpoint: str) -> dict[str, Any]:
     return {**summary, "resumed_complete": True}
 
 
-def _deterministic(device: torch.device) -> bool:
-    """Turns on deterministic algorithms on the CPU (bitwise resume); returns the previous setting."""
-    previous = torch.are_deterministic_algorithms_enabled()
-    if device.type == "cpu":
-        torch.use_deterministic_algorithms(True, warn_only=True)
-    else:
-        torch.backends.cudnn.benchmark = True
-        torch.backends.cuda.matmul.allow_tf32 = True
-        torch.backends.cudnn.allow_tf32 = True
-    return previous
+@contextmanager
+def _numerics(device: torch.device) -> Iterator[None]:
+    """Deterministic algorithms on the CPU (a resumed run repeats the uninterrupted one bit for bit); on the GPU
+    cuDNN's autotuning and TF32 matrix products instead (speed before bitwise repetition). Every setting is
+    restored on exit."""
+    saved = (torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled(),
+             torch.backends.cudnn.benchmark, torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32)
+    try:
+        if device.type == "cpu":
+            torch.use_deterministic_algorithms(True, warn_only=True)
+        else:
+            torch.backends.cudnn.benchmark = True
+            torch.backends.cuda.matmul.allow_tf32 = True
+            torch.backends.cudnn.allow_tf32 = True
+        yield
+    finally:
+        torch.use_deterministic_algorithms(saved[0], warn_only=saved[1])
+        benchmark, matmul_tf32, cudnn_tf32 = saved[2:]
+        torch.backends.cudnn.benchmark, torch.backends.cudnn.allow_tf32 = benchmark, cudnn_tf32
+        torch.backends.cuda.matmul.allow_tf32 = matmul_tf32
 
 
 def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | None = None, resume: bool = False,
@@ -112,42 +124,47 @@ def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | Non
     out = Path(recipe.output.dir)
     recipe_yaml = dump_recipe(recipe)
     ctx = dist.setup(recipe.device)
-    previous_determinism = _deterministic(ctx.device)
     try:
         run = Run(recipe, recipe_yaml, ckpt.recipe_hash(recipe_yaml), out, ctx)
         indices = select_stages(recipe.stages, stage)
+        used = [i for i in indices if _has_checkpoints(run.stage_folder(i))]
+        if used and not resume:  # before anything is written, so that the run's recipe.yaml stays its own
+            raise CheckpointError(f"{run.stage_folder(used[0])} already holds checkpoints of stage {used[0] + 1}; "
+                                  "pass --resume to continue it, or choose another --output")
         if ctx.is_main:
             out.mkdir(parents=True, exist_ok=True)
             (out / "recipe.yaml").write_text(recipe_yaml)
-        model = _build_model(recipe, ctx.device)
-        summaries: dict[str, Any] = {}
-        in_memory: int | None = None
-        used = [i for i in indices if _has_checkpoints(run.stage_folder(i))]
-        if used and not resume:
-            raise CheckpointError(f"{run.stage_folder(used[0])} already holds checkpoints of stage {used[0] + 1}; "
-                                  "pass --resume to continue it, or choose another --output")
-        for index in indices:
-            folder = run.stage_folder(index)
-            payload = ckpt.find_resumable(folder, log=print if ctx.is_main else lambda _: None) if resume else None
-            if payload is not None and payload["complete"]:
-                ckpt.load_weights(model, payload["path"])
-                summaries[recipe.stages[index].name] = _finished_summary(folder, payload["path"])
-                in_memory = index
-                continue
-            if payload is None and init is not None and index == indices[0]:
-                loaded = ckpt.load_trained_modules(model, init)
-                if ctx.is_main:
-                    print(f"stage {index + 1} {recipe.stages[index].name!r} starts from {init}: {', '.join(loaded)}")
-            elif payload is None:
-                _start_weights(run, model, index, in_memory)
-            summaries[recipe.stages[index].name] = run_stage(run, model, index, resume_from=payload)
-            in_memory = index
-        final = str(run.stage_folder(indices[-1]) / ckpt.FINAL_NAME)
-        return {"output": str(out), "final_checkpoint": final, "stages": summaries}
+        with _numerics(ctx.device):
+            return _train_stages(run, recipe, indices, resume, init)
     except RecipeError as exc:  # the stage checks know the field, the caller knows the file
         if recipe_path is None:
             raise
         raise RecipeError([replace(i, file=i.file or Path(recipe_path)) for i in exc.issues]) from None
     finally:
-        torch.use_deterministic_algorithms(previous_determinism)
         dist.teardown(ctx)
+
+
+def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init: str | Path | None) -> dict[str, Any]:
+    """The loop of :func:`train` over the selected stages (its arguments and return value)."""
+    ctx = run.ctx
+    model = _build_model(recipe, ctx.device)
+    summaries: dict[str, Any] = {}
+    in_memory: int | None = None
+    for index in indices:
+        folder = run.stage_folder(index)
+        payload = ckpt.find_resumable(folder, log=print if ctx.is_main else lambda _: None) if resume else None
+        if payload is not None and payload["complete"]:
+            ckpt.load_weights(model, payload["path"])
+            summaries[recipe.stages[index].name] = _finished_summary(folder, payload["path"])
+            in_memory = index
+            continue
+        if payload is None and init is not None and index == indices[0]:
+            loaded = ckpt.load_trained_modules(model, init)
+            if ctx.is_main:
+                print(f"stage {index + 1} {recipe.stages[index].name!r} starts from {init}: {', '.join(loaded)}")
+        elif payload is None:
+            _start_weights(run, model, index, in_memory)
+        summaries[recipe.stages[index].name] = run_stage(run, model, index, resume_from=payload)
+        in_memory = index
+    final = str(run.stage_folder(indices[-1]) / ckpt.FINAL_NAME)
+    return {"output": str(run.output), "final_checkpoint": final, "stages": summaries}

@@ -144,7 +144,8 @@ def lr_factor(spec: StageSpec) -> Callable[[int], float]:
 
 
 def build_scheduler(optimizer: torch.optim.Optimizer, spec: StageSpec) -> torch.optim.lr_scheduler.LambdaLR:
-    """The stage's learning-rate schedule (stepped once per optimiser step), see :func:`lr_factor`."""
+    """The stage's learning-rate schedule (stepped once per training step, a skipped one too, so that the rate
+    follows the step count), see :func:`lr_factor`."""
     return torch.optim.lr_scheduler.LambdaLR(optimizer, lr_factor(spec))
 
 

@@ -53,3 +53,5 @@ def test_shape_mismatch_names_the_tensors():
         MeanIoU(3).update(PRED, TARGET[:, :1])
     with pytest.raises(ValueError, match="pred: expected shape"):
         MeanIoU(3).update(PRED[0], TARGET[0])
+    with pytest.raises(ValueError, match="valid and pred shape"):
+        confusion_matrix(PRED, TARGET, 3, valid=torch.ones(PRED.shape[0], 1, 1, dtype=torch.bool))

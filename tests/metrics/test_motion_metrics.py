@@ -117,6 +117,8 @@ def test_flow_epe_on_moving_and_static_pixels():
     meter.reset()
     meter.update(pred, gt, moving, valid)
     assert meter.compute()["epe_static"] == 0.0 and meter.compute()["static_pixels"] == 2
+    with pytest.raises(ValueError, match="valid: expected shape"):
+        meter.update(pred, gt, moving, valid[:, 0])  # (B, H, W) would broadcast against (B, 1, H, W)
 
 
 def test_empty_meters_are_nan():

@@ -19,6 +19,7 @@ def test_all_stages_chain_and_lay_out_the_output(tiny_recipe, tmp_path):
     path = tiny_recipe(steps=2)
     recipe = load_recipe(path)
     out = tmp_path / "out"
+    determinism = torch.are_deterministic_algorithms_enabled()
     result = train(recipe, path)
     names = [s.name for s in recipe.stages]
     assert list(result["stages"]) == names
@@ -45,8 +46,12 @@ def test_all_stages_chain_and_lay_out_the_output(tiny_recipe, tmp_path):
             keys = [k for k in before if k.startswith(prefix)]
             assert keys and all(torch.equal(before[k], final["model"][k]) for k in keys)
 
+    assert torch.are_deterministic_algorithms_enabled() == determinism  # the run's numerics are restored
+    written = (out / "recipe.yaml").read_text()
+    other = recipe.model_copy(update={"seed": recipe.seed + 1})
     with pytest.raises(CheckpointError, match="already holds checkpoints of stage 1; pass --resume"):
-        train(recipe, path)
+        train(other, path)
+    assert (out / "recipe.yaml").read_text() == written  # the refused run wrote nothing
     again = train(recipe, path, resume=True)
     assert all(s.get("resumed_complete") for s in again["stages"].values())
 
