@@ -20,6 +20,7 @@ from torch import Tensor, nn
 
 from filterkit.data.sample import Clip
 from filterkit.errors import RecipeError, RecipeIssue
+from filterkit.filter.interfaces import teacher_flow
 from filterkit.geometry import backward_warp
 from filterkit.registry import build
 
@@ -71,13 +72,6 @@ def tc_teacher(spec: BaseModel | None, clip: Clip) -> tuple[nn.Module, str]:
 
 
 @torch.no_grad()
-def _teacher_flow(teacher: nn.Module, clip: Clip, source: int, target: int) -> Tensor:
-    needs_clip = getattr(teacher, "needs_clip", False)
-    extra = {"clip": clip, "pair": (source, target), "source_warp": None} if needs_clip else {}
-    return teacher(clip.images[:, source], clip.images[:, target], **extra).float()
-
-
-@torch.no_grad()
 def sequence_flows(clip: Clip, teacher: nn.Module, *, both_directions: bool,
                    ground_truth: tuple[nn.Module, nn.Module] | None) -> SequenceFlows:
     """The flows of every neighbouring pair of a clip (module docstring).
@@ -88,13 +82,16 @@ def sequence_flows(clip: Clip, teacher: nn.Module, *, both_directions: bool,
         both_directions: also compute ``prev_to_cur``.
         ground_truth: the ``ground_truth`` teachers of kinds ``flow`` and ``residual_flow``, or None.
     """
+    def flow(of: nn.Module, source: int, target: int) -> Tensor:
+        return teacher_flow(of, clip.images[:, source], clip.images[:, target], clip, (source, target))
+
     flows = SequenceFlows([None], [None], [None], [None], [None])
     for t in range(1, clip.images.shape[1]):
-        flows.cur_to_prev.append(_teacher_flow(teacher, clip, t - 1, t))
-        flows.prev_to_cur.append(_teacher_flow(teacher, clip, t, t - 1) if both_directions else None)
+        flows.cur_to_prev.append(flow(teacher, t - 1, t))
+        flows.prev_to_cur.append(flow(teacher, t, t - 1) if both_directions else None)
         full = residual = moving = None
         if ground_truth is not None and has_flow_ground_truth(clip):
-            full, residual = (_teacher_flow(g, clip, t - 1, t) for g in ground_truth)
+            full, residual = (flow(g, t - 1, t) for g in ground_truth)
             moving = backward_warp(clip.moving[:, t - 1].float(), full, mode="nearest")[0] > 0.5
         flows.gt_flow.append(full)
         flows.gt_residual.append(residual)

@@ -16,8 +16,9 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
+import torch
 from torch import Tensor, nn
 
 from filterkit.filter.state import Features
@@ -214,3 +215,13 @@ class FlowTeacher(nn.Module, ABC):
         Returns:
             ``(B, 2, H, W)`` flow in pixels, no gradient.
         """
+
+
+@torch.no_grad()
+def teacher_flow(teacher: nn.Module, source: Tensor, target: Tensor, clip: Any, pair: tuple[int, int],
+                 source_warp: Tensor | None = None) -> Tensor:
+    """A flow teacher's ``(B, 2, H, W)`` float32 flow from ``source`` to ``target``, frames ``pair`` of ``clip``
+    (``source`` moved by the ego warp's displacement ``source_warp`` where not None), given the clip's ground truth
+    where the teacher reads it (:attr:`FlowTeacher.needs_clip`)."""
+    extra = {"clip": clip, "pair": pair, "source_warp": source_warp} if getattr(teacher, "needs_clip", False) else {}
+    return teacher(source, target, **extra).float()

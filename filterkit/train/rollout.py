@@ -27,6 +27,7 @@ from torch import Tensor, nn
 
 from filterkit.data.sample import Clip
 from filterkit.errors import RecipeError, RecipeIssue
+from filterkit.filter.interfaces import teacher_flow
 from filterkit.filter.state import Depth, Features, StepOutputs
 from filterkit.geometry import backward_warp, forward_warp, invert_pose, rigid_flow, upsample_flow
 
@@ -225,13 +226,11 @@ class Rollout:
         def compute() -> Tensor:
             teacher = self.teacher  # present: check_stage asks for one
             source = self.flow_source_image(t, term)[0].detach()
-            extra = {}
-            if getattr(teacher, "needs_clip", False):
-                warped = self.outputs[t].ego_warped is not None
-                extra = {"clip": self.clip, "pair": (t - 1, t),
-                         "source_warp": self.ego_displacement(t, term) if warped else None}
-            with torch.no_grad(), full_precision(source):
-                return teacher(source, self.clip.images[:, t], **extra).float()
+            warp = None
+            if getattr(teacher, "needs_clip", False) and self.outputs[t].ego_warped is not None:
+                warp = self.ego_displacement(t, term)
+            with full_precision(source):
+                return teacher_flow(teacher, source, self.clip.images[:, t], self.clip, (t - 1, t), warp)
 
         return self._cached(("teacher_flow", t), compute)
 
