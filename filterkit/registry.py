@@ -194,7 +194,7 @@ def _validated(entry: PluginEntry, obj: object) -> type:
     args = getattr(obj, "Args", None)
     if not (isinstance(args, type) and issubclass(args, BaseModel)):
         raise PluginLoadError(f"{entry.target}: the class {obj.__name__} has no `Args` pydantic model (a nested "
-                              f"class deriving from filterkit.registry.PluginArgs)")
+                              f"class, e.g. deriving from filterkit.registry.PluginArgs)")
     return obj
 
 
