@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import difflib
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 
@@ -44,6 +44,13 @@ class RecipeError(FilterkitError):
     def __init__(self, issues: Iterable[RecipeIssue]):
         self.issues = list(issues)
         super().__init__("\n".join(str(i) for i in self.issues))
+
+    def located(self, path: str | Path | None) -> RecipeError:
+        """The same issues, those without a file put in ``path`` (checks after validation know the field, their
+        caller knows the file); itself when ``path`` is None."""
+        if path is None:
+            return self
+        return RecipeError([replace(i, file=i.file or Path(path)) for i in self.issues])
 
 
 def close_matches(name: str, choices: Iterable[str]) -> list[str]:

@@ -22,7 +22,7 @@ from tqdm import tqdm
 from filterkit.api import load_model
 from filterkit.data.sample import collate_clips
 from filterkit.environment import environment
-from filterkit.errors import ComponentNotFound, DataError, FilterkitError
+from filterkit.errors import ComponentNotFound, DataError, FilterkitError, RecipeError
 from filterkit.eval.flows import ground_truth_teachers, has_flow_ground_truth, sequence_flows, tc_teacher
 from filterkit.eval.meters import ModelMeters, PanelFrame, References
 from filterkit.eval.report import add_shared_class_tc, summary, write_results
@@ -103,7 +103,8 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
         CheckpointError: a checkpoint cannot be loaded.
         RecipeError: the evaluation protocol is inconsistent (e.g. TC with the residual-flow teacher).
     """
-    recipe = load_recipe(recipe) if isinstance(recipe, str | Path) else recipe
+    recipe_path = recipe if isinstance(recipe, str | Path) else None
+    recipe = load_recipe(recipe) if recipe_path is not None else recipe
     spec, split = recipe.eval, split or recipe.eval.split
     out = Path(out) if out is not None else Path(recipe.output.dir) / "eval"
     checkpoints = [Path(c) for c in checkpoints]
@@ -123,7 +124,10 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
     meters = {name: ModelMeters(r.model.num_classes, r.model.min_depth, r.model.max_depth, tc_options)
               for name, (_, r, _) in zip(names, models)}
     first = collate_clips([dataset[0]])
-    teacher, teacher_name = tc_teacher(spec.flow_teacher, first)
+    try:
+        teacher, teacher_name = tc_teacher(spec.flow_teacher, first)
+    except RecipeError as exc:
+        raise exc.located(recipe_path) from None
     teacher = teacher.to(dev)
     ground_truth = None
     if has_flow_ground_truth(first):

@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -137,9 +136,7 @@ def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | Non
         with _numerics(ctx.device):
             return _train_stages(run, recipe, indices, resume, init)
     except RecipeError as exc:  # the stage checks know the field, the caller knows the file
-        if recipe_path is None:
-            raise
-        raise RecipeError([replace(i, file=i.file or Path(recipe_path)) for i in exc.issues]) from None
+        raise exc.located(recipe_path) from None
     finally:
         dist.teardown(ctx)
 
