@@ -4,15 +4,16 @@ A checkpoint is one ``torch.save`` file of plain containers and tensors, so ``to
 reads it without running any pickled code::
 
     {"format": "filterkit-checkpoint/1",
-     "stage": "geometry", "stage_index": 0, "step": 200, "steps": 2000, "complete": False,
+     "stage": "geometry", "stage_index": 0, "step": 200, "steps": 2000, "skipped": 0, "complete": False,
      "model": model.state_dict(), "module_prefixes": {"image_encoder": "encoder", ...},
      "optimizer": ..., "scheduler": ..., "rng": [one RNG state per rank], "world_size": 2,
      "recipe": "<the resolved recipe as YAML>", "recipe_hash": "<sha256 of it>"}
 
 It is written to a temporary file in the same folder, flushed and ``fsync``-ed, then renamed over the target with
 ``os.replace`` (atomic on POSIX), and the folder is ``fsync``-ed: a kill at any moment leaves either the previous
-file or the new one, never half of one. :func:`find_resumable` still tries every candidate, newest first, and skips
-files that do not load (a disk that filled up, a copy cut short).
+file or the new one, never half of one (and the temporary files of killed writers are deleted at the next write).
+:func:`find_resumable` still tries every candidate, newest first, and skips files that do not load (a disk that
+filled up, a copy cut short). ``skipped`` counts the steps before ``step`` that a non-finite loss skipped.
 """
 
 from __future__ import annotations

@@ -59,6 +59,7 @@ class Stage:
         objective: the loss terms as a module; ``trainer`` is the same, DDP-wrapped when several processes train.
         batches: this rank's batches from the first step to run on.
         start: steps already done.
+        skipped: how many of them were skipped (a non-finite loss with ``on_nonfinite: skip``).
     """
 
     index: int
@@ -70,6 +71,7 @@ class Stage:
     trainer: nn.Module
     batches: Iterator[Clip]
     start: int
+    skipped: int
 
 
 def stage_teacher(spec, device: torch.device) -> nn.Module | None:
@@ -114,8 +116,9 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     trainer = dist.wrap(objective, ctx, find_unused_parameters=bool(paths.unused))
     if resume_from is not None:
         restore_rng(resume_from, run, index, write)
+    skipped = int(resume_from.get("skipped", 0)) if resume_from is not None else 0
     return Stage(index, spec, freezing, optimizer, scheduler, objective, trainer,
-                 itertools.chain([first], batches), start)
+                 itertools.chain([first], batches), start, skipped)
 
 
 def _nonfinite(stage: Stage, step: int, terms: dict[str, torch.Tensor]) -> FilterkitError:
@@ -141,7 +144,7 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
     """
     ctx, spec, out = run.ctx, stage.spec, run.recipe.output
     weights = active_terms(spec)
-    meter, skipped, last = TermMeter(tuple(weights), ctx.device), 0, {}
+    meter, skipped, last = TermMeter(tuple(weights), ctx.device), stage.skipped, {}
     began = tick = time.perf_counter()
     for step, clip in zip(range(stage.start, spec.steps), stage.batches):
         clip = clip.to(ctx.device, non_blocking=True)
@@ -171,9 +174,9 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
             progress.log(done, last)
             tick = now
         if done % out.checkpoint_every == 0 or done == spec.steps:
-            save_stage(run, model, stage.index, done, stage.optimizer, stage.scheduler)
+            save_stage(run, model, stage.index, done, skipped, stage.optimizer, stage.scheduler)
     if stage.start >= spec.steps:  # resumed past the end of a stage whose recipe now has fewer steps
-        save_stage(run, model, stage.index, stage.start, stage.optimizer, stage.scheduler)
+        save_stage(run, model, stage.index, stage.start, skipped, stage.optimizer, stage.scheduler)
     return {"wall_s": time.perf_counter() - began, "skipped": skipped, "loss": last}
 
 

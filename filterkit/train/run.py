@@ -70,18 +70,19 @@ def seed_stage(seed: int, index: int, rank: int) -> None:
     torch.manual_seed(state)
 
 
-def _payload(run: Run, model: nn.Module, index: int, step: int, optimizer, scheduler, rng: list) -> dict:
+def _payload(run: Run, model: nn.Module, index: int, step: int, skipped: int, optimizer, scheduler, rng: list) -> dict:
     spec = run.recipe.stages[index]
     return {
         "format": ckpt.FORMAT, "stage": spec.name, "stage_index": index, "step": step, "steps": spec.steps,
-        "complete": step >= spec.steps, "model": model.state_dict(), "module_prefixes": ckpt.module_prefixes(model),
-        "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": rng,
+        "skipped": skipped, "complete": step >= spec.steps, "model": model.state_dict(),
+        "module_prefixes": ckpt.module_prefixes(model), "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(), "rng": rng,
         "world_size": run.ctx.world_size, "recipe": run.recipe_yaml, "recipe_hash": run.recipe_hash,
     }
 
 
-def save_stage(run: Run, model: nn.Module, index: int, step: int, optimizer, scheduler) -> None:
-    """Writes the stage's checkpoint after ``step`` steps; every rank calls it.
+def save_stage(run: Run, model: nn.Module, index: int, step: int, skipped: int, optimizer, scheduler) -> None:
+    """Writes the stage's checkpoint after ``step`` steps, ``skipped`` of them skipped; every rank calls it.
 
     A step checkpoint replaces the oldest of the :data:`KEEP_STEP_CHECKPOINTS` kept; ``final.pt``, after the last
     step, replaces them all.
@@ -92,7 +93,7 @@ def save_stage(run: Run, model: nn.Module, index: int, step: int, optimizer, sch
     complete = step >= run.recipe.stages[index].steps
     folder = run.stage_folder(index)
     name = ckpt.FINAL_NAME if complete else ckpt.STEP_NAME.format(step=step)
-    ckpt.save_atomic(_payload(run, model, index, step, optimizer, scheduler, rng), folder / name)
+    ckpt.save_atomic(_payload(run, model, index, step, skipped, optimizer, scheduler, rng), folder / name)
     ckpt.prune_step_checkpoints(folder, 0 if complete else KEEP_STEP_CHECKPOINTS)
 
 

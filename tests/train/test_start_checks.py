@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import pathlib
 
 import pytest
 import torch
@@ -10,6 +11,7 @@ import torch
 from filterkit.errors import FilterkitError, RecipeError
 from filterkit.recipe.load import load_recipe
 from filterkit.train import objectives
+from filterkit.train.checkpoint import save_atomic
 from filterkit.train.engine import _build_model, train
 from filterkit.train.loop import run_stage
 
@@ -67,5 +69,11 @@ def test_nonfinite_loss_skipped_and_counted(tiny_recipe, monkeypatch):
     result = train(load_recipe(path), path, stage=1)
     assert result["stages"][stage.name]["skipped"] == 1
     final = torch.load(result["final_checkpoint"], weights_only=True)
-    assert final["step"] == 3 and all(torch.isfinite(v).all() for v in final["model"].values()
-                                      if v.is_floating_point())
+    assert final["step"] == 3 and final["skipped"] == 1 and all(torch.isfinite(v).all() for v in
+                                                                 final["model"].values() if v.is_floating_point())
+    # resumed after the skip, the run goes on counting it
+    folder = pathlib.Path(result["final_checkpoint"]).parent
+    save_atomic({**final, "step": 2, "complete": False}, folder / "step_0000002.pt")
+    (folder / "final.pt").unlink()
+    resumed = train(load_recipe(path), path, stage=1, resume=True)
+    assert resumed["stages"][stage.name]["skipped"] == 1
