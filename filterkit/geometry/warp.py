@@ -80,8 +80,9 @@ def _zbuffer(depth: torch.Tensor, M: torch.Tensor, e: torch.Tensor, min_depth: f
         uv = torch.addcmul((S @ e)[..., None], _affine_in_pixels(S @ M, H, W), depth)
         uv.div_(z)  # where z <= min_depth this may be inf or nan: those points are dropped below
         uv[:, 0].clamp_(0, W + 1)
-        uv[:, 1].clamp_(0, H + 1).floor_()
-        target = torch.add(uv[:, 0], uv[:, 1], alpha=W + 2).view(B, H * W).long()  # truncation floors u >= 0
+        uv[:, 1].clamp_(0, H + 1)
+        uv.floor_()  # before the sum: whole numbers stay exact in float32 up to 2^24, a fraction beside 2^20 does not
+        target = torch.add(uv[:, 0], uv[:, 1], alpha=W + 2).view(B, H * W).long()
         target.masked_fill_(z.view(B, H * W) <= min_depth, 0)  # behind the camera: onto the ring's corner
         if z.requires_grad:
             depth_bits = z.view(B, H * W).float().view(torch.int32).long()
@@ -109,8 +110,8 @@ def _fill_cracks(zbuf: torch.Tensor, tolerance: float = 0.05) -> torch.Tensor:
     ones, are nearer than it by more than ``tolerance`` (relative; an empty pixel is infinitely far). A
     disocclusion two or more pixels wide is bordered on one side only and stays a hole (a corner of such a hole has
     one nearer diagonal pair, not two); a far surface seen through a one-pixel gap is closed over. A crack takes the
-    nearest point among its 8 neighbours, the z-buffer's own rule. The image's outermost pixels, which have no
-    neighbour beyond, are left as they are.
+    nearest point among its 8 neighbours, the z-buffer's own rule. On the image's outermost pixels only the pair
+    along the border can find a crack (the empty ring lies beyond them).
 
     Args:
         zbuf: ``(B, H + 2, W + 2)`` z-buffer with an empty one-pixel ring (see :func:`_zbuffer`).
@@ -257,8 +258,8 @@ def backward_warp(src: torch.Tensor, flow: torch.Tensor, mode: str = "bilinear")
         warped = warped * inside
     else:
         with torch.no_grad():
-            u = grid[:, 0].add(1.0).mul_(W / 2).sub_(0.5).round_().clamp_(0, W - 1)
-            v = grid[:, 1].add(1.0).mul_(H / 2).sub_(0.5).round_().clamp_(0, H - 1)
+            u = grid[:, 0].add(1.0).mul_(W / 2).floor_().clamp_(0, W - 1)  # floor(x + 0.5), as the forward warp
+            v = grid[:, 1].add(1.0).mul_(H / 2).floor_().clamp_(0, H - 1)  # rounds: half a pixel goes up
             index = torch.add(u, v, alpha=W).long().view(B, 1, H * W).expand(-1, src.shape[1], -1)
         warped = src.reshape(B, src.shape[1], H * W).gather(2, index).view_as(src).masked_fill(~inside, 0)
     return (warped.squeeze(1) if labels else warped), inside.to(flow.dtype)
@@ -281,7 +282,7 @@ def rigid_flow(depth: torch.Tensor, T: torch.Tensor, K: torch.Tensor, min_depth:
         ``(B, 2, H, W)`` flow ``(dx, dy)`` in pixels.
     """
     B, _, H, W = check_shape("depth", depth, "B 1 H W")
-    check_shape("T", T, "B 4 4")
+    check_same("batch size", depth=B, T=check_shape("T", T, "B 4 4")[0], K=check_shape("K", K, "B 3 3")[0])
     points = backproject(depth, K).reshape(B, 3, H * W)
     moved = (T[:, :3, :3] @ points + T[:, :3, 3:]).view(B, 3, H, W)
     pixels, _ = project(moved, K, min_depth)
@@ -327,7 +328,7 @@ def upsample_flow(flow: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     Returns:
         ``(B, 2, H, W)`` flow in pixels of the ``H x W`` grid (``dx * W / w``, ``dy * H / h``).
     """
-    h, w = flow.shape[-2:]
+    _, _, h, w = check_shape("flow", flow, "B 2 h w")
     if (h, w) == tuple(size):
         return flow
     scale = flow.new_tensor([size[1] / w, size[0] / h]).view(1, 2, 1, 1)

@@ -56,6 +56,12 @@ def test_nearest_on_features_picks_the_nearest_pixel():
     torch.testing.assert_close(warped[..., 1:], src[..., :-1])
 
 
+def test_nearest_rounds_half_a_pixel_up_as_the_forward_warp_does():
+    labels = torch.arange(4).view(1, 1, 4).expand(1, 3, 4)
+    warped, _ = backward_warp(labels, constant_flow(0.5, 0.0, H=3, W=4), mode="nearest")
+    assert warped[0, 0].tolist() == [1, 2, 3, 3]  # each label moves by one; the last samples the image's edge
+
+
 def test_gradcheck():
     g = torch.Generator().manual_seed(0)
     src = torch.rand(2, 3, 5, 6, generator=g, dtype=torch.float64, requires_grad=True)
@@ -79,6 +85,8 @@ def test_rigid_flow_of_a_translation_is_f_t_over_z():
     flow = rigid_flow(torch.full((1, 1, 6, 8), 4.0), translation(0.2, -0.4, 0.0), K)
     torch.testing.assert_close(flow, constant_flow(1.0, -2.0, H=6, W=8))
     torch.testing.assert_close(rigid_flow(torch.rand(1, 1, 6, 8) + 1, torch.eye(4)[None], K), torch.zeros(1, 2, 6, 8))
+    with pytest.raises(ValueError, match=r"^batch size must agree: depth=2, T=3, K=1"):
+        rigid_flow(torch.ones(2, 1, 6, 8), torch.eye(4).repeat(3, 1, 1), K)
 
 
 def test_rigid_flow_and_backward_warp_match_kornia_warp_frame_depth():

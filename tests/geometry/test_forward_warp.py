@@ -50,6 +50,13 @@ def test_integer_shift_of_a_plane_is_exact_and_leaves_holes_at_the_border():
     assert warped[..., -2:].eq(0).all() and warped[..., -1:, :].eq(0).all()
 
 
+def test_a_sub_half_pixel_shift_keeps_every_pixel_at_cityscapes_size():
+    H, W, Z, f = 512, 1024, 4.0, 20.0  # indices of the z-buffer beyond 2^19, where float32 steps by 1/16
+    src = torch.rand(1, 1, H, W)
+    _, valid = forward_warp(src, torch.full((1, 1, H, W), Z), translation(0.49 * Z / f, 0.0, 0.0), pinhole(H, W, f))
+    assert valid.eq(1).all()  # each point lands 0.49 px right of its pixel, which it keeps
+
+
 @pytest.mark.parametrize("tz", [0.4, -0.6, -1.9])  # away from the plane, towards it (x1.14), and x1.6
 def test_translated_plane_equals_the_analytic_image(tz):
     H, W, Z = 24, 32, 5.0
