@@ -99,6 +99,13 @@ def as_frame(frame: Tensor | np.ndarray) -> Tensor:
     return frame
 
 
+def _camera_matrix(K: Tensor) -> Tensor:
+    """``(1, 3, 3)`` float intrinsics from a ``(3, 3)`` (or ``(1, 3, 3)``) matrix."""
+    if K.numel() != 9:
+        raise ValueError(f"K: expected (3, 3) intrinsics in pixels, got shape {tuple(K.shape)}")
+    return K.reshape(1, 3, 3).float()
+
+
 class OnlineFilter:
     """A trained filter run online on one video, one frame per :meth:`step`.
 
@@ -114,15 +121,16 @@ class OnlineFilter:
     def __init__(self, model: nn.Module, recipe: BaseModel, K: Tensor | None = None, *, decode_stages: bool = False):
         self.model, self.recipe, self.decode_stages = model, recipe, decode_stages
         self.device = next(model.parameters()).device
-        self.K = None if K is None else K.reshape(1, 3, 3).float()
+        self.K = None if K is None else _camera_matrix(K)
         self.state: FilterState | None = None
+        self.size: tuple[int, int] | None = None  # of the video's frames, set by its first
 
     def reset(self) -> None:
         """Forgets the state: the next frame starts a new video."""
-        self.state = None
+        self.state, self.size = None, None
 
     def _intrinsics(self, K: Tensor | None, size: tuple[int, int]) -> Tensor:
-        K = self.K if K is None else K.reshape(1, 3, 3).float()
+        K = self.K if K is None else _camera_matrix(K)
         if K is None:
             if needs_intrinsics(self.model):
                 raise ValueError("this filter warps with depth and ego-motion and needs the camera intrinsics: "
@@ -137,7 +145,7 @@ class OnlineFilter:
 
         Args:
             frame: ``(3, H, W)`` float in ``[0, 1]`` or ``(H, W, 3)`` uint8 RGB; ``H`` and ``W`` divisible by the
-                filter's stride.
+                filter's stride, and the size of the video's first frame.
             K: ``(3, 3)`` intrinsics of this frame, overriding those given at load time.
 
         Returns:
@@ -145,9 +153,14 @@ class OnlineFilter:
             ``residual_flow``, ``update_gate`` at the state stride, None on the first frame).
         """
         x = as_frame(frame).to(self.device)
-        K = self._intrinsics(K, tuple(x.shape[-2:]))
+        size = tuple(x.shape[-2:])
+        if self.state is not None and size != self.size:
+            raise ValueError(f"frame: {size[0]}x{size[1]}, but this video's frames are {self.size[0]}x{self.size[1]}; "
+                             "call reset() before the frames of another video")
+        K = self._intrinsics(K, size)
         if self.state is None:
             out, self.state = self.model.init(x, K)
+            self.size = size
         else:
             out, self.state = self.model.step(x, K, self.state, decode_propagated=self.decode_stages,
                                               decode_ego=self.decode_stages)

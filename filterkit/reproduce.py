@@ -90,7 +90,7 @@ def reproduce(out: Path, *, ablations: bool = False, recipes: Path = RECIPES, lo
     (out / "results.json").write_text(json.dumps(summary, indent=2))
     table = markdown_table(results)
     (out / "results.md").write_text(_report(table, summary))
-    print(table)
+    log(table)
     for warning in summary["warnings"]:
         log(f"reproduce: warning: {warning}")
     log(f"reproduce: total {summary['wall_time_s']['total']:.0f} s; wrote {out / 'results.md'}, "

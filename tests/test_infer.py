@@ -119,6 +119,12 @@ def test_load_api_steps_frame_by_frame(workspace):
         load(workspace["filter"], device="cpu").step(workspace["images"][0])
     with pytest.raises(ValueError, match="frame: expected"):
         online.step(torch.zeros(2, 3, H, W))
+    with pytest.raises(ValueError, match=rf"frame: {H // 2}x{W}, but this video's frames are {H}x{W}; call reset"):
+        online.step(workspace["images"][0][:, : H // 2])  # another video's frames, without reset()
+    online.reset()
+    assert online.step(workspace["images"][0][:, : H // 2]).pose is None
+    with pytest.raises(ValueError, match=r"K: expected \(3, 3\) intrinsics in pixels, got shape \(4,\)"):
+        load(workspace["filter"], intrinsics=torch.tensor([100.0, 100.0, 63.5, 31.5]), device="cpu")
 
 
 def test_argument_parsers():

@@ -1,4 +1,4 @@
-"""The interfaces a component plugin implements (DESIGN.md, "Core and plugins").
+"""The interfaces a component plugin implements (docs/plugins.md).
 
 A plugin is an ``nn.Module`` subclass of one of these classes with a pydantic ``Args`` model (a
 :class:`filterkit.registry.PluginArgs`). :func:`filterkit.filter.build.build_filter` builds it as

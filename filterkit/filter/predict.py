@@ -1,4 +1,4 @@
-"""Predict steps: move the previous scene state into the present (DESIGN.md, "The shape").
+"""Predict steps: move the previous scene state into the present (docs/model.md, "Predict steps and fusions").
 
 A filter's predict steps are a list in its recipe, run in order; each gets what the previous ones produced. The
 paper's filter is ``[ego, object]``; its ablations are ``[]`` (per-frame), ``[flow]`` (flow-only) and ``[ego]``

@@ -212,7 +212,7 @@ class StructuredFilter(nn.Module):
         unknown = set(fused.intermediates) - INTERMEDIATES
         if unknown:
             raise ValueError(f"fusion {type(self.feature_fusion).__name__} reported unknown intermediates "
-                             f"{sorted(unknown)}")
+                             f"{sorted(unknown)}; known: {sorted(INTERMEDIATES)}")
         decoded = features if skips is None else replace(features, skips=skips)
         out = StepOutputs(
             logits=self.decode_segmentation(fused.state, decoded) if decode_segmentation else None,  # D_seg(s_t, k_t)

@@ -1,7 +1,9 @@
 """Depth regularisation and the depth decoder's disparity-to-depth mapping (paper eq. ``geom loss``, appendix).
 
-``L_Reg = |d_x D*| exp(-|d_x I|) + |d_y D*| exp(-|d_y I|)`` on the mean-normalised disparity ``D* = D / mean(D)``,
-the edge-aware smoothness of Godard et al. 2017 as monodepth2 (``layers.get_smooth_loss``) computes it.
+``L_Reg = |d_x d*| exp(-|d_x I|) + |d_y d*| exp(-|d_y I|)`` on the mean-normalised disparity ``d* = d / mean(d)``,
+the edge-aware smoothness of Godard et al. 2017 as monodepth2 (``layers.get_smooth_loss``) computes it. The training
+stages give it the inverse depth ``d = 1 / D``, as Godard et al. smooth it, not the decoder's sigmoid that the paper
+calls a disparity (``train/objectives.py``, ``smoothness``).
 """
 
 from __future__ import annotations
@@ -14,13 +16,13 @@ from filterkit.geometry.shapes import check_same, check_shape
 def edge_aware_smoothness(disp: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
     """Edge-aware smoothness of the mean-normalised disparity (the paper's ``L_Reg``).
 
-    Disparity gradients are penalised except where the image has edges: ``|d_x D*|`` is weighted by
+    Disparity gradients are penalised except where the image has edges: ``|d_x d*|`` is weighted by
     ``exp(-|d_x I|)`` with the image gradient averaged over colour channels, and likewise in y; each term is
     averaged over its pixels and the two are summed. Dividing by the mean disparity of each image makes the term
     blind to the scale of the disparity, which self-supervision does not fix.
 
     Args:
-        disp: ``(B, 1, H, W)`` disparity (inverse depth ``1 / D`` in the paper's words).
+        disp: ``(B, 1, H, W)`` disparity, e.g. the inverse depth ``1 / D``.
         image: ``(B, C, H, W)`` image the disparity belongs to.
 
     Returns:

@@ -225,7 +225,8 @@ def recipe_model(registry: Registry | None = None) -> type[BaseModel]:
     model = create_model(
         "ModelSpec",
         __base__=Strict,
-        __doc__="The filter: its components, its predict steps and its fusion (DESIGN.md, 'The shape').",
+        __doc__="The filter: its components, its predict steps and its fusion (docs/model.md, 'Predict steps and "
+                "fusions').",
         num_classes=(int, Field(19, gt=0)),
         min_depth=(float, Field(0.1, gt=0)),
         max_depth=(float, Field(100.0, gt=0)),
