@@ -33,6 +33,7 @@ from filterkit.bench.train_step import random_clip, training_step
 from filterkit.environment import cpu_name
 from filterkit.errors import FilterkitError
 from filterkit.filter.build import build_filter
+from filterkit.filter.summary import parameters_text
 from filterkit.recipe import load_recipe
 from filterkit.train.distributed import pick_device
 
@@ -149,10 +150,6 @@ def _fps(ms: float) -> float:
     return 1000.0 / ms if ms > 0 else float("inf")
 
 
-def _params(n: int) -> str:
-    return f"{n / 1e6:.2f}M" if n >= 1e5 else f"{n / 1e3:.1f}K" if n else "0"
-
-
 def format_table(result: dict[str, Any]) -> str:
     """The measurements as Markdown tables, like the paper's appendix tables."""
     H, W = result["size"]
@@ -161,11 +158,11 @@ def format_table(result: dict[str, Any]) -> str:
                                                                                  else ""),
              "", "| module | params | ms / frame | FPS |", "| --- | ---: | ---: | ---: |"]
     for name, row in result["modules"].items():
-        lines.append(f"| {name.replace('_', ' ')} | {_params(row['params'])} | {row['ms']:.2f} | {row['fps']:.1f} |")
+        lines.append(f"| {name.replace('_', ' ')} | {parameters_text(row['params'])} | {row['ms']:.2f} | {row['fps']:.1f} |")
     f, p = result["filter"], result["per_frame"]
     lines += [f"| (not in a module) | | {result['unattributed_ms']:.2f} | |",
-              f"| **filter** | {_params(f['params'])} | {f['ms']:.2f} | {f['fps']:.1f} |",
-              f"| per-frame (encoder + decoder) | {_params(p['params'])} | {p['ms']:.2f} | {p['fps']:.1f} |",
+              f"| **filter** | {parameters_text(f['params'])} | {f['ms']:.2f} | {f['fps']:.1f} |",
+              f"| per-frame (encoder + decoder) | {parameters_text(p['params'])} | {p['ms']:.2f} | {p['fps']:.1f} |",
               "", f"filter / per-frame: {result['ratio']:.2f}x", ""]
     memory = result["memory"]
     rows = [("inference (one clip)", memory["inference"])] + [

@@ -33,18 +33,19 @@ def module_parameters(model: StructuredFilter) -> dict[str, int]:
     return counts
 
 
-def _human(n: float) -> str:
-    return f"{n / 1e6:.2f}M" if n >= 1e6 else f"{n / 1e3:.1f}K"
+def parameters_text(n: float) -> str:
+    """A parameter count as the tables print it: ``2.36M``, ``120.0K``, ``0``."""
+    return f"{n / 1e6:.2f}M" if n >= 1e6 else f"{n / 1e3:.1f}K" if n else "0"
 
 
 def format_parameters(counts: dict[str, int], reference: dict[str, float] | None = None) -> str:
     """A text table of :func:`module_parameters`, with a reference column (e.g. ``PAPER_PARAMETERS[...]``)."""
     rows = [("module", "parameters") + (("paper", "ours / paper") if reference else ())]
     for name, n in counts.items():
-        row = (name, _human(n))
+        row = (name, parameters_text(n))
         if reference:
             ref = reference.get(name, 0)
-            row += (_human(ref), f"{n / ref:.2f}" if ref else "-")
+            row += (parameters_text(ref), f"{n / ref:.2f}" if ref else "-")
         rows.append(row)
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     return "\n".join("  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
