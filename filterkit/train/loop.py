@@ -97,9 +97,10 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     optimizer = build_optimizer(freezing.parameters, spec.optimizer)
     scheduler = build_scheduler(optimizer, spec)
     objective = StageObjective(model, spec, stage_teacher(spec, ctx.device), loc)
-    start = 0
+    start = skipped = 0
     if resume_from is not None:
         start = restore_stage(model, optimizer, scheduler, resume_from, run, write)
+        skipped = int(resume_from.get("skipped", 0))
         write(f"resuming stage {index + 1} {spec.name!r} at step {start} from {resume_from['path']}")
     else:
         seed_stage(recipe.seed, index, ctx.rank)
@@ -116,7 +117,6 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     trainer = dist.wrap(objective, ctx, find_unused_parameters=bool(paths.unused))
     if resume_from is not None:
         restore_rng(resume_from, run, index, write)
-    skipped = int(resume_from.get("skipped", 0)) if resume_from is not None else 0
     return Stage(index, spec, freezing, optimizer, scheduler, objective, trainer,
                  itertools.chain([first], batches), start, skipped)
 
