@@ -51,6 +51,25 @@ def depth_errors(pred: Tensor, gt: Tensor) -> dict[str, Tensor]:
     return errors
 
 
+def median(values: Tensor, dim: int | None = None) -> Tensor:
+    """The median as numpy computes it, the mean of the two middle values for an even count, NaN ignored.
+
+    ``torch.median`` returns the lower of the two; monodepth2's median scaling is ``np.median``.
+
+    Example:
+        >>> median(torch.tensor([1.0, 2.0, 4.0, 8.0])).item()
+        3.0
+    """
+    if dim is None:
+        return median(values.reshape(-1), 0)
+    ordered = values.sort(dim=dim).values  # NaN last
+    count = (~values.isnan()).sum(dim=dim, keepdim=True)
+    lower = ordered.gather(dim, ((count - 1) // 2).clamp(min=0))
+    upper = ordered.gather(dim, (count // 2).clamp(max=values.shape[dim] - 1))
+    middle = (lower + upper) / 2
+    return torch.where(count > 0, middle, torch.full_like(middle, float("nan"))).squeeze(dim)
+
+
 def layout_prior(depths: Tensor, valid: Tensor | None = None) -> Tensor:
     """The per-pixel median of training depth maps: the depth a model predicts if it learns only the layout.
 
@@ -59,8 +78,8 @@ def layout_prior(depths: Tensor, valid: Tensor | None = None) -> Tensor:
         valid: optional ``(N, 1, H, W)`` bool, False where a depth is missing.
 
     Returns:
-        ``(1, H, W)`` per-pixel median over the valid values (the lower of the two middle values for even counts);
-        pixels with no valid value get the median of all valid values.
+        ``(1, H, W)`` per-pixel :func:`median` over the valid values; pixels with no valid value get the median of
+        all valid values.
 
     Raises:
         ValueError: ``depths`` has the wrong shape or no valid value at all.
@@ -70,8 +89,8 @@ def layout_prior(depths: Tensor, valid: Tensor | None = None) -> Tensor:
     if not keep.any():
         raise ValueError("layout_prior: depths has no valid (positive) value")
     masked = torch.where(keep, depths, torch.full_like(depths, float("nan")))
-    prior = masked.nanmedian(dim=0).values
-    return torch.where(prior.isnan(), depths[keep].median(), prior)
+    prior = median(masked, dim=0)
+    return torch.where(prior.isnan(), median(depths[keep]), prior)
 
 
 def constant_depth(gt: Tensor) -> Tensor:
@@ -130,7 +149,7 @@ class DepthMetrics:
                 continue
             p, g = p[k], g[k]
             if self.median_scaling:
-                ratio = g.median() / p.median().clamp(min=1e-12)
+                ratio = median(g) / median(p).clamp(min=1e-12)
                 self.ratios.append(float(ratio))
                 p = p * ratio
             errors = depth_errors(p.clamp(self.min_depth, self.max_depth), g)
@@ -151,6 +170,6 @@ class DepthMetrics:
         result["images"] = n
         if self.median_scaling:
             ratios = torch.tensor(self.ratios, dtype=torch.float64)
-            result["scale_median"] = float(ratios.median()) if n else float("nan")
+            result["scale_median"] = float(median(ratios)) if n else float("nan")
             result["scale_std"] = float(ratios.std(correction=0)) if n else float("nan")
         return result

@@ -2,10 +2,12 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
 from filterkit.metrics import DEPTH_MEASURES, DepthMetrics, constant_depth, depth_errors, layout_prior
+from filterkit.metrics.depth import median
 
 GT = torch.tensor([[1.0, 2.0], [4.0, 8.0]]).view(1, 1, 2, 2)
 
@@ -72,7 +74,22 @@ def test_layout_prior_beats_a_constant_map_on_a_shared_layout():
     assert prior_meter.compute()["abs_rel"] == pytest.approx(0.0, abs=1e-6)  # the layout up to scale
     # a constant map scaled to the median (27.5 * 1.05) errs by |27.5 - r| / r averaged over the six rows r
     r = torch.linspace(5.0, 50.0, 6).double()
-    assert constant_meter.compute()["abs_rel"] == pytest.approx(float(((r.median() - r).abs() / r).mean()))
+    assert constant_meter.compute()["abs_rel"] == pytest.approx(float(((27.5 - r).abs() / r).mean()))
+
+
+def test_median_is_numpys_with_nan_ignored():
+    values = torch.tensor([[4.0, 1.0, float("nan"), 2.0], [3.0, 9.0, 5.0, 7.0], [0.5, 8.0, 1.5, float("nan")]])
+    assert median(values, dim=1).tolist() == np.nanmedian(values.numpy(), axis=1).tolist() == [2.0, 6.0, 1.5]
+    assert median(values.T, dim=0).tolist() == [2.0, 6.0, 1.5]
+    assert median(torch.full((2, 3), float("nan")), dim=1).isnan().all()
+    assert median(torch.tensor([1.0, 2.0, 4.0, 8.0])).item() == 3.0  # torch.median gives the lower, 2.0
+
+
+def test_median_scaling_uses_the_mean_of_the_two_middle_values():
+    gt = torch.tensor([1.0, 2.0, 4.0, 8.0]).view(1, 1, 1, 4)
+    meter = DepthMetrics(max_depth=80.0)
+    meter.update(torch.ones_like(gt), gt)
+    assert meter.compute()["scale_median"] == pytest.approx(3.0)
 
 
 def test_bad_input_is_reported():
