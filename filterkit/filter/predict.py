@@ -81,9 +81,10 @@ def apply_moves(moves: Sequence[Move | None], x: Tensor) -> tuple[Tensor, Tensor
         ValueError: a move is None (its step cannot move maps other than the state).
     """
     coverage = torch.ones_like(x[:, :1])
-    for move in moves:
+    for i, move in enumerate(moves):
         if move is None:
-            raise ValueError("a predict step cannot move maps other than the state (its PredictResult.move is None)")
+            raise ValueError(f"model.predict[{i}] cannot move maps other than the state (its PredictResult.move is "
+                             "None), so no later step can read a map of frame t-1 moved by it")
         x, covered = move(x)
         coverage = coverage * covered
     return x, coverage
