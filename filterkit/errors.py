@@ -88,5 +88,9 @@ class DataError(FilterkitError):
     """Input data that cannot be used: a missing or corrupt file, a clip too short, missing calibration."""
 
 
+class VideoEnded(DataError):
+    """A video that ends before the frame count its container reports (an estimate in some containers)."""
+
+
 class CheckpointError(FilterkitError):
     """A checkpoint that cannot be loaded into the model at hand."""

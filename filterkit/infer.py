@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from filterkit.api import OnlineFilter, load_model, needs_intrinsics
 from filterkit.data.frames import FramesArgs, FramesDataset, camera_json_places, default_camera_json
-from filterkit.errors import CheckpointError, DataError
+from filterkit.errors import CheckpointError, DataError, VideoEnded
 from filterkit.filter.state import StepOutputs
 from filterkit.geometry import upsample_flow
 from filterkit.viz import (
@@ -148,7 +148,8 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
         ``{"frames": n, "size": [H, W], "out": str, "video": str}``.
 
     Raises:
-        DataError: the input cannot be read, or the filter needs intrinsics and none are given.
+        DataError: the input cannot be read, or the filter needs intrinsics and none are given. A video that ends
+            before the frame count its container reports is filtered up to its last frame, with a note.
         CheckpointError: the checkpoint cannot be loaded, or point clouds are asked of a filter without a depth
             decoder.
     """
@@ -161,10 +162,16 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     video_path = out / "panels.mp4"
-    writer, size = None, None
+    writer, size, done = None, None, 0
     try:
         for index in tqdm(range(len(frames)), desc=f"infer {Path(input).name}", unit="frame", disable=not progress):
-            clip = frames[index]
+            try:
+                clip = frames[index]
+            except VideoEnded as error:
+                if index == 0:
+                    raise
+                tqdm.write(f"infer: {error}; it ends after {index} frames, all of them filtered")
+                break
             image, K = clip.images[0], clip.K
             size = [int(n) for n in image.shape[-2:]]
             step = online.step(image, K=K)
@@ -177,10 +184,11 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
                 if not writer.isOpened():
                     raise DataError(f"cannot write video {video_path} (OpenCV has no mp4v encoder here)")
             writer.write(cv2.cvtColor(panel, cv2.COLOR_RGB2BGR))
+            done += 1
     finally:
         if writer is not None:
             writer.release()
-    return {"frames": len(frames), "size": size, "out": str(out), "video": str(video_path)}
+    return {"frames": done, "size": size, "out": str(out), "video": str(video_path)}
 
 
 def main(args: argparse.Namespace) -> int:

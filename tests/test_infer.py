@@ -15,7 +15,8 @@ from tiny_checkpoints import PER_FRAME, one_thread, save_checkpoint, write_recip
 from filterkit.api import load
 from filterkit.arguments import add_infer_arguments, parse_intrinsics, parse_size
 from filterkit.data.synthetic.dataset import SyntheticArgs, SyntheticDataset
-from filterkit.errors import DataError
+from filterkit.data.io import VideoFile
+from filterkit.errors import DataError, VideoEnded
 from filterkit.infer import infer, main
 from filterkit.viz.panels import MIN_TILE_WIDTH, TITLE_HEIGHT
 
@@ -86,6 +87,30 @@ def test_infer_reads_a_video_file_and_resizes(workspace, tmp_path):
                     intrinsics=(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])))
     assert summary["size"] == [H, W]  # 68 x 134 floored to the stride 8
     assert sorted(p.name for p in (out / "seg").iterdir()) == ["000000.png", "000001.png", "000002.png"]
+
+
+def test_a_video_shorter_than_its_container_reports_is_filtered_to_its_end(workspace, tmp_path, monkeypatch, capsys):
+    video_path = tmp_path / "drive.avi"
+    writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
+    for image in workspace["images"]:
+        writer.write(cv2.cvtColor((image.permute(1, 2, 0) * 255).round().byte().numpy(), cv2.COLOR_RGB2BGR))
+    writer.release()
+    reported = VideoFile.__init__
+
+    def overestimated(self, path):  # as variable-frame-rate containers do
+        reported(self, path)
+        self.num_frames += 2
+
+    monkeypatch.setattr(VideoFile, "__init__", overestimated)
+    K = workspace["K"]
+    summary = infer(workspace["filter"], video_path, tmp_path / "out", progress=False,
+                    intrinsics=(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])))
+    assert summary["frames"] == FRAMES
+    assert len(list((tmp_path / "out" / "seg").iterdir())) == FRAMES
+    assert (f"cannot decode frame {FRAMES} of video file, whose container reports {FRAMES + 2} frames: {video_path}; "
+            f"it ends after {FRAMES} frames") in capsys.readouterr().out
+    with pytest.raises(VideoEnded, match=f"frame {FRAMES + 1} of video file"):  # training still refuses it
+        VideoFile(video_path).read([FRAMES + 1])
 
 
 def test_missing_intrinsics_is_a_clear_error_only_when_needed(workspace, tmp_path):

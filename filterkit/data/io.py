@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from filterkit.errors import DataError
+from filterkit.errors import DataError, VideoEnded
 
 
 def _read_bytes(path: Path, what: str) -> bytes:
@@ -227,7 +227,9 @@ class VideoFile:
             ``(len(indices), 3, H, W)`` float32 RGB in ``[0, 1]``.
 
         Raises:
-            DataError: a frame cannot be decoded (the message names the file and the frame index).
+            VideoEnded: a frame after the first read cannot be decoded: the stream ends before the count its
+                container reports (or is corrupt there; OpenCV does not tell the two apart).
+            DataError: the first frame read cannot be decoded (the message names the file and the frame index).
         """
         first, last = min(indices), max(indices)
         if self._capture is None or self._next != first:
@@ -240,7 +242,9 @@ class VideoFile:
             ok, bgr = self._capture.read()
             if not ok:
                 self.close()
-                raise DataError(f"cannot decode frame {index} of video file ({self.num_frames} frames): {self.path}")
+                error = VideoEnded if index > 0 else DataError
+                raise error(f"cannot decode frame {index} of video file, whose container reports {self.num_frames} "
+                            f"frames: {self.path}")
             decoded[index] = bgr
         self._next = last + 1
         frames = np.stack([decoded[i][..., ::-1] for i in indices])
