@@ -106,6 +106,16 @@ def test_errors_are_located_in_the_file_that_holds_the_value(tmp_path, registry)
     assert f"{child.resolve()}:2: seed: input should be a valid integer" in issues[0]
 
 
+def test_checks_across_fields_are_located_at_their_section_in_the_file_that_sets_it(tmp_path, registry):
+    write(tmp_path, "base.yaml", VALID)
+    child = write(tmp_path, "child.yaml", "extends: base.yaml\nmodel:\n  min_depth: 200.0\n")
+    [issue] = issues_of(child, registry)
+    assert issue == f"{child.resolve()}:2: model: max_depth (100.0) must be larger than min_depth (200.0)"
+    twice = write(tmp_path, "twice.yaml", VALID.replace("name: second", "name: first"))
+    [issue] = issues_of(twice, registry)
+    assert issue == f"{twice.resolve()}:13: stages: stage names must be unique, got ['first', 'first']"
+
+
 def test_extends_cycle_is_an_error(tmp_path, registry):
     write(tmp_path, "a.yaml", "extends: b.yaml\n")
     write(tmp_path, "b.yaml", "extends: a.yaml\n")

@@ -189,6 +189,19 @@ def _member(group: str, name: str, registry: Registry) -> type[BaseModel]:
     )
 
 
+def _depth_range(model: Any) -> Any:
+    if model.max_depth <= model.min_depth:
+        raise ValueError(f"max_depth ({model.max_depth}) must be larger than min_depth ({model.min_depth})")
+    return model
+
+
+def _unique_stage_names(stages: list) -> list:
+    names = [s.name for s in stages]
+    if len(set(names)) != len(names):
+        raise ValueError(f"stage names must be unique, got {names}")
+    return stages
+
+
 def _default_args(args_model: type[BaseModel]) -> bool:
     return all(not f.is_required() for f in args_model.model_fields.values())
 
@@ -225,6 +238,7 @@ def recipe_model(registry: Registry | None = None) -> type[BaseModel]:
     model = create_model(
         "ModelSpec",
         __base__=Strict,
+        __validators__={"depth_range": model_validator(mode="after")(_depth_range)},
         __doc__="The filter: its components, its predict steps and its fusion (docs/model.md, 'Predict steps and "
                 "fusions').",
         num_classes=(int, Field(19, gt=0)),
@@ -250,18 +264,10 @@ def recipe_model(registry: Registry | None = None) -> type[BaseModel]:
     stage = create_model("Stage", __base__=StageSpec, flow_teacher=(c["flow_teachers"] | None, None))
     evaluation = create_model("Eval", __base__=EvalSpec, flow_teacher=(c["flow_teachers"] | None, None))
 
-    def unique_stage_names(recipe: Any) -> Any:
-        names = [s.name for s in recipe.stages]
-        if len(set(names)) != len(names):
-            raise ValueError(f"stage names must be unique, got {names}")
-        if recipe.model.max_depth <= recipe.model.min_depth:
-            raise ValueError("model.max_depth must be larger than model.min_depth")
-        return recipe
-
     return create_model(
         "Recipe",
         __base__=Strict,
-        __validators__={"unique_stage_names": model_validator(mode="after")(unique_stage_names)},
+        __validators__={"unique_stage_names": field_validator("stages")(_unique_stage_names)},
         seed=(int, 0),
         device=(Literal["auto", "cpu", "cuda"], "auto"),
         model=(model, ...),
