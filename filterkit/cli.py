@@ -129,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/main", help="output folder (a killed run continues when run again)")
     p.add_argument("--ablations", action="store_true", help="also train and compare convgru, flow_only, geom_only")
     p.add_argument("--recipes", help="folder with mcds_vss.yaml, per_frame.yaml (and the ablations); default: "
-                                     "recipes/synthetic")
+                                     "recipes/synthetic, installed with filterkit")
 
     p = _parser(sub, "summary", "Build the recipe's model (no data) and count the parameters of each paper module.",
                 "filterkit summary recipes/cityscapes/mcds_vss_r18.yaml --json", _summary)

@@ -18,12 +18,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+import filterkit_recipes
 from filterkit.environment import describe
 from filterkit.eval.report import SUMMARY_COLUMNS, markdown_table
 from filterkit.recipe import load_recipe
 from filterkit.viz.curves import plot_loss_curves
 
-RECIPES = Path(__file__).resolve().parents[1] / "recipes" / "synthetic"
+#: The synthetic recipes as installed (the repository's ``recipes/synthetic``, package ``filterkit_recipes``).
+RECIPES = Path(filterkit_recipes.__file__).parent / "synthetic"
 FILTER = "mcds_vss"
 ABLATIONS = ("convgru", "flow_only", "geom_only")
 NAMES = {"per_frame": "per-frame", "mcds_vss": "MCDS-VSS", "convgru": "ConvGRU", "flow_only": "flow-only",

@@ -7,13 +7,16 @@ from __future__ import annotations
 
 import json
 import platform
+import subprocess
+import sys
+import zipfile
 from importlib.metadata import version
 
 import torch
 
 from filterkit.environment import PACKAGES, cpu_name
 from filterkit.eval.report import SUMMARY_COLUMNS
-from filterkit.reproduce import reproduce, stage1_warnings
+from filterkit.reproduce import RECIPES, reproduce, stage1_warnings
 from tests.conftest import REPO
 
 TINY = REPO / "recipes" / "synthetic" / "tiny.yaml"
@@ -95,3 +98,13 @@ def test_a_stage_1_whose_depth_is_no_better_than_the_layout_prior_is_reported():
     assert stage1_warnings(_results(0.227, 0.409)) == []
     assert stage1_warnings(_results(None, 0.409)) == []  # data without depth
     assert stage1_warnings(_results(0.5, None)) == []
+
+
+def test_a_wheel_ships_every_recipe_where_reproduce_looks_for_them(tmp_path):
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", "-w",
+                    str(tmp_path), str(REPO)], check=True, capture_output=True)
+    [wheel] = tmp_path.glob("filterkit-*.whl")
+    shipped = {n for n in zipfile.ZipFile(wheel).namelist() if n.endswith(".yaml")}
+    recipes = REPO / "recipes"
+    assert shipped == {f"filterkit_recipes/{p.relative_to(recipes).as_posix()}" for p in recipes.rglob("*.yaml")}
+    assert RECIPES == recipes / "synthetic"  # this checkout's, through the package
