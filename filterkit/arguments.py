@@ -10,18 +10,22 @@ import argparse
 from pathlib import Path
 
 
+class ArgumentValueError(argparse.ArgumentTypeError, ValueError):
+    """A command-line value that does not parse: argparse prints its message (it hides a plain ValueError's)."""
+
+
 def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
     """``"fx,fy,cx,cy"`` as four floats (pixels of the stored frames).
 
     Raises:
-        ValueError: not four comma-separated numbers.
+        ArgumentValueError: not four comma-separated numbers.
     """
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
         values = ()
     if len(values) != 4:
-        raise ValueError(f"--intrinsics: expected fx,fy,cx,cy (four numbers), got {text!r}")
+        raise ArgumentValueError(f"expected fx,fy,cx,cy (four numbers), got {text!r}")
     return values  # type: ignore[return-value]
 
 
@@ -29,11 +33,11 @@ def parse_size(text: str) -> tuple[int, int]:
     """``"HxW"`` as ``(H, W)``.
 
     Raises:
-        ValueError: not two positive integers joined by ``x``.
+        ArgumentValueError: not two positive integers joined by ``x``.
     """
     parts = text.lower().split("x")
     if len(parts) != 2 or not all(p.isdigit() and int(p) > 0 for p in parts):
-        raise ValueError(f"--size: expected HxW (e.g. 256x512), got {text!r}")
+        raise ArgumentValueError(f"expected HxW (e.g. 256x512), got {text!r}")
     return int(parts[0]), int(parts[1])
 
 

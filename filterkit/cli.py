@@ -54,7 +54,10 @@ def _train(args: argparse.Namespace) -> int:
 def _synth(args: argparse.Namespace) -> int:
     from filterkit.data.synthetic.writer import write_dataset
 
-    write_dataset(args.out, args.sequences, args.frames, args.size, args.seed)
+    try:
+        write_dataset(args.out, args.sequences, args.frames, args.size, args.seed)
+    except ValueError as exc:
+        raise FilterkitError(f"filterkit synth --{exc}") from None
     return 0
 
 

@@ -152,13 +152,18 @@ def test_load_api_steps_frame_by_frame(workspace):
         load(workspace["filter"], intrinsics=torch.tensor([100.0, 100.0, 63.5, 31.5]), device="cpu")
 
 
-def test_argument_parsers():
+def test_argument_parsers(capsys):
     assert parse_intrinsics("100,101.5,63.5,31.5") == (100.0, 101.5, 63.5, 31.5)
     assert parse_size("256x512") == (256, 512)
     with pytest.raises(ValueError, match="fx,fy,cx,cy"):
         parse_intrinsics("1,2,3")
     with pytest.raises(ValueError, match="HxW"):
         parse_size("256*512")
+    parser = argparse.ArgumentParser()
+    add_infer_arguments(parser)
+    with pytest.raises(SystemExit):  # argparse prints the parser's message, not "invalid parse_size value"
+        parser.parse_args(["frames", "--checkpoint", "c.pt", "--out", "o", "--size", "12"])
+    assert "argument --size: expected HxW (e.g. 256x512), got '12'" in capsys.readouterr().err
 
 
 def test_command_line(workspace, tmp_path, capsys):

@@ -139,6 +139,9 @@ def test_unreadable_files_are_errors_that_name_them(tmp_path):
     dataset[0]
     with pytest.raises(DataError, match=str(corrupt)):
         dataset[1]
+    (tmp_path / "0000000" / "depth" / "000000.npy").write_bytes(b"")  # what a full disk leaves
+    with pytest.raises(DataError, match="depth/000000.npy: missing or not a readable .npy file"):
+        dataset[0]
     (tmp_path / "0000000" / "depth" / "000000.npy").unlink()
     with pytest.raises(DataError, match="depth/000000.npy"):
         dataset[0]
@@ -147,6 +150,16 @@ def test_unreadable_files_are_errors_that_name_them(tmp_path):
     (tmp_path / "0000000" / "camera.json").write_text("{}")
     with pytest.raises(DataError, match="camera.json"):
         SyntheticDataset(args, split="train", offsets=[0])
+
+
+def test_synth_refuses_what_no_split_or_stage_can_use(tmp_path):
+    for bad, match in (({"sequences": 0}, "sequences: expected at least 1, got 0"),
+                       ({"frames": 1}, "frames: expected at least 2 frames per sequence, got 1"),
+                       ({"seed": -5}, r"seed: the seeds -5 \.\. -4 must lie in \[0, 3000000\)"),
+                       ({"seed": 2_999_999}, r"seed: the seeds 2999999 \.\. 3000000 must lie")):
+        with pytest.raises(ValueError, match=match):
+            write_dataset(tmp_path, **{"sequences": 2, "frames": 2, "size": (32, 64), "seed": 0, **bad})
+    assert not any(tmp_path.iterdir())  # refused before anything is written
 
 
 def test_bad_arguments_say_what_was_expected():

@@ -130,6 +130,26 @@ def test_motion_blur_smears_along_the_flow():
     assert np.all(np.diff(row) >= 0) and 0.4 < row[16] < 0.6
 
 
+def test_drives_that_brake_stand_still_before_the_sequence_ends():
+    stopping = 0
+    for seed in range(60):
+        ground = make_scene(seed, 30).camera[:, [0, 2], 3]  # the camera's track on the road (no bounce)
+        speed = np.linalg.norm(np.diff(ground, axis=0), axis=1) * 17.0
+        stopping += bool(speed[0] > 1.0 and speed[-3:].max() == 0.0)
+    assert stopping >= 4  # 12 % of the drives brake to a stop (measured 9 of 60); none did within 30 frames before
+
+
+def test_instance_ids_count_the_road_users_of_each_class_from_1():
+    scene, classes = make_scene(5, 4), 0
+    for label in np.unique(scene.boxes.label[scene.boxes.instance > 0]).tolist():
+        ids = np.unique(scene.boxes.instance[scene.boxes.label == label])
+        assert ids.tolist() == list(range(label * 1000 + 1, label * 1000 + len(ids) + 1)), TrainId(label).name
+        classes += 1
+    assert classes >= 3
+    with pytest.raises(ValueError, match="t: expected 0 <= t < 4"):
+        Renderer(scene, cityscapes_intrinsics((8, 16)), (8, 16)).frame(4)
+
+
 def test_culling_never_changes_what_a_ray_hits():
     scene = make_scene(4, 2)
     size = (12, 24)
@@ -168,4 +188,4 @@ def test_scenes_hold_every_class_and_drives_that_turn_stop_and_cruise():
     assert labels == {int(c) for c in TrainId}  # every class but train (16)
     assert max(turning) > 2.0  # degrees per frame at a corner (measured 2.5)
     assert min(slowest) < 0.1  # m/s: some drives stand still
-    assert np.median(mean) > 4.0  # most drives move (measured 5.1 m/s)
+    assert sum(m > 4.0 for m in mean) >= 4  # the drives that cruise (5 of these 12; 7 brake or start up)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from filterkit.data.synthetic.paths import Grid, Path, forward, lane_path
-from filterkit.data.synthetic.primitives import BoxList, Material, TrainId, yaw_matrix
+from filterkit.data.synthetic.primitives import BoxList, Material, TrainId, pick_color, yaw_matrix
 from filterkit.data.synthetic.trajectory import Driving, drive
 
 CAR_COLORS = np.array([[0.85, 0.85, 0.85], [0.10, 0.10, 0.11], [0.55, 0.56, 0.58], [0.55, 0.08, 0.07],
@@ -24,9 +24,8 @@ CLOTH_COLORS = np.array([[0.12, 0.12, 0.14], [0.20, 0.25, 0.45], [0.55, 0.10, 0.
 SKIN_COLORS = np.array([[0.85, 0.68, 0.55], [0.62, 0.45, 0.32], [0.40, 0.28, 0.20]])
 
 
-def pick(rng: np.random.Generator, palette: np.ndarray, amount: float = 0.04) -> np.ndarray:
-    """A colour of ``palette`` with a small random change of each channel."""
-    return np.clip(palette[rng.integers(len(palette))] + rng.normal(0.0, amount, 3), 0.02, 0.98)
+#: How much the colours of road users vary around their palettes.
+SPREAD = 0.04
 
 
 class Parts(BoxList):
@@ -54,7 +53,8 @@ class Parts(BoxList):
         ids: dict[int, int] = {}
         for row in self.rows:
             label = row[3]
-            ids.setdefault(label, instance(TrainId(label)))
+            if label not in ids:
+                ids[label] = instance(TrainId(label))
             boxes.rows.append(row[:7] + (ids[label],) + row[8:])
 
 
@@ -68,7 +68,7 @@ def circles(length: float, width: float) -> np.ndarray:
 def car(parts: Parts, rng: np.random.Generator) -> np.ndarray:
     """A car: a body (its wheels painted on) and a glass cabin; returns its footprint circles."""
     length, width, body = rng.uniform(3.8, 4.8), rng.uniform(1.7, 1.95), rng.uniform(0.75, 0.9)
-    color = pick(rng, CAR_COLORS)
+    color = pick_color(rng, CAR_COLORS, SPREAD)
     parts.part(0.1, body, width, length, 0.0, TrainId.CAR, Material.PAINT, color, style=(0, 0.3 / body, 0, 0))
     parts.part(0.1 + body, rng.uniform(0.45, 0.6), width - 0.15, length * rng.uniform(0.45, 0.6),
               -length * rng.uniform(0.0, 0.12), TrainId.CAR, Material.GLASS, color)
@@ -79,9 +79,9 @@ def truck(parts: Parts, rng: np.random.Generator) -> np.ndarray:
     """A truck: a cab with a window band and a cargo box with panels; returns its footprint circles."""
     cab, cargo, width = rng.uniform(2.0, 2.4), rng.uniform(5.0, 8.0), rng.uniform(2.3, 2.5)
     parts.part(0.4, rng.uniform(2.2, 2.6), width, cab, (cargo + 0.2) / 2, TrainId.TRUCK, Material.PAINT,
-              pick(rng, CAR_COLORS), style=(2, 0.15, 0, 0))
+              pick_color(rng, CAR_COLORS, SPREAD), style=(2, 0.15, 0, 0))
     parts.part(0.5, rng.uniform(2.8, 3.4), width, cargo, -(cab + 0.2) / 2, TrainId.TRUCK, Material.PAINT,
-              pick(rng, CAR_COLORS[[0, 2, 4, 6]]), style=(1, 0.15, 0, 0))
+              pick_color(rng, CAR_COLORS[[0, 2, 4, 6]], SPREAD), style=(1, 0.15, 0, 0))
     return circles(cab + cargo + 0.2, width)
 
 
@@ -89,7 +89,7 @@ def bus(parts: Parts, rng: np.random.Generator) -> np.ndarray:
     """A bus: one long box with a window band; returns its footprint circles."""
     length, width = rng.uniform(10.0, 12.0), 2.5
     parts.part(0.3, rng.uniform(2.7, 3.1), width, length, 0.0, TrainId.BUS, Material.PAINT,
-              pick(rng, CAR_COLORS[[0, 3, 4, 6]]), style=(2, 0.12, 0, 0))
+              pick_color(rng, CAR_COLORS[[0, 3, 4, 6]], SPREAD), style=(2, 0.12, 0, 0))
     return circles(length, width)
 
 
@@ -98,10 +98,10 @@ def person(parts: Parts, rng: np.random.Generator, label: TrainId = TrainId.PERS
     """A person: clothes (a top over trousers) and a head; standing on the ground, or seated ``bottom`` metres up
     as a rider. Returns the footprint circles."""
     height = rng.uniform(1.3, 1.65) if height is None else height
-    legs = pick(rng, CLOTH_COLORS)
+    legs = pick_color(rng, CLOTH_COLORS, SPREAD)
     parts.part(bottom, height, rng.uniform(0.38, 0.48), rng.uniform(0.24, 0.32), 0.0, label, Material.CLOTH,
-              pick(rng, CLOTH_COLORS), style=(*legs, 0.47 if bottom == 0.0 else 0.25))
-    parts.part(bottom + height, 0.24, 0.2, 0.22, 0.0, label, Material.SKIN, pick(rng, SKIN_COLORS))
+              pick_color(rng, CLOTH_COLORS, SPREAD), style=(*legs, 0.47 if bottom == 0.0 else 0.25))
+    parts.part(bottom + height, 0.24, 0.2, 0.22, 0.0, label, Material.SKIN, pick_color(rng, SKIN_COLORS, SPREAD))
     return circles(0.5, 0.5)
 
 
@@ -109,7 +109,8 @@ def cyclist(parts: Parts, rng: np.random.Generator, motor: bool = False) -> np.n
     """A bicycle (or motorcycle) and its rider; returns their footprint circles."""
     label = TrainId.MOTORCYCLE if motor else TrainId.BICYCLE
     length, width = (2.0, 0.6) if motor else (1.75, 0.18)
-    parts.part(0.0, 1.0, width, length, 0.0, label, Material.PAINT, pick(rng, CAR_COLORS), style=(3, 0.0, 0, 0))
+    parts.part(0.0, 1.0, width, length, 0.0, label, Material.PAINT, pick_color(rng, CAR_COLORS, SPREAD),
+               style=(3, 0.0, 0, 0))
     person(parts, rng, TrainId.RIDER, bottom=0.65, height=rng.uniform(0.8, 0.95))
     return circles(length, 0.7)
 

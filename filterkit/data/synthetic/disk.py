@@ -119,7 +119,7 @@ def read_frames(folder: Path, ids: Sequence[int], poses: np.ndarray, size: tuple
             path = folder / kind / f"{name}.npy"
             try:
                 array = np.load(path)
-            except (OSError, ValueError) as error:
+            except (OSError, ValueError, EOFError) as error:  # EOFError: an empty file
                 raise DataError(f"{path}: missing or not a readable .npy file ({error})")
             check(path, array, shapes.get(kind, (H, W)), np.float32)
             stacks[kind].append(array)

@@ -13,16 +13,15 @@ from collections.abc import Callable
 import numpy as np
 
 from filterkit.data.synthetic.paths import Grid
-from filterkit.data.synthetic.primitives import BoxList, Material, TrainId
+from filterkit.data.synthetic.primitives import BoxList, Material, TrainId, pick_color
 
 FACADE_COLORS = np.array([[0.72, 0.66, 0.55], [0.62, 0.62, 0.60], [0.60, 0.36, 0.28], [0.78, 0.70, 0.48],
                           [0.84, 0.82, 0.78], [0.50, 0.56, 0.62], [0.55, 0.48, 0.40]])
 WALL_COLORS = np.array([[0.64, 0.63, 0.60], [0.70, 0.64, 0.54], [0.56, 0.38, 0.30], [0.48, 0.48, 0.47]])
 
 
-def jitter(rng: np.random.Generator, palette: np.ndarray, amount: float = 0.06) -> np.ndarray:
-    """A colour of ``palette`` with a small random change of each channel."""
-    return np.clip(palette[rng.integers(len(palette))] + rng.normal(0.0, amount, 3), 0.02, 0.98)
+#: How much the colours of buildings and walls vary around their palettes.
+SPREAD = 0.06
 
 
 class Side:
@@ -70,7 +69,8 @@ def building_row(boxes: BoxList, side: Side, rng: np.random.Generator, height_sc
             setback = 0.0 if rng.random() < 0.6 else rng.uniform(1.0, 4.0)
             style = (rng.uniform(2.0, 3.5), rng.uniform(2.8, 3.6), rng.uniform(0.35, 0.65), rng.integers(3))
             boxes.add(side.point(c + width / 2, setback + depth / 2, -height / 2), (width / 2, height / 2, depth / 2),
-                      TrainId.BUILDING, Material.FACADE, jitter(rng, FACADE_COLORS), yaw=side.yaw, style=style)
+                      TrainId.BUILDING, Material.FACADE, pick_color(rng, FACADE_COLORS, SPREAD), yaw=side.yaw,
+                      style=style)
             if setback > 0 and rng.random() < 0.5:
                 boundary(boxes, side, rng, c, width)
             c += width + (rng.uniform(0.0, 2.0) if rng.random() < 0.6 else 0.0)
@@ -89,7 +89,7 @@ def boundary(boxes: BoxList, side: Side, rng: np.random.Generator, c: float, wid
     thick = (0.3, 0.08, rng.uniform(0.5, 1.0))[kind]
     label, material = ((TrainId.WALL, Material.CONCRETE), (TrainId.FENCE, Material.FENCE),
                        (TrainId.VEGETATION, Material.FOLIAGE))[kind]
-    color = (jitter(rng, WALL_COLORS), np.clip(rng.uniform(0.15, 0.45) + rng.normal(0, 0.04, 3), 0, 1),
+    color = (pick_color(rng, WALL_COLORS, SPREAD), np.clip(rng.uniform(0.15, 0.45) + rng.normal(0, 0.04, 3), 0, 1),
              np.array([0.20, 0.38, 0.14]) + rng.normal(0, 0.04, 3))[kind]
     style = (rng.uniform(0.3, 0.8), rng.uniform(0.08, 0.25), 0.0, 0.0)
     boxes.add(side.point(c + width / 2, 0.2 + thick / 2, -height / 2), (width / 2 - 0.05, height / 2, thick / 2),
@@ -163,5 +163,6 @@ def backdrop(boxes: BoxList, grid: Grid, i: int, j: int, rng: np.random.Generato
         return
     height = height_scale * rng.uniform(8.0, 25.0)
     centre = ((i + 0.5) * grid.spacing[0], -height / 2, (j + 0.5) * grid.spacing[1])
-    boxes.add(centre, (half[0], height / 2, half[1]), TrainId.BUILDING, Material.FACADE, jitter(rng, FACADE_COLORS),
+    boxes.add(centre, (half[0], height / 2, half[1]), TrainId.BUILDING, Material.FACADE,
+              pick_color(rng, FACADE_COLORS, SPREAD),
               style=(rng.uniform(2.0, 3.5), rng.uniform(2.8, 3.6), rng.uniform(0.35, 0.65), rng.integers(3)))

@@ -37,8 +37,9 @@ class TrainId(IntEnum):
     BICYCLE = 18
 
 
-THING_CLASSES = (TrainId.PERSON, TrainId.RIDER, TrainId.CAR, TrainId.TRUCK, TrainId.BUS, TrainId.MOTORCYCLE,
-                 TrainId.BICYCLE)
+def pick_color(rng: np.random.Generator, palette: np.ndarray, spread: float) -> np.ndarray:
+    """A colour of ``palette``, each channel changed by Gaussian noise of standard deviation ``spread``."""
+    return np.clip(palette[rng.integers(len(palette))] + rng.normal(0.0, spread, 3), 0.02, 0.98)
 
 
 class Material(IntEnum):

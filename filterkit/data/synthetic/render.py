@@ -74,8 +74,14 @@ class Renderer:
         self.rays = (np.linalg.inv(self.K) @ pixels).astype(np.float32)  # (3, N), unit z
 
     def frame(self, t: int) -> Frame:
-        """Renders frame ``t`` (``0 <= t < scene.frames``)."""
+        """Renders frame ``t`` (``0 <= t < scene.frames``).
+
+        Raises:
+            ValueError: ``t`` is outside the scene's frames.
+        """
         scene, (H, W) = self.scene, self.size
+        if not 0 <= t < scene.frames:
+            raise ValueError(f"t: expected 0 <= t < {scene.frames} (the scene's frames), got {t}")
         P = scene.camera[t]
         o = P[:3, 3].astype(np.float32)
         d = (P[:3, :3].astype(np.float32) @ self.rays).astype(np.float32)  # (3, N) world ray directions

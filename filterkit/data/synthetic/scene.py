@@ -78,13 +78,20 @@ class Scene:
 
 
 class Instances:
-    """Hands out instance ids ``train_id * 1000 + k``, ``k = 1, 2, ...`` per class."""
+    """Hands out instance ids ``train_id * 1000 + k``, ``k = 1, 2, ...`` per class.
+
+    Raises:
+        ValueError: a class needs a 1000th instance, whose id would read as the next class's.
+    """
 
     def __init__(self) -> None:
         self.count: dict[int, int] = {}
 
     def __call__(self, label: TrainId) -> int:
         self.count[label] = self.count.get(label, 0) + 1
+        if self.count[label] > 999:
+            raise ValueError(f"more than 999 instances of {TrainId(label).name.lower()} in one scene: the id "
+                             f"train_id * 1000 + k holds k < 1000 (a shorter sequence has fewer road users)")
         return int(label) * 1000 + self.count[label]
 
 
@@ -104,7 +111,8 @@ def ego_drive(grid: Grid, rng: np.random.Generator, times: np.ndarray
     change = (rng.uniform(-12.0, 6.0), rng.uniform(20.0, 35.0), lanes[1 - lane]) if rng.random() < 0.35 else None
     cruise = rng.uniform(5.0, 11.0)
     mode = rng.choice(3, p=(0.8, 0.12, 0.08))
-    start = (cruise, min(cruise, rng.uniform(3.0, 7.0)), 0.0)[mode]
+    # a stop from more than about 3 m/s takes longer than a sequence of 30 frames (1.8 s)
+    start = (cruise, rng.uniform(1.2, 2.8), 0.0)[mode]
     stops = ((), ((rng.uniform(0.0, 0.3) * times[-1], rng.uniform(1.0, 3.0)),), ((0.0, rng.uniform(0.3, 1.5)),))[mode]
     how = Driving(cruise, start, stops, brake=rng.uniform(2.5, 4.5), wobble=0.1, phase=rng.uniform(0, 2 * np.pi))
     path = lane_path(grid, (0, 0), heading, before, lanes[lane], actions, change, min_length=1.3 * cruise * times[-1])

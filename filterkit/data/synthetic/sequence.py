@@ -56,11 +56,6 @@ class Frames:
         """The frames at positions ``rows`` of this stack."""
         return Frames(**{f.name: getattr(self, f.name)[np.asarray(rows)] for f in fields(self)})
 
-    @staticmethod
-    def stack(frames: list[Frames]) -> Frames:
-        """One stack of all frames of ``frames``, in order."""
-        return Frames(**{f.name: np.concatenate([getattr(x, f.name) for x in frames]) for f in fields(Frames)})
-
 
 class RenderedSequence:
     """The synthetic sequence of one seed, rendered frame by frame as asked.

@@ -26,8 +26,9 @@ class Surface:
     """The box surface seen by ``n`` pixels.
 
     Attributes:
-        u: ``(n,)`` horizontal coordinate on the face (metres from its left edge; on top faces, local x).
-        v: ``(n,)`` height above the box's bottom (on top faces, local z).
+        u: ``(n,)`` horizontal coordinate on the face (metres from its left edge; on top faces, local x from the
+            box's edge, ``x + half_x``).
+        v: ``(n,)`` height above the box's bottom (on top faces, local z from the box's edge, ``z + half_z``).
         side: ``(n,)`` bool, True on vertical faces.
         front: ``(n,)`` bool, True on the faces crossed by the box's local z axis.
         width: ``(n,)`` extent of the face along ``u``.
@@ -259,7 +260,7 @@ class SkyLook:
 def sky(direction: np.ndarray, pixel: float, look: SkyLook) -> np.ndarray:
     """Albedo of the sky seen along unit world directions ``(n, 3)`` (y down): a gradient and clouds.
 
-    Clouds lie on a plane one unit above the camera (coordinates ``xz / up``), so they have no seam and shrink
+    Clouds lie on a plane three units above the camera (coordinates ``3 xz / up``), so they have no seam and shrink
     towards the horizon; ``pixel`` is the angular size of a pixel (radians), which sets their filter width.
     """
     up = np.maximum(-direction[:, 1], 0.0)

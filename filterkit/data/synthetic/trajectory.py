@@ -1,10 +1,12 @@
 """Motion along a path: speed profiles with curves and stops, and the camera's poses.
 
 A vehicle drives at a cruise speed, slows down for curves so that its lateral acceleration stays below a limit
-(it looks ahead as far as it needs to brake), stops in given time windows, and reaches its target speed with a
-proportional controller whose acceleration is bounded and changes with bounded jerk (so the pitch that follows
-the acceleration is smooth). The camera rides on such a vehicle: its yaw follows the path, it pitches with the
-longitudinal acceleration (nose down when braking), rolls with the lateral acceleration and oscillates a little.
+(it looks ahead as far as it needs to brake), stands still in given time windows, and reaches its target speed with
+a proportional controller whose acceleration is bounded and changes with bounded jerk (so the pitch that follows
+the acceleration is smooth). For a window it brakes at its largest deceleration, from the moment it needs to be at
+rest when the window opens (or at once, when that moment has passed). The camera rides on such a vehicle: its yaw
+follows the path, it pitches with the longitudinal acceleration (nose down when braking), rolls with the lateral
+acceleration and oscillates a little.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ class Driving:
     Attributes:
         cruise: speed it keeps on straight stretches (m/s).
         start_speed: speed at time 0.
-        stops: ``(start, duration)`` windows (seconds) in which it brakes to a standstill and waits.
+        stops: ``(start, duration)`` windows (seconds) in which it stands still; it brakes ahead of each.
         lateral_accel: largest lateral acceleration it accepts in curves (m/s^2).
         accel: largest acceleration (m/s^2).
         brake: largest deceleration (m/s^2).
@@ -64,14 +66,20 @@ def drive(path: Path, times: np.ndarray, how: Driving) -> tuple[np.ndarray, np.n
     stopped = np.zeros(steps, bool)
     for t0, duration in how.stops:
         stopped[int(np.ceil(t0 / SUBSTEP)) : int(np.ceil((t0 + duration) / SUBSTEP))] = True
+    opens = [int(np.ceil(t0 / SUBSTEP)) for t0, _ in how.stops]
     step_jerk = how.jerk * SUBSTEP
     for k in range(1, steps):
-        target = 0.0
-        if not stopped[k] and s[k - 1] < path.length - 1.0:
-            lookahead = v[k - 1] ** 2 / (2 * how.brake) + v[k - 1] + 4.0
-            curve = max(path.max_curvature_ahead(s[k - 1], lookahead), 1e-6)
-            target = min(wobble[k], (how.lateral_accel / curve) ** 0.5)
-        wanted = min(max(2.0 * (target - v[k - 1]), -how.brake), how.accel)
+        # time to rest at full braking, the deceleration built up at the jerk limit
+        stopping = v[k - 1] / how.brake + how.brake / (2 * how.jerk)
+        if stopped[k] or any(0 <= (k0 - k) * SUBSTEP <= stopping for k0 in opens):
+            wanted = -how.brake if v[k - 1] > 0 else 0.0
+        else:
+            target = 0.0
+            if s[k - 1] < path.length - 1.0:
+                lookahead = v[k - 1] ** 2 / (2 * how.brake) + v[k - 1] + 4.0
+                curve = max(path.max_curvature_ahead(s[k - 1], lookahead), 1e-6)
+                target = min(wobble[k], (how.lateral_accel / curve) ** 0.5)
+            wanted = min(max(2.0 * (target - v[k - 1]), -how.brake), how.accel)
         a[k] = a[k - 1] + min(max(wanted - a[k - 1], -step_jerk), step_jerk)
         v[k] = max(v[k - 1] + a[k] * SUBSTEP, 0.0)
         s[k] = s[k - 1] + 0.5 * (v[k - 1] + v[k]) * SUBSTEP

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from filterkit.data.synthetic.dataset import SPLIT_SEEDS, SPLIT_SIZE
 from filterkit.data.synthetic.disk import README, write_camera, write_frames
 from filterkit.data.synthetic.nuisance import Nuisance
 from filterkit.data.synthetic.sequence import RenderedSequence, cityscapes_intrinsics
@@ -31,7 +32,18 @@ def write_dataset(out: Path, sequences: int, frames: int, size: tuple[int, int],
 
     Returns:
         The rate at which frames were rendered and written (frames/s), which is also printed.
+
+    Raises:
+        ValueError: ``sequences`` below 1, ``frames`` below 2 (no stage trains on single frames), or seeds outside
+            the three splits' ``[0, 3000000)``.
     """
+    if sequences < 1:
+        raise ValueError(f"sequences: expected at least 1, got {sequences}")
+    if frames < 2:
+        raise ValueError(f"frames: expected at least 2 frames per sequence, got {frames}")
+    if seed < 0 or seed + sequences > len(SPLIT_SEEDS) * SPLIT_SIZE:
+        raise ValueError(f"seed: the seeds {seed} .. {seed + sequences - 1} must lie in [0, "
+                         f"{len(SPLIT_SEEDS) * SPLIT_SIZE}), the seeds of the splits {', '.join(SPLIT_SEEDS)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "README.txt").write_text(README)
