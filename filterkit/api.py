@@ -3,7 +3,7 @@
 Example::
 
     import filterkit
-    f = filterkit.load("runs/mcds_vss/temporal_integration/final.pt", intrinsics=(fx, fy, cx, cy))
+    f = filterkit.load("runs/synthetic/mcds_vss/temporal/final.pt", intrinsics=(fx, fy, cx, cy))
     for frame in frames:                      # (3, H, W) float in [0, 1], or (H, W, 3) uint8 RGB
         out = f.step(frame)                   # filterkit.filter.state.StepOutputs
         labels = out.logits.argmax(1)         # (1, H, W) train ids
@@ -25,6 +25,7 @@ from filterkit.data.io import intrinsics_matrix
 from filterkit.errors import CheckpointError
 from filterkit.filter.build import build_filter
 from filterkit.filter.state import FilterState, StepOutputs
+from filterkit.recipe.load import named_components
 from filterkit.recipe.schema import recipe_model
 from filterkit.train.checkpoint import check_compatible, load_trained_modules, read_checkpoint
 from filterkit.train.distributed import pick_device
@@ -41,7 +42,8 @@ def checkpoint_recipe(checkpoint: dict[str, Any]) -> BaseModel:
     if not isinstance(text, str):
         raise CheckpointError(f"{where}: holds no recipe, so its model cannot be rebuilt")
     try:
-        return recipe_model().model_validate(yaml.safe_load(text))
+        data = yaml.safe_load(text)
+        return recipe_model(named=named_components(data)).model_validate(data)
     except (ValidationError, yaml.YAMLError) as exc:
         raise CheckpointError(f"{where}: its recipe does not validate with the installed plugins:\n{exc}") from None
 

@@ -158,7 +158,7 @@ class Registry:
         if key not in self._loaded:
             try:
                 self._loaded[key] = _validated(entry, self._eps[entry].load())
-            except Exception as exc:  # a broken plugin is a reported row, never a crash of the others
+            except (Exception, SystemExit) as exc:  # a broken plugin is a reported row, never a crash of the others
                 reason = exc.args[0] if isinstance(exc, PluginLoadError) else f"{type(exc).__name__}: {exc}"
                 self._errors[key] = f"cannot load plugin {entry.describe()}: {reason}"
                 raise PluginLoadError(self._errors[key]) from exc

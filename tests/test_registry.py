@@ -8,7 +8,8 @@ import pytest
 
 from filterkit.errors import ComponentNotFound, PluginConflict, PluginLoadError
 from filterkit.registry import Registry, build
-from tests.conftest import write_distribution
+from filterkit.recipe import load_recipe
+from tests.conftest import TOY_RECIPE, write_distribution
 
 COMPONENTS = """
 from filterkit.registry import PluginArgs
@@ -34,8 +35,9 @@ def acme(tmp_path, on_sys_path):
             "resnet18x": "acme_components:Widget",
             "broken": "acme_missing_module:Thing",
             "noargs": "acme_components:NotAPlugin",
+            "quits": "acme_quits:Thing",
         },
-    }, {"acme_components": COMPONENTS})
+    }, {"acme_components": COMPONENTS, "acme_quits": "import sys\nsys.exit('acme_quits: no licence server')\n"})
     return on_sys_path(tmp_path)
 
 
@@ -55,6 +57,25 @@ def test_broken_plugin_is_reported_and_others_still_load(acme):
     assert registry.get("backbones", "widget").__name__ == "Widget"
     assert "ModuleNotFoundError" in registry.load_error("backbones", "broken")
     assert registry.load_error("backbones", "widget") is None
+
+
+def test_a_plugin_that_exits_at_import_is_a_load_error_not_the_end(acme):
+    with pytest.raises(PluginLoadError, match=r"acme-plugins.*SystemExit: acme_quits: no licence server"):
+        Registry().get("backbones", "quits")
+
+
+def test_a_recipe_imports_only_the_plugins_it_names(acme, toy_plugins, tmp_path, monkeypatch):
+    for module in ("acme_components", "acme_quits"):  # imported by the tests before
+        monkeypatch.delitem(sys.modules, module, raising=False)
+    recipe = tmp_path / "recipe.yaml"
+    recipe.write_text(TOY_RECIPE)
+    registry = Registry()
+    load_recipe(recipe, registry)  # names toy components only
+    assert "acme_components" not in sys.modules and "acme_quits" not in sys.modules
+    named = recipe.read_text().replace("name: toy_backbone\n    args:\n      depth: 10", "name: widget\n    args: {}")
+    recipe.write_text(named)
+    assert load_recipe(recipe, registry).model.backbone.args.depth == 2
+    assert "acme_components" in sys.modules and "acme_quits" not in sys.modules
 
 
 def test_plugin_without_args_model_is_a_load_error(acme):

@@ -201,6 +201,25 @@ def _message(error: dict, key: Any, registry: Registry) -> str:
     return msg[:1].lower() + msg[1:]
 
 
+def named_components(data: Any) -> frozenset[tuple[str, str]]:
+    """The ``(group, name)`` of every component that recipe data names: each mapping with a ``name`` under a key of
+    :data:`COMPONENT_KEYS` (a list under such a key, as ``predict``, holds one per item)."""
+    found: set[tuple[str, str]] = set()
+
+    def walk(node: Any, key: Any) -> None:
+        if isinstance(node, dict):
+            if key in COMPONENT_KEYS and isinstance(node.get("name"), str):
+                found.add((COMPONENT_KEYS[key], node["name"]))
+            for k, v in node.items():
+                walk(v, k)
+        elif isinstance(node, list):
+            for item in node:
+                walk(item, key)
+
+    walk(data, None)
+    return frozenset(found)
+
+
 def load_recipe(path: str | Path, registry: Registry | None = None) -> BaseModel:
     """Reads, merges and validates a recipe; nothing is built.
 
@@ -211,7 +230,8 @@ def load_recipe(path: str | Path, registry: Registry | None = None) -> BaseModel
     path = Path(path)
     data = _drop_skipped(resolve(path))
     try:
-        return recipe_model(registry).model_validate(_plain(data))
+        plain = _plain(data)
+        return recipe_model(registry, named_components(plain)).model_validate(plain)
     except ValidationError as exc:
         issues = [_issue(e, data, path.resolve(), registry) for e in exc.errors()]
         raise RecipeError(issues) from None

@@ -1,8 +1,9 @@
 """The recipe schema: pydantic models, with the component unions built at run time from the registry.
 
 A component is written ``{name: <registered name>, args: {...}}``. Its type is a discriminated union keyed by
-``name`` over every plugin registered in the component's entry-point group, and each member validates ``args`` with
-the plugin's own ``Args`` model, so ``model.backbone.args.<field>`` is checked before anything is built. A recipe
+``name`` over every plugin registered in the component's entry-point group, and the member of each plugin the recipe
+names validates ``args`` with the plugin's own ``Args`` model, so ``model.backbone.args.<field>`` is checked before
+anything is built. Only the plugins a recipe names are imported; the others stand in the unions by name. A recipe
 never names an import path.
 """
 
@@ -166,9 +167,11 @@ class OutputSpec(Strict):
     tensorboard: bool = False
 
 
-def _component(group: str, registry: Registry) -> Any:
-    """The type of one component of ``group``: a discriminated union over its registered plugins."""
-    members = [_member(group, name, registry) for name in registry.names(group)]
+def _component(group: str, registry: Registry, named: frozenset[tuple[str, str]] | None) -> Any:
+    """The type of one component of ``group``: a discriminated union over its registered plugins, of which those
+    ``named`` (every one when None) are imported for their ``Args``."""
+    members = [_member(group, name, registry) if named is None or (group, name) in named else _unimported(group, name)
+               for name in registry.names(group)]
     if not members:
         return _unregistered(group, registry)
     return Annotated[Union[tuple(members)], Field(discriminator="name")]  # noqa: UP007
@@ -218,6 +221,12 @@ def _broken(group: str, name: str, error: str) -> type[BaseModel]:
     )
 
 
+def _unimported(group: str, name: str) -> type[BaseModel]:
+    """A member that only holds the union's place for ``name``: a recipe that does not name it never selects it."""
+    return create_model(f"{KINDS[group]} {name!r} (not imported)", __config__=ConfigDict(extra="allow"),
+                        name=(Literal[name], ...))
+
+
 def _unregistered(group: str, registry: Registry) -> type[BaseModel]:
     def refuse(value: Any) -> Any:
         name = value.get("name") if isinstance(value, dict) else value
@@ -230,10 +239,17 @@ def _unregistered(group: str, registry: Registry) -> type[BaseModel]:
 
 
 @cache
-def recipe_model(registry: Registry | None = None) -> type[BaseModel]:
-    """Builds the ``Recipe`` model for the plugins of ``registry`` (the default registry when None)."""
+def recipe_model(registry: Registry | None = None, named: frozenset[tuple[str, str]] | None = None
+                 ) -> type[BaseModel]:
+    """Builds the ``Recipe`` model for the plugins of ``registry`` (the default registry when None).
+
+    Args:
+        registry: where the plugins are registered.
+        named: the ``(group, name)`` of the components a recipe names (``recipe.load.named_components``): only
+            these plugins are imported. None imports every plugin.
+    """
     registry = registry or default_registry()
-    c = {group: _component(group, registry) for group in KINDS}
+    c = {group: _component(group, registry, named) for group in KINDS}
 
     model = create_model(
         "ModelSpec",
