@@ -23,8 +23,9 @@ import os
 import random
 import re
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import torch
@@ -112,15 +113,16 @@ def remove_stale_temporaries(folder: Path) -> None:
             tmp.unlink(missing_ok=True)
 
 
-def save_atomic(payload: dict[str, Any], path: Path) -> Path:
-    """Writes ``payload`` with ``torch.save`` to ``path`` atomically (temp file, fsync, ``os.replace``, dir fsync),
-    first deleting what killed writers left in the folder (:func:`remove_stale_temporaries`)."""
+def write_atomic(path: Path, write: Callable[[BinaryIO], object]) -> Path:
+    """Writes a file atomically: ``write(file)`` into a temporary file beside ``path``, fsync, ``os.replace``, then
+    the folder's fsync, first deleting what killed writers left in the folder (:func:`remove_stale_temporaries`).
+    A reader sees the old file or the new one, never a part."""
     path.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(path.parent)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, "wb") as f:
-            torch.save(payload, f)
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -128,6 +130,16 @@ def save_atomic(payload: dict[str, Any], path: Path) -> Path:
         tmp.unlink(missing_ok=True)
     _fsync_dir(path.parent)
     return path
+
+
+def save_atomic(payload: dict[str, Any], path: Path) -> Path:
+    """Writes ``payload`` with ``torch.save`` to ``path`` atomically (:func:`write_atomic`)."""
+    return write_atomic(path, lambda f: torch.save(payload, f))
+
+
+def write_text_atomic(path: Path, text: str) -> Path:
+    """Writes ``text`` (UTF-8) to ``path`` atomically (:func:`write_atomic`)."""
+    return write_atomic(path, lambda f: f.write(text.encode()))
 
 
 def read_checkpoint(path: Path) -> dict[str, Any]:

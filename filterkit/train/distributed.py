@@ -22,7 +22,7 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DistributedSampler
 
-from filterkit.errors import RecipeError, RecipeIssue
+from filterkit.errors import FilterkitError, RecipeError, RecipeIssue
 
 
 @dataclass(frozen=True)
@@ -59,12 +59,16 @@ def pick_device(preference: str, local_rank: int = 0) -> torch.device:
 
     Raises:
         RecipeError: ``device: cuda`` on a machine without a usable GPU.
+        FilterkitError: more processes on this machine than it has GPUs (one GPU per process).
     """
     if preference == "cuda" and not torch.cuda.is_available():
         raise RecipeError([RecipeIssue(None, None, "device", "is 'cuda' but no CUDA device is available")])
     if preference == "cpu" or not torch.cuda.is_available():
         return torch.device("cpu")
-    return torch.device("cuda", local_rank % torch.cuda.device_count())
+    if local_rank >= torch.cuda.device_count():
+        raise FilterkitError(f"LOCAL_RANK {local_rank}, but this machine shows {torch.cuda.device_count()} GPU(s): "
+                             "start at most one process per GPU (torchrun --nproc_per_node)")
+    return torch.device("cuda", local_rank)
 
 
 def setup(preference: str = "auto") -> Distributed:
@@ -114,7 +118,8 @@ def per_rank_batch(batch_size: int, ctx: Distributed, loc: str) -> int:
 def sampler(dataset: torch.utils.data.Dataset, ctx: Distributed, seed: int, shuffle: bool = True
             ) -> DistributedSampler:
     """This rank's share of the dataset, reshuffled per epoch from ``seed`` (also used for a single process, so
-    one process with batch ``B`` sees the same clips per step as ``W`` processes with ``B / W`` each)."""
+    one process with batch ``B`` sees the same clips per step as ``W`` processes with ``B / W`` each, as long as
+    ``len(dataset)`` is a multiple of ``W``: otherwise each epoch drops its last ``len(dataset) % W`` clips)."""
     return DistributedSampler(dataset, num_replicas=ctx.world_size, rank=ctx.rank, shuffle=shuffle, seed=seed,
                               drop_last=True)
 

@@ -25,6 +25,7 @@ import torch
 from torch import nn
 
 from filterkit.errors import CheckpointError, RecipeError
+from filterkit.outputs import output_folder
 from filterkit.recipe.load import dump_recipe
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
@@ -64,9 +65,12 @@ def _start_weights(run: Run, model: nn.Module, index: int, in_memory: int | None
 
 
 def _finished_summary(folder: Path, checkpoint: str) -> dict[str, Any]:
-    """The summary a finished stage wrote (``summary.json``), marked as passed over by ``--resume``."""
-    path = folder / "summary.json"
-    summary = json.loads(path.read_text()) if path.exists() else {"checkpoint": checkpoint}
+    """The summary a finished stage wrote (``summary.json``; a file that does not parse counts as missing), marked as
+    passed over by ``--resume``."""
+    try:
+        summary = json.loads((folder / "summary.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        summary = {"checkpoint": checkpoint}
     return {**summary, "resumed_complete": True}
 
 
@@ -131,8 +135,8 @@ def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | Non
             raise CheckpointError(f"{run.stage_folder(used[0])} already holds checkpoints of stage {used[0] + 1}; "
                                   "pass --resume to continue it, or choose another --output")
         if ctx.is_main:
-            out.mkdir(parents=True, exist_ok=True)
-            (out / "recipe.yaml").write_text(recipe_yaml)
+            output_folder(out, "output.dir")
+            ckpt.write_text_atomic(out / "recipe.yaml", recipe_yaml)
         with _numerics(ctx.device):
             return _train_stages(run, recipe, indices, resume, init)
     except RecipeError as exc:  # the stage checks know the field, the caller knows the file

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import json
+import math
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -33,7 +34,7 @@ from filterkit.train.data import stage_batches
 from filterkit.train.gradient_paths import check_gradient_paths, trace_gradient_paths
 from filterkit.train.objectives import StageObjective
 from filterkit.train.progress import StageProgress, TermMeter
-from filterkit.train.run import Run, restore_rng, restore_stage, save_stage, seed_stage
+from filterkit.train.run import Run, Tally, restore_rng, restore_stage, save_stage, seed_stage
 from filterkit.train.stages import (
     Freezing,
     active_terms,
@@ -59,7 +60,7 @@ class Stage:
         objective: the loss terms as a module; ``trainer`` is the same, DDP-wrapped when several processes train.
         batches: this rank's batches from the first step to run on.
         start: steps already done.
-        skipped: how many of them were skipped (a non-finite loss with ``on_nonfinite: skip``).
+        tally: how many of them were skipped (a non-finite loss with ``on_nonfinite: skip``), and their wall time.
     """
 
     index: int
@@ -71,7 +72,7 @@ class Stage:
     trainer: nn.Module
     batches: Iterator[Clip]
     start: int
-    skipped: int
+    tally: Tally
 
 
 def stage_teacher(spec, device: torch.device) -> nn.Module | None:
@@ -97,10 +98,10 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     optimizer = build_optimizer(freezing.parameters, spec.optimizer)
     scheduler = build_scheduler(optimizer, spec)
     objective = StageObjective(model, spec, stage_teacher(spec, ctx.device), loc)
-    start = skipped = 0
+    start, tally = 0, Tally()
     if resume_from is not None:
         start = restore_stage(model, optimizer, scheduler, resume_from, run, write)
-        skipped = int(resume_from.get("skipped", 0))
+        tally = Tally.of(resume_from)
         write(f"resuming stage {index + 1} {spec.name!r} at step {start} from {resume_from['path']}")
     else:
         seed_stage(recipe.seed, index, ctx.rank)
@@ -118,16 +119,22 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     if resume_from is not None:
         restore_rng(resume_from, run, index, write)
     return Stage(index, spec, freezing, optimizer, scheduler, objective, trainer,
-                 itertools.chain([first], batches), start, skipped)
+                 itertools.chain([first], batches), start, tally)
 
 
-def _nonfinite(stage: Stage, step: int, terms: dict[str, torch.Tensor]) -> FilterkitError:
+def _nonfinite(stage: Stage, step: int, terms: dict[str, torch.Tensor], ctx: dist.Distributed) -> FilterkitError:
+    """The error of a step whose loss is not finite on some rank, with the terms of each such rank (a collective)."""
     listed = ", ".join(f"{k}={float(v.detach()):.6g}" for k, v in terms.items())
+    finite = all(math.isfinite(float(v.detach())) for v in terms.values())
+    where = [f"rank {rank}: {text}" for rank, (ok, text) in enumerate(dist.gather_objects((finite, listed), ctx))
+             if not ok]
+    terms_text = "; ".join(where) if ctx.world_size > 1 and where else listed
     return FilterkitError(f"stage {stage.index + 1} {stage.spec.name!r}, step {step}: the loss is not finite "
-                          f"({listed}); set stages.{stage.index}.on_nonfinite: skip to skip such steps")
+                          f"({terms_text}); set stages.{stage.index}.on_nonfinite: skip to skip such steps")
 
 
-def _autocast(device: torch.device):
+def autocast(device: torch.device) -> contextlib.AbstractContextManager:
+    """The training steps' precision: bfloat16 autocast on the GPU, float32 on the CPU."""
     if device.type == "cuda":
         return torch.autocast("cuda", dtype=torch.bfloat16)
     return contextlib.nullcontext()
@@ -137,23 +144,25 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
     """The optimisation loop of a stage from ``stage.start`` to its last step.
 
     Returns:
-        ``{"wall_s", "skipped", "loss"}``: the loop's wall time, the skipped steps and the last logged record.
+        ``{"wall_s", "total_wall_s", "skipped", "loss"}``: the loop's wall time, the stage's over every run that
+        trained it, the skipped steps and the last logged record.
 
     Raises:
         FilterkitError: a non-finite loss with ``on_nonfinite: stop``.
     """
     ctx, spec, out = run.ctx, stage.spec, run.recipe.output
     weights = active_terms(spec)
-    meter, skipped, last = TermMeter(tuple(weights), ctx.device), stage.skipped, {}
+    meter, skipped, last = TermMeter(tuple(weights), ctx.device), stage.tally.skipped, {}
     began = tick = time.perf_counter()
+    logged = stage.start  # the step of the last log line
     for step, clip in zip(range(stage.start, spec.steps), stage.batches):
         clip = clip.to(ctx.device, non_blocking=True)
-        with _autocast(ctx.device):
+        with autocast(ctx.device):
             terms = stage.trainer(clip)
         loss = sum(w * terms[k].float() for k, w in weights.items())
         if dist.any_rank(not bool(torch.isfinite(loss)), ctx):
             if spec.on_nonfinite == "stop":
-                raise _nonfinite(stage, step + 1, terms)
+                raise _nonfinite(stage, step + 1, terms, ctx)
             skipped += 1
             progress.write(f"step {step + 1}: non-finite loss, skipped ({skipped} so far)")
         else:
@@ -167,17 +176,19 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
         progress.advance()
         done = step + 1
         if done % out.log_every == 0 or done == spec.steps:
-            steps, means, now = meter.count, meter.mean(ctx), time.perf_counter()
+            means, now = meter.mean(ctx), time.perf_counter()
             last = {"loss": sum(weights[k] * v for k, v in means.items()), **means,
                     "lr": stage.scheduler.get_last_lr()[0],
-                    "samples_per_s": steps * spec.batch_size / (now - tick), "skipped": skipped}
+                    "samples_per_s": (done - logged) * spec.batch_size / (now - tick), "skipped": skipped}
             progress.log(done, last)
-            tick = now
+            tick, logged = now, done
         if done % out.checkpoint_every == 0 or done == spec.steps:
-            save_stage(run, model, stage.index, done, skipped, stage.optimizer, stage.scheduler)
+            tally = Tally(skipped, stage.tally.wall_s + time.perf_counter() - began)
+            save_stage(run, model, stage.index, done, tally, stage.optimizer, stage.scheduler)
     if stage.start >= spec.steps:  # resumed past the end of a stage whose recipe now has fewer steps
-        save_stage(run, model, stage.index, stage.start, skipped, stage.optimizer, stage.scheduler)
-    return {"wall_s": time.perf_counter() - began, "skipped": skipped, "loss": last}
+        save_stage(run, model, stage.index, stage.start, stage.tally, stage.optimizer, stage.scheduler)
+    wall = time.perf_counter() - began
+    return {"wall_s": wall, "total_wall_s": stage.tally.wall_s + wall, "skipped": skipped, "loss": last}
 
 
 def _validate(run: Run, objective: StageObjective, spec, write) -> dict[str, float]:
@@ -199,8 +210,9 @@ def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None =
         resume_from: a step checkpoint of this stage to continue from, or None to start the stage.
 
     Returns:
-        The stage summary (also written to ``OUTPUT/<stage>/summary.json``): steps, wall time, samples/s, the
-        last logged loss terms, skipped steps, validation numbers and the final checkpoint's path.
+        The stage summary (also written to ``OUTPUT/<stage>/summary.json``): steps, wall time (``wall_s`` over every
+        run that trained the stage, ``run_wall_s`` this run's), samples/s of this run, the last logged loss terms,
+        skipped steps, validation numbers and the final checkpoint's path.
 
     Raises:
         RecipeError: the stage's frames, trainable modules, batch size or loss terms do not fit the model (before
@@ -219,12 +231,13 @@ def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None =
         stats = train_steps(run, model, stage, progress)
         wall, steps = stats["wall_s"], spec.steps - stage.start
         summary = {"stage": spec.name, "index": index + 1, "steps": spec.steps, "start_step": stage.start,
-                   "wall_s": wall, "samples_per_s": steps * spec.batch_size / wall if wall > 0 else float("nan"),
+                   "wall_s": stats["total_wall_s"], "run_wall_s": wall,
+                   "samples_per_s": steps * spec.batch_size / wall if wall > 0 else float("nan"),
                    "skipped": stats["skipped"], "loss": stats["loss"], "checkpoint": str(folder / ckpt.FINAL_NAME),
                    "validation": {}, "machine": environment()}
         if ctx.is_main:
             summary["validation"] = _validate(run, stage.objective, spec, write)
-            (folder / "summary.json").write_text(json.dumps(summary, indent=2))
+            ckpt.write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2))
             write(_summary_line(summary, spec))
     finally:
         progress.close()

@@ -21,6 +21,7 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
+from filterkit.train.checkpoint import write_text_atomic
 from filterkit.train.distributed import Distributed, mean_over_ranks
 
 
@@ -36,7 +37,7 @@ def trim_metrics(path: Path, stage_index: int, step: int) -> None:
             continue  # a line cut short by a kill
         if record["stage_index"] < stage_index or (record["stage_index"] == stage_index and record["step"] <= step):
             kept.append(line)
-    path.write_text("".join(f"{line}\n" for line in kept))
+    write_text_atomic(path, "".join(f"{line}\n" for line in kept))  # a kill now loses no line kept
 
 
 class TermMeter:
@@ -52,8 +53,10 @@ class TermMeter:
         self.count += 1
 
     def mean(self, ctx: Distributed) -> dict[str, float]:
-        """Means since the last call, over the steps and the processes (a collective: every rank calls it)."""
-        means = mean_over_ranks(self.sums / max(1, self.count), ctx).tolist()
+        """Means since the last call, over the steps and the processes (a collective: every rank calls it); NaN
+        when every step since was skipped (the ranks skip together)."""
+        means = mean_over_ranks(self.sums / self.count if self.count else torch.full_like(self.sums, float("nan")),
+                                ctx).tolist()
         self.sums.zero_()
         self.count = 0
         return dict(zip(self.terms, means))

@@ -61,6 +61,20 @@ class Run:
         return self.datasets[key]
 
 
+@dataclass
+class Tally:
+    """What a stage's steps so far add up to, over every run that trained them: the steps a non-finite loss
+    skipped, and the training wall time (seconds)."""
+
+    skipped: int = 0
+    wall_s: float = 0.0
+
+    @classmethod
+    def of(cls, payload: dict) -> Tally:
+        """The tally a checkpoint stored (zeros for one written before it was stored)."""
+        return cls(int(payload.get("skipped", 0)), float(payload.get("wall_s", 0.0)))
+
+
 def seed_stage(seed: int, index: int, rank: int) -> None:
     """Seeds python, numpy and torch for a stage from ``(seed, stage, rank)``: a stage run on its own draws the
     same numbers as in a run of all stages."""
@@ -70,19 +84,19 @@ def seed_stage(seed: int, index: int, rank: int) -> None:
     torch.manual_seed(state)
 
 
-def _payload(run: Run, model: nn.Module, index: int, step: int, skipped: int, optimizer, scheduler, rng: list) -> dict:
+def _payload(run: Run, model: nn.Module, index: int, step: int, tally: Tally, optimizer, scheduler, rng: list) -> dict:
     spec = run.recipe.stages[index]
     return {
         "format": ckpt.FORMAT, "stage": spec.name, "stage_index": index, "step": step, "steps": spec.steps,
-        "skipped": skipped, "complete": step >= spec.steps, "model": model.state_dict(),
+        "skipped": tally.skipped, "wall_s": tally.wall_s, "complete": step >= spec.steps, "model": model.state_dict(),
         "module_prefixes": ckpt.module_prefixes(model), "optimizer": optimizer.state_dict(),
         "scheduler": scheduler.state_dict(), "rng": rng,
         "world_size": run.ctx.world_size, "recipe": run.recipe_yaml, "recipe_hash": run.recipe_hash,
     }
 
 
-def save_stage(run: Run, model: nn.Module, index: int, step: int, skipped: int, optimizer, scheduler) -> None:
-    """Writes the stage's checkpoint after ``step`` steps, ``skipped`` of them skipped; every rank calls it.
+def save_stage(run: Run, model: nn.Module, index: int, step: int, tally: Tally, optimizer, scheduler) -> None:
+    """Writes the stage's checkpoint after ``step`` steps and what they add up to; every rank calls it.
 
     A step checkpoint replaces the oldest of the :data:`KEEP_STEP_CHECKPOINTS` kept; ``final.pt``, after the last
     step, replaces them all.
@@ -93,7 +107,7 @@ def save_stage(run: Run, model: nn.Module, index: int, step: int, skipped: int, 
     complete = step >= run.recipe.stages[index].steps
     folder = run.stage_folder(index)
     name = ckpt.FINAL_NAME if complete else ckpt.STEP_NAME.format(step=step)
-    ckpt.save_atomic(_payload(run, model, index, step, skipped, optimizer, scheduler, rng), folder / name)
+    ckpt.save_atomic(_payload(run, model, index, step, tally, optimizer, scheduler, rng), folder / name)
     ckpt.prune_step_checkpoints(folder, 0 if complete else KEEP_STEP_CHECKPOINTS)
 
 

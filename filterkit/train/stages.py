@@ -87,9 +87,11 @@ def freeze(model: nn.Module, spec: StageSpec, loc: str) -> Freezing:
     return Freezing(tuple(m for m in modules if m in spec.trainable), frozen, parameters)
 
 
-def check_batch_norm(model: nn.Module, freezing: Freezing, per_process: int, loc: str) -> None:
+def check_batch_norm(model: nn.Module, freezing: Freezing, per_process: int, loc: str, field: str | None = None
+                     ) -> None:
     """BatchNorm in train mode needs two clips or more per process (a pooled ``(1, C, 1, 1)`` input has no
-    variance; PyTorch's own error would not say which recipe field to change).
+    variance; PyTorch's own error would not say which recipe field to change). ``field`` names what set the batch
+    (default: the stage's ``batch_size``).
 
     Raises:
         RecipeError: one clip per process and a trainable module with BatchNorm.
@@ -100,7 +102,7 @@ def check_batch_norm(model: nn.Module, freezing: Freezing, per_process: int, loc
     with_bn = [m for m in freezing.trainable
                if any(isinstance(x, nn.modules.batchnorm._BatchNorm) for x in modules[m].modules())]
     if with_bn:
-        raise RecipeError([RecipeIssue(None, None, f"{loc}.batch_size", f"gives 1 clip per process, but the "
+        raise RecipeError([RecipeIssue(None, None, field or f"{loc}.batch_size", f"gives 1 clip per process, but the "
                                        f"BatchNorm layers of {', '.join(with_bn)} train on batch statistics and "
                                        "need 2 or more")])
 

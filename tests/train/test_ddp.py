@@ -8,9 +8,12 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
 import torch
 
+from filterkit.errors import FilterkitError
 from filterkit.recipe.load import load_recipe
+from filterkit.train.distributed import pick_device
 from filterkit.train.engine import train
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -77,3 +80,41 @@ def build_start(recipe_path) -> dict:
     from filterkit.train.engine import _build_model
 
     return _build_model(load_recipe(recipe_path), torch.device("cpu")).state_dict()
+
+
+# Stage 1 with a loss that is not finite on rank 1 from the first step on.
+NAN_ON_RANK_1 = textwrap.dedent("""
+    import math, os, sys
+    from filterkit.recipe.load import load_recipe
+    from filterkit.train import engine, objectives
+
+    recipe, output = sys.argv[1], sys.argv[2]
+    real, calls = objectives.TERMS["segmentation"], []
+
+    def nan_on_rank_1(r):
+        calls.append(1)  # call 1 is the start check
+        return real(r) * math.nan if os.environ["RANK"] == "1" and len(calls) > 1 else real(r)
+
+    objectives.TERMS["segmentation"] = nan_on_rank_1
+    engine.train(load_recipe(recipe), recipe, stage=1, output=output)
+""")
+
+
+def test_a_loss_not_finite_on_one_rank_stops_every_rank_and_names_it(tiny_recipe, tmp_path):
+    script = tmp_path / "nan.py"
+    script.write_text(NAN_ON_RANK_1)
+    name = load_recipe(tiny_recipe("base.yaml")).stages[0].name
+    done = torchrun(script, tiny_recipe(steps=2, stages=[{"name": name, "batch_size": 4}]), tmp_path / "nan")
+    output = done.stdout + done.stderr
+    assert done.returncode != 0
+    assert "step 1: the loss is not finite (rank 1: segmentation=nan" in output, output[-3000:]
+    assert "(rank 0:" not in output
+
+
+def test_one_gpu_per_process(monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 2)
+    assert pick_device("auto", 1) == torch.device("cuda", 1)
+    with pytest.raises(FilterkitError, match=r"LOCAL_RANK 2, but this machine shows 2 GPU\(s\)"):
+        pick_device("auto", 2)
+    assert pick_device("cpu", 2) == torch.device("cpu")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import pathlib
 
@@ -68,6 +69,10 @@ def test_nonfinite_loss_skipped_and_counted(tiny_recipe, monkeypatch):
     monkeypatch.setitem(objectives.TERMS, "segmentation", nan_on_second_step)
     result = train(load_recipe(path), path, stage=1)
     assert result["stages"][stage.name]["skipped"] == 1
+    out = pathlib.Path(result["final_checkpoint"]).parents[1]
+    logged = {r["step"]: r for r in map(json.loads, (out / "metrics.jsonl").read_text().splitlines())}
+    assert math.isnan(logged[2]["loss"]) and logged[2]["samples_per_s"] > 0  # a window of skipped steps only
+    assert math.isfinite(logged[3]["loss"])
     final = torch.load(result["final_checkpoint"], weights_only=True)
     assert final["step"] == 3 and final["skipped"] == 1 and all(torch.isfinite(v).all() for v in
                                                                  final["model"].values() if v.is_floating_point())
@@ -77,3 +82,8 @@ def test_nonfinite_loss_skipped_and_counted(tiny_recipe, monkeypatch):
     (folder / "final.pt").unlink()
     resumed = train(load_recipe(path), path, stage=1, resume=True)
     assert resumed["stages"][stage.name]["skipped"] == 1
+    summary = resumed["stages"][stage.name]  # the time of both runs
+    assert summary["wall_s"] == pytest.approx(final["wall_s"] + summary["run_wall_s"], rel=0.05)
+    (folder / "summary.json").write_text('{"stage": "cut sh')  # a kill mid-write of an older version
+    again = train(load_recipe(path), path, stage=1, resume=True)
+    assert again["stages"][stage.name]["resumed_complete"] is True
