@@ -7,11 +7,49 @@ Kept free of heavy imports (no torch) so that ``filterkit.cli`` stays quick to i
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 
 class ArgumentValueError(argparse.ArgumentTypeError, ValueError):
     """A command-line value that does not parse: argparse prints its message (it hides a plain ValueError's)."""
+
+
+def positive_int(text: str) -> int:
+    """A whole number of at least 1.
+
+    Raises:
+        ArgumentValueError: anything else.
+    """
+    if not text.strip().isdigit() or int(text) < 1:
+        raise ArgumentValueError(f"expected a whole number of at least 1, got {text!r}")
+    return int(text)
+
+
+def natural_int(text: str) -> int:
+    """A whole number of at least 0.
+
+    Raises:
+        ArgumentValueError: anything else.
+    """
+    if not text.strip().isdigit():
+        raise ArgumentValueError(f"expected a whole number of at least 0, got {text!r}")
+    return int(text)
+
+
+def positive_float(text: str) -> float:
+    """A finite number above 0.
+
+    Raises:
+        ArgumentValueError: anything else.
+    """
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (math.isfinite(value) and value > 0):
+        raise ArgumentValueError(f"expected a number above 0, got {text!r}")
+    return value
 
 
 def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
@@ -54,7 +92,7 @@ def add_eval_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", help="split to evaluate (default: the recipe's eval.split)")
     parser.add_argument("--out", type=Path, help="output folder (default: <output.dir>/eval)")
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), help="default: the recipe's device")
-    parser.add_argument("--max-sequences", type=int, help="evaluate at most this many sequences")
+    parser.add_argument("--max-sequences", type=positive_int, help="evaluate at most this many sequences")
 
 
 def add_infer_arguments(parser: argparse.ArgumentParser) -> None:
@@ -69,7 +107,7 @@ def add_infer_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", type=parse_size, metavar="HxW",
                         help="resize the frames (default: their size floored to the filter's stride)")
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
-    parser.add_argument("--fps", type=float, default=10.0, help="frame rate of panels.mp4")
+    parser.add_argument("--fps", type=positive_float, default=10.0, help="frame rate of panels.mp4")
 
 
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
@@ -79,8 +117,9 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", type=parse_size, default=(256, 512), metavar="HxW", help="frame size (256x512)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
     parser.add_argument("--compile", action="store_true", help="measure with torch.compile")
-    parser.add_argument("--repeats", type=int, default=5, help="timed clips per figure; the median is reported")
-    parser.add_argument("--warmup", type=int, default=2, help="untimed clips first")
-    parser.add_argument("--threads", type=int, help="CPU threads (default: torch's)")
-    parser.add_argument("--train-batch", type=int, help="clips per training step (default: each stage's)")
+    parser.add_argument("--repeats", type=positive_int, default=5,
+                        help="timed clips per figure; the median is reported")
+    parser.add_argument("--warmup", type=natural_int, default=2, help="untimed clips first")
+    parser.add_argument("--threads", type=positive_int, help="CPU threads (default: torch's)")
+    parser.add_argument("--train-batch", type=positive_int, help="clips per training step (default: each stage's)")
     parser.add_argument("--no-train-memory", action="store_true", help="skip the training steps' memory")

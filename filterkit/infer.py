@@ -32,6 +32,7 @@ from filterkit.data.frames import FramesArgs, FramesDataset, camera_json_places,
 from filterkit.errors import CheckpointError, DataError, VideoEnded
 from filterkit.filter.state import StepOutputs
 from filterkit.geometry import upsample_flow
+from filterkit.outputs import output_folder
 from filterkit.viz import (
     colorize_depth,
     colorize_flow,
@@ -159,8 +160,7 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
                               "point clouds asked for")
     frames = open_frames(Path(input), intrinsics, size, model.stride, needs_intrinsics(model) or point_clouds)
     online = OnlineFilter(model, recipe, decode_stages=True)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(out, "--out")
     video_path = out / "panels.mp4"
     writer, size, done = None, None, 0
     try:

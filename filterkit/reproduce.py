@@ -18,10 +18,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+from pydantic import BaseModel
+
 import filterkit_recipes
 from filterkit.environment import describe
 from filterkit.eval.report import SUMMARY_COLUMNS, markdown_table
+from filterkit.outputs import output_folder
 from filterkit.recipe import load_recipe
+from filterkit.train.checkpoint import write_text_atomic
 from filterkit.viz.curves import plot_loss_curves
 
 #: The synthetic recipes as installed (the repository's ``recipes/synthetic``, package ``filterkit_recipes``).
@@ -32,7 +36,8 @@ NAMES = {"per_frame": "per-frame", "mcds_vss": "MCDS-VSS", "convgru": "ConvGRU",
          "geom_only": "geom-only"}
 
 
-def _train_stages(name: str, recipe_path: Path, out: Path, init: Path | None, log) -> tuple[Path, dict[str, float]]:
+def _train_stages(name: str, recipe: BaseModel, recipe_path: Path, out: Path, init: Path | None, log
+                  ) -> tuple[Path, dict[str, float]]:
     """Trains the stages of one recipe (all of them, or those after stage 1 when ``init`` gives stage 1's weights).
 
     Returns the final checkpoint and the wall time of each stage in seconds: the training time the stage recorded
@@ -41,7 +46,6 @@ def _train_stages(name: str, recipe_path: Path, out: Path, init: Path | None, lo
     """
     from filterkit.train.engine import train
 
-    recipe = load_recipe(recipe_path)
     stages = recipe.stages[1:] if init is not None else recipe.stages
     times: dict[str, float] = {}
     final = None
@@ -62,20 +66,20 @@ def reproduce(out: Path, *, ablations: bool = False, recipes: Path = RECIPES, lo
     """Runs the main job and writes its outputs under ``out``; returns what ``results.json`` holds."""
     from filterkit.eval.run import evaluate
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    paths = {n: recipes / f"{n}.yaml" for n in (FILTER, "per_frame", *(ABLATIONS if ablations else ()))}
+    loaded = {n: load_recipe(p) for n, p in paths.items()}  # every recipe checked before the first step
+    out = output_folder(out, "--out")
     started = time.perf_counter()
-    filter_final, filter_times = _train_stages(FILTER, recipes / f"{FILTER}.yaml", out, None, log)
-    stage1 = out / FILTER / load_recipe(recipes / f"{FILTER}.yaml").stages[0].name / "final.pt"
+    filter_final, filter_times = _train_stages(FILTER, loaded[FILTER], paths[FILTER], out, None, log)
+    stage1 = out / FILTER / loaded[FILTER].stages[0].name / "final.pt"
     checkpoints = {"per_frame": stage1, FILTER: filter_final}
     wall_times = {"per_frame": {}, FILTER: filter_times}
     for name in ABLATIONS if ablations else ():
-        checkpoints[name], wall_times[name] = _train_stages(name, recipes / f"{name}.yaml", out, stage1, log)
+        checkpoints[name], wall_times[name] = _train_stages(name, loaded[name], paths[name], out, stage1, log)
 
     start = time.perf_counter()
-    results = evaluate(recipes / f"{FILTER}.yaml", list(checkpoints.values()), out=out / "eval",
-                       names=[NAMES[n] for n in checkpoints],
-                       recipes=[load_recipe(recipes / f"{n}.yaml") for n in checkpoints])
+    results = evaluate(paths[FILTER], list(checkpoints.values()), out=out / "eval",
+                       names=[NAMES[n] for n in checkpoints], recipes=[loaded[n] for n in checkpoints])
     eval_time = round(time.perf_counter() - start, 1)
     plot_loss_curves({NAMES[n]: out / n / "metrics.jsonl" for n in checkpoints if n != "per_frame"},
                      out / "loss_curves.png")
@@ -89,9 +93,9 @@ def reproduce(out: Path, *, ablations: bool = False, recipes: Path = RECIPES, lo
         "machine": results["machine"],
         "split": results["split"], "sequences": results["sequences"], "frames": results["frames"],
     }
-    (out / "results.json").write_text(json.dumps(summary, indent=2))
+    write_text_atomic(out / "results.json", json.dumps(summary, indent=2))
     table = markdown_table(results)
-    (out / "results.md").write_text(_report(table, summary))
+    write_text_atomic(out / "results.md", _report(table, summary))
     log(table)
     for warning in summary["warnings"]:
         log(f"reproduce: warning: {warning}")

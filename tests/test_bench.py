@@ -15,6 +15,7 @@ from filterkit.bench.run import main
 from filterkit.errors import FilterkitError
 from filterkit.filter.build import build_filter
 from filterkit.recipe import load_recipe
+from tests.conftest import REPO
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -40,6 +41,16 @@ def test_bench_reports_every_module_and_stage():
     assert set(result["memory"]["training"]) == {s.name for s in recipe.stages}
     table = format_table(result)
     assert "| object motion compensation | 0 |" in table and "filter / per-frame" in table
+
+
+def test_modules_that_do_not_run_at_inference_have_no_time_and_the_json_is_strict(tmp_path, capsys):
+    per_frame = REPO / "recipes" / "synthetic" / "per_frame.yaml"  # a pose head and depth decoder, no ego step
+    result = bench(per_frame, size=(32, 64), repeats=1, warmup=0, train_memory=False)
+    idle = {name for name, row in result["modules"].items() if row["ms"] is None}
+    assert idle == {"motion_encoder", "motion_update", "ego_motion_decoder", "depth_decoder"}
+    assert all(result["modules"][name]["fps"] is None and result["modules"][name]["params"] > 0 for name in idle)
+    assert "| depth decoder | " in format_table(result) and "–" in format_table(result)
+    json.loads(json.dumps(result, allow_nan=False))
 
 
 def test_size_must_fit_the_stride():

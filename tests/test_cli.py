@@ -71,3 +71,33 @@ def test_every_subcommand_has_help_with_an_example(capsys):
             main([*command, "--help"])
         assert info.value.code == 0
         assert "Example:\n  filterkit " in capsys.readouterr().out
+
+
+def test_user_errors_exit_2_with_a_message_before_any_work(tmp_path, capsys):
+    tiny = str(REPO / "recipes" / "synthetic" / "tiny.yaml")
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    cases = [
+        (["train", tiny, "--output", str(a_file)], f"output.dir {a_file}: exists and is not a folder"),
+        (["eval", tiny, "--checkpoint", str(tmp_path / "none.pt"), "--names", "a", "b", "--out", str(tmp_path / "e")],
+         "--names: expected 1 distinct names, one per checkpoint, got ['a', 'b']"),
+        (["eval", tiny, "--checkpoint", "none.pt", "--out", str(a_file / "eval")], "exists and is not a folder"),
+        (["synth", "--out", str(tmp_path / "s"), "--frames", "1"], "--frames: expected at least 2 frames"),
+    ]
+    for argv, message in cases:
+        assert main(argv) == 2, argv
+        assert message in capsys.readouterr().err, argv
+    for argv, message in ((["bench", tiny, "--repeats", "0"], "argument --repeats: expected a whole number of at "
+                                                               "least 1, got '0'"),
+                          (["infer", "x", "--checkpoint", "c.pt", "--out", "o", "--fps", "0"],
+                           "argument --fps: expected a number above 0, got '0'")):
+        with pytest.raises(SystemExit):
+            main(argv)
+        assert message in capsys.readouterr().err, argv
+
+
+def test_a_closed_pipe_ends_the_listing_quietly():
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    done = subprocess.run(f"{sys.executable} -m filterkit plugins | true", shell=True, capture_output=True,
+                          text=True, env=env, timeout=120)  # `true` reads nothing and is gone before the listing
+    assert done.stderr == ""

@@ -12,9 +12,11 @@ import sys
 import zipfile
 from importlib.metadata import version
 
+import pytest
 import torch
 
 from filterkit.environment import PACKAGES, cpu_name
+from filterkit.errors import RecipeError
 from filterkit.eval.report import SUMMARY_COLUMNS
 from filterkit.reproduce import RECIPES, reproduce, stage1_warnings
 from tests.conftest import REPO
@@ -108,3 +110,12 @@ def test_a_wheel_ships_every_recipe_where_reproduce_looks_for_them(tmp_path):
     recipes = REPO / "recipes"
     assert shipped == {f"filterkit_recipes/{p.relative_to(recipes).as_posix()}" for p in recipes.rglob("*.yaml")}
     assert RECIPES == recipes / "synthetic"  # this checkout's, through the package
+
+
+def test_every_recipe_is_read_before_the_first_step(tmp_path, monkeypatch):
+    recipes = tmp_path / "recipes"
+    recipes.mkdir()
+    (recipes / "mcds_vss.yaml").write_text(f"extends: {REPO / 'recipes' / 'synthetic' / 'tiny.yaml'}\n")
+    monkeypatch.setattr("filterkit.train.engine.train", lambda *a, **k: pytest.fail("trained before the check"))
+    with pytest.raises(RecipeError, match="per_frame.yaml"):
+        reproduce(tmp_path / "out", recipes=recipes, log=lambda *_: None)

@@ -1,9 +1,10 @@
 """``filterkit bench``: parameters, time per frame and FPS of every module of a filter and of the whole filter, the
 per-frame baseline beside it, and peak memory (paper, appendix tables of throughput and inference speed).
 
-Protocol (paper, appendix "Evaluation Metrics"): the filter runs online over clips of 6 frames of random images at
-the given size with randomly initialised weights (speed does not depend on the weights); each figure is the median
-over ``repeats`` clips after ``warmup`` clips, per frame of the clip, CUDA-synchronised. The per-frame baseline is
+Protocol: as the paper's (appendix "Evaluation Metrics"), the filter runs online over clips of 6 frames, here of
+random images at the given size with randomly initialised weights (speed does not depend on the weights); where the
+paper averages over 200 sequences, each figure is the median over ``repeats`` clips after ``warmup`` clips, per
+frame of the clip, CUDA-synchronised. The per-frame baseline is
 the same image encoder and segmentation decoder run on every frame without the filter.
 """
 
@@ -33,7 +34,7 @@ from filterkit.bench.train_step import random_clip, training_step
 from filterkit.environment import cpu_name
 from filterkit.errors import FilterkitError
 from filterkit.filter.build import build_filter
-from filterkit.filter.summary import parameters_text
+from filterkit.filter.summary import count_parameters, parameters_text
 from filterkit.recipe import load_recipe
 from filterkit.train.distributed import pick_device
 
@@ -43,10 +44,6 @@ CLIP_FRAMES = 6
 ROW_ORDER = ("image_encoder", "motion_encoder", "motion_update", "ego_motion_decoder", "depth_decoder",
              COMPENSATION_NAMES["ego"], "residual_flow_decoder", COMPENSATION_NAMES["object"], "feature_fusion",
              "segmentation_decoder")
-
-
-def _count(module: torch.nn.Module) -> int:
-    return sum(p.numel() for p in module.parameters())
 
 
 def _compile(model: torch.nn.Module) -> None:
@@ -76,9 +73,10 @@ def bench(recipe: BaseModel | str | Path, *, device: str = "cpu", size: tuple[in
 
     Returns:
         A JSON-ready dict: ``modules`` (name -> ``{"params", "ms", "fps"}`` in table order, modules the filter
-        lacks left out), ``filter`` and ``per_frame`` (``{"params", "ms", "fps"}``), ``ratio`` (filter ms /
-        per-frame ms), ``unattributed_ms`` (the time of the hooked run outside the timed modules, e.g. the
-        intrinsics scaling), ``memory`` (``inference`` and ``training`` per stage), and the set-up (``device``, ``size``...).
+        lacks left out, ``ms`` and ``fps`` None for one that does not run at inference), ``filter`` and
+        ``per_frame`` (``{"params", "ms", "fps"}``), ``ratio`` (filter ms / per-frame ms), ``unattributed_ms`` (the
+        time of the hooked run outside the timed modules, e.g. the intrinsics scaling), ``memory`` (``inference``
+        and ``training`` per stage), and the set-up (``device``, ``size``...).
 
     Raises:
         FilterkitError: the size is not a multiple of the filter's stride.
@@ -104,7 +102,8 @@ def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[in
     if H % model.stride or W % model.stride:
         raise FilterkitError(f"--size {H}x{W}: height and width must be multiples of the filter's stride "
                              f"{model.stride}")
-    params = {name: _count(m) for name, m in timed_modules(model, [s.name for s in recipe.model.predict]).items()}
+    timed = timed_modules(model, [s.name for s in recipe.model.predict])
+    params = {name: count_parameters(m) for name, m in timed.items()}
     if compile:
         _compile(model)
     sync = synchronizer(dev)
@@ -117,28 +116,31 @@ def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[in
     def baseline() -> None:
         run_per_frame(model, clip)
 
-    inference_memory = peak_memory(run, dev)  # first, before the allocator holds the memory of earlier runs
-    timer = ModuleTimer(timed_modules(model, [s.name for s in recipe.model.predict]), sync)
+    if compile:
+        run()  # compiles: the memory of inference, not of Dynamo and Inductor
+    inference_memory = peak_memory(run, dev)  # before the allocator holds the memory of the timed runs
+    timer = ModuleTimer(timed_modules(model, [s.name for s in recipe.model.predict]), sync)  # the compiled ones
     module_ms, outside_ms = module_ms_per_frame(timer, run, CLIP_FRAMES, repeats=repeats, warmup=warmup)
     filter_ms = median_ms_per_frame(run, CLIP_FRAMES, sync, repeats=repeats, warmup=warmup)
     per_frame_ms = median_ms_per_frame(baseline, CLIP_FRAMES, sync, repeats=repeats, warmup=warmup)
-    order = [n for n in ROW_ORDER if n in module_ms] + [n for n in module_ms if n not in ROW_ORDER]
+    order = [n for n in ROW_ORDER if n in params] + [n for n in params if n not in ROW_ORDER]
     per_frame_params = params["image_encoder"] + params["segmentation_decoder"]
     result: dict[str, Any] = {
         "recipe": source, "device": str(dev), "device_name": _device_name(dev), "threads": torch.get_num_threads(),
         "size": [H, W], "clip_frames": CLIP_FRAMES, "repeats": repeats, "warmup": warmup, "compile": compile,
-        "modules": {n: {"params": params[n], "ms": module_ms[n], "fps": _fps(module_ms[n])} for n in order},
-        "filter": {"params": _count(model), "ms": filter_ms, "fps": _fps(filter_ms)},
+        "modules": {n: {"params": params[n], "ms": module_ms.get(n), "fps": _fps(module_ms.get(n))} for n in order},
+        "filter": {"params": count_parameters(model), "ms": filter_ms, "fps": _fps(filter_ms)},
         "per_frame": {"params": per_frame_params, "ms": per_frame_ms, "fps": _fps(per_frame_ms)},
         "ratio": filter_ms / per_frame_ms,
         "unattributed_ms": outside_ms,
         "memory": {"inference": inference_memory, "training": {}},
     }
     if train_memory:
+        field = "--train-batch" if train_batch else None
         for index, stage in enumerate(recipe.stages):
             batch = train_batch or stage.batch_size
-            result["memory"]["training"][stage.name] = {
-                "batch": batch, **peak_memory(partial(training_step, model, stage, index, size, batch, dev), dev)}
+            step = partial(training_step, model, stage, index, size, batch, dev, field)
+            result["memory"]["training"][stage.name] = {"batch": batch, **peak_memory(step, dev)}
     return result
 
 
@@ -146,8 +148,12 @@ def _device_name(device: torch.device) -> str:
     return torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name()
 
 
-def _fps(ms: float) -> float:
-    return 1000.0 / ms if ms > 0 else float("inf")
+def _fps(ms: float | None) -> float | None:
+    return 1000.0 / ms if ms else None  # None: the module did not run (or too fast for the clock)
+
+
+def _number(value: float | None, digits: int) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
 
 
 def format_table(result: dict[str, Any]) -> str:
@@ -158,12 +164,14 @@ def format_table(result: dict[str, Any]) -> str:
                                                                                  else ""),
              "", "| module | params | ms / frame | FPS |", "| --- | ---: | ---: | ---: |"]
     for name, row in result["modules"].items():
-        lines.append(f"| {name.replace('_', ' ')} | {parameters_text(row['params'])} | {row['ms']:.2f} | {row['fps']:.1f} |")
+        lines.append(f"| {name.replace('_', ' ')} | {parameters_text(row['params'])} | {_number(row['ms'], 2)} | "
+                     f"{_number(row['fps'], 1)} |")
     f, p = result["filter"], result["per_frame"]
     lines += [f"| (not in a module) | | {result['unattributed_ms']:.2f} | |",
               f"| **filter** | {parameters_text(f['params'])} | {f['ms']:.2f} | {f['fps']:.1f} |",
               f"| per-frame (encoder + decoder) | {parameters_text(p['params'])} | {p['ms']:.2f} | {p['fps']:.1f} |",
-              "", f"filter / per-frame: {result['ratio']:.2f}x", ""]
+              "", f"filter / per-frame: {result['ratio']:.2f}x" + ("; – : not run at inference" if any(
+                  row["ms"] is None for row in result["modules"].values()) else ""), ""]
     memory = result["memory"]
     rows = [("inference (one clip)", memory["inference"])] + [
         (f"training step: {name} (batch {m['batch']})", m) for name, m in memory["training"].items()]
@@ -180,5 +188,5 @@ def main(args: argparse.Namespace) -> int:
     result = bench(args.recipe, device=args.device, size=args.size, repeats=args.repeats, warmup=args.warmup,
                    compile=args.compile, train_memory=not args.no_train_memory, train_batch=args.train_batch,
                    threads=args.threads)
-    print(json.dumps(result, indent=2) if args.json else format_table(result))
+    print(json.dumps(result, indent=2, allow_nan=False) if args.json else format_table(result))
     return 0

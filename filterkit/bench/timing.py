@@ -120,7 +120,8 @@ def module_ms_per_frame(timer: ModuleTimer, run: Callable[[], None], frames: int
     """Median over ``repeats`` hooked runs of each module's exclusive time per frame of the clip, milliseconds.
 
     Returns:
-        ``(module name -> ms, ms outside every timed module)``, both per frame and the medians over the runs.
+        ``(module name -> ms, ms outside every timed module)``, both per frame and the medians over the runs; a
+        module the runs never entered (e.g. a pose head of a filter without an ego step) is left out.
     """
     with timer.install():
         for _ in range(warmup):
@@ -134,7 +135,7 @@ def module_ms_per_frame(timer: ModuleTimer, run: Callable[[], None], frames: int
             run()
             timer.sync()
             total = time.perf_counter() - start
-            for name in timer.modules:
-                per_run[name].append(timer.totals.get(name, 0.0) * 1000.0 / frames)
+            for name, seconds in timer.totals.items():
+                per_run[name].append(seconds * 1000.0 / frames)
             outside.append((total - sum(timer.totals.values())) * 1000.0 / frames)
     return {name: statistics.median(values) for name, values in per_run.items()}, statistics.median(outside)

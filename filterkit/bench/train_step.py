@@ -10,7 +10,8 @@ from filterkit.data.io import intrinsics_matrix
 from filterkit.data.sample import Clip
 from filterkit.registry import build
 from filterkit.train.objectives import StageObjective
-from filterkit.train.stages import build_optimizer, freeze
+from filterkit.train.loop import autocast
+from filterkit.train.stages import build_optimizer, check_batch_norm, freeze
 
 
 def random_clip(batch: int, frames: int, size: tuple[int, int], num_classes: int, device: torch.device) -> Clip:
@@ -31,8 +32,9 @@ def random_clip(batch: int, frames: int, size: tuple[int, int], num_classes: int
 
 
 def training_step(model: nn.Module, stage: BaseModel, index: int, size: tuple[int, int], batch: int,
-                  device: torch.device) -> None:
-    """Forward, backward and optimiser step of ``stage`` (the recipe's ``stages[index]``) on a random batch.
+                  device: torch.device, batch_field: str | None = None) -> None:
+    """Forward, backward and optimiser step of ``stage`` (the recipe's ``stages[index]``) on a random batch, in the
+    training loop's precision (:func:`~filterkit.train.loop.autocast`).
 
     Args:
         model: the filter, on ``device``.
@@ -41,16 +43,23 @@ def training_step(model: nn.Module, stage: BaseModel, index: int, size: tuple[in
         size: ``(H, W)`` of the frames.
         batch: clips per batch.
         device: where to run.
+        batch_field: what set ``batch``, for the message of a batch BatchNorm cannot train on (default: the
+            stage's ``batch_size``).
+
+    Raises:
+        RecipeError: one clip and a trainable module with BatchNorm.
     """
     loc = f"stages.{index}"
     freezing = freeze(model, stage, loc)
+    check_batch_norm(model, freezing, batch, loc, batch_field)
     teacher = None
     if stage.flow_teacher is not None:
         teacher = build("flow_teachers", stage.flow_teacher.name, stage.flow_teacher.args).to(device).eval()
     objective = StageObjective(model, stage, teacher, loc)
     optimizer = build_optimizer(freezing.parameters, stage.optimizer)
-    losses = objective(random_clip(batch, len(stage.frames), size, model.num_classes, device))
-    total = sum(stage.losses[name] * value for name, value in losses.items())
+    with autocast(device):
+        losses = objective(random_clip(batch, len(stage.frames), size, model.num_classes, device))
+    total = sum(stage.losses[name] * value.float() for name, value in losses.items())
     total.backward()
     optimizer.step()
     optimizer.zero_grad(set_to_none=True)

@@ -27,6 +27,7 @@ from filterkit.eval.flows import ground_truth_teachers, has_flow_ground_truth, s
 from filterkit.eval.meters import ModelMeters, PanelFrame, References
 from filterkit.eval.report import add_shared_class_tc, summary, write_results
 from filterkit.metrics import layout_prior
+from filterkit.outputs import output_folder
 from filterkit.recipe import load_recipe
 from filterkit.train.data import build_dataset, evenly_spaced
 from filterkit.train.distributed import pick_device
@@ -106,11 +107,11 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
     recipe_path = recipe if isinstance(recipe, str | Path) else None
     recipe = load_recipe(recipe) if recipe_path is not None else recipe
     spec, split = recipe.eval, split or recipe.eval.split
-    out = Path(out) if out is not None else Path(recipe.output.dir) / "eval"
+    out = output_folder(out if out is not None else Path(recipe.output.dir) / "eval", "--out")
     checkpoints = [Path(c) for c in checkpoints]
     names = names or model_names(checkpoints)
     if len(names) != len(checkpoints) or len(set(names)) != len(names):
-        raise ValueError(f"names: expected {len(checkpoints)} distinct names, got {names}")
+        raise FilterkitError(f"--names: expected {len(checkpoints)} distinct names, one per checkpoint, got {names}")
     recipes = recipes or [None] * len(checkpoints)
     if len(recipes) != len(checkpoints):
         raise FilterkitError(f"model recipes: expected one per checkpoint ({len(checkpoints)}), got {len(recipes)}")

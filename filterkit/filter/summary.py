@@ -17,7 +17,8 @@ PAPER_PARAMETERS = {
 }
 
 
-def _count(module: nn.Module) -> int:
+def count_parameters(module: nn.Module) -> int:
+    """The number of parameters of ``module`` (learnable or not)."""
     return sum(p.numel() for p in module.parameters())
 
 
@@ -28,8 +29,8 @@ def module_parameters(model: StructuredFilter) -> dict[str, int]:
         ``{name: count}`` for every name of ``PAPER_MODULES``, in that order, then ``"total"``.
     """
     present = model.paper_modules()
-    counts = {name: _count(present[name]) if name in present else 0 for name in PAPER_MODULES}
-    counts["total"] = _count(model)
+    counts = {name: count_parameters(present[name]) if name in present else 0 for name in PAPER_MODULES}
+    counts["total"] = count_parameters(model)
     return counts
 
 

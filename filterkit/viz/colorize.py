@@ -11,6 +11,7 @@ import torch
 from matplotlib import colormaps
 from torch import Tensor
 
+from filterkit.data.labels import PALETTE
 from filterkit.viz.palette import palette_lut
 
 _LUT = palette_lut()
@@ -23,11 +24,22 @@ def to_uint8_image(image: Tensor) -> np.ndarray:
     return (image.detach().float().clamp(0, 1) * 255).round().byte().permute(1, 2, 0).cpu().numpy()
 
 
-def colorize_labels(labels: Tensor) -> np.ndarray:
-    """Train ids ``(H, W)`` in the Cityscapes colours (ignored pixels black), ``(H, W, 3)`` uint8."""
+#: Colour of the pixels whose depth or flow is not a finite number.
+INVALID_COLOR = (0, 0, 0)
+
+
+def _classes(labels: Tensor) -> np.ndarray:
+    """Train ids as a numpy array, with every id outside ``[0, 255]`` made the ignore id 255."""
     if labels.dim() != 2:
         raise ValueError(f"labels: expected shape (H, W), got {tuple(labels.shape)}")
-    return _LUT[labels.detach().long().clamp(0, 255).cpu().numpy()]
+    ids = labels.detach().long().cpu().numpy()
+    return np.where((ids >= 0) & (ids <= 255), ids, 255)
+
+
+def colorize_labels(labels: Tensor) -> np.ndarray:
+    """Train ids ``(H, W)`` in the Cityscapes colours (ignored pixels and ids of no class black), ``(H, W, 3)``
+    uint8."""
+    return _LUT[_classes(labels)]
 
 
 def overlay_labels(image: Tensor, labels: Tensor, alpha: float = 0.5) -> np.ndarray:
@@ -35,16 +47,18 @@ def overlay_labels(image: Tensor, labels: Tensor, alpha: float = 0.5) -> np.ndar
 
     Args:
         image: ``(3, H, W)`` RGB in ``[0, 1]``.
-        labels: ``(H, W)`` train ids, ``255`` ignored.
-        alpha: opacity of the colours.
+        labels: ``(H, W)`` train ids; ``255`` and every id of no class are not coloured.
+        alpha: opacity of the colours, in ``[0, 1]``.
 
     Returns:
         ``(H, W, 3)`` uint8.
     """
+    if not 0.0 <= alpha <= 1.0:
+        raise ValueError(f"alpha: expected an opacity in [0, 1], got {alpha}")
     rgb, colours = to_uint8_image(image).astype(np.float32), colorize_labels(labels).astype(np.float32)
     if rgb.shape != colours.shape:
         raise ValueError(f"image {tuple(image.shape)} and labels {tuple(labels.shape)} must share H and W")
-    labelled = (labels.detach().cpu().numpy() != 255)[..., None]
+    labelled = (_classes(labels) < len(PALETTE))[..., None]
     blended = np.where(labelled, alpha * colours + (1 - alpha) * rgb, rgb)
     return blended.round().astype(np.uint8)
 
@@ -56,7 +70,8 @@ def apply_colormap(values: np.ndarray, cmap: str, vmin: float, vmax: float) -> n
 
 
 def colorize_depth(depth: Tensor, cmap: str = "magma") -> np.ndarray:
-    """Depth as monodepth2 shows it: the disparity ``1 / depth`` over ``[min, 95th percentile]``, near is bright.
+    """Depth as monodepth2 shows it: the disparity ``1 / depth`` over ``[min, 95th percentile]``, near is bright; the
+    range is taken over the finite values, and a pixel whose depth is not finite (NaN) is :data:`INVALID_COLOR`.
 
     Args:
         depth: ``(1, H, W)`` or ``(H, W)`` depth, metres, positive.
@@ -71,7 +86,13 @@ def colorize_depth(depth: Tensor, cmap: str = "magma") -> np.ndarray:
     if depth.dim() != 2:
         raise ValueError(f"depth: expected shape (1, H, W) or (H, W), got {tuple(depth.shape)}")
     disp = (1.0 / depth.clamp(min=1e-6)).numpy()
-    return apply_colormap(disp, cmap, float(disp.min()), float(np.percentile(disp, 95)))
+    valid = np.isfinite(disp)
+    if not valid.any():
+        return np.broadcast_to(np.asarray(INVALID_COLOR, np.uint8), (*disp.shape, 3)).copy()
+    rgb = apply_colormap(np.where(valid, disp, 0.0), cmap, float(disp[valid].min()),
+                         float(np.percentile(disp[valid], 95)))
+    rgb[~valid] = INVALID_COLOR
+    return rgb
 
 
 def _color_wheel() -> np.ndarray:
@@ -95,11 +116,13 @@ def colorize_flow(flow: Tensor, max_magnitude: float | None = None) -> np.ndarra
         max_magnitude: magnitude shown fully saturated; by default the largest in ``flow``. Larger ones are darkened.
 
     Returns:
-        ``(H, W, 3)`` uint8; zero flow is white.
+        ``(H, W, 3)`` uint8; zero flow is white, a pixel whose flow is not finite :data:`INVALID_COLOR`.
     """
     if flow.dim() != 3 or flow.shape[0] != 2:
         raise ValueError(f"flow: expected shape (2, H, W), got {tuple(flow.shape)}")
     u, v = flow.detach().double().cpu().numpy()
+    valid = np.isfinite(u) & np.isfinite(v)
+    u, v = np.where(valid, u, 0.0), np.where(valid, v, 0.0)
     radius = np.hypot(u, v)
     scale = max_magnitude if max_magnitude is not None else float(radius.max())
     radius = radius / max(scale, 1e-12)
@@ -110,7 +133,9 @@ def colorize_flow(flow: Tensor, max_magnitude: float | None = None) -> np.ndarra
     hue = (1 - f) * _WHEEL[k0] + f * _WHEEL[k1]
     r = radius[..., None]
     colour = np.where(r <= 1, 1 - r * (1 - hue), 0.75 * hue)
-    return (colour * 255).round().astype(np.uint8)
+    rgb = (colour * 255).round().astype(np.uint8)
+    rgb[~valid] = INVALID_COLOR
+    return rgb
 
 
 def colorize_gate(update_gate: Tensor) -> np.ndarray:

@@ -12,6 +12,7 @@ from filterkit.data.synthetic.nuisance import apply_nuisance, motion_blur
 from filterkit.data.synthetic.paths import STEP, Grid, lane_path
 from filterkit.data.synthetic.primitives import TrainId
 from filterkit.data.synthetic.render import NEAR
+from filterkit.data.synthetic.scene import Instances
 from filterkit.data.synthetic.trajectory import Driving, Mount, camera_poses, drive
 from filterkit.geometry import pose_mat_to_vec, vehicle_pose_vec
 
@@ -146,6 +147,10 @@ def test_instance_ids_count_the_road_users_of_each_class_from_1():
         assert ids.tolist() == list(range(label * 1000 + 1, label * 1000 + len(ids) + 1)), TrainId(label).name
         classes += 1
     assert classes >= 3
+    ids = Instances()
+    assert [ids(TrainId.CAR) for _ in range(999)][-1] == 13999
+    with pytest.raises(ValueError, match="more than 999 instances of car in one scene"):
+        ids(TrainId.CAR)
     with pytest.raises(ValueError, match="t: expected 0 <= t < 4"):
         Renderer(scene, cityscapes_intrinsics((8, 16)), (8, 16)).frame(4)
 

@@ -6,6 +6,7 @@ import torch
 
 from filterkit.data.labels import PALETTE
 from filterkit.viz import colorize_depth, colorize_flow, colorize_gate, colorize_labels, overlay_labels, to_uint8_image
+from filterkit.viz.colorize import apply_colormap
 
 
 def test_labels_take_the_cityscapes_colours_and_ignored_pixels_are_black():
@@ -63,3 +64,30 @@ def test_wrong_shapes_are_reported():
         colorize_depth(torch.ones(2, 2, 2))
     with pytest.raises(ValueError, match="labels: expected shape"):
         colorize_labels(torch.zeros(1, 2, 2))
+
+
+def test_ids_of_no_class_are_not_coloured_and_alpha_is_an_opacity():
+    labels = torch.tensor([[-1, 0, 19, 300]])
+    assert colorize_labels(labels).tolist() == [[[0, 0, 0], list(PALETTE[0]), [0, 0, 0], [0, 0, 0]]]
+    image = torch.full((3, 1, 4), 0.4)
+    assert overlay_labels(image, labels)[0, [0, 2, 3]].tolist() == [[102, 102, 102]] * 3  # the image shows
+    with pytest.raises(ValueError, match=r"alpha: expected an opacity in \[0, 1\], got 1.5"):
+        overlay_labels(image, labels, alpha=1.5)
+
+
+def test_pixels_without_a_finite_value_are_black_and_leave_the_others_as_they_were():
+    depth = torch.linspace(2.0, 40.0, 12).view(3, 4)
+    holed = depth.clone()
+    holed[0, 0] = float("nan")
+    with_hole = colorize_depth(holed[None])
+    assert with_hole[0, 0].tolist() == [0, 0, 0]
+    nearest, farthest = apply_colormap(np.array([[1.0, 0.0]]), "magma", 0.0, 1.0)[0]
+    assert with_hole[0, 1].tolist() == nearest.tolist() and with_hole[2, 3].tolist() == farthest.tolist()
+    flow = torch.zeros(2, 2, 3)
+    flow[0, 0, 1] = 2.0
+    broken = flow.clone()
+    broken[:, 1, 2] = torch.tensor([float("nan"), float("inf")])
+    broken[0, 1, 0] = float("inf")
+    assert colorize_flow(broken)[1, [0, 2]].tolist() == [[0, 0, 0]] * 2
+    assert np.array_equal(colorize_flow(broken)[0], colorize_flow(flow)[0])  # the scale of the finite flow
+    assert colorize_depth(torch.full((1, 2, 2), float("nan"))).max() == 0

@@ -125,8 +125,8 @@ class SyntheticDataset(torch.utils.data.Dataset):
         augment: apply ``args.augmentation`` (training); item ``i`` of epoch ``e`` depends on ``(seed, e, i)`` only.
 
     Raises:
-        ValueError: for an unknown split, no offsets, or sequences shorter than the offsets span.
-        DataError: when ``root`` holds no sequence of the split, or a sequence's files are unreadable.
+        ValueError: no offsets, or sequences shorter than the offsets span.
+        DataError: an unknown split, ``root`` holds no sequence of the split, or a sequence's files are unreadable.
     """
 
     Args = SyntheticArgs
@@ -134,7 +134,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
     def __init__(self, args: SyntheticArgs, *, split: str, offsets: Sequence[int], seed: int = 0,
                  augment: bool = False):
         if split not in SPLIT_SEEDS:
-            raise ValueError(f"split: expected one of {sorted(SPLIT_SEEDS)}, got {split!r}")
+            raise DataError(f"split: the synthetic scenes have the splits {sorted(SPLIT_SEEDS)}, not {split!r}")
         if len(offsets) == 0:
             raise ValueError("offsets: expected at least one frame offset, got none")
         self.args, self.split, self.offsets = args, split, np.asarray(offsets, dtype=np.int64)
