@@ -185,7 +185,10 @@ def load(checkpoint: str | Path, *, intrinsics: tuple[float, float, float, float
 
     Raises:
         CheckpointError: the checkpoint cannot be loaded.
+        ValueError: ``intrinsics`` are neither four numbers nor a ``(3, 3)`` matrix.
     """
+    if not (intrinsics is None or isinstance(intrinsics, Tensor) or len(intrinsics) == 4):
+        raise ValueError(f"intrinsics: expected (fx, fy, cx, cy) or a (3, 3) matrix, got {intrinsics!r}")
     model, recipe, _ = load_model(checkpoint, device)
     K = intrinsics if intrinsics is None or isinstance(intrinsics, Tensor) else intrinsics_matrix(*intrinsics)
     return OnlineFilter(model, recipe, K, decode_stages=decode_stages)

@@ -62,7 +62,7 @@ def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
         values = ()
-    if len(values) != 4:
+    if len(values) != 4 or not all(map(math.isfinite, values)):
         raise ArgumentValueError(f"expected fx,fy,cx,cy (four numbers), got {text!r}")
     return values  # type: ignore[return-value]
 

@@ -150,13 +150,16 @@ def test_load_api_steps_frame_by_frame(workspace):
     assert online.step(workspace["images"][0][:, : H // 2]).pose is None
     with pytest.raises(ValueError, match=r"K: expected \(3, 3\) intrinsics in pixels, got shape \(4,\)"):
         load(workspace["filter"], intrinsics=torch.tensor([100.0, 100.0, 63.5, 31.5]), device="cpu")
+    with pytest.raises(ValueError, match=r"intrinsics: expected \(fx, fy, cx, cy\) or a \(3, 3\) matrix, got \(1, 2"):
+        load(workspace["filter"], intrinsics=(1, 2, 3), device="cpu")
 
 
 def test_argument_parsers(capsys):
     assert parse_intrinsics("100,101.5,63.5,31.5") == (100.0, 101.5, 63.5, 31.5)
     assert parse_size("256x512") == (256, 512)
-    with pytest.raises(ValueError, match="fx,fy,cx,cy"):
-        parse_intrinsics("1,2,3")
+    for bad in ("1,2,3", "100,100,nan,31.5", "inf,100,63.5,31.5"):
+        with pytest.raises(ValueError, match="fx,fy,cx,cy"):
+            parse_intrinsics(bad)
     with pytest.raises(ValueError, match="HxW"):
         parse_size("256*512")
     parser = argparse.ArgumentParser()

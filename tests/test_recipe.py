@@ -116,6 +116,11 @@ def test_checks_across_fields_are_located_at_their_section_in_the_file_that_sets
     assert issue == f"{twice.resolve()}:13: stages: stage names must be unique, got ['first', 'first']"
 
 
+def test_a_recipe_that_is_not_a_mapping_says_so(tmp_path, registry):
+    [issue] = issues_of(write(tmp_path, "list.yaml", "- model: {}\n"), registry)
+    assert issue.endswith(":1: a recipe is a mapping of fields (model:, data:, stages:...), got a list")
+
+
 def test_extends_cycle_is_an_error(tmp_path, registry):
     write(tmp_path, "a.yaml", "extends: b.yaml\n")
     write(tmp_path, "b.yaml", "extends: a.yaml\n")

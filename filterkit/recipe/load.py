@@ -138,7 +138,9 @@ def resolve(path: str | Path, _seen: tuple[Path, ...] = ()) -> LocatedDict:
     if data is None:
         data = LocatedDict()
     if not isinstance(data, dict):
-        raise RecipeError([RecipeIssue(path, 1, "", f"a recipe is a mapping, got {type(data).__name__}")])
+        kind = "a list" if isinstance(data, list) else f"a {type(data).__name__}"
+        raise RecipeError([RecipeIssue(path, 1, "", f"a recipe is a mapping of fields (model:, data:, stages:...), "
+                                                    f"got {kind}")])
     parent = data.pop("extends", None)
     if parent is None:
         return data

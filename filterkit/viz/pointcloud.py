@@ -23,7 +23,8 @@ def point_cloud(depth: Tensor, K: Tensor, colors: np.ndarray, *, max_depth: floa
         depth: ``(1, H, W)`` depth, metres.
         K: ``(3, 3)`` intrinsics of ``depth``, pixels.
         colors: ``(H, W, 3)`` uint8 colour of each pixel.
-        max_depth: points farther than this (the sky at the depth range's end) are left out; None keeps all.
+        max_depth: points farther than this (the sky at the depth range's end) are left out; None keeps all but
+            those at an infinite depth.
         stride: keep every ``stride``-th pixel in each direction.
 
     Returns:
@@ -38,7 +39,7 @@ def point_cloud(depth: Tensor, K: Tensor, colors: np.ndarray, *, max_depth: floa
         raise ValueError(f"colors: expected shape {(*depth.shape[1:], 3)}, got {colors.shape}")
     points = backproject(depth[None].float(), K[None].float())[0].permute(1, 2, 0).detach().cpu().numpy()
     points, colors = points[::stride, ::stride].reshape(-1, 3), colors[::stride, ::stride].reshape(-1, 3)
-    keep = points[:, 2] > 0
+    keep = (points[:, 2] > 0) & np.isfinite(points).all(axis=1)
     if max_depth is not None:
         keep &= points[:, 2] <= max_depth
     return points[keep].astype(np.float32), colors[keep].astype(np.uint8)

@@ -33,6 +33,8 @@ def test_far_points_are_dropped_and_stride_subsamples():
     assert sorted(points[:, 2].tolist()) == [1.0, 2.0, 3.0]
     points, _ = point_cloud(depth, K, np.zeros((2, 2, 3), np.uint8), stride=2)
     assert points[:, 2].tolist() == [1.0]
+    depth[0, 0, 1] = float("inf")  # no limit given: only what is infinitely far is left out
+    assert sorted(point_cloud(depth, K, np.zeros((2, 2, 3), np.uint8))[0][:, 2].tolist()) == [1.0, 2.0, 3.0]
 
 
 def test_write_ply_round_trip(tmp_path):
