@@ -120,6 +120,20 @@ class Registry:
         self._check_group(group)
         return [e for name in self.names(group) for e in self._discover()[group][name]]
 
+    def unknown_groups(self) -> dict[str, list[PluginEntry]]:
+        """Entry points in a ``filterkit.*`` group that filterkit does not have (a misspelt group, whose plugins are
+        never found), by the full group name; imports nothing."""
+        known = {GROUP_PREFIX + group for group in GROUPS}
+        found: dict[str, list[PluginEntry]] = {}
+        for group in sorted(self._entry_points().groups):  # ``.groups``: Python 3.11's and 3.12's results alike
+            if group.startswith(GROUP_PREFIX) and group not in known:
+                entries = [PluginEntry(group, ep.name, ep.value, _distribution_name(ep))
+                           for ep in self._entry_points(group=group)]
+                entries = [e for e in entries if self.autoload or e.distribution == FIRST_PARTY]
+                if entries:
+                    found[group] = entries
+        return found
+
     def conflicts(self) -> list[PluginConflict]:
         """One error per name that two or more distributions claim in one group."""
         return [

@@ -6,6 +6,7 @@ import sys
 
 import pytest
 
+from filterkit.commands.plugins import run_plugins
 from filterkit.errors import ComponentNotFound, PluginConflict, PluginLoadError
 from filterkit.registry import Registry, build
 from filterkit.recipe import load_recipe
@@ -76,6 +77,17 @@ def test_a_recipe_imports_only_the_plugins_it_names(acme, toy_plugins, tmp_path,
     recipe.write_text(named)
     assert load_recipe(recipe, registry).model.backbone.args.depth == 2
     assert "acme_components" in sys.modules and "acme_quits" not in sys.modules
+
+
+def test_a_misspelt_group_is_reported_with_the_group_meant(tmp_path, on_sys_path, capsys):
+    write_distribution(tmp_path, "typo-plugins", {"filterkit.backbone": {"widget": "acme_components:Widget"}})
+    on_sys_path(tmp_path)
+    registry = Registry()
+    [entry] = registry.unknown_groups()["filterkit.backbone"]
+    assert (entry.name, entry.distribution) == ("widget", "typo-plugins") and "widget" not in registry.names("backbones")
+    assert run_plugins(registry=registry, load=False) == 1
+    assert ("UNKNOWN GROUP: filterkit.backbone (did you mean filterkit.backbones?): widget (typo-plugins) will never "
+            "be found") in capsys.readouterr().out
 
 
 def test_plugin_without_args_model_is_a_load_error(acme):

@@ -1,7 +1,9 @@
-"""``filterkit plugins``: every group, every registered name, its distribution, and broken entry points."""
+"""``filterkit plugins``: every group, every registered name, its distribution, broken entry points, and entry points
+in a ``filterkit.*`` group that does not exist."""
 
 from __future__ import annotations
 
+import difflib
 import json
 
 from filterkit.registry import GROUP_PREFIX, GROUPS, Registry, default_registry
@@ -22,15 +24,26 @@ def plugin_table(registry: Registry, load: bool = True) -> dict:
                 "error": error,
             })
         groups[GROUP_PREFIX + group] = rows
+    unknown = {group: [{"name": e.name, "distribution": e.distribution, "target": e.target} for e in entries]
+               for group, entries in registry.unknown_groups().items()}
     return {
         "autoload": registry.autoload,
         "groups": groups,
         "conflicts": [str(c) for c in registry.conflicts()],
+        "unknown_groups": unknown,
     }
 
 
+def _unknown_group_line(group: str, rows: list[dict]) -> str:
+    close = difflib.get_close_matches(group, [GROUP_PREFIX + g for g in GROUPS], n=1)
+    hint = f" (did you mean {close[0]}?)" if close else f" (the groups: {', '.join(GROUP_PREFIX + g for g in GROUPS)})"
+    names = ", ".join(f"{r['name']} ({r['distribution']})" for r in rows)
+    return f"UNKNOWN GROUP: {group}{hint}: {names} will never be found"
+
+
 def run_plugins(as_json: bool = False, load: bool = True, registry: Registry | None = None) -> int:
-    """Prints the plugin table; exit status 1 when a plugin is broken or two distributions claim one name."""
+    """Prints the plugin table; exit status 1 when a plugin is broken, two distributions claim one name, or an entry
+    point is in a group that does not exist."""
     table = plugin_table(registry or default_registry(), load=load)
     if as_json:
         print(json.dumps(table, indent=2))
@@ -47,5 +60,7 @@ def run_plugins(as_json: bool = False, load: bool = True, registry: Registry | N
                 print(f"  {r['name']:<{width}}  {r['distribution']}  {r['target']}{state}")
         for conflict in table["conflicts"]:
             print(f"CONFLICT: {conflict}")
+        for group, rows in table["unknown_groups"].items():
+            print(_unknown_group_line(group, rows))
     broken = any(r["status"] == "broken" for rows in table["groups"].values() for r in rows)
-    return 1 if broken or table["conflicts"] else 0
+    return 1 if broken or table["conflicts"] or table["unknown_groups"] else 0
