@@ -13,8 +13,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field
-from torch import Tensor
+from pydantic import Field, PositiveInt
+from torch import Tensor, nn
 from torchvision.models.segmentation.deeplabv3 import ASPP
 
 from filterkit.filter.interfaces import FeatureInfo, ImageEncoder
@@ -39,6 +39,8 @@ class DeepLabV3PlusEncoder(ImageEncoder):
                 decoders that read them; the segmentation decoder reads ``skips[0]`` only.
             aspp_channels: channels of the ASPP, hence of ``h`` and of the scene state.
             atrous_rates: ASPP dilation rates (12, 24, 36 at output stride 8; 6, 12, 18 at 16).
+            aspp_dropout: dropout after the ASPP's projection, in training: torchvision's 0.5 (the paper gives
+                none); DeepLabV3+'s own is 0.1. It drops parts of ``h_t``, which every decoder reads.
             weights: local timm weights file of ``model`` (ImageNet, as in the paper), or None.
         """
 
@@ -48,7 +50,8 @@ class DeepLabV3PlusEncoder(ImageEncoder):
         low_level_index: int = 1
         extra_skip_indices: tuple[int, ...] = ()
         aspp_channels: int = Field(256, gt=0)
-        atrous_rates: tuple[int, int, int] = (12, 24, 36)
+        atrous_rates: tuple[PositiveInt, PositiveInt, PositiveInt] = (12, 24, 36)
+        aspp_dropout: float = Field(0.5, ge=0.0, lt=1.0)
         weights: Path | None = None
 
     def __init__(self, args: Args):
@@ -65,6 +68,7 @@ class DeepLabV3PlusEncoder(ImageEncoder):
         *skip_channels, channels = info.channels()
         *skip_strides, stride = info.reduction()
         self.aspp = ASPP(channels, list(args.atrous_rates), args.aspp_channels)
+        self.aspp.project[-1] = nn.Dropout(args.aspp_dropout)  # torchvision's is nn.Dropout(0.5)
         self.feature_info = FeatureInfo(args.aspp_channels, stride, tuple(skip_channels), tuple(skip_strides))
 
     def forward(self, images: Tensor) -> Features:

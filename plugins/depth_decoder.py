@@ -28,6 +28,14 @@ def conv_elu(in_channels: int, out_channels: int) -> nn.Sequential:
     return nn.Sequential(nn.ReflectionPad2d(1), nn.Conv2d(in_channels, out_channels, 3), nn.ELU(inplace=True))
 
 
+class Float32Sigmoid(nn.Module):
+    """The sigmoid in float32, also under autocast: in bfloat16 (a step of 2^-8 near 1) the far depths, at
+    ``disp`` near 1, would take five values beyond 5 m, without gradient near ``D_max``."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return torch.sigmoid(x.float())
+
+
 class DecoderBlock(nn.Module):
     """``second(concat(first(x), skip))``, or ``second(first(x))`` without a skip."""
 
@@ -83,7 +91,7 @@ class DepthDecoder(DepthHead):
         last = {s: i for i, s in enumerate(self.block_strides)}
         self.strides = tuple(sorted(last, reverse=True))
         self.disp_convs = nn.ModuleDict({
-            str(s): nn.Sequential(nn.ReflectionPad2d(1), nn.Conv2d(channels[i], 1, 3), nn.Sigmoid())
+            str(s): nn.Sequential(nn.ReflectionPad2d(1), nn.Conv2d(channels[i], 1, 3), Float32Sigmoid())
             for s, i in last.items()
         })
         self._last_block = last

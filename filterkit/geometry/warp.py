@@ -83,7 +83,8 @@ def _zbuffer(depth: torch.Tensor, M: torch.Tensor, e: torch.Tensor, min_depth: f
         uv[:, 1].clamp_(0, H + 1)
         uv.floor_()  # before the sum: whole numbers stay exact in float32 up to 2^24, a fraction beside 2^20 does not
         target = torch.add(uv[:, 0], uv[:, 1], alpha=W + 2).view(B, H * W).long()
-        target.masked_fill_(z.view(B, H * W) <= min_depth, 0)  # behind the camera: onto the ring's corner
+        dropped = (z <= min_depth) | (depth <= min_depth)  # behind or at either camera (a depth of 0: none measured)
+        target.masked_fill_(dropped.view(B, H * W), 0)  # onto the ring's corner
         if z.requires_grad:
             depth_bits = z.view(B, H * W).float().view(torch.int32).long()
             entry, empty = torch.add(torch.arange(H * W, device=z.device), depth_bits, alpha=1 << 32), _EMPTY
@@ -162,7 +163,8 @@ def forward_warp(
 
     Returns:
         ``warped`` ``(B, C, H, W)`` and ``valid`` ``(B, 1, H, W)`` (1.0 where a source point landed and its sample
-        lies in the source image, 0.0 in holes), both of ``src``'s dtype.
+        lies in the source image, 0.0 in holes), both of ``src``'s dtype. The warp itself runs in float32, also
+        under autocast: in bfloat16 the z-buffer's pixel indices would collide.
 
     Example:
         >>> K = torch.tensor([[[10.0, 0.0, 3.5], [0.0, 10.0, 3.5], [0.0, 0.0, 1.0]]])
@@ -179,6 +181,16 @@ def forward_warp(
     check_same("batch size", src=B, depth=depth.shape[0], T_src_to_tgt=T_src_to_tgt.shape[0], K=K.shape[0])
     check_same("height", src=H, depth=depth.shape[2])
     check_same("width", src=W, depth=depth.shape[3])
+    with torch.autocast(src.device.type, enabled=False):
+        warped, valid = _forward_warp(src.float(), depth.float(), T_src_to_tgt.float(), K.float(), fill_cracks,
+                                      min_depth)
+    return warped.to(src.dtype), valid.to(src.dtype)
+
+
+def _forward_warp(src: torch.Tensor, depth: torch.Tensor, T_src_to_tgt: torch.Tensor, K: torch.Tensor,
+                  fill_cracks: bool, min_depth: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`forward_warp` on checked float32 inputs."""
+    B, _, H, W = src.shape
     R, t = T_src_to_tgt[:, :3, :3], T_src_to_tgt[:, :3, 3:]
     K_inv = torch.linalg.inv(K)
 
@@ -222,6 +234,8 @@ def backward_warp(src: torch.Tensor, flow: torch.Tensor, mode: str = "bilinear")
 
     Returns:
         ``warped`` of ``src``'s shape and dtype, and ``valid`` ``(B, 1, H, W)`` (1.0 or 0.0, of ``flow``'s dtype).
+        The sampling positions are computed in float32, also under autocast (in bfloat16 they would be off by
+        up to a pixel at 512 columns).
 
     Example:
         >>> labels = torch.arange(4).view(1, 1, 1, 4)
@@ -247,21 +261,22 @@ def backward_warp(src: torch.Tensor, flow: torch.Tensor, mode: str = "bilinear")
             "use mode='nearest' for label maps"
         )
 
-    G = _grid_coords(H, W, flow)
-    grid = torch.addcmul(_affine_in_pixels(G[None, :2], H, W), flow, G.diagonal()[:2, None, None])  # (B, 2, H, W)
-    with torch.no_grad():
-        inside = grid.abs().amax(1, keepdim=True) <= 1.0
-    if mode == "bilinear":
-        warped = F.grid_sample(
-            src, grid.permute(0, 2, 3, 1), mode="bilinear", padding_mode="border", align_corners=False
-        )
-        warped = warped * inside
-    else:
+    with torch.autocast(flow.device.type, enabled=False):
+        G = _grid_coords(H, W, flow.float())
+        grid = torch.addcmul(_affine_in_pixels(G[None, :2], H, W), flow.float(), G.diagonal()[:2, None, None])
         with torch.no_grad():
-            u = grid[:, 0].add(1.0).mul_(W / 2).floor_().clamp_(0, W - 1)  # floor(x + 0.5), as the forward warp
-            v = grid[:, 1].add(1.0).mul_(H / 2).floor_().clamp_(0, H - 1)  # rounds: half a pixel goes up
-            index = torch.add(u, v, alpha=W).long().view(B, 1, H * W).expand(-1, src.shape[1], -1)
-        warped = src.reshape(B, src.shape[1], H * W).gather(2, index).view_as(src).masked_fill(~inside, 0)
+            inside = grid.abs().amax(1, keepdim=True) <= 1.0
+        if mode == "bilinear":
+            warped = F.grid_sample(
+                src.float(), grid.permute(0, 2, 3, 1), mode="bilinear", padding_mode="border", align_corners=False
+            )
+            warped = (warped * inside).to(src.dtype)
+        else:
+            with torch.no_grad():
+                u = grid[:, 0].add(1.0).mul_(W / 2).floor_().clamp_(0, W - 1)  # floor(x + 0.5), as the forward
+                v = grid[:, 1].add(1.0).mul_(H / 2).floor_().clamp_(0, H - 1)  # warp rounds: half a pixel goes up
+                index = torch.add(u, v, alpha=W).long().view(B, 1, H * W).expand(-1, src.shape[1], -1)
+            warped = src.reshape(B, src.shape[1], H * W).gather(2, index).view_as(src).masked_fill(~inside, 0)
     return (warped.squeeze(1) if labels else warped), inside.to(flow.dtype)
 
 

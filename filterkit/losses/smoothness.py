@@ -60,7 +60,8 @@ def disp_to_depth(disp: torch.Tensor, d_min: float, d_max: float) -> torch.Tenso
         d_max: farthest depth, metres, ``> d_min``.
 
     Returns:
-        Depth in metres, of ``disp``'s shape.
+        Depth in metres, of ``disp``'s shape, float32 (or float64 for a float64 ``disp``): bfloat16 would hold too
+        few far depths.
 
     Example:
         >>> disp_to_depth(torch.tensor([0.0, 1.0]), 0.1, 100.0)
@@ -68,4 +69,6 @@ def disp_to_depth(disp: torch.Tensor, d_min: float, d_max: float) -> torch.Tenso
     """
     if not 0 < d_min < d_max:
         raise ValueError(f"d_min, d_max: expected 0 < d_min < d_max, got d_min={d_min}, d_max={d_max}")
+    if disp.dtype != torch.float64:
+        disp = disp.float()
     return 1.0 / ((1.0 - disp) / d_min + disp / d_max)  # the same affine map, without cancellation at disp = 1

@@ -276,3 +276,31 @@ def test_pixels_without_depth_are_holes():
     warped, valid = forward_warp(src, depth, torch.eye(4)[None], pinhole(9, 9, 9.0))
     assert valid[..., 3:6, 3:6].eq(0).all() and warped[..., 3:6, 3:6].eq(0).all()
     assert valid.sum() == 81 - 9
+
+
+def test_a_source_point_without_depth_does_not_hide_what_the_moved_camera_sees():
+    """Depth 0 with the camera moved backwards would give the point the depth t_z: it must not win at the epipole."""
+    src, depth = torch.rand(1, 1, 9, 9), torch.full((1, 1, 9, 9), 3.0)
+    depth[..., :2, :2] = 0.0
+    _, valid = forward_warp(src, depth, translation(0.0, 0.0, 0.3), pinhole(9, 9, 9.0))
+    _, reference = forward_warp(src, torch.full((1, 1, 9, 9), 3.0), translation(0.0, 0.0, 0.3), pinhole(9, 9, 9.0))
+    assert valid[0, 0, 4, 4] == 1 and torch.equal(valid[..., 3:, 3:], reference[..., 3:, 3:])
+
+
+def test_under_bfloat16_autocast_the_warp_is_the_float32_one():
+    H, W, f = 64, 128, 60.0
+    src = torch.rand(1, 8, H, W)
+    depth = torch.full((1, 1, H, W), 12.0)
+    T = pose_vec_to_mat(torch.tensor([[0.0, 0.0, 0.8, 0.0, 0.01, 0.0]]))
+    K = pinhole(H, W, f)
+    warped, valid = forward_warp(src, depth, T, K)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        warped16, valid16 = forward_warp(src.bfloat16(), depth.bfloat16(), T.bfloat16(), K)
+        flow = torch.full((1, 2, H, W), 0.3)
+        flow[:, 0] = torch.linspace(-3.0, 3.0, W)
+        moved16, _ = backward_warp(src.bfloat16(), flow.bfloat16())
+    assert warped16.dtype == valid16.dtype == torch.bfloat16
+    assert (valid16 != valid).float().mean() < 0.01  # in bfloat16 the z-buffer's indices collided: 81-90 %
+    torch.testing.assert_close((warped16 * valid16).float(), warped * valid, atol=0.02, rtol=0.01)
+    moved, _ = backward_warp(src, flow.bfloat16().float())
+    torch.testing.assert_close(moved16.float(), moved, atol=0.01, rtol=0.01)

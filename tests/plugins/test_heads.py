@@ -7,6 +7,7 @@ import torch
 
 from filterkit.filter.interfaces import FeatureInfo
 from filterkit.filter.state import Features
+from filterkit.losses import disp_to_depth
 from filterkit.registry import build
 
 INFO = FeatureInfo(channels=16, stride=8, skip_channels=(6,), skip_strides=(4,))
@@ -40,6 +41,24 @@ def test_depth_decoder_levels_follow_the_state_stride():
         hr(torch.rand(1, 16, 4, 4), (8,))
     with pytest.raises(ValueError, match="power of two"):
         build("depth_heads", "mcds_vss", {}, feature_info=FeatureInfo(16, 6))
+
+
+def test_far_depths_keep_their_values_and_gradients_under_bfloat16_autocast():
+    depth = build("depth_heads", "mcds_vss", {"channels": [8, 8, 4, 4, 4]}, feature_info=INFO)
+    scene = torch.rand(1, 16, 4, 8)
+    conv = depth.disp_convs["8"][1]
+    with torch.no_grad():  # logits from 5 to 7: depths of 13-52 m, where a bfloat16 sigmoid has two values
+        conv.weight.zero_()
+        conv.bias.fill_(6.0)
+        conv.weight[0, 0, 1, 1] = 2.0
+    exact = disp_to_depth(depth(scene - 0.5, (8,))[8], 0.1, 100.0)
+    logits = (scene - 0.5).requires_grad_()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        depth16 = disp_to_depth(depth(logits, (8,))[8], 0.1, 100.0)
+    assert depth16.dtype == torch.float32
+    torch.testing.assert_close(depth16, exact, rtol=0.02, atol=0.0)
+    depth16.sum().backward()
+    assert (logits.grad[:, 0].abs() > 0).all()
 
 
 def test_depth_decoder_runs_only_the_blocks_a_stride_needs():
