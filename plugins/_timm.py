@@ -48,3 +48,16 @@ def create_features(model: str, weights: Path | None, *, field: str, **kwargs) -
                               f"{model!r} once and give their local path, or set it to null for random init)")
     return timm.create_model(model, pretrained=True, features_only=True,
                              pretrained_cfg_overlay={"file": str(path)}, **kwargs)
+
+
+def output_positions(features: nn.Module, levels: tuple[int, ...], name: str) -> tuple[int, ...]:
+    """Where each of ``levels`` (the ``out_indices`` a features model was built with) comes out of it: the model
+    returns its levels in network order, whatever the order of ``out_indices`` (its ``feature_info`` follows them).
+
+    Raises:
+        ValueError: two of ``levels`` name one feature level.
+    """
+    absolute = [level % len(features.feature_info.info) for level in levels]
+    if len(set(absolute)) != len(levels):
+        raise ValueError(f"backbone {name}: its feature levels must be distinct, got {levels}")
+    return tuple(sorted(absolute).index(a) for a in absolute)

@@ -21,7 +21,7 @@ from filterkit.filter.interfaces import FeatureInfo, ImageEncoder
 from filterkit.filter.state import Features
 from filterkit.registry import PluginArgs
 
-from ._timm import TimmModel, create_features
+from ._timm import TimmModel, create_features, output_positions
 
 
 class DeepLabV3PlusEncoder(ImageEncoder):
@@ -60,11 +60,8 @@ class DeepLabV3PlusEncoder(ImageEncoder):
         self.backbone = create_features(args.model, args.weights, field="model.backbone.args.weights",
                                         out_indices=levels, output_stride=args.output_stride)
         info = self.backbone.feature_info  # its channels and strides follow ``levels``; the outputs, the network
-        absolute = [level % len(info.info) for level in levels]
-        if len(set(absolute)) != len(levels):
-            raise ValueError(f"backbone deeplabv3plus: low_level_index, extra_skip_indices and out_index must name "
-                             f"distinct feature levels, got {levels}")
-        self._positions = tuple(sorted(absolute).index(a) for a in absolute)  # where each of ``levels`` comes out
+        self._positions = output_positions(self.backbone, levels, "deeplabv3plus (low_level_index, "
+                                                                  "extra_skip_indices, out_index)")
         *skip_channels, channels = info.channels()
         *skip_strides, stride = info.reduction()
         self.aspp = ASPP(channels, list(args.atrous_rates), args.aspp_channels)

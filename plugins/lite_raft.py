@@ -29,6 +29,7 @@ from torchvision.models.optical_flow.raft import (
 
 from filterkit.filter.interfaces import FeatureInfo
 from filterkit.filter.interfaces import FlowHead as FlowHeadInterface
+from filterkit.geometry import upsample_flow
 from filterkit.registry import PluginArgs
 
 
@@ -90,7 +91,7 @@ class LiteRAFT(RAFT, FlowHeadInterface):
         fmap1, fmap2 = self.feature_encoder(x).chunk(2, dim=1)
         flow = refine(self, fmap1, fmap2, self.context_encoder(x), self.iterations, "lite_raft")
         if self.pool > 1:
-            flow = self.pool * F.interpolate(flow, scale_factor=self.pool, mode="bilinear", align_corners=False)
+            flow = upsample_flow(flow, tuple(target.shape[-2:]))  # the state grid, also when it is odd
         return flow
 
 
@@ -132,15 +133,18 @@ def refine(raft: RAFT, fmap1: Tensor, fmap2: Tensor, context: Tensor, iterations
         raise ValueError(f"flow_head {name}: a {h}x{w} grid is too small for corr_levels={raft.corr_block.num_levels} "
                          f"(each level halves it and the coarsest needs >= 2 px per side, so >= {side} px); use fewer "
                          "corr_levels or larger frames")
-    raft.corr_block.build_pyramid(fmap1, fmap2)
-    hidden_size = raft.update_block.hidden_state_size
-    hidden, context = context.split([hidden_size, context.shape[1] - hidden_size], dim=1)
-    hidden, context = torch.tanh(hidden), F.relu(context)
-    coords0 = make_coords_grid(B, h, w, device=fmap1.device).to(fmap1.dtype)
-    coords1 = coords0 if start is None else coords0 + start.detach()
-    for _ in range(iterations):
-        coords1 = coords1.detach()  # as RAFT: no gradient through the lookup coordinates
-        corr = raft.corr_block.index_pyramid(centroids_coords=coords1)
-        hidden, delta = raft.update_block(hidden, context, corr, coords1 - coords0)
-        coords1 = coords1 + delta  # F^{k+1} = F^k + Delta F^k
-    return coords1 - coords0
+    raft.corr_block.build_pyramid(fmap1, fmap2)  # kept on the block by torchvision: freed below
+    try:
+        hidden_size = raft.update_block.hidden_state_size
+        hidden, context = context.split([hidden_size, context.shape[1] - hidden_size], dim=1)
+        hidden, context = torch.tanh(hidden), F.relu(context)
+        coords0 = make_coords_grid(B, h, w, device=fmap1.device)  # float32: pixel positions, also under autocast
+        coords1 = coords0 if start is None else coords0 + start.detach().float()
+        for _ in range(iterations):
+            coords1 = coords1.detach()  # as RAFT: no gradient through the lookup coordinates
+            corr = raft.corr_block.index_pyramid(centroids_coords=coords1)
+            hidden, delta = raft.update_block(hidden, context, corr, coords1 - coords0)
+            coords1 = coords1 + delta.float()  # F^{k+1} = F^k + Delta F^k
+        return coords1 - coords0
+    finally:
+        raft.corr_block.corr_pyramid = None  # the pyramid of every pair of frames held on: GiBs at Cityscapes size

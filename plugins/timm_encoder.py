@@ -16,7 +16,7 @@ from filterkit.filter.interfaces import FeatureInfo, ImageEncoder
 from filterkit.filter.state import Features
 from filterkit.registry import PluginArgs
 
-from ._timm import TimmModel, create_features
+from ._timm import TimmModel, create_features, output_positions
 
 
 class TimmEncoder(ImageEncoder):
@@ -44,13 +44,16 @@ class TimmEncoder(ImageEncoder):
     def __init__(self, args: Args):
         super().__init__()
         extra = {} if args.output_stride is None else {"output_stride": args.output_stride}
+        levels = (*args.skip_indices, args.out_index)
         self.backbone = create_features(args.model, args.weights, field="model.backbone.args.weights",
-                                        out_indices=(*args.skip_indices, args.out_index), **extra)
+                                        out_indices=levels, **extra)
+        self._positions = output_positions(self.backbone, levels, "timm (skip_indices, out_index)")
         channels, strides = self.backbone.feature_info.channels(), self.backbone.feature_info.reduction()
         out = args.channels or channels[-1]
         self.project = nn.Identity() if args.channels is None else Conv2dNormActivation(channels[-1], out, 1)
         self.feature_info = FeatureInfo(out, strides[-1], tuple(channels[:-1]), tuple(strides[:-1]))
 
     def forward(self, images: Tensor) -> Features:
-        *skips, h = self.backbone(images)
+        outputs = self.backbone(images)
+        *skips, h = (outputs[p] for p in self._positions)
         return Features(h=self.project(h), skips=tuple(skips))

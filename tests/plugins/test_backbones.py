@@ -58,8 +58,24 @@ def test_deeplab_extra_skips_come_after_the_decoders_skip_in_the_order_asked():
     features, reference = encoder(x), plain(x)
     assert torch.equal(features.skips[0], reference.skips[0]) and torch.equal(features.h, reference.h)
     assert torch.equal(features.skips[1], encoder.backbone(x)[0])  # the stride-2 stem, whatever timm's order
-    with pytest.raises(ValueError, match="distinct feature levels, got \\(1, -4\\)"):
+    with pytest.raises(ValueError, match="feature levels must be distinct, got \\(1, -4\\)"):
         build("backbones", "deeplabv3plus", {**args, "out_index": -4})  # level 1 again
+
+
+def test_timm_encoder_returns_h_at_out_index_also_when_a_skip_is_deeper():
+    encoder = build("backbones", "timm", {"model": "resnet10t", "out_index": 1, "skip_indices": [3]})
+    features = encoder(torch.rand(1, 3, 64, 64))
+    assert (encoder.feature_info.channels, encoder.feature_info.stride) == (64, 4)
+    assert features.h.shape == (1, 64, 16, 16) and features.skips[0].shape == (1, 256, 4, 4)
+
+
+def test_aspp_dropout_is_an_argument():
+    encoder = build("backbones", "deeplabv3plus", {"model": "resnet10t", "out_index": 2, "aspp_channels": 8,
+                                                   "atrous_rates": [1, 2, 3], "aspp_dropout": 0.0}).train()
+    x = torch.rand(2, 3, 32, 32)
+    torch.testing.assert_close(encoder(x).h.mean(), encoder(x).h.mean())  # no dropout: two passes agree
+    default = build("backbones", "deeplabv3plus", {"model": "resnet10t"})
+    assert default.aspp.project[-1].p == 0.5  # torchvision's
 
 
 def test_weights_come_from_a_local_file(tmp_path):
