@@ -27,6 +27,7 @@ from torchvision.models.optical_flow.raft import RAFT, BottleneckBlock, CorrBloc
 
 from filterkit.filter.interfaces import FeatureInfo
 from filterkit.filter.interfaces import FlowHead as FlowHeadInterface
+from filterkit.geometry import upsample_flow
 from filterkit.registry import build
 
 from .lite_raft import RAFTArgs, refine, update_block
@@ -103,7 +104,9 @@ class PixelRAFT(RAFT, FlowHeadInterface):
                              f"{tuple(source.shape)} and target {tuple(target.shape)}")
         start = None
         if self.initial_flow is not None:
-            start = F.avg_pool2d(self.initial_flow(source, target).to(target.dtype), self.stride) / self.stride
+            start = F.avg_pool2d(self.initial_flow(source, target).float(), self.stride) / self.stride
         target, source = 2 * target - 1, 2 * source - 1  # RAFT's input range
         fmap1, fmap2 = self.feature_encoder(torch.cat([target, source])).chunk(2, dim=0)
+        if start is not None:  # the encoder's grid rounds up where the frame is no multiple of the stride
+            start = upsample_flow(start, tuple(fmap1.shape[-2:]))
         return refine(self, fmap1, fmap2, self.context_encoder(target), self.iterations, "pixels", start)

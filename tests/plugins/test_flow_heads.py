@@ -113,6 +113,8 @@ def test_pixel_raft_starts_from_its_initial_flow_and_learns_a_correction():
     zero_start = build("flow_heads", "pixels", {k: v for k, v in args.items() if k != "initial_flow"},
                        feature_info=FeatureInfo(12, 8))
     assert zero_start.initial_flow is None and zero_start.update_block.flow_head.conv2.weight.abs().sum() > 0
+    odd = (source[..., :62, :94], target[..., :62, :94])  # not multiples of the stride 4: the grid rounds up
+    assert raft(*odd).shape == (1, 2, 16, 24)
 
 
 def test_pixel_raft_initial_flow_needs_only_the_frames():
