@@ -72,7 +72,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 def _summary(args: argparse.Namespace) -> int:
     from filterkit.commands.summary import run_summary
 
-    return run_summary(args.recipe, as_json=args.json)
+    return run_summary(args.recipe, as_json=args.json, paper=args.paper)
 
 
 def _delegated(sub: argparse._SubParsersAction, name: str, module: str, help: str, example: str) -> None:
@@ -139,6 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
                 "filterkit summary recipes/cityscapes/mcds_vss_r18.yaml --json", _summary)
     p.add_argument("recipe")
     p.add_argument("--json", action="store_true", help="one JSON object with the module names and total")
+    p.add_argument("--paper", choices=("deeplabv3plus_r18", "hrnetv2_w18"),
+                   help="also the paper's count of each module (its appendix table of that variant)")
 
     for name, module, help, example in (
         ("eval", "filterkit.eval.run", "Evaluate checkpoints online over a split: mIoU, TC, depth, pose and flow.",

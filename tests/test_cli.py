@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from filterkit.cli import main
+from filterkit.cli import build_parser, main
 from tests.conftest import REPO, TOY_RECIPE
 
 
@@ -101,3 +101,16 @@ def test_a_closed_pipe_ends_the_listing_quietly():
     done = subprocess.run(f"{sys.executable} -m filterkit plugins | true", shell=True, capture_output=True,
                           text=True, env=env, timeout=120)  # `true` reads nothing and is gone before the listing
     assert done.stderr == ""
+
+
+def test_summary_sets_the_counts_beside_the_papers(capsys):
+    from filterkit.filter.summary import PAPER_PARAMETERS
+
+    parser = build_parser()
+    choices = next(a for a in parser._subparsers._group_actions[0].choices["summary"]._actions if a.dest == "paper")
+    assert set(choices.choices) == set(PAPER_PARAMETERS)
+    assert main(["summary", str(REPO / "recipes" / "cityscapes" / "mcds_vss_r18.yaml"), "--paper",
+                 "deeplabv3plus_r18"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split() == ["module", "parameters", "paper", "ours", "/", "paper"]
+    assert lines[-1].split()[0] == "total" and 0.95 < float(lines[-1].split()[-1]) < 1.05

@@ -8,11 +8,16 @@ from pathlib import Path
 from filterkit.recipe import load_recipe
 
 
-def run_summary(path: str | Path, as_json: bool = False) -> int:
-    """Builds the recipe's model without data and prints its parameter count per paper module."""
+def run_summary(path: str | Path, as_json: bool = False, paper: str | None = None) -> int:
+    """Builds the recipe's model without data and prints its parameter count per paper module, beside the paper's
+    (``paper``: a key of ``PAPER_PARAMETERS``) when asked."""
     from filterkit.filter.build import build_filter
-    from filterkit.filter.summary import format_parameters, module_parameters
+    from filterkit.filter.summary import PAPER_PARAMETERS, format_parameters, module_parameters
 
     counts = module_parameters(build_filter(load_recipe(path).model))
-    print(json.dumps(counts) if as_json else format_parameters(counts))
+    reference = PAPER_PARAMETERS[paper] if paper else None
+    if as_json:
+        print(json.dumps({"ours": counts, "paper": reference} if reference else counts))
+    else:
+        print(format_parameters(counts, reference))
     return 0

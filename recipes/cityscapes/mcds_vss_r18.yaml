@@ -1,5 +1,6 @@
 # MCDS-VSS with a DeepLabV3+ (ResNet18) image encoder and segmentation decoder on Cityscapes sequences.
-# Model: paper appendix "Network Details" and the DeepLabV3+ parameter table (`filterkit summary` compares).
+# Model: paper appendix "Network Details" and the DeepLabV3+ parameter table (`filterkit summary RECIPE --paper
+# deeplabv3plus_r18` compares).
 # Training: paper table "training stages and hyper-parameters" (lr, batch, images per sequence) with
 # lambda_D = 2, lambda_Reg = 1e-5 (photometric 2, smoothness 2 * 1e-5), lambda_TC = 1.
 # Not in the paper, our choices: Adam, constant learning rates, the stage-1 frame spacing (1 frame) and the number
