@@ -84,10 +84,3 @@ class PixelPoseHead(PoseHead):
                                      padding=1)
         self.ego_motion_decoder = PoseVectorDecoder(args.camera_channels, args.output_scale, args.motion)
         self.camera_channels = args.camera_channels
-
-    def forward(self, previous: Features, current: Features, camera: Tensor | None) -> tuple[Tensor, Tensor]:
-        motion = self.motion_encoder(previous, current)
-        if camera is None:  # c_1 = 0
-            camera = motion.new_zeros(motion.shape[0], self.camera_channels, *motion.shape[-2:])
-        camera = self.motion_update(camera, motion)
-        return self.ego_motion_decoder(camera), camera

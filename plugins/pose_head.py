@@ -100,10 +100,3 @@ class MCDSPoseHead(PoseHead):
         self.ego_motion_decoder = EgoMotionDecoder(args.camera_channels, args.decoder_channels, args.output_scale,
                                                    args.motion)
         self.camera_channels = args.camera_channels
-
-    def forward(self, previous: Features, current: Features, camera: Tensor | None) -> tuple[Tensor, Tensor]:
-        motion = self.motion_encoder(previous, current)
-        if camera is None:  # c_1 = 0 (appendix "MCDS-VSS Filter")
-            camera = motion.new_zeros(motion.shape[0], self.camera_channels, *motion.shape[-2:])
-        camera = self.motion_update(camera, motion)  # c_t = ConvGRU(m_t, c_{t-1})
-        return self.ego_motion_decoder(camera), camera

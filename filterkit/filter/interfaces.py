@@ -122,19 +122,24 @@ class PoseHead(nn.Module, ABC):
     camera_channels: int
     reads_features: bool = True
 
-    @abstractmethod
     def forward(self, previous: Features, current: Features, camera: Tensor | None) -> tuple[Tensor, Tensor]:
-        """One step of the ego-motion filter.
+        """One step of the ego-motion filter, eq. 6 with its three parts (a head may do it otherwise).
 
         Args:
             previous: features of frame ``t-1``: ``h`` ``(B, C, h, w)``, its skips, and the frame itself
                 (``Features.image``, ``(B, 3, H, W)``), for heads that read pixels.
             current: features of frame ``t``, alike.
-            camera: ``(B, C_c, h, w)`` camera state ``c_{t-1}``, or None for zeros.
+            camera: ``(B, C_c, h, w)`` camera state ``c_{t-1}``, or None for zeros (``c_1 = 0``, appendix "MCDS-VSS
+                Filter").
 
         Returns:
             ``(B, 6)`` pose vector of ``T_{t-1 -> t}`` and the camera state ``c_t``.
         """
+        motion = self.motion_encoder(previous, current)  # m_t = E_mot(h_{t-1}, h_t)
+        if camera is None:
+            camera = motion.new_zeros(motion.shape[0], self.camera_channels, *motion.shape[-2:])
+        camera = self.motion_update(camera, motion)  # c_t = ConvGRU(m_t, c_{t-1})
+        return self.ego_motion_decoder(camera), camera
 
 
 MotionName = Literal["free", "vehicle"]
