@@ -181,15 +181,16 @@ def forward_warp(
     check_same("batch size", src=B, depth=depth.shape[0], T_src_to_tgt=T_src_to_tgt.shape[0], K=K.shape[0])
     check_same("height", src=H, depth=depth.shape[2])
     check_same("width", src=W, depth=depth.shape[3])
+    work = torch.promote_types(src.dtype, torch.float32)  # float32, or float64 for float64 inputs
     with torch.autocast(src.device.type, enabled=False):
-        warped, valid = _forward_warp(src.float(), depth.float(), T_src_to_tgt.float(), K.float(), fill_cracks,
+        warped, valid = _forward_warp(src.to(work), depth.to(work), T_src_to_tgt.to(work), K.to(work), fill_cracks,
                                       min_depth)
     return warped.to(src.dtype), valid.to(src.dtype)
 
 
 def _forward_warp(src: torch.Tensor, depth: torch.Tensor, T_src_to_tgt: torch.Tensor, K: torch.Tensor,
                   fill_cracks: bool, min_depth: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`forward_warp` on checked float32 inputs."""
+    """:func:`forward_warp` on checked inputs of one dtype, float32 or float64."""
     B, _, H, W = src.shape
     R, t = T_src_to_tgt[:, :3, :3], T_src_to_tgt[:, :3, 3:]
     K_inv = torch.linalg.inv(K)
@@ -261,14 +262,15 @@ def backward_warp(src: torch.Tensor, flow: torch.Tensor, mode: str = "bilinear")
             "use mode='nearest' for label maps"
         )
 
+    work = torch.promote_types(flow.dtype, torch.float32)  # float32, or float64 for a float64 flow
     with torch.autocast(flow.device.type, enabled=False):
-        G = _grid_coords(H, W, flow.float())
-        grid = torch.addcmul(_affine_in_pixels(G[None, :2], H, W), flow.float(), G.diagonal()[:2, None, None])
+        G = _grid_coords(H, W, flow.to(work))
+        grid = torch.addcmul(_affine_in_pixels(G[None, :2], H, W), flow.to(work), G.diagonal()[:2, None, None])
         with torch.no_grad():
             inside = grid.abs().amax(1, keepdim=True) <= 1.0
         if mode == "bilinear":
             warped = F.grid_sample(
-                src.float(), grid.permute(0, 2, 3, 1), mode="bilinear", padding_mode="border", align_corners=False
+                src.to(work), grid.permute(0, 2, 3, 1), mode="bilinear", padding_mode="border", align_corners=False
             )
             warped = (warped * inside).to(src.dtype)
         else:
