@@ -40,7 +40,8 @@ class DeepLabV3PlusEncoder(ImageEncoder):
             aspp_channels: channels of the ASPP, hence of ``h`` and of the scene state.
             atrous_rates: ASPP dilation rates (12, 24, 36 at output stride 8; 6, 12, 18 at 16).
             aspp_dropout: dropout after the ASPP's projection, in training: torchvision's 0.5 (the paper gives
-                none); DeepLabV3+'s own is 0.1. It drops parts of ``h_t``, which every decoder reads.
+                none); DeepLabV3+'s own is 0.1. It drops parts of ``h_t``, which every decoder reads; on the
+                synthetic scenes 0.1 learned worse depth, pose and segmentation (docs/results.md).
             weights: local timm weights file of ``model`` (ImageNet, as in the paper), or None.
         """
 
