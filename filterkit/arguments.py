@@ -15,26 +15,15 @@ class ArgumentValueError(argparse.ArgumentTypeError, ValueError):
     """A command-line value that does not parse: argparse prints its message (it hides a plain ValueError's)."""
 
 
-def positive_int(text: str) -> int:
-    """A whole number of at least 1.
+def whole_number(minimum: int):
+    """The argparse type of a whole number of at least ``minimum``; anything else is an :class:`ArgumentValueError`."""
 
-    Raises:
-        ArgumentValueError: anything else.
-    """
-    if not text.strip().isdigit() or int(text) < 1:
-        raise ArgumentValueError(f"expected a whole number of at least 1, got {text!r}")
-    return int(text)
+    def parse(text: str) -> int:
+        if not text.strip().isdigit() or int(text) < minimum:
+            raise ArgumentValueError(f"expected a whole number of at least {minimum}, got {text!r}")
+        return int(text)
 
-
-def natural_int(text: str) -> int:
-    """A whole number of at least 0.
-
-    Raises:
-        ArgumentValueError: anything else.
-    """
-    if not text.strip().isdigit():
-        raise ArgumentValueError(f"expected a whole number of at least 0, got {text!r}")
-    return int(text)
+    return parse
 
 
 def positive_float(text: str) -> float:
@@ -92,7 +81,7 @@ def add_eval_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", help="split to evaluate (default: the recipe's eval.split)")
     parser.add_argument("--out", type=Path, help="output folder (default: <output.dir>/eval)")
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), help="default: the recipe's device")
-    parser.add_argument("--max-sequences", type=positive_int, help="evaluate at most this many sequences")
+    parser.add_argument("--max-sequences", type=whole_number(1), help="evaluate at most this many sequences")
 
 
 def add_infer_arguments(parser: argparse.ArgumentParser) -> None:
@@ -117,9 +106,9 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", type=parse_size, default=(256, 512), metavar="HxW", help="frame size (256x512)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
     parser.add_argument("--compile", action="store_true", help="measure with torch.compile")
-    parser.add_argument("--repeats", type=positive_int, default=5,
+    parser.add_argument("--repeats", type=whole_number(1), default=5,
                         help="timed clips per figure; the median is reported")
-    parser.add_argument("--warmup", type=natural_int, default=2, help="untimed clips first")
-    parser.add_argument("--threads", type=positive_int, help="CPU threads (default: torch's)")
-    parser.add_argument("--train-batch", type=positive_int, help="clips per training step (default: each stage's)")
+    parser.add_argument("--warmup", type=whole_number(0), default=2, help="untimed clips first")
+    parser.add_argument("--threads", type=whole_number(1), help="CPU threads (default: torch's)")
+    parser.add_argument("--train-batch", type=whole_number(1), help="clips per training step (default: each stage's)")
     parser.add_argument("--no-train-memory", action="store_true", help="skip the training steps' memory")

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from filterkit.data.labels import CLASS_NAMES
+from filterkit.train.checkpoint import write_text_atomic
 
 #: Columns of the main table and keys of each model's ``summary`` in ``results.json`` (fractions, metres, degrees,
 #: pixels: the table shows mIoU and the two TCs in percent).
@@ -153,16 +154,17 @@ def _json_safe(value: Any) -> Any:
 
 
 def write_results(results: dict[str, Any], out: Path) -> tuple[Path, Path]:
-    """Writes ``out/results.json`` (NaN and infinity as null) and ``out/results.md`` (both tables).
+    """Writes ``out/results.json`` (NaN and infinity as null) and ``out/results.md`` (both tables), atomically.
 
     Returns:
         The two paths.
     """
     out.mkdir(parents=True, exist_ok=True)
     json_path, md_path = out / "results.json", out / "results.md"
-    json_path.write_text(json.dumps(_json_safe(results), indent=2) + "\n")
+    write_text_atomic(json_path, json.dumps(_json_safe(results), indent=2) + "\n")
     protocol = results["protocol"]
-    md_path.write_text(
+    write_text_atomic(
+        md_path,
         f"# Evaluation on split `{results['split']}`\n\n"
         f"{results['sequences']} sequences, {results['frames']} frames; TC flow: {protocol['tc_flow']}"
         f"{', occlusion mask' if protocol['tc_occlusion_mask'] else ''}"
