@@ -47,23 +47,25 @@ from filterkit.train.data import build_dataset
 LENGTHS = (0.0, 0.5, 1.0, 2.0, 4.0, float("inf"))  # px: the bins of the target's length on moving pixels
 
 
-def object_motion(recipe, batches: int) -> Iterator[tuple[Tensor, Tensor, None, None]]:
-    """``(target, moving, None, None)`` of held-out frame pairs: the true object motion and the moving pixels."""
+def object_motion(recipe, batches: int) -> Iterator[tuple[Tensor, Tensor, None, None, None]]:
+    """``(target, moving, None, None, None)`` of held-out frame pairs: the true object motion and the moving
+    pixels."""
     data = build_dataset(recipe.data, recipe.data.val_split, [-1, 0], recipe.seed, False)
     teacher = build("flow_teachers", "ground_truth", {"kind": "residual_flow"})
     loader = DataLoader(data, batch_size=8, shuffle=True, generator=torch.Generator().manual_seed(0),
                         collate_fn=collate_clips)
     for _, clip in zip(range(batches), loader):
-        yield teacher(clip.images[:, 0], clip.images[:, 1], clip=clip, pair=(0, 1)), clip.moving[:, 1], None, None
+        yield teacher(clip.images[:, 0], clip.images[:, 1], clip=clip, pair=(0, 1)), clip.moving[:, 1], None, None, None
 
 
 @torch.no_grad()
 def ego_misalignment(model, recipe, frames_too: bool, split: str, sequences: int | None) -> Iterator[
-        tuple[Tensor, Tensor, Tensor | None, tuple[Tensor, Tensor] | None]]:
-    """``(target, moving, residual flow, (x^_t, x_t))`` of every step of the filter over the whole sequences of
-    ``split`` (the first ``sequences`` of them, or all): the flow from the frame its ego warp moved (``x^_t``:
-    ``x_{t-1}`` with the full-resolution depth of ``s_{t-1}``) to ``x_t``, the filter's residual flow upsampled to the
-    frame (None without an object step), and, with ``frames_too``, the two frames (else None)."""
+        tuple[Tensor, Tensor, Tensor, Tensor | None, tuple[Tensor, Tensor] | None]]:
+    """``(target, moving, valid, residual flow, (x^_t, x_t))`` of every step of the filter over the whole sequences
+    of ``split`` (the first ``sequences`` of them, or all): the flow from the frame its ego warp moved (``x^_t``:
+    ``x_{t-1}`` with the full-resolution depth of ``s_{t-1}``) to ``x_t`` and where it is defined, the filter's
+    residual flow upsampled to the frame (None without an object step), and, with ``frames_too``, the two frames
+    (else None)."""
     frames = list(range(recipe.data.dataset.args.frames_per_sequence))
     data = build_dataset(recipe.data, split, frames, recipe.seed, augment=False)
     if sequences is not None:
@@ -77,12 +79,12 @@ def ego_misalignment(model, recipe, frames_too: bool, split: str, sequences: int
             out, state = model.step(clip.images[:, t], clip.K, state, decode_propagated=False)
             if out.pose is None:
                 raise SystemExit("--checkpoint: its filter has no ego step, so no ego warp leaves a misalignment")
-            target = flow_into_warped(flows.gt_flow[t], rigid_flow(depth, out.pose, clip.K))
+            target, valid = flow_into_warped(flows.gt_flow[t], rigid_flow(depth, out.pose, clip.K))
             residual = None if out.residual_flow is None else upsample_flow(out.residual_flow, target.shape[-2:])
             frames = None
             if frames_too:
                 frames = forward_warp(clip.images[:, t - 1], depth, out.pose, clip.K)[0], clip.images[:, t]
-            yield target, flows.gt_moving[t], residual, frames
+            yield target, flows.gt_moving[t], valid > 0, residual, frames
 
 
 def main() -> None:
@@ -117,22 +119,23 @@ def main() -> None:
               **{name: FlowEPE() for name in teachers}}
     by_length = {bounds: (FlowEPE(), FlowEPE()) for bounds in zip(LENGTHS, LENGTHS[1:])}  # zero flow, the filter's
     moving, count = [], 0
-    for target, mask, residual, frames in pairs:
+    for target, mask, valid, residual, frames in pairs:
         moving.append(mask.float().mean())
         for name, teacher in teachers.items():
-            meters[name].update(teacher(*frames), target, mask)
+            meters[name].update(teacher(*frames), target, mask, valid)
         count += target.shape[0]
-        meters["zero flow"].update(torch.zeros_like(target), target, mask)
+        meters["zero flow"].update(torch.zeros_like(target), target, mask, valid)
         if residual is not None:
-            meters.setdefault("the filter's residual flow", FlowEPE()).update(residual, target, mask)
+            meters.setdefault("the filter's residual flow", FlowEPE()).update(residual, target, mask, valid)
             length = target.norm(dim=1, keepdim=True)
             for (low, high), (zero, ours) in by_length.items():
                 inside = mask & (length >= low) & (length < high)
-                zero.update(torch.zeros_like(target), target, inside)
-                ours.update(residual, target, inside)
+                zero.update(torch.zeros_like(target), target, inside, valid)
+                ours.update(residual, target, inside, valid)
         for s in args.strides:
             coarse = F.avg_pool2d(target, s) / s  # in pixels of the stride-s grid
-            meters[f"target pooled to stride {s}"].update(upsample_flow(coarse, target.shape[-2:]), target, mask)
+            meters[f"target pooled to stride {s}"].update(upsample_flow(coarse, target.shape[-2:]), target, mask,
+                                                          valid)
     print(f"target: {what}; {count} frame pairs of the {split} split, "
           f"{100 * float(torch.stack(moving).mean()):.1f}% of their pixels moving")
     print("| flow | EPE on moving pixels (px) | on static pixels |\n|---|---:|---:|")

@@ -86,6 +86,6 @@ class GroundTruthFlow(FlowTeacher):
                             f"between clip frames {i} and {j}")
         out = upsample_flow(out, tuple(target.shape[-2:]))
         if source_warp is not None and self.kind == "flow":
-            out = flow_into_warped(out, source_warp)
+            out = flow_into_warped(out, source_warp)[0]
         return out
 

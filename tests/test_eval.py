@@ -125,7 +125,10 @@ def test_every_model_and_reference_is_reported(evaluated):
     # the untrained filter's ego warp leaves the static scene misaligned too; the object motion alone is (almost) 0
     # off the movers, so the residual flow's error against it there is its own length
     assert flow["zero"]["epe_static"] > 0.01 and flow["zero"]["moving_pixels"] == flow["moving_pixels"] > 0
-    assert flow["object_motion"]["moving_pixels"] == flow["moving_pixels"]
+    # the misalignment is scored only where it is defined (the point of x_{t-1} in view and warped into the image),
+    # the object motion everywhere
+    assert flow["moving_pixels"] <= flow["object_motion"]["moving_pixels"]
+    assert flow["static_pixels"] < flow["object_motion"]["static_pixels"]
 
 
 def test_files_are_written(evaluated):

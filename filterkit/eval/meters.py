@@ -10,7 +10,8 @@ Per frame ``t`` of a sequence, after the filter has run online over the frames b
 * residual flow (ground-truth flow): the step's residual flow, upsampled to the image, on moving and static
   pixels, against the flow from the ego-warped frame ``x^_t`` (``x_{t-1}`` moved by the step's ego warp, with the
   depth of ``s_{t-1}``) to ``x_t``: the misalignment the ego warp leaves, which the object step is there to undo
-  (:func:`~filterkit.geometry.flow_into_warped`); beside it a zero flow against the same, and the residual flow
+  (:func:`~filterkit.geometry.flow_into_warped`, on the pixels whose point of ``x_{t-1}`` is in view and warped into
+  the image); beside it a zero flow against the same, and the residual flow
   against the true object motion, which it equals only where depth and camera motion are exact. For a filter
   without ego step (flow-only), against the whole flow.
 """
@@ -152,11 +153,13 @@ class ModelMeters:
         target, moving = flows.gt_flow[t], flows.gt_moving[t].cpu()
         pred = upsample_flow(out.residual_flow.float(), tuple(target.shape[-2:])).cpu()
         self.flow_kind = "residual_flow" if out.ego_warped is not None else "optical_flow"
+        valid = None
         if out.ego_warped is not None:
             self.object_motion.update(pred, flows.gt_residual[t].cpu(), moving)
-            target = flow_into_warped(target, rigid_flow(previous_depth.float(), out.pose.float(), K))
-        self.flow.update(pred, target.cpu(), moving)
-        self.zero_flow.update(torch.zeros_like(pred), target.cpu(), moving)
+            target, valid = flow_into_warped(target, rigid_flow(previous_depth.float(), out.pose.float(), K))
+            valid = valid.cpu() > 0
+        self.flow.update(pred, target.cpu(), moving, valid)
+        self.zero_flow.update(torch.zeros_like(pred), target.cpu(), moving, valid)
 
     @staticmethod
     def _panel(clip: Clip, t: int, out: StepOutputs, pred: Tensor, depth: Tensor | None) -> PanelFrame:

@@ -217,6 +217,15 @@ def _forward_warp(src: torch.Tensor, depth: torch.Tensor, T_src_to_tgt: torch.Te
     return warped.mul_(valid), valid
 
 
+def _sampling_grid(flow: torch.Tensor) -> torch.Tensor:
+    """``p + flow(p)`` in ``grid_sample``'s coordinates, ``(B, 2, H, W)``, in float32 (float64 for a float64 flow);
+    a sample is in the image's pixel area where both coordinates lie in ``[-1, 1]``. Call it with autocast off."""
+    _, _, H, W = flow.shape
+    flow = flow.to(torch.promote_types(flow.dtype, torch.float32))
+    G = _grid_coords(H, W, flow)
+    return torch.addcmul(_affine_in_pixels(G[None, :2], H, W), flow, G.diagonal()[:2, None, None])
+
+
 def backward_warp(src: torch.Tensor, flow: torch.Tensor, mode: str = "bilinear") -> tuple[torch.Tensor, torch.Tensor]:
     """Sample ``src`` at ``p + flow(p)`` for every target pixel ``p`` (backward warp).
 
@@ -262,10 +271,9 @@ def backward_warp(src: torch.Tensor, flow: torch.Tensor, mode: str = "bilinear")
             "use mode='nearest' for label maps"
         )
 
-    work = torch.promote_types(flow.dtype, torch.float32)  # float32, or float64 for a float64 flow
     with torch.autocast(flow.device.type, enabled=False):
-        G = _grid_coords(H, W, flow.to(work))
-        grid = torch.addcmul(_affine_in_pixels(G[None, :2], H, W), flow.to(work), G.diagonal()[:2, None, None])
+        grid = _sampling_grid(flow)
+        work = grid.dtype
         with torch.no_grad():
             inside = grid.abs().amax(1, keepdim=True) <= 1.0
         if mode == "bilinear":
@@ -306,33 +314,42 @@ def rigid_flow(depth: torch.Tensor, T: torch.Tensor, K: torch.Tensor, min_depth:
     return pixels - pixel_grid(H, W, depth)[:2].view(1, 2, H, W)
 
 
-def flow_into_warped(flow: torch.Tensor, displacement: torch.Tensor) -> torch.Tensor:
+def flow_into_warped(flow: torch.Tensor, displacement: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The flow into a frame that a forward warp has moved: ``flow(q) + displacement(q + flow(q))``.
 
     A pixel ``q`` of the target corresponds to ``p = q + flow(q)`` in the source frame, whose point the forward warp
     moved to ``p + displacement(p)``. So this is the flow from the target into the warped source: for the filter's
     ego warp (``displacement = rigid_flow(D_{t-1}, T_{t-1 -> t}, K)``) the residual misalignment that the residual
     flow decoder must correct (paper eq. 5: the teacher's flow from the ego-warped frame ``x^_t`` to ``x_t``), the
-    true object motion only where depth and pose are exact. Valid where ``p`` lies in the source and is the point
-    the forward warp's z-buffer kept at ``q + result(q)`` (not occluded there).
+    true object motion only where depth and pose are exact.
+
+    It is defined where ``p`` lies in the source and the warp moved it into the image (``valid``). Where the forward
+    warp's z-buffer gave ``q + result(q)`` to a nearer point, ``p`` is occluded in the warped source; that is not
+    checked here (it needs the warp's depths).
 
     Args:
         flow: ``(B, 2, H, W)`` flow at the target's pixels into the source frame, pixels.
         displacement: ``(B, 2, H, W)`` the warp's displacement of each source pixel, pixels.
 
     Returns:
-        ``(B, 2, H, W)`` flow at the target's pixels into the warped source.
+        ``(B, 2, H, W)`` flow at the target's pixels into the warped source, and ``valid`` ``(B, 1, H, W)`` (1.0 or
+        0.0, of ``flow``'s dtype).
 
     Example:
         >>> flow, displacement = torch.zeros(1, 2, 1, 3), torch.zeros(1, 2, 1, 3)
         >>> flow[:, 0] = -1.0  # the scene moved 1 px to the right
         >>> displacement[:, 0] = 1.0  # and so did the warp of the source
-        >>> flow_into_warped(flow, displacement)[0, 0].tolist()  # nothing is left but where no source point came
-        [[-1.0, 0.0, 0.0]]
+        >>> into, valid = flow_into_warped(flow, displacement)
+        >>> into[0, 0].tolist(), valid[0, 0].tolist()  # pixel 0 came from outside the source
+        ([[-1.0, 0.0, 0.0]], [[0.0, 1.0, 1.0]])
     """
     check_same("shape of displacement", flow=tuple(check_shape("flow", flow, "B 2 H W")),
                displacement=tuple(check_shape("displacement", displacement, "B 2 H W")))
-    return flow + backward_warp(displacement, flow)[0]
+    moved, came_from_source = backward_warp(displacement, flow)
+    into = flow + moved
+    with torch.no_grad(), torch.autocast(flow.device.type, enabled=False):
+        lands_in_image = _sampling_grid(into).abs().amax(1, keepdim=True) <= 1.0
+    return into, came_from_source * lands_in_image.to(came_from_source.dtype)
 
 
 def upsample_flow(flow: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:

@@ -1,11 +1,11 @@
-"""backward_warp (bilinear and nearest, for features and label maps) and rigid_flow."""
+"""backward_warp (bilinear and nearest, for features and label maps), rigid_flow and flow_into_warped."""
 
 import pytest
 import torch
 from geometry_scenes import pinhole, translation
 from kornia.geometry.depth import warp_frame_depth
 
-from filterkit.geometry import backward_warp, invert_pose, pose_vec_to_mat, rigid_flow
+from filterkit.geometry import backward_warp, flow_into_warped, invert_pose, pose_vec_to_mat, rigid_flow
 
 
 def constant_flow(dx: float, dy: float, H: int = 4, W: int = 5, B: int = 1, dtype=torch.float32) -> torch.Tensor:
@@ -108,3 +108,17 @@ def test_rigid_flow_and_backward_warp_match_kornia_warp_frame_depth():
     inner = ((x >= 0) & (x <= 15) & (y >= 0) & (y <= 11)).unsqueeze(1)  # kornia pads with zeros beyond the centres
     torch.testing.assert_close(ours * inner, theirs * inner, atol=1e-10, rtol=0)
     assert inner.double().mean() > 0.6
+
+
+def test_flow_into_warped_composes_the_warp_and_marks_where_it_is_undefined():
+    """A scene moved 3 px right (the flow into the source is -3) and a warp that moved the source 2 px right leave
+    1 px to undo; the first 3 columns came from outside the source. A warp that pushes the source 3 px further
+    leaves nothing in the last 3 columns of the warped frame."""
+    into, valid = flow_into_warped(constant_flow(-3, 0, H=2, W=8), constant_flow(2, 0, H=2, W=8))
+    torch.testing.assert_close(into[..., 3:], constant_flow(-1, 0, H=2, W=5))
+    assert valid[0, 0, 0].tolist() == [0.0] * 3 + [1.0] * 5
+    into, valid = flow_into_warped(constant_flow(0, 0, H=2, W=8), constant_flow(3, 1, H=2, W=8))
+    torch.testing.assert_close(into, constant_flow(3, 1, H=2, W=8))
+    assert valid[0, 0].tolist() == [[1.0] * 5 + [0.0] * 3, [0.0] * 8]  # row 1 lands below the image
+    with pytest.raises(ValueError, match="shape of displacement"):
+        flow_into_warped(constant_flow(0, 0), constant_flow(0, 0, W=6))
