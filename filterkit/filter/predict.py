@@ -75,7 +75,9 @@ class PredictResult:
 
 
 def apply_moves(moves: Sequence[Move | None], x: Tensor) -> tuple[Tensor, Tensor]:
-    """``x`` moved by each of ``moves`` in turn, and the product of their coverages ``(B, 1, h, w)`` in [0, 1].
+    """``x`` moved by each of ``moves`` in turn, and where the result holds a point of ``x``: ``(B, 1, h, w)`` in
+    [0, 1], the coverage so far moved along by each next move, times that move's own coverage (the ego warp's holes
+    travel with the residual flow that follows it).
 
     Raises:
         ValueError: a move is None (its step cannot move maps other than the state).
@@ -85,8 +87,8 @@ def apply_moves(moves: Sequence[Move | None], x: Tensor) -> tuple[Tensor, Tensor
         if move is None:
             raise ValueError(f"model.predict[{i}] cannot move maps other than the state (its PredictResult.move is "
                              "None), so no later step can read a map of frame t-1 moved by it")
-        x, covered = move(x)
-        coverage = coverage * covered
+        moved, covered = move(torch.cat([x, coverage], 1))
+        x, coverage = moved[:, :-1], moved[:, -1:] * covered
     return x, coverage
 
 

@@ -107,6 +107,9 @@ class StepOutputs:
         ego_valid: ``(B, 1, h, w)`` 1 where the forward warp landed a point, 0 in holes.
         object_warped: ``(B, C, h, w)`` state after the flow warp, ``s_full``.
         object_valid: ``(B, 1, h, w)`` 1 where the flow warp sampled inside the grid.
+        propagated_valid: ``(B, 1, h, w)`` in [0, 1], where the predicted state (``logits_propagated``'s) holds a
+            point of ``s_{t-1}`` (:func:`~filterkit.filter.predict.apply_moves`); None when a predict step cannot
+            move other maps (its ``PredictResult.move`` is None).
         update_gate: ``(B, C, h, w)`` ``u`` of the gate fusion (1 keeps the prediction, 0 takes ``h_t``).
         state: ``(B, C, h, w)`` fused scene state ``s_t``.
         features: ``h_t``.
@@ -125,11 +128,12 @@ class StepOutputs:
     ego_valid: Tensor | None = None
     object_warped: Tensor | None = None
     object_valid: Tensor | None = None
+    propagated_valid: Tensor | None = None
     update_gate: Tensor | None = None
     state: Tensor | None = None
     features: Features | None = field(default=None, repr=False)
 
 
 #: Names of the intermediates a predict step or a fusion may report (the tensor fields of :class:`StepOutputs`).
-INTERMEDIATES = frozenset(f.name for f in fields(StepOutputs)) - {"logits", "logits_propagated", "logits_ego",
-                                                                   "state", "features"}
+INTERMEDIATES = frozenset(f.name for f in fields(StepOutputs)) - {"logits", "logits_propagated", "propagated_valid",
+                                                                   "logits_ego", "state", "features"}

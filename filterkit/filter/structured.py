@@ -22,8 +22,10 @@ and ``c_1 = 0`` (appendix).
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from contextlib import contextmanager
 from dataclasses import replace
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
@@ -35,6 +37,21 @@ from filterkit.filter.state import INTERMEDIATES, Depth, EgoMotion, Features, Fi
 from filterkit.geometry import pose_vec_to_mat, scale_intrinsics
 from filterkit.geometry.shapes import check_shape
 from filterkit.losses import disp_to_depth
+
+@contextmanager
+def running_statistics_kept(module: nn.Module):
+    """A context in which the BatchNorm layers of ``module`` that train normalise by the batch's statistics, as
+    they do in training, but leave their running statistics (what inference normalises by) as they are."""
+    tracking = [m for m in module.modules()
+                if isinstance(m, nn.modules.batchnorm._BatchNorm) and m.training and m.track_running_stats]
+    for m in tracking:
+        m.track_running_stats = False
+    try:
+        yield
+    finally:
+        for m in tracking:
+            m.track_running_stats = True
+
 
 #: Recipe key of each optional filter part, for the messages of a filter that lacks one.
 RECIPE_KEYS = {"depth_decoder": "depth_head", "pose_head": "pose_head", "residual_flow_decoder": "flow_head"}
@@ -221,10 +238,20 @@ class StructuredFilter(nn.Module):
             **{**intermediates, **fused.intermediates},
         )
         if decode_propagated and len(self.predict_steps):
-            out.logits_propagated = self.decode_segmentation(predicted.scene, features)
+            with running_statistics_kept(self.segmentation_decoder):  # only y_t's decoding is seen at inference
+                out.logits_propagated = self.decode_segmentation(predicted.scene, features)
+            out.propagated_valid = self._propagated_coverage(moves, predicted.scene)
         if decode_ego and out.ego_warped is not None:
             out.logits_ego = self.decode_segmentation(out.ego_warped, features)
         return out, FilterState(fused.state, features, predicted.camera, skips)
+
+    @staticmethod
+    def _propagated_coverage(moves: tuple[Move | None, ...], scene: Tensor) -> Tensor | None:
+        """``(B, 1, h, w)`` where the predicted state holds a moved point of ``s_{t-1}`` (``propagated_valid``)."""
+        if any(move is None for move in moves):
+            return None
+        with torch.no_grad():
+            return apply_moves(moves, torch.ones_like(scene[:, :1]))[1]
 
     def _filtered_skips(self, state: FilterState, features: Features, moves: tuple[Move | None, ...]
                        ) -> tuple[Tensor, ...]:

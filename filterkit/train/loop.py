@@ -34,7 +34,7 @@ from filterkit.train.data import stage_batches
 from filterkit.train.gradient_paths import check_gradient_paths, trace_gradient_paths
 from filterkit.train.objectives import StageObjective
 from filterkit.train.progress import StageProgress, TermMeter
-from filterkit.train.run import Run, Tally, restore_rng, restore_stage, save_stage, seed_stage
+from filterkit.train.run import Run, Tally, restore_rng, restore_stage, save_stage, seed_stage, stage_data_seed
 from filterkit.train.stages import (
     Freezing,
     active_terms,
@@ -107,8 +107,9 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
         seed_stage(recipe.seed, index, ctx.rank)
 
     dataset = run.dataset(recipe.data.train_split, spec.frames)
-    batches = stage_batches(dataset, dist.sampler(dataset, ctx, seed=recipe.seed + index), per_rank, start,
-                            recipe.data.num_workers, recipe.seed + index, pin_memory=ctx.device.type == "cuda")
+    data_seed = stage_data_seed(recipe.seed, index)
+    batches = stage_batches(dataset, dist.sampler(dataset, ctx, seed=data_seed), per_rank, start,
+                            recipe.data.num_workers, data_seed, pin_memory=ctx.device.type == "cuda")
     first = next(batches)
     paths = trace_gradient_paths(objective, model, first.to(ctx.device))
     check_gradient_paths(paths, freezing.trainable, loc)

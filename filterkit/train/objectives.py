@@ -116,13 +116,17 @@ def ego_photometric(r: Rollout, match_gain: bool = False) -> Tensor:
 
 def temporal_consistency(r: Rollout) -> Tensor:
     """``L_TC`` (eq. 10): consistency of the segmentation ``y~_t`` decoded from the propagated state with the
-    prediction ``y_t``, on the pixels the ego warp covers, averaged over the steps of the clip."""
+    prediction ``y_t``, weighted by where the propagated state holds a moved point of ``s_{t-1}``
+    (``StepOutputs.propagated_valid``; every pixel alike for a predict step that cannot say), averaged over the steps
+    of the clip."""
     terms = []
     for t in range(1, r.T):
         out = r.outputs[t]
         propagated = r.require(out.logits_propagated, "the propagated segmentation (StepOutputs.logits_propagated)",
                                "temporal_consistency")
-        valid = None if out.ego_valid is None else F.interpolate(out.ego_valid.float(), size=r.size, mode="nearest")
+        valid = out.propagated_valid
+        if valid is not None:
+            valid = F.interpolate(valid.float(), size=r.size, mode="nearest")
         with full_precision(propagated):
             terms.append(temporal_consistency_loss(propagated.float(), out.logits.float(), valid=valid))
     return torch.stack(terms).mean()

@@ -84,6 +84,13 @@ def seed_stage(seed: int, index: int, rank: int) -> None:
     torch.manual_seed(state)
 
 
+def stage_data_seed(seed: int, index: int) -> int:
+    """The seed of a stage's clip order (its sampler, which adds the epoch) and of its loader's workers, from
+    ``(seed, stage)``: a hash, so that no seed or stage sees the order of another one epoch later, as ``seed +
+    index`` made it."""
+    return int(np.random.SeedSequence([seed, index], spawn_key=(1,)).generate_state(1)[0])
+
+
 def _payload(run: Run, model: nn.Module, index: int, step: int, tally: Tally, optimizer, scheduler, rng: list) -> dict:
     spec = run.recipe.stages[index]
     return {

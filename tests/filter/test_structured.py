@@ -9,6 +9,7 @@ from tiny_recipes import REPO, tiny_recipe
 from filterkit.errors import RecipeError
 from filterkit.filter.build import build_filter
 from filterkit.filter.state import INTERMEDIATES
+from filterkit.geometry import backward_warp, upsample_flow
 from filterkit.recipe import load_recipe
 
 R18 = REPO / "recipes/cityscapes/mcds_vss_r18.yaml"
@@ -46,7 +47,8 @@ def test_first_frame_is_segmented_directly_and_initialises_the_state(model):
     assert torch.equal(state.scene, h.h) and torch.equal(out.state, h.h)  # s_1 = h_1
     assert state.camera is None  # c_1 = 0
     assert torch.allclose(out.logits, model.decode_segmentation(h.h, h))
-    assert all(getattr(out, name) is None for name in INTERMEDIATES | {"logits_propagated", "logits_ego"})
+    assert all(getattr(out, name) is None
+               for name in INTERMEDIATES | {"logits_propagated", "propagated_valid", "logits_ego"})
     model.step(x, intrinsics(), state)
     assert len(calls) == len(model.predict_steps) == 2
 
@@ -71,6 +73,50 @@ def test_identity_motion_and_zero_flow_predict_the_previous_state(model):
     assert torch.allclose(out.ego_warped[inner], state.scene[inner], atol=1e-5)
     assert torch.allclose(out.object_warped[inner], state.scene[inner], atol=1e-5)
     assert out.ego_valid[inner].min() == 1.0
+
+
+@torch.no_grad()
+def test_the_propagated_states_coverage_moves_the_ego_warps_along_the_residual_flow(model):
+    """``propagated_valid``: the ego warp's coverage sampled where the residual flow points, times the flow warp's
+    own. A sideways camera leaves the ego warp's holes on the left; a flow of 2 cells to the right moves them along
+    and empties the last columns."""
+    identity_motion(model)
+    model.pose_head.ego_motion_decoder.layers[-1].bias.copy_(torch.tensor([30.0, 0, 0, 0, 0, 0]))
+    model.residual_flow_decoder.update_block.flow_head.conv2.bias.copy_(torch.tensor([1.0, 0.0]))
+    x = frames()
+    _, state = model.init(x[:, 0], intrinsics())
+    out, _ = model.step(x[:, 1], intrinsics(), state)
+    flow = upsample_flow(out.residual_flow, tuple(out.ego_valid.shape[-2:]))
+    assert flow[:, 0].min() > 1.5 and out.ego_valid[..., 0].max() == 0 and out.ego_valid[..., -1].min() == 1
+    torch.testing.assert_close(out.propagated_valid, backward_warp(out.ego_valid, flow)[0] * out.object_valid)
+    # columns 3-4 hold the points the ego warp put at 5-6, which the ego warp's own coverage there would miss
+    assert out.propagated_valid[..., 3:6].min() == 1 and out.ego_valid[..., 3:5].max() == 0
+    assert out.propagated_valid[..., :3].max() == 0 and out.propagated_valid[..., -2:].max() == 0
+    unpropagated, _ = model.step(x[:, 1], intrinsics(), state, decode_propagated=False)
+    assert unpropagated.propagated_valid is None and unpropagated.logits_propagated is None
+
+
+@torch.no_grad()
+def test_decoding_the_propagated_state_in_training_leaves_the_running_statistics(model):
+    """L_TC decodes the propagated state through the training decoder; its BatchNorm normalises that by the batch,
+    but only the decoding of ``s_t`` (what inference decodes) moves the running statistics."""
+    x, buffers = frames(), {}
+    decoder = model.segmentation_decoder
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in decoder.modules())
+    start = {k: v.clone() for k, v in decoder.state_dict().items()}
+    model.train()
+    for propagated in (False, True):
+        decoder.load_state_dict(start)
+        torch.manual_seed(0)  # the same dropout
+        _, state = model.init(x[:, 0], intrinsics())
+        out, _ = model.step(x[:, 1], intrinsics(), state, decode_propagated=propagated)
+        buffers[propagated] = {k: v.clone() for k, v in decoder.state_dict().items() if "running" in k or "tracked" in k}
+    assert buffers[True] and all(torch.equal(buffers[True][k], buffers[False][k]) for k in buffers[True])
+    assert any(not torch.equal(buffers[True][k], start[k]) for k in buffers[True])  # s_t's decoding moved them
+    assert all(m.track_running_stats for m in decoder.modules() if isinstance(m, torch.nn.BatchNorm2d))
+    # normalised by the batch's statistics, as in training
+    batch_statistics = model.decode_segmentation(out.object_warped, out.features)
+    torch.testing.assert_close(out.logits_propagated, batch_statistics)
 
 
 @torch.no_grad()

@@ -13,6 +13,7 @@ from filterkit.data.sample import Clip
 from filterkit.errors import DataError
 from filterkit.train import validate as validation
 from filterkit.train.data import EpochItems, StageSampler, evenly_spaced, stage_batches
+from filterkit.train.run import stage_data_seed
 
 
 class Numbered(Dataset):
@@ -61,6 +62,12 @@ def test_batches_carry_the_epoch_to_the_dataset():
     ids = [next(batches).frame_ids[:, 0].tolist() for _ in range(2)]
     assert ids == [[200, 1], [101, 201]]  # item 2 of epoch 0, then items 0, 1, 2 of epoch 1
     assert EpochItems(data)[(5, 1)].frame_ids.item() == 105
+
+
+def test_no_seed_or_stage_sees_the_clip_order_of_another_an_epoch_later():
+    """The sampler shuffles epoch ``e`` from ``seed + e``; the seeds of (recipe seed, stage) pairs lie far apart."""
+    seeds = sorted(stage_data_seed(seed, stage) for seed in range(10) for stage in range(4))
+    assert min(b - a for a, b in zip(seeds, seeds[1:])) > 10_000  # seed + stage: (0, 1) == (1, 0)
 
 
 def test_too_few_clips_for_a_batch():
