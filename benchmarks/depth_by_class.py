@@ -33,6 +33,7 @@ from filterkit.api import load_model
 from filterkit.data.labels import CLASS_NAMES
 from filterkit.data.sample import collate_clips
 from filterkit.eval.run import training_layout_prior
+from filterkit.metrics.depth import DepthMetrics, median
 from filterkit.train.data import build_dataset
 from filterkit.train.rollout import FULL_RES
 
@@ -42,14 +43,17 @@ ROAD_USERS = tuple(CLASS_NAMES.index(c) for c in ("person", "rider", "car", "tru
 GROUND = tuple(CLASS_NAMES.index(c) for c in ("road", "sidewalk", "terrain"))
 
 
-def median_scales(pred: torch.Tensor, gt: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
-    """``median(gt) / median(pred)`` over each image's ``keep`` pixels, ``(B,)``."""
-    return torch.stack([g[k].median() / p[k].median() for p, g, k in zip(pred, gt, keep)])
+def median_scales(pred: torch.Tensor, gt: torch.Tensor, keep: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
+    """``median(gt) / median(pred)`` over each image's ``keep`` pixels with true depth in ``(lo, hi)``, ``(B,)``, as
+    ``filterkit eval`` scales them (:class:`~filterkit.metrics.depth.DepthMetrics`; every image needs such a pixel)."""
+    meter = DepthMetrics(lo, hi)
+    meter.update(pred, gt, keep)
+    return torch.tensor(meter.ratios, dtype=pred.dtype)
 
 
 def median_scaled(pred: torch.Tensor, gt: torch.Tensor, keep: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
     """``pred`` times its :func:`median_scales`, clamped to ``[lo, hi]``."""
-    return (pred * median_scales(pred, gt, keep).view(-1, 1, 1, 1)).clamp(lo, hi)
+    return (pred * median_scales(pred, gt, keep, lo, hi).view(-1, 1, 1, 1)).clamp(lo, hi)
 
 
 def ground_plane(depth: torch.Tensor, ground: torch.Tensor, iterations: int = 5) -> torch.Tensor:
@@ -91,7 +95,7 @@ def road_user_rows(pred: torch.Tensor, mirrored: torch.Tensor, own: torch.Tensor
     """Prints the table of what the road users cost (module docstring), by sequence."""
     users = torch.isin(label, torch.tensor(ROAD_USERS))
     others = keep & ~users
-    true_users = torch.where(users, gt / median_scales(pred, gt, others).view(-1, 1, 1, 1), pred)
+    true_users = torch.where(users, gt / median_scales(pred, gt, others, lo, hi).view(-1, 1, 1, 1), pred)
     rows = {"as predicted": (pred, keep), "road users given the true depth": (true_users, keep),
             "without the road users": (pred, others),
             "road users at their ground contact, from the labels": (ground_contact(pred, label), keep),
@@ -137,7 +141,7 @@ def main() -> None:
     error = {k: (v - gt).abs() / gt for k, v in scaled.items()}
     total = error["model"][keep].sum()
     print(f"{len(gt)} frames: abs-rel {error['model'][keep].mean():.3f}, layout prior {error['prior'][keep].mean():.3f}")
-    factor = median_scales(rows["model"], gt, keep).median()
+    factor = median(median_scales(rows["model"], gt, keep, model.min_depth, model.max_depth))
     near = (rows["model"] < 2 * model.min_depth).float().mean()
     print(f"the depth's own scale: median-scaling factor {factor:.1f}, share of pixels within 2 min_depth {near:.3f}")
     print("| pixels | share | abs-rel | prior abs-rel | share of the error | mean log(pred / gt) |")

@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
+from filterkit.arguments import whole_number
 from filterkit.data.sample import collate_clips
 from filterkit.metrics.depth import DepthMetrics
 from filterkit.recipe import load_recipe
@@ -35,8 +36,8 @@ def pooled(disp: torch.Tensor, stride: int, mode: str) -> torch.Tensor:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--recipe", default="recipes/synthetic/mcds_vss.yaml")
-    parser.add_argument("--strides", type=int, nargs="+", default=(2, 4, 8))
-    parser.add_argument("--batches", type=int, default=12, help="validation batches of 16 frames")
+    parser.add_argument("--strides", type=whole_number(1), nargs="+", default=(2, 4, 8))
+    parser.add_argument("--batches", type=whole_number(1), default=12, help="validation batches of 16 frames")
     args = parser.parse_args()
     recipe = load_recipe(args.recipe)
     lo, hi = recipe.model.min_depth, recipe.model.max_depth

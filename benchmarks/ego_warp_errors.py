@@ -22,8 +22,10 @@ from kornia.geometry.conversions import rotation_matrix_to_axis_angle
 from torch.utils.data import DataLoader
 
 from filterkit.api import load_model
+from filterkit.arguments import whole_number
 from filterkit.data.sample import collate_clips
 from filterkit.geometry import rigid_flow
+from filterkit.metrics.depth import DepthMetrics
 from filterkit.metrics.motion import FlowEPE, relative_poses
 from filterkit.train.data import build_dataset
 from filterkit.train.rollout import FULL_RES
@@ -38,8 +40,9 @@ def yaw_degrees(T: torch.Tensor) -> torch.Tensor:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint")
-    parser.add_argument("--gaps", type=int, nargs="+", default=(1, 2), help="frames between source and target")
-    parser.add_argument("--batches", type=int, default=4, help="validation batches of 16 pairs per gap")
+    parser.add_argument("--gaps", type=whole_number(1), nargs="+", default=(1, 2),
+                        help="frames between source and target")
+    parser.add_argument("--batches", type=whole_number(1), default=4, help="validation batches of 16 pairs per gap")
     args = parser.parse_args()
     model, recipe, _ = load_model(args.checkpoint, device="cpu")
     print("static-pixel EPE (px) of the rigid flow against the true one")
@@ -55,7 +58,9 @@ def main() -> None:
             T = model.estimate_ego_motion(source, target).T
             T_true = relative_poses(clip.poses)[:, 0]
             depth_true = clip.depth[:, 0].clamp(model.min_depth, model.max_depth)
-            scale = (depth_true.flatten(1).median(1).values / depth.flatten(1).median(1).values).view(-1, 1)
+            scaling = DepthMetrics(model.min_depth, model.max_depth)  # the evaluation's median scaling
+            scaling.update(depth, clip.depth[:, 0])
+            scale = torch.tensor(scaling.ratios, dtype=depth.dtype).view(-1, 1)
             T_scaled = T.clone()
             T_scaled[:, :3, 3] *= scale
             truth, moving = rigid_flow(depth_true, T_true, clip.K), clip.moving[:, 0]

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import torch
 
+from filterkit.arguments import parse_size, whole_number
 from filterkit.bench.train_step import training_step
 from filterkit.filter.build import build_filter
 from filterkit.recipe import load_recipe
@@ -33,31 +34,30 @@ MEMORY_FORMATS = {"channels_last": torch.channels_last, "contiguous": torch.cont
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--recipe", type=Path, default=REPO / "recipes" / "synthetic" / "mcds_vss.yaml")
-    parser.add_argument("--sizes", nargs="+", default=["64x128", "96x192"], help="HxW")
-    parser.add_argument("--batches", type=int, nargs="+", default=[8, 4])
+    parser.add_argument("--sizes", type=parse_size, nargs="+", default=[(64, 128), (96, 192)], help="HxW")
+    parser.add_argument("--batches", type=whole_number(1), nargs="+", default=[8, 4])
     parser.add_argument("--view-synthesis", nargs="+", default=["forward", "backward"],
                         choices=["forward", "backward"])
     parser.add_argument("--memory-formats", nargs="+", default=["channels_last"], choices=list(MEMORY_FORMATS),
                         help="of the weights (build_filter's is channels_last)")
-    parser.add_argument("--rounds", type=int, default=4)
+    parser.add_argument("--rounds", type=whole_number(1), default=4)
     args = parser.parse_args()
     recipe = load_recipe(args.recipe)
     cpu = torch.device("cpu")
-    settings = [(tuple(int(v) for v in size.split("x")), batch, view, fmt) for size, batch, view, fmt in
-                itertools.product(args.sizes, args.batches, args.view_synthesis, args.memory_formats)]
+    settings = list(itertools.product(args.sizes, args.batches, args.view_synthesis, args.memory_formats))
     stages = {view: recipe.stages[0].model_copy(update={"view_synthesis": view}) for view in args.view_synthesis}
     models = {}
     for fmt in args.memory_formats:
         torch.manual_seed(recipe.seed)
         models[fmt] = build_filter(recipe.model).to(memory_format=MEMORY_FORMATS[fmt])
     for size, batch, view, fmt in settings:  # warm-up
-        training_step(models[fmt], stages[view], 0, size, batch, cpu)
+        training_step(models[fmt], stages[view], 0, size, batch, cpu, batch_field="--batches")
     seconds: dict = {setting: [] for setting in settings}
     for _ in range(args.rounds):
         for size, batch, view, fmt in settings:
             start = time.perf_counter()
             for _ in range(STEPS_PER_ROUND):
-                training_step(models[fmt], stages[view], 0, size, batch, cpu)
+                training_step(models[fmt], stages[view], 0, size, batch, cpu, batch_field="--batches")
             seconds[(size, batch, view, fmt)].append((time.perf_counter() - start) / STEPS_PER_ROUND)
     stage = recipe.stages[0]
     print(f"{args.recipe.name} stage 1 ({stage.name}, {len(stage.frames)} frames), {torch.get_num_threads()} "

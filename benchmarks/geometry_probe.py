@@ -27,6 +27,7 @@ import time
 import torch
 from torch.utils.data import DataLoader
 
+from filterkit.arguments import whole_number
 from filterkit.data.sample import collate_clips
 from filterkit.geometry.pose import pose_mat_to_vec
 from filterkit.metrics.depth import DepthMetrics
@@ -36,7 +37,7 @@ from filterkit.train.data import build_dataset
 from filterkit.train.engine import _build_model
 from filterkit.train.objectives import TERMS, StageObjective
 from filterkit.train.rollout import FULL_RES, Rollout
-from filterkit.train.stages import active_terms, build_optimizer, build_scheduler
+from filterkit.train.stages import active_terms, build_optimizer, build_scheduler, freeze, set_modes
 from filterkit.train.validate import validate
 
 POSE_TERMS = {"tz": 2, "ry": 4}
@@ -91,9 +92,9 @@ def supervised_depth(r: Rollout, match_gain: bool = False) -> torch.Tensor:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("recipe")
-    parser.add_argument("--steps", type=int, default=500)
-    parser.add_argument("--every", type=int, default=250)
-    parser.add_argument("--val-batches", type=int, default=6, help="validation batches of 8 clips")
+    parser.add_argument("--steps", type=whole_number(1), default=500)
+    parser.add_argument("--every", type=whole_number(1), default=250)
+    parser.add_argument("--val-batches", type=whole_number(1), default=6, help="validation batches of 8 clips")
     parser.add_argument("--supervised-depth", action="store_true", help="the true depth instead of the view synthesis")
     args = parser.parse_args()
     if args.supervised_depth:
@@ -102,13 +103,14 @@ def main() -> None:
     torch.manual_seed(recipe.seed)
     spec = recipe.stages[0].model_copy(update={"steps": args.steps})  # its schedule spans the probe's steps
     model = _build_model(recipe, torch.device("cpu"))
+    freezing = freeze(model, spec, "stages.0")
     objective = StageObjective(model, spec)
     train = build_dataset(recipe.data, recipe.data.train_split, spec.frames, recipe.seed, True)
     val = build_dataset(recipe.data, recipe.data.val_split, spec.frames, recipe.seed, False)
     order = torch.Generator().manual_seed(0)
     val_batches = [b for _, b in zip(range(args.val_batches), DataLoader(val, batch_size=8, shuffle=True,
                                                                           generator=order, collate_fn=collate_clips))]
-    optimizer = build_optimizer(model.parameters(), spec.optimizer)
+    optimizer = build_optimizer(freezing.parameters, spec.optimizer)
     scheduler = build_scheduler(optimizer, spec)
     loader = DataLoader(train, batch_size=spec.batch_size, shuffle=True, collate_fn=collate_clips, drop_last=True)
     weights = active_terms(spec)
@@ -120,13 +122,13 @@ def main() -> None:
         if hasattr(train, "set_epoch"):
             train.set_epoch(step)
         for clip in loader:
-            model.train()
+            set_modes(model, spec)  # validation leaves the model in eval mode
             terms = objective(clip)
             loss = sum(weights[k] * v for k, v in terms.items())
             optimizer.zero_grad()
             loss.backward()
             if spec.grad_clip is not None:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), spec.grad_clip)
+                torch.nn.utils.clip_grad_norm_(freezing.parameters, spec.grad_clip)
             optimizer.step()
             scheduler.step()
             step += 1

@@ -48,7 +48,7 @@ from filterkit.eval.run import evaluate
 from filterkit.filter.build import build_filter
 from filterkit.filter.fuse import Fusion, FusionResult
 from filterkit.filter.predict import Prediction, PredictResult, PredictStep
-from filterkit.filter.structured import StructuredFilter
+from filterkit.filter.structured import StructuredFilter, running_statistics_kept
 from filterkit.geometry import backward_warp, forward_warp, scale_intrinsics, upsample_flow
 from filterkit.metrics import relative_poses
 from filterkit.recipe import load_recipe
@@ -136,15 +136,17 @@ def build_oracle_model(recipe, device: torch.device) -> StructuredFilter:
 
 def step_with_moved_skips(step):
     """``StructuredFilter.step`` that decodes the propagated state with the previous frame's skips moved by the
-    true flow."""
+    true flow (``propagated_valid`` as ``step`` sets it)."""
 
-    def moved(self, frame, K, state, *, decode_propagated=True, decode_ego=False):
-        out, new_state = step(self, frame, K, state, decode_propagated=False, decode_ego=decode_ego)
-        if decode_propagated and out.object_warped is not None:
+    def moved(self, frame, K, state, **kwargs):
+        out, new_state = step(self, frame, K, state, **kwargs)
+        if out.logits_propagated is not None and out.object_warped is not None:
             t = Truth.frame(out.features.image)
             skips = tuple(backward_warp(s, Truth.backward(Truth.flow, t, s.shape[-2:]))[0]
                           for s in state.features.skips)
-            out.logits_propagated = self.decode_segmentation(out.object_warped, replace(out.features, skips=skips))
+            with running_statistics_kept(self.segmentation_decoder):
+                out.logits_propagated = self.decode_segmentation(out.object_warped,
+                                                                 replace(out.features, skips=skips))
         return out, new_state
 
     return moved

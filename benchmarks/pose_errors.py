@@ -28,7 +28,9 @@ from filterkit.api import load_model
 from filterkit.data.sample import collate_clips
 from filterkit.geometry import compose, invert_pose, pose_mat_to_vec
 from filterkit.metrics import pose_errors, relative_poses, translation_error_parts, trivial_poses
+from filterkit.metrics.depth import DepthMetrics
 from filterkit.train.data import build_dataset
+from filterkit.train.rollout import FULL_RES
 
 GAPS = (1, 2, 3, 4)
 
@@ -71,11 +73,10 @@ def speed_against_depth_scale(model: torch.nn.Module, dataset, gap: int) -> dict
         earlier, features = model.encode(images[later - gap]), model.encode(images[later])
         t_pred = model.estimate_ego_motion(earlier, features).T[:, :3, 3].norm(dim=-1)
         t_gt = compose(poses[later - gap], invert_pose(poses[later]))[:, :3, 3].norm(dim=-1)
-        pred = model.estimate_depth(features.h, features, (1,)).depth[1]
-        gt = F.interpolate(depth[later], size=pred.shape[-2:], mode="nearest")
-        keep = (gt > 1e-3) & (gt < 80)
-        scale = torch.stack([g[k].median() / p[k].median() for p, g, k in zip(pred, gt, keep)])
-        log_speed, log_scale = (t_pred / t_gt).log(), scale.log()
+        pred = model.estimate_depth(features.h, features, (FULL_RES,)).depth[FULL_RES]
+        scaling = DepthMetrics(model.min_depth, model.max_depth)  # the evaluation's median scaling
+        scaling.update(pred, F.interpolate(depth[later], size=pred.shape[-2:], mode="nearest"))
+        log_speed, log_scale = (t_pred / t_gt).log(), torch.tensor(scaling.ratios, dtype=pred.dtype).log()
         measures.append([log_speed.std(), correlation(t_pred, t_gt), log_scale.std(),
                          correlation(log_speed, log_scale)])
     return dict(zip(("speed spread", "speed corr", "depth scale spread", "corr with depth scale"),

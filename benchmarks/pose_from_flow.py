@@ -24,18 +24,21 @@ from __future__ import annotations
 import argparse
 
 import torch
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, Subset
 
 from benchmarks.pose_errors import predicted_poses, row
 from filterkit.api import load_model
+from filterkit.arguments import whole_number
+from filterkit.data.labels import CLASS_NAMES
 from filterkit.data.sample import collate_clips
 from filterkit.geometry import backproject, pixel_grid, pose_vec_to_mat, project
 from filterkit.metrics import relative_poses, trivial_poses
 from filterkit.registry import build
 from filterkit.train.data import build_dataset
+from filterkit.train.rollout import FULL_RES
 
 DIS = {"finest_scale": 0, "patch_size": 12, "patch_stride": 4}  # the synthetic recipe's initial flow
-ROAD = 0  # train id of the road
+ROAD = CLASS_NAMES.index("road")
 HUBER_PX = 1.0
 
 
@@ -101,7 +104,7 @@ def flow_poses(model: torch.nn.Module, dataset, sequences: int) -> dict[str, tor
             break
         images, K = clip.images[0], clip.K[0]
         features = [model.encode(images[t:t + 1]) for t in range(len(images))]
-        depth = [model.estimate_depth(f.h, f, (1,)).depth[1][0, 0] for f in features]
+        depth = [model.estimate_depth(f.h, f, (FULL_RES,)).depth[FULL_RES][0, 0] for f in features]
         road = [model.decode_segmentation(f.h, f).argmax(1)[0] == ROAD for f in features]
         height = [camera_height(d, K, r) for d, r in zip(depth, road)]
         flows = teacher(images[1:], images[:-1])  # at the pixels of t - 1, pointing into t
@@ -125,22 +128,22 @@ def flow_poses(model: torch.nn.Module, dataset, sequences: int) -> dict[str, tor
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint")
-    parser.add_argument("--sequences", type=int, default=8, help="evaluation sequences to score (8: all)")
+    parser.add_argument("--sequences", type=whole_number(1), default=8, help="evaluation sequences to score (8: all)")
     args = parser.parse_args()
     model, recipe, _ = load_model(args.checkpoint, device="cpu")
     frames = list(recipe.eval.frames)
     dataset = build_dataset(recipe.data, recipe.eval.split, frames, recipe.seed, augment=False)
     poses = flow_poses(model, dataset, args.sequences)
     gt = poses.pop("truth")
-    recurrent, stateless, _ = predicted_poses(model, dataset)
     count = len(gt)
+    recurrent, stateless, _ = predicted_poses(model, Subset(dataset, range(count)))  # the sequences scored
     print(f"{count} sequences of {len(frames)} frames\n")
     print("| poses | t-err (m) | r-err (deg) | t-err, direction only | t-err, speed only | speed corr | speed spread |")
     print("|---|---:|---:|---:|---:|---:|---:|")
     for name, pred in poses.items():
         print(row(f"DIS flow + {name}", pred, gt))
-    print(row("the filter (recurrent camera state)", recurrent[:count].double(), gt))
-    print(row("its pose head from a zero camera state", stateless[:count].double(), gt))
+    print(row("the filter (recurrent camera state)", recurrent.double(), gt))
+    print(row("its pose head from a zero camera state", stateless.double(), gt))
     print(row("identity rotation, constant forward motion", trivial_poses(gt), gt))
 
 

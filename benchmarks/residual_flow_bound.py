@@ -105,8 +105,11 @@ def main() -> None:
     teachers = {}
     for spec in args.teacher:
         name, _, teacher_args = spec.partition("=")
-        teachers[f"{name} {teacher_args or '{}'} from x^_t to x_t"] = build("flow_teachers", name,
-                                                                            json.loads(teacher_args or "{}"))
+        try:
+            parsed = json.loads(teacher_args or "{}")
+        except json.JSONDecodeError as e:
+            parser.error(f"--teacher {spec!r}: ARGS is not JSON ({e})")
+        teachers[f"{name} {teacher_args or '{}'} from x^_t to x_t"] = build("flow_teachers", name, parsed)
     if args.checkpoint:
         model, recipe, _ = load_model(args.checkpoint, device="cpu")
         split = args.split or recipe.eval.split

@@ -5,7 +5,8 @@ semantic and instance ids, moving mask, depth, flow, residual flow); the same pl
 dataset serves); and that plus writing the frame in the on-disk format (what ``filterkit synth`` does). Scene
 generation (once per sequence) is timed apart. Rates are per second of the process's CPU time (one thread, so per
 second of one core), which other processes sharing the CPU do not inflate; the wall-clock rate of rendering and the
-load average are printed beside them. Medians over sequences. ``docs/data.md`` quotes the table.
+load average are printed beside them. Medians over sequences, after one untimed sequence (the one-time costs).
+``docs/data.md`` quotes the table.
 
     PYTHONPATH=. python benchmarks/synth.py [--sequences N] [--frames T]
 """
@@ -26,6 +27,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from filterkit.arguments import whole_number  # noqa: E402
 from filterkit.data.synthetic import Nuisance, Renderer, cityscapes_intrinsics, make_scene  # noqa: E402
 from filterkit.data.synthetic.disk import write_frames  # noqa: E402
 from filterkit.data.synthetic.nuisance import apply_nuisance  # noqa: E402
@@ -56,8 +58,8 @@ def one_sequence(seed: int, frames: int, size: tuple[int, int], out: Path) -> np
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sequences", type=int, default=4)
-    parser.add_argument("--frames", type=int, default=30)
+    parser.add_argument("--sequences", type=whole_number(1), default=4)
+    parser.add_argument("--frames", type=whole_number(1), default=30)
     args = parser.parse_args()
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
@@ -67,6 +69,7 @@ def main() -> None:
           f"{'render, wall':>12}")
     print(f"{'':>9} | {'frames/s':>15} | {'frames/s':>10} | {'frames/s':>8} | {'s/seq':>7} | {'frames/s':>12}")
     with tempfile.TemporaryDirectory() as tmp:
+        one_sequence(0, args.frames, SIZES[0], Path(tmp) / "warm-up")  # untimed: the one-time costs
         for H, W in SIZES:
             runs = np.array([one_sequence(seed, args.frames, (H, W), Path(tmp) / f"{H}x{W}-{seed}")
                              for seed in range(args.sequences)])

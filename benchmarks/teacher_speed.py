@@ -23,6 +23,7 @@ import cv2
 import torch
 import torch.nn.functional as F
 
+from filterkit.arguments import parse_size, whole_number
 from filterkit.registry import build
 
 
@@ -38,10 +39,11 @@ def frames(H: int, W: int, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", nargs="+", default=["64x128", "256x512", "1024x2048"])
-    parser.add_argument("--batches", type=int, nargs="+", default=[1, 8])
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--sizes", type=parse_size, nargs="+", default=[(64, 128), (256, 512), (1024, 2048)],
+                        metavar="HxW")
+    parser.add_argument("--batches", type=whole_number(1), nargs="+", default=[1, 8])
+    parser.add_argument("--threads", type=whole_number(1), default=2)
+    parser.add_argument("--repeats", type=whole_number(1), default=20)
     parser.add_argument("--teacher", action="append", type=json.loads, metavar="ARGS",
                         help="JSON arguments of opencv_dis to time instead of the presets")
     args = parser.parse_args()
@@ -49,8 +51,8 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     print(f"OpenCV and torch threads: {args.threads}; median of {args.repeats} calls\n")
     print("| frames | pairs per call | teacher | ms per frame pair |\n|---|---:|---|---:|")
-    for size, batch, setting in itertools.product(args.sizes, args.batches, args.teacher or SETTINGS):
-        source, target = frames(*map(int, size.split("x")), batch)
+    for (H, W), batch, setting in itertools.product(args.sizes, args.batches, args.teacher or SETTINGS):
+        source, target = frames(H, W, batch)
         teacher = build("flow_teachers", "opencv_dis", setting)
         teacher(source, target)
         seconds = []
@@ -58,7 +60,7 @@ def main() -> None:
             start = time.perf_counter()
             teacher(source, target)
             seconds.append(time.perf_counter() - start)
-        print(f"| {size} | {batch} | opencv_dis {setting} | {1000 * statistics.median(seconds) / batch:.1f} |")
+        print(f"| {H}x{W} | {batch} | opencv_dis {setting} | {1000 * statistics.median(seconds) / batch:.1f} |")
 
 
 if __name__ == "__main__":

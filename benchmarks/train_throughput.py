@@ -5,8 +5,8 @@ samples/s is counted over the steps after the warm-up, from the stage's ``metric
 training split is fetched once before the stage starts, so that rendering the synthetic scenes (the dataset's
 in-memory cache fills during the first epoch of a real run) is not timed; ``--dataset-args`` overrides the dataset's
 arguments (by default 4 training sequences, which is enough clips for the timed steps). The DDP comparison runs one
-stage under ``torchrun --nproc_per_node 2`` (one thread per process) against one process with as many threads as
-the two together, both with the same global batch.
+stage under ``torchrun --nproc_per_node 2`` (half of torch's threads per process) against one process with as many
+threads as the two together, both with the same global batch.
 
     PYTHONPATH=. .venv/bin/python benchmarks/train_throughput.py --recipe recipes/synthetic/mcds_vss.yaml
 """
@@ -24,7 +24,14 @@ from pathlib import Path
 import torch
 import yaml
 
+from filterkit.arguments import parse_size, whole_number
+
 REPO = Path(__file__).resolve().parents[1]
+
+
+def size_or_keep(text: str) -> tuple[int, int] | None:
+    """``--size``: ``HxW`` as :func:`~filterkit.arguments.parse_size` reads it, or None for ``''``."""
+    return parse_size(text) if text else None
 
 
 def stage_recipe(recipe: Path, folder: Path, steps: int, dataset_args: dict) -> Path:
@@ -98,12 +105,14 @@ def measure(recipe_path: Path, index: int, warmup: int, processes: int, threads:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--recipe", type=Path, default=REPO / "recipes" / "synthetic" / "mcds_vss.yaml")
-    parser.add_argument("--size", default="128x256", help="HxW of the clips (the dataset's size argument); '' keeps")
+    parser.add_argument("--size", type=size_or_keep, default="128x256",
+                        help="HxW of the clips (the dataset's size argument); '' keeps")
     parser.add_argument("--dataset-args", default='{"sequences": {"train": 4, "val": 1, "test": 1}}',
                         help="JSON merged into the dataset's arguments")
-    parser.add_argument("--steps", type=int, default=10, help="timed steps per stage")
-    parser.add_argument("--warmup", type=int, default=3)
-    parser.add_argument("--ddp-stage", type=int, default=1, help="1-based stage of the 1 vs 2 processes comparison")
+    parser.add_argument("--steps", type=whole_number(1), default=10, help="timed steps per stage")
+    parser.add_argument("--warmup", type=whole_number(0), default=3)
+    parser.add_argument("--ddp-stage", type=whole_number(1), default=1,
+                        help="1-based stage of the 1 vs 2 processes comparison")
     parser.add_argument("--worker", nargs=2, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -114,11 +123,16 @@ def main() -> None:
 
     dataset_args = json.loads(args.dataset_args)
     if args.size:
-        dataset_args["size"] = [int(v) for v in args.size.split("x")]
+        dataset_args["size"] = list(args.size)
     threads = torch.get_num_threads()
     with tempfile.TemporaryDirectory() as tmp:
         path = stage_recipe(args.recipe, Path(tmp), args.warmup + args.steps, dataset_args)
         recipe = load_recipe(path)
+        if args.ddp_stage > len(recipe.stages):
+            parser.error(f"--ddp-stage: the recipe has {len(recipe.stages)} stages, got {args.ddp_stage}")
+        per = threads // 2
+        if per < 1:
+            parser.error(f"the 1 vs 2 processes comparison needs at least 2 threads (OMP_NUM_THREADS), got {threads}")
         print(f"recipe {args.recipe.name}, dataset args {dataset_args}, {threads} threads, "
               f"{args.steps} timed steps after {args.warmup}")
         print("| stage | frames | batch | samples/s | steps/s |\n| --- | --- | --- | --- | --- |")
@@ -128,11 +142,11 @@ def main() -> None:
                   f"{sps / spec.batch_size:.2f} |", flush=True)
         i = args.ddp_stage - 1
         spec = recipe.stages[i]
-        one = measure(path, i, args.warmup, 1, threads)
-        two = measure(path, i, args.warmup, 2, max(1, threads // 2))
+        one = measure(path, i, args.warmup, 1, 2 * per)
+        two = measure(path, i, args.warmup, 2, per)
         print(f"\nstage {i + 1} {spec.name}, global batch {spec.batch_size}:")
         print("| processes | threads each | samples/s |\n| --- | --- | --- |")
-        print(f"| 1 | {threads} | {one:.2f} |\n| 2 (gloo) | {max(1, threads // 2)} | {two:.2f} |")
+        print(f"| 1 | {2 * per} | {one:.2f} |\n| 2 (gloo) | {per} | {two:.2f} |")
         print(f"scaling 2 processes / 1: {two / one:.2f}x")
 
 

@@ -19,6 +19,7 @@ from collections.abc import Callable
 
 import torch
 
+from filterkit.arguments import whole_number
 from filterkit.geometry import (
     backproject,
     backward_warp,
@@ -191,8 +192,8 @@ def accuracy_table() -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--threads", type=int, default=torch.get_num_threads(), help="torch CPU threads")
-    parser.add_argument("--repeats", type=int, default=10, help="interleaved timing rounds")
+    parser.add_argument("--threads", type=whole_number(1), default=torch.get_num_threads(), help="torch CPU threads")
+    parser.add_argument("--repeats", type=whole_number(1), default=10, help="interleaved timing rounds")
     args = parser.parse_args()
     torch.manual_seed(0)
     torch.set_num_threads(args.threads)

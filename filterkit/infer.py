@@ -150,7 +150,8 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
 
     Raises:
         DataError: the input cannot be read, or the filter needs intrinsics and none are given. A video that ends
-            before the frame count its container reports is filtered up to its last frame, with a note.
+            before the frame count its container reports (or breaks off later) is filtered up to its last frame
+            that decodes, with a note.
         CheckpointError: the checkpoint cannot be loaded, or point clouds are asked of a filter without a depth
             decoder.
     """
@@ -159,6 +160,9 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
         raise CheckpointError(f"{checkpoint}: its filter has no depth decoder, so there is no depth to lift into the "
                               "point clouds asked for")
     frames = open_frames(Path(input), intrinsics, size, model.stride, needs_intrinsics(model) or point_clouds)
+    if frames.video is not None and frames.video.num_frames < frames.video.reported_frames:
+        print(f"infer: {input} holds {frames.video.num_frames} frames that decode, its container reports "
+              f"{frames.video.reported_frames}; all {frames.video.num_frames} are filtered")
     online = OnlineFilter(model, recipe, decode_stages=True)
     out = output_folder(out, "--out")
     video_path = out / "panels.mp4"

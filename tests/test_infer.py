@@ -99,7 +99,7 @@ def test_a_video_shorter_than_its_container_reports_is_filtered_to_its_end(works
 
     def overestimated(self, path):  # as variable-frame-rate containers do
         reported(self, path)
-        self.num_frames += 2
+        self.num_frames = self.reported_frames = self.num_frames + 2
 
     monkeypatch.setattr(VideoFile, "__init__", overestimated)
     K = workspace["K"]
@@ -107,8 +107,8 @@ def test_a_video_shorter_than_its_container_reports_is_filtered_to_its_end(works
                     intrinsics=(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])))
     assert summary["frames"] == FRAMES
     assert len(list((tmp_path / "out" / "seg").iterdir())) == FRAMES
-    assert (f"cannot decode frame {FRAMES} of video file, whose container reports {FRAMES + 2} frames: {video_path}; "
-            f"it ends after {FRAMES} frames") in capsys.readouterr().out
+    assert (f"infer: {video_path} holds {FRAMES} frames that decode, its container reports {FRAMES + 2}; all "
+            f"{FRAMES} are filtered") in capsys.readouterr().out
     with pytest.raises(VideoEnded, match=f"frame {FRAMES + 1} of video file"):  # training still refuses it
         VideoFile(video_path).read([FRAMES + 1])
 

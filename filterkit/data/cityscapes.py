@@ -8,6 +8,9 @@ Cityscapes (Cordts et al., "The Cityscapes Dataset for Semantic Urban Scene Unde
     gtFine/{split}/{city}/{city}_{seq:06d}_{frame:06d}_gtFine_labelIds.png             (label ids, converted)
     camera/{split}/{city}/{city}_{seq:06d}_{frame:06d}_camera.json                     annotated frames' intrinsics
 
+The camera files' intrinsics are in pixels of 1024x2048 frames; frames stored at another size (downsampled) get them
+scaled to theirs.
+
 ``frame`` is the frame's number in its recording: the snippet of the annotated frame ``a`` is frames
 ``a - 19 .. a + 10``. Snippets are named by their annotated frame (``aachen_000000_000019``), and the annotated frames
 are those that have a camera file or a fine annotation (every annotated frame needs its camera file).
@@ -36,12 +39,16 @@ import torch
 from pydantic import Field, PositiveInt
 
 from filterkit.data.augment import AugmentArgs, item_generator, prepare_clip
-from filterkit.data.io import read_camera_json, read_images, read_label
-from filterkit.data.labels import IGNORE_INDEX, label_ids_to_train_ids
+from filterkit.data.io import read_camera_json, read_images, read_train_ids
+from filterkit.data.labels import IGNORE_INDEX
 from filterkit.data.recorded import RecordedClips
 from filterkit.data.sample import Clip
 from filterkit.errors import DataError
+from filterkit.geometry import scale_intrinsics
 from filterkit.registry import PluginArgs
+
+#: ``(H, W)`` of the frames whose pixels the camera files' intrinsics are in
+CAMERA_SIZE = (1024, 2048)
 
 SNIPPET_LENGTH = 30
 """Frames per Cityscapes snippet."""
@@ -58,7 +65,7 @@ class CityscapesArgs(PluginArgs):
     Attributes:
         root: folder holding ``leftImg8bit_sequence/``, ``camera/`` and (unless ``labels="none"``) ``gtFine/``.
         size: ``(H, W)`` of the clips after the hood crop and resizing (``K`` follows), or None for the file size.
-        hood_crop: bottom rows of the 1024-row files to drop (the ego-vehicle's hood), before resizing.
+        hood_crop: bottom rows of the files as stored to drop (the ego-vehicle's hood), before resizing.
         labels: ``trainIds`` reads ``*_gtFine_labelTrainIds.png`` and converts ``*_gtFine_labelIds.png`` with the
             official table where the former is absent; ``labelIds`` always converts; ``none`` reads no labels.
         anchors: which anchors of each snippet are items (module docstring).
@@ -148,8 +155,11 @@ class CityscapesSequences(RecordedClips):
         if self.args.labels != "none" and snippet.annotated in frames:
             i = frames.index(snippet.annotated)
             labels[i], label_mask[i] = self._read_labels(snippet, (H, W)), True
-        clip = Clip(images=images, K=read_camera_json(self.camera_path(snippet)), labels=labels,
-                    label_mask=label_mask, frame_ids=torch.tensor(frames), sequence=snippet.name)
+        K = read_camera_json(self.camera_path(snippet))
+        if (H, W) != CAMERA_SIZE:  # frames stored downsampled: the camera files are in pixels of 1024x2048
+            K = scale_intrinsics(K[None], W / CAMERA_SIZE[1], H / CAMERA_SIZE[0])[0]
+        clip = Clip(images=images, K=K, labels=labels, label_mask=label_mask, frame_ids=torch.tensor(frames),
+                    sequence=snippet.name)
         return prepare_clip(clip, hood_crop=self.args.hood_crop, size=self.args.size,
                             augmentation=self.args.augmentation if self.augment else None,
                             generator=item_generator(self.seed, self.epoch, index))
@@ -170,8 +180,8 @@ class CityscapesSequences(RecordedClips):
     def _read_labels(self, snippet: Snippet, size: tuple[int, int]) -> torch.Tensor:
         train_ids = self.label_path(snippet, "labelTrainIds")
         if self.args.labels == "trainIds" and train_ids.is_file():
-            return read_label(train_ids, size)
-        return label_ids_to_train_ids(read_label(self.label_path(snippet, "labelIds"), size))
+            return read_train_ids(train_ids, size, "trainIds")
+        return read_train_ids(self.label_path(snippet, "labelIds"), size, "labelIds")
 
     def _find_snippets(self) -> list[Snippet]:
         kinds = {"camera": "*_camera.json"}

@@ -27,13 +27,14 @@ from pydantic import Field, PositiveInt, model_validator
 from filterkit.data.augment import AugmentArgs, item_generator, prepare_clip
 from filterkit.data.io import (
     VideoFile,
+    check_intrinsics,
     intrinsics_matrix,
     read_camera_json,
     read_images,
     read_kitti_intrinsics,
-    read_label,
+    read_train_ids,
 )
-from filterkit.data.labels import IGNORE_INDEX, label_ids_to_train_ids
+from filterkit.data.labels import IGNORE_INDEX
 from filterkit.data.recorded import RecordedClips
 from filterkit.data.sample import Clip
 from filterkit.errors import DataError
@@ -122,7 +123,7 @@ class FramesDataset(RecordedClips):
         self.args = args
         self.video = VideoFile(args.path) if args.path.is_file() else None
         self.frame_paths = [] if self.video else self._find_frames()
-        self.num_frames = len(self.video) if self.video else len(self.frame_paths)
+        self.num_frames = self.video.count_decodable() if self.video else len(self.frame_paths)
         self.K = self._read_intrinsics()
         self.label_paths = self._find_labels()
         lo, hi = min(self.offsets), max(self.offsets)
@@ -142,8 +143,7 @@ class FramesDataset(RecordedClips):
         label_mask = torch.zeros(T, dtype=torch.bool)
         for i, frame in enumerate(frames):
             if frame in self.label_paths:
-                ids = read_label(self.label_paths[frame], (H, W))
-                labels[i] = label_ids_to_train_ids(ids) if self.args.label_format == "labelIds" else ids
+                labels[i] = read_train_ids(self.label_paths[frame], (H, W), self.args.label_format)
                 label_mask[i] = True
         clip = Clip(images=images, K=self.K.clone(), labels=labels, label_mask=label_mask,
                     frame_ids=torch.tensor(frames), sequence=self.args.path.stem)
@@ -177,7 +177,7 @@ class FramesDataset(RecordedClips):
     def _read_intrinsics(self) -> torch.Tensor:
         args = self.args
         if args.intrinsics is not None:
-            return intrinsics_matrix(*args.intrinsics)
+            return check_intrinsics(intrinsics_matrix(*args.intrinsics), "the dataset's intrinsics")
         if args.kitti_calib is not None:
             return read_kitti_intrinsics(args.kitti_calib, args.kitti_camera)
         if args.camera_json is not None:

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from filterkit.data.labels import IGNORE_INDEX, NUM_CLASSES, label_ids_to_train_ids
 from filterkit.errors import DataError, VideoEnded
 
 
@@ -48,7 +49,8 @@ def read_image(path: Path) -> Tensor:
     Raises:
         DataError: the file is missing or cannot be decoded (message names ``path``).
     """
-    bgr = _decode(path, "image", cv2.IMREAD_COLOR)
+    # the pixels as stored: a JPEG's EXIF orientation would turn the frame against its labels and intrinsics
+    bgr = _decode(path, "image", cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     return torch.from_numpy(np.ascontiguousarray(bgr[..., ::-1])).permute(2, 0, 1).float().div_(255.0)
 
 
@@ -94,6 +96,39 @@ def read_label(path: Path, size: tuple[int, int] | None = None) -> Tensor:
     return torch.from_numpy(array).long()
 
 
+def read_train_ids(path: Path, size: tuple[int, int] | None, label_format: str) -> Tensor:
+    """Reads a label image as train ids: ``labelIds`` converted (:func:`~filterkit.data.labels.label_ids_to_train_ids`),
+    ``trainIds`` checked to hold train ids only.
+
+    Returns:
+        ``(H, W)`` int64 train ids ``0..18``, :data:`~filterkit.data.labels.IGNORE_INDEX` elsewhere.
+
+    Raises:
+        DataError: what :func:`read_label` raises; a ``trainIds`` image with other ids (label ids, most likely).
+    """
+    ids = read_label(path, size)
+    if label_format == "labelIds":
+        return label_ids_to_train_ids(ids)
+    bad = ids[(ids >= NUM_CLASSES) & (ids != IGNORE_INDEX)].unique()
+    if bad.numel():
+        raise DataError(f"label image holds ids {bad[:6].tolist()}, which are no train ids (0-{NUM_CLASSES - 1}, "
+                        f"{IGNORE_INDEX} ignored); if it holds Cityscapes label ids, read it as labelIds: {path}")
+    return ids
+
+
+def check_intrinsics(K: Tensor, source: object) -> Tensor:
+    """``K`` if it is a pinhole camera matrix: finite, ``fx, fy > 0``, last row ``[0, 0, 1]``.
+
+    Raises:
+        DataError: it is not (the message names ``source``, the file or field it came from).
+    """
+    finite = bool(torch.isfinite(K).all())
+    if not finite or K[0, 0] <= 0 or K[1, 1] <= 0 or K[1, 0] != 0 or K[2].tolist() != [0.0, 0.0, 1.0]:
+        raise DataError(f"intrinsics must be finite with fx, fy > 0 and a last row [0, 0, 1], got {K.tolist()}: "
+                        f"{source}")
+    return K
+
+
 def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float) -> Tensor:
     """The pinhole intrinsics ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` as a ``(3, 3)`` float32 tensor (pixels)."""
     return torch.tensor([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=torch.float32)
@@ -123,14 +158,14 @@ def read_camera_json(path: Path) -> Tensor:
         K = torch.tensor(data["K"], dtype=torch.float32) if _is_3x3(data["K"]) else None
         if K is None:
             raise DataError(f"camera file field 'K' must be a 3x3 matrix of numbers: {path}")
-        return K
+        return check_intrinsics(K, path)
     intrinsic = data.get("intrinsic") if isinstance(data, dict) else None
     if not isinstance(intrinsic, dict):
         raise DataError(f"camera file has neither 'intrinsic' {{fx, fy, u0, v0}} nor 'K' (3x3): {path}")
     missing = [k for k in ("fx", "fy", "u0", "v0") if not _is_number(intrinsic.get(k))]
     if missing:
         raise DataError(f"camera file field 'intrinsic' lacks numeric {', '.join(missing)}: {path}")
-    return intrinsics_matrix(intrinsic["fx"], intrinsic["fy"], intrinsic["u0"], intrinsic["v0"])
+    return check_intrinsics(intrinsics_matrix(intrinsic["fx"], intrinsic["fy"], intrinsic["u0"], intrinsic["v0"]), path)
 
 
 def _is_number(value: object) -> bool:
@@ -173,7 +208,7 @@ def read_kitti_intrinsics(calib_path: Path, camera: int = 2) -> Tensor:
         P = None
     if P is None:
         raise DataError(f"KITTI calibration file has no line '{key}: <12 numbers>': {calib_path}")
-    return intrinsics_matrix(P[0, 0], P[1, 1], P[0, 2], P[1, 2])
+    return check_intrinsics(intrinsics_matrix(P[0, 0], P[1, 1], P[0, 2], P[1, 2]), calib_path)
 
 
 class VideoFile:
@@ -195,7 +230,7 @@ class VideoFile:
         if not self.path.is_file():
             raise DataError(f"missing video file: {self.path}")
         capture = self._open()
-        self.num_frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+        self.num_frames = self.reported_frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
         capture.release()
         if self.num_frames <= 0:
             raise DataError(f"cannot tell the number of frames of video file (unsupported container?): {self.path}")
@@ -220,6 +255,29 @@ class VideoFile:
     def __len__(self) -> int:
         return self.num_frames
 
+    def count_decodable(self) -> int:
+        """The frames the stream holds, which may be fewer than the container reports (:attr:`reported_frames`; a
+        truncated file, a variable frame rate): checks the last one and, if it does not decode, counts them by
+        decoding all; :attr:`num_frames` becomes that count.
+
+        Raises:
+            DataError: not even the first frame decodes.
+        """
+        try:
+            self.read([self.num_frames - 1])
+            return self.num_frames
+        except DataError:  # the stream ends before it (VideoEnded), or a seek there fails
+            pass
+        self.close()
+        capture, count = self._open(), 0
+        while capture.grab():
+            count += 1
+        capture.release()
+        if not count:
+            raise DataError(f"cannot decode frame 0 of video file: {self.path}")
+        self.num_frames = count
+        return count
+
     def read(self, indices: list[int]) -> Tensor:
         """Decodes frames ``indices`` (sorted or not), reading forward from the first.
 
@@ -235,8 +293,9 @@ class VideoFile:
         if self._capture is None or self._next != first:
             self.close()
             self._capture = self._open()
-            if first:
-                self._capture.set(cv2.CAP_PROP_POS_FRAMES, first)
+            if first and not self._capture.set(cv2.CAP_PROP_POS_FRAMES, first):
+                self.close()
+                raise DataError(f"cannot seek to frame {first} of video file: {self.path}")
         decoded = {}
         for index in range(first, last + 1):
             ok, bgr = self._capture.read()

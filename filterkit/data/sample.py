@@ -9,6 +9,7 @@ ground truth the dataset has. :func:`collate_clips` stacks clips into a batch wi
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 
 import torch
@@ -54,14 +55,19 @@ class Clip:
         """Number of frames ``T`` (the second dimension once batched)."""
         return self.images.shape[-4]
 
+    def map_tensors(self, fn: Callable[[Tensor], Tensor]) -> "Clip":
+        """Returns a copy with ``fn`` applied to every tensor (optional fields that are None stay None)."""
+        return replace(self, **{f.name: fn(getattr(self, f.name)) for f in fields(self)
+                                if isinstance(getattr(self, f.name), Tensor)})
+
     def to(self, device: torch.device | str, non_blocking: bool = False) -> "Clip":
         """Returns a copy with every tensor moved to ``device``."""
-        moved = {
-            f.name: getattr(self, f.name).to(device, non_blocking=non_blocking)
-            for f in fields(self)
-            if isinstance(getattr(self, f.name), Tensor)
-        }
-        return replace(self, **moved)
+        return self.map_tensors(lambda t: t.to(device, non_blocking=non_blocking))
+
+    def pin_memory(self) -> "Clip":
+        """Returns a copy in page-locked host memory (what a ``DataLoader`` with ``pin_memory`` calls), so that
+        ``to(cuda, non_blocking=True)`` copies asynchronously."""
+        return self.map_tensors(Tensor.pin_memory)
 
 
 OPTIONAL_FIELDS = ("depth", "poses", "flow", "residual_flow", "moving")

@@ -102,7 +102,7 @@ class StageSpec(Strict):
     name: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$")
     goal: str = ""
     frames: list[int] = Field(min_length=1, description="frame offsets around the anchor, e.g. [-1, 0, 1]")
-    losses: dict[Literal[LOSS_TERMS], float] = Field(min_length=1)  # type: ignore[valid-type]
+    losses: dict[Literal[LOSS_TERMS], Annotated[float, Field(ge=0)]] = Field(min_length=1)  # type: ignore[valid-type]
     trainable: list[Literal[PAPER_MODULES]] = Field(min_length=1)  # type: ignore[valid-type]
     optimizer: OptimizerSpec
     schedule: ScheduleSpec = ScheduleSpec()
@@ -120,9 +120,11 @@ class StageSpec(Strict):
 
     @field_validator("frames")
     @classmethod
-    def _distinct_frames(cls, frames: list[int]) -> list[int]:
-        if len(set(frames)) != len(frames):
-            raise ValueError(f"frame offsets must be distinct, got {frames}")
+    def _frames_in_time_order(cls, frames: list[int]) -> list[int]:
+        # the clip's order is time's: the filter unrolls over it and the pose head reads its pairs in it
+        if any(a >= b for a, b in zip(frames, frames[1:])):
+            raise ValueError(f"frame offsets must be distinct and in time order (increasing), e.g. [-1, 0, 1], got "
+                             f"{frames}")
         return frames
 
     @model_validator(mode="after")
@@ -284,7 +286,7 @@ def recipe_model(registry: Registry | None = None, named: frozenset[tuple[str, s
         "Recipe",
         __base__=Strict,
         __validators__={"unique_stage_names": field_validator("stages")(_unique_stage_names)},
-        seed=(int, 0),
+        seed=(int, Field(0, ge=0)),
         device=(Literal["auto", "cpu", "cuda"], "auto"),
         model=(model, ...),
         data=(data, ...),

@@ -29,7 +29,7 @@ from filterkit.outputs import output_folder
 from filterkit.recipe.load import dump_recipe
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
-from filterkit.train.loop import run_stage
+from filterkit.train.loop import check_stages, run_stage
 from filterkit.train.run import Run
 from filterkit.train.stages import select_stages
 
@@ -149,6 +149,7 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
     """The loop of :func:`train` over the selected stages (its arguments and return value)."""
     ctx = run.ctx
     model = _build_model(recipe, ctx.device)
+    check_stages(run, model, indices)
     summaries: dict[str, Any] = {}
     in_memory: int | None = None
     for index in indices:

@@ -9,10 +9,10 @@ parameters of each paper module.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 import torch
-from torch import Tensor, nn
+from torch import nn
 
 from filterkit.data.sample import Clip
 from filterkit.errors import RecipeError, RecipeIssue
@@ -20,9 +20,8 @@ from filterkit.errors import RecipeError, RecipeIssue
 
 def first_clips(clip: Clip, n: int = 1) -> Clip:
     """The first ``n`` clips of a batch."""
-    sliced = {f.name: getattr(clip, f.name)[:n] for f in fields(clip) if isinstance(getattr(clip, f.name), Tensor)}
     sequence = clip.sequence[:n] if isinstance(clip.sequence, list) else clip.sequence
-    return replace(clip, **sliced, sequence=sequence)
+    return replace(clip.map_tensors(lambda t: t[:n]), sequence=sequence)
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,7 @@ from filterkit.train.data import stage_batches
 from filterkit.train.gradient_paths import check_gradient_paths, trace_gradient_paths
 from filterkit.train.objectives import StageObjective
 from filterkit.train.progress import StageProgress, TermMeter
-from filterkit.train.run import Run, Tally, restore_rng, restore_stage, save_stage, seed_stage, stage_data_seed
+from filterkit.train.run import Run, Tally, restore_rng, restore_stage, save_stage, seed_stage
 from filterkit.train.stages import (
     Freezing,
     active_terms,
@@ -83,6 +83,20 @@ def stage_teacher(spec, device: torch.device) -> nn.Module | None:
     return teacher.to(device).eval().requires_grad_(False)
 
 
+def check_stages(run: Run, model: nn.Module, indices: list[int]) -> None:
+    """The checks of :func:`set_up_stage` that need no data, for every stage of a run before the first trains: a
+    later stage's mistake is not found hours into the run.
+
+    Raises:
+        RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit.
+    """
+    for index in indices:
+        spec, loc = run.recipe.stages[index], f"stages.{index}"
+        check_stage(spec, loc)
+        per_rank = dist.per_rank_batch(spec.batch_size, run.ctx, f"{loc}.batch_size")
+        check_batch_norm(model, freeze(model, spec, loc), per_rank, loc)
+
+
 def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None, write) -> Stage:
     """Freezes, builds the optimiser, schedule, objective and data of a stage and checks it on the first batch.
 
@@ -106,10 +120,14 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     else:
         seed_stage(recipe.seed, index, ctx.rank)
 
-    dataset = run.dataset(recipe.data.train_split, spec.frames)
-    data_seed = stage_data_seed(recipe.seed, index)
-    batches = stage_batches(dataset, dist.sampler(dataset, ctx, seed=data_seed), per_rank, start,
-                            recipe.data.num_workers, data_seed, pin_memory=ctx.device.type == "cuda")
+    data_seed = recipe.seed + index
+    try:
+        dataset = run.dataset(recipe.data.train_split, spec.frames, augment=True)
+        batches = stage_batches(dataset, dist.sampler(dataset, ctx, seed=data_seed), per_rank, start,
+                                recipe.data.num_workers, data_seed, pin_memory=ctx.device.type == "cuda")
+    except DataError as exc:  # which stage's frames or batch, of which split
+        raise DataError(f"stage {index + 1} {spec.name!r} ({loc}: frames {spec.frames}, batch_size "
+                        f"{spec.batch_size}) on data.train_split {recipe.data.train_split!r}: {exc}") from exc
     first = next(batches)
     paths = trace_gradient_paths(objective, model, first.to(ctx.device))
     check_gradient_paths(paths, freezing.trainable, loc)
@@ -173,13 +191,14 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
                 torch.nn.utils.clip_grad_norm_(stage.freezing.parameters, spec.grad_clip)
             stage.optimizer.step()
             meter.update(terms)
+        lr = stage.optimizer.param_groups[0]["lr"]  # this step's, before the schedule moves on
         stage.scheduler.step()
         progress.advance()
         done = step + 1
         if done % out.log_every == 0 or done == spec.steps:
             means, now = meter.mean(ctx), time.perf_counter()
             last = {"loss": sum(weights[k] * v for k, v in means.items()), **means,
-                    "lr": stage.scheduler.get_last_lr()[0],
+                    "lr": lr,
                     "samples_per_s": (done - logged) * spec.batch_size / (now - tick), "skipped": skipped}
             progress.log(done, last)
             tick, logged = now, done
@@ -194,7 +213,7 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
 
 def _validate(run: Run, objective: StageObjective, spec, write) -> dict[str, float]:
     try:
-        data = run.dataset(run.recipe.data.val_split, spec.frames)
+        data = run.dataset(run.recipe.data.val_split, spec.frames, augment=False)
     except DataError as exc:
         write(f"no validation: {exc}")
         return {}

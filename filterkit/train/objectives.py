@@ -24,8 +24,8 @@ from filterkit.losses import (
     temporal_consistency_loss,
 )
 from filterkit.recipe.schema import StageSpec
-from filterkit.train.rollout import Rollout, full_precision
-from filterkit.train.stages import active_terms
+from filterkit.train.rollout import Rollout, full_precision, is_causal
+from filterkit.train.stages import VIEW_SYNTHESIS_TERMS, active_terms
 
 
 def _labelled_ce(logits: Tensor, labels: Tensor, labelled: Tensor) -> Tensor:
@@ -41,13 +41,9 @@ def segmentation(r: Rollout) -> Tensor:
     """``L_Segm``: cross entropy on the labelled frames.
 
     Per frame (stage 1): the anchor's own segmentation. Unrolled (stage 4, eq. 10): the filter's output ``y_t`` of
-    every labelled frame of the clip.
+    every labelled frame of the clip (:meth:`Rollout.segmentation`).
     """
-    clip = r.clip
-    if not r.causal:
-        a = r.anchor
-        return _labelled_ce(r.frame_logits(a), clip.labels[:, a], clip.label_mask[:, a])
-    return _labelled_ce(r.unrolled_logits().flatten(0, 1), clip.labels.flatten(0, 1), clip.label_mask.flatten())
+    return _labelled_ce(*r.segmentation())
 
 
 def photometric(r: Rollout, match_gain: bool = False) -> Tensor:
@@ -160,6 +156,8 @@ class StageObjective(nn.Module):
         self.model = model
         self.frames, self.terms, self.loc = list(spec.frames), tuple(active_terms(spec)), loc
         self.view_synthesis = spec.view_synthesis
+        # a stage that synthesises views segments its anchor per frame, as stage 1 does, on any frames
+        self.unrolled_segmentation = is_causal(self.frames) and not set(VIEW_SYNTHESIS_TERMS) & set(self.terms)
         self.synthesis_strides = tuple(spec.photometric_loss.strides)
         self._teacher = (teacher,)
         self._terms = {term: TERMS[term] for term in self.terms}
@@ -174,7 +172,7 @@ class StageObjective(nn.Module):
         return Rollout(self.model, clip, self.frames, self._teacher[0], self.loc,
                        decode_segmentation=bool({"segmentation", "temporal_consistency"} & set(self.terms)),
                        decode_propagated="temporal_consistency" in self.terms, view_synthesis=self.view_synthesis,
-                       synthesis_strides=self.synthesis_strides)
+                       synthesis_strides=self.synthesis_strides, unrolled_segmentation=self.unrolled_segmentation)
 
     def forward(self, clip: Clip) -> dict[str, Tensor]:
         r = self.rollout(clip)

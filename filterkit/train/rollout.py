@@ -40,8 +40,9 @@ def full_precision(like: Tensor):
 
 
 def is_causal(frames: list[int]) -> bool:
-    """True when a stage's frames form a clip that ends at the anchor (the filter is unrolled over it)."""
-    return max(frames) == 0
+    """True when a stage's frames (in time order) form a clip that ends at the anchor (the filter is unrolled over
+    it)."""
+    return frames[-1] == 0
 
 
 class Rollout:
@@ -50,8 +51,8 @@ class Rollout:
     Args:
         model: the filter (``filterkit.filter``'s ``StructuredFilter`` API).
         clip: the batch, images ``(B, T, 3, H, W)``.
-        frames: the stage's frame offsets; offset 0 is the anchor (the target of the view synthesis, the labelled
-            frame in Cityscapes).
+        frames: the stage's frame offsets, in time order; offset 0 is the anchor (the target of the view synthesis,
+            the labelled frame in Cityscapes).
         teacher: the stage's flow teacher, or None.
         loc: the stage's place in the recipe (``stages.1``), for error messages.
         decode_segmentation: the unrolled filter decodes the segmentation of its states (``L_Segm`` and ``L_TC``
@@ -60,17 +61,23 @@ class Rollout:
         view_synthesis: ``forward`` or ``backward`` (:meth:`synthesised_anchor`).
         synthesis_strides: the depth decoder's strides whose depth renders the anchor (monodepth2's scales); they
             include ``FULL_RES``.
+        unrolled_segmentation: ``L_Segm`` and the validation's mIoU read the unrolled filter's output of every
+            frame (stage 4, eq. 10), not the anchor's own segmentation (stage 1); default: on a causal clip.
     """
 
     def __init__(self, model: nn.Module, clip: Clip, frames: list[int], teacher: nn.Module | None = None,
                  loc: str = "stages", decode_segmentation: bool = True, decode_propagated: bool = True,
-                 view_synthesis: str = "forward", synthesis_strides: tuple[int, ...] = (FULL_RES,)):
+                 view_synthesis: str = "forward", synthesis_strides: tuple[int, ...] = (FULL_RES,),
+                 unrolled_segmentation: bool | None = None):
         self.model, self.clip, self.teacher, self.loc = model, clip, teacher, loc
         self.decode_segmentation, self.decode_propagated = decode_segmentation, decode_propagated
         self.view_synthesis = view_synthesis
         self.synthesis_strides = synthesis_strides
+        if clip.images.shape[1] != len(frames):
+            raise ValueError(f"{loc}.frames: the clip holds {clip.images.shape[1]} frames, the stage's frames "
+                             f"{frames} are {len(frames)}")
         self.anchor = frames.index(0)
-        self.causal = is_causal(frames)
+        self.unrolled_segmentation = is_causal(frames) if unrolled_segmentation is None else unrolled_segmentation
         self.T = clip.images.shape[1]
         self.size = tuple(clip.images.shape[-2:])
         self._cache: dict[tuple, Any] = {}
@@ -239,6 +246,13 @@ class Rollout:
         flow = self.require(self.outputs[t].residual_flow, "the residual flow (StepOutputs.residual_flow)", term)
         return upsample_flow(flow.float(), self.size)
 
-    def unrolled_logits(self) -> Tensor:
-        """``(B, T, K, H, W)`` the filter's segmentation of every frame."""
-        return torch.stack([o.logits for o in self.outputs], dim=1)
+    def segmentation(self) -> tuple[Tensor, Tensor, Tensor]:
+        """``(logits (N, K, H, W), labels (N, H, W), labelled (N,))`` of the segmentation ``L_Segm`` trains: the
+        anchor's own (per frame, ``N = B``), or the unrolled filter's output ``y_t`` of every frame (``N = B T``)."""
+        clip = self.clip
+        if not self.unrolled_segmentation:
+            a = self.anchor
+            return self.frame_logits(a), clip.labels[:, a], clip.label_mask[:, a]
+        logits = torch.stack([self.require(o.logits, "the segmentation of every step", "segmentation")
+                              for o in self.outputs], dim=1)
+        return logits.flatten(0, 1), clip.labels.flatten(0, 1), clip.label_mask.flatten()

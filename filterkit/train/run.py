@@ -43,21 +43,20 @@ class Run:
     recipe_hash: str
     output: Path
     ctx: dist.Distributed
-    datasets: dict[tuple[str, tuple[int, ...]], Dataset] = field(default_factory=dict, compare=False)
+    datasets: dict[tuple[str, tuple[int, ...], bool], Dataset] = field(default_factory=dict, compare=False)
 
     def stage_folder(self, index: int) -> Path:
         """``OUTPUT/<stage name>``."""
         return self.output / self.recipe.stages[index].name
 
-    def dataset(self, split: str, frames: list[int]) -> Dataset:
-        """The recipe's dataset of ``split`` with clips of ``frames`` (augmented in the training split), shared
-        with the previous stage when it had the same frames."""
-        key = (split, tuple(frames))
+    def dataset(self, split: str, frames: list[int], augment: bool) -> Dataset:
+        """The recipe's dataset of ``split`` with clips of ``frames``, augmented or not (training or validation,
+        also of one split), shared with the previous stage when it had the same frames."""
+        key = (split, tuple(frames), augment)
         if key not in self.datasets:
             for stale in [k for k in self.datasets if k[1] != key[1]]:  # another stage's frames: free its clips
                 del self.datasets[stale]
-            data = self.recipe.data
-            self.datasets[key] = build_dataset(data, split, frames, self.recipe.seed, augment=split == data.train_split)
+            self.datasets[key] = build_dataset(self.recipe.data, split, frames, self.recipe.seed, augment=augment)
         return self.datasets[key]
 
 
@@ -82,13 +81,6 @@ def seed_stage(seed: int, index: int, rank: int) -> None:
     random.seed(state)
     np.random.seed(state)
     torch.manual_seed(state)
-
-
-def stage_data_seed(seed: int, index: int) -> int:
-    """The seed of a stage's clip order (its sampler, which adds the epoch) and of its loader's workers, from
-    ``(seed, stage)``: a hash, so that no seed or stage sees the order of another one epoch later, as ``seed +
-    index`` made it."""
-    return int(np.random.SeedSequence([seed, index], spawn_key=(1,)).generate_state(1)[0])
 
 
 def _payload(run: Run, model: nn.Module, index: int, step: int, tally: Tally, optimizer, scheduler, rng: list) -> dict:
@@ -119,14 +111,24 @@ def save_stage(run: Run, model: nn.Module, index: int, step: int, tally: Tally, 
 
 
 def restore_stage(model: nn.Module, optimizer, scheduler, payload: dict, run: Run, write) -> int:
-    """Loads a step checkpoint into the model, optimiser and scheduler; returns its step."""
+    """Loads a step checkpoint into the model, optimiser and scheduler; returns its step.
+
+    The optimiser's state (Adam's moments) and the schedule's position come from the checkpoint; its
+    hyper-parameters (learning rate, weight decay, betas) and the schedule's base rate from the recipe as it is now,
+    which for the recipe that wrote the checkpoint are the same.
+    """
     ckpt.check_compatible(model, payload)
     if payload["recipe_hash"] != run.recipe_hash:
         write(f"note: {payload['path']} was written by another version of the recipe "
               f"({payload['recipe_hash'][:12]}, now {run.recipe_hash[:12]}); continuing with the recipe as it is now")
     model.load_state_dict(payload["model"])
+    recipe_groups = [{k: v for k, v in group.items() if k != "params"} for group in optimizer.param_groups]
+    base_lrs = list(scheduler.base_lrs)
     optimizer.load_state_dict(payload["optimizer"])
     scheduler.load_state_dict(payload["scheduler"])
+    scheduler.base_lrs = base_lrs
+    for group, hyper, base, factor in zip(optimizer.param_groups, recipe_groups, base_lrs, scheduler.lr_lambdas):
+        group.update(hyper, lr=base * factor(scheduler.last_epoch))
     return int(payload["step"])
 
 

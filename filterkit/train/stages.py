@@ -17,6 +17,7 @@ from torch import nn
 
 from filterkit.errors import RecipeError, RecipeIssue
 from filterkit.recipe.schema import OptimizerSpec, StageSpec
+from filterkit.train.rollout import is_causal
 
 
 def select_stages(stages: Sequence[StageSpec], which: int | str | None) -> list[int]:
@@ -167,24 +168,25 @@ def check_stage(spec: StageSpec, loc: str) -> None:
     """Checks that a stage's frames and flow teacher suit its loss terms.
 
     Raises:
-        RecipeError: no active term; no anchor (offset 0); a term of the unrolled filter on frames that are not a
-            time-ordered clip ending at the anchor; a view-synthesis term with the anchor alone; ``residual_flow``
+        RecipeError: no active term; no anchor (offset 0); a term of the unrolled filter on frames that do not end
+            at the anchor or hold no frame before it; a view-synthesis term with the anchor alone; ``residual_flow``
             without a flow teacher.
     """
     frames, issues, terms = spec.frames, [], active_terms(spec)
-    if not terms:
-        issues.append("every loss term has weight 0: the stage would train nothing")
     if 0 not in frames:
         issues.append(f"needs the anchor frame, offset 0, got {frames}")
     unrolled = [t for t in terms if t in UNROLLED_TERMS]
-    if unrolled and (sorted(frames) != frames or max(frames) != 0):
-        issues.append(f"{', '.join(unrolled)} run(s) the causal filter over the clip, so the frames must be in time "
-                      f"order and end at the anchor (e.g. [-5, -4, -3, -2, -1, 0]), got {frames}")
+    if unrolled and (not is_causal(frames) or len(frames) < 2):
+        issues.append(f"{', '.join(unrolled)} run(s) the causal filter over the clip, so the frames must end at the "
+                      f"anchor and hold a frame before it (e.g. [-5, -4, -3, -2, -1, 0]), got {frames}")
     synthesis = [t for t in terms if t in VIEW_SYNTHESIS_TERMS]
     if synthesis and len(frames) < 2:
         issues.append(f"{', '.join(synthesis)} warp(s) a source frame into the anchor, so it needs two frames or "
                       f"more, got {frames}")
     located = [RecipeIssue(None, None, f"{loc}.frames", i) for i in issues]
+    if not terms:
+        located.insert(0, RecipeIssue(None, None, f"{loc}.losses",
+                                      "every loss term has weight 0: the stage would train nothing"))
     if "residual_flow" in terms and getattr(spec, "flow_teacher", None) is None:
         located.append(RecipeIssue(None, None, f"{loc}.flow_teacher", "the residual_flow term distils a flow "
                                    "teacher's flow: name one (e.g. ground_truth on synthetic data, raft)"))

@@ -67,11 +67,7 @@ def _ego(r: Rollout, warped_error: _Mean, identity_error: _Mean, poses: Relative
 
 
 def _segmentation(r: Rollout, meter: MeanIoU) -> None:
-    clip = r.clip
-    if r.causal:
-        logits, labels, mask = r.unrolled_logits().flatten(0, 1), clip.labels.flatten(0, 1), clip.label_mask.flatten()
-    else:
-        logits, labels, mask = r.frame_logits(r.anchor), clip.labels[:, r.anchor], clip.label_mask[:, r.anchor]
+    logits, labels, mask = r.segmentation()
     if mask.any():
         meter.update(logits[mask].argmax(1), labels[mask])
 

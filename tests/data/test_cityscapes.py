@@ -18,8 +18,9 @@ from filterkit.data.labels import CLASS_NAMES, LABEL_ID_TO_TRAIN_ID, PALETTE, la
 from filterkit.data.sample import collate_clips
 from filterkit.errors import DataError
 
-H, W = 32, 64
-FX, FY, U0, V0 = 60.0, 62.0, 30.0, 14.0
+H, W = 32, 64  # the files downsampled 32 times: the camera files hold the intrinsics of 1024x2048 pixels
+FX, FY, U0, V0 = 60.0, 62.0, 30.0, 14.0  # in pixels of the 32x64 frames
+SCALE = 32
 LABEL_IDS = (7, 26, 0, 33, 24, 4, 11, 29)  # road, car, unlabeled, bicycle, person, static, building, caravan
 TRAIN_IDS = (0, 13, 255, 18, 11, 255, 2, 255)
 SNIPPETS = (("aachen", 0, 19), ("aachen", 1, 19), ("frankfurt", 0, 294))
@@ -55,7 +56,8 @@ def make_tree(root: Path, split: str = "train", labels: str = "trainIds", frames
         camera.write_text(json.dumps({
             "extrinsic": {"baseline": 0.209313, "pitch": 0.038, "roll": 0.0, "x": 1.7, "y": 0.1, "yaw": -0.0195,
                           "z": 1.22},
-            "intrinsic": {"fx": FX, "fy": FY, "u0": U0, "v0": V0},
+            "intrinsic": {"fx": FX * SCALE, "fy": FY * SCALE, "u0": (U0 + 0.5) * SCALE - 0.5,
+                          "v0": (V0 + 0.5) * SCALE - 0.5},
         }))
         gt = root / "gtFine" / split / city
         if labels in ("trainIds", "labelIds"):

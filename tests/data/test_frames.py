@@ -14,8 +14,8 @@ import pytest
 import torch
 
 from filterkit.data.frames import FramesArgs, FramesDataset
-from filterkit.data.io import VideoFile, intrinsics_matrix, read_camera_json, read_kitti_intrinsics
-from filterkit.errors import DataError
+from filterkit.data.io import VideoFile, intrinsics_matrix, read_camera_json, read_image, read_kitti_intrinsics
+from filterkit.errors import DataError, VideoEnded
 
 H, W = 32, 64
 INTRINSICS = (60.0, 62.0, 30.0, 14.0)
@@ -170,11 +170,48 @@ def test_labels_folder_marks_labelled_frames_and_converts_label_ids(tmp_path):
     assert clip.frame_ids.tolist() == [1, 2, 3]
     assert clip.label_mask.tolist() == [False, True, False]
     assert (clip.labels[1] == 13).all() and (clip.labels[[0, 2]] == 255).all()  # label id 26 is car, train id 13
-    clip = frames(folder, offsets=(0,), intrinsics=INTRINSICS, labels=labels)[2]
-    assert (clip.labels == 26).all()
+    cv2.imwrite(str(labels / "frame_1.png"), np.full((H, W), 255, np.uint8))  # train ids: all ignored
+    assert (frames(folder, offsets=(0,), intrinsics=INTRINSICS, labels=labels)[1].labels == 255).all()
+    with pytest.raises(DataError, match=r"label image holds ids \[26\], which are no train ids \(0-18, 255 ignored\);"
+                                        rf" if it holds Cityscapes label ids, read it as labelIds: .*frame_2.png"):
+        frames(folder, offsets=(0,), intrinsics=INTRINSICS, labels=labels)[2]  # label ids read as train ids
     cv2.imwrite(str(labels / "frame_2.png"), np.zeros((H // 2, W), np.uint8))
     with pytest.raises(DataError, match=f"label image of size .*{re.escape(str(labels / 'frame_2.png'))}"):
         frames(folder, offsets=(0,), intrinsics=INTRINSICS, labels=labels)[2]
+
+
+def test_a_truncated_video_is_as_long_as_the_frames_it_holds(tmp_path):
+    """The container of a cut file still reports every frame; the dataset counts the ones that decode."""
+    whole = make_video(tmp_path / "whole.avi", 20)
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(whole.read_bytes()[: int(0.6 * whole.stat().st_size)])
+    assert len(VideoFile(cut)) == 20
+    data = frames(cut, offsets=(0, 1), intrinsics=INTRINSICS)
+    assert 1 < data.num_frames < 20 and len(data) == data.num_frames - 1
+    assert [data[i].frame_ids.tolist() for i in range(len(data))] == [[i, i + 1] for i in range(len(data))]
+    with pytest.raises(VideoEnded):  # where the container's count would have taken a clip
+        VideoFile(cut).read([data.num_frames - 1, data.num_frames])
+    assert frames(whole, offsets=(0, 1), intrinsics=INTRINSICS).num_frames == 20
+
+
+def test_a_jpeg_frame_is_read_as_stored_whatever_its_exif_orientation(tmp_path):
+    from PIL import Image
+
+    path = tmp_path / "rotated.jpg"
+    exif = Image.Exif()
+    exif[0x0112] = 6  # orientation: rotate 90 degrees to display
+    Image.fromarray(frame_image(3)[..., ::-1]).save(path, exif=exif.tobytes())
+    assert read_image(path).shape == (3, H, W)
+
+
+@pytest.mark.parametrize("K", [(0.0, 62.0, 30.0, 14.0), (60.0, float("nan"), 30.0, 14.0)])
+def test_intrinsics_that_are_no_camera_name_their_source(tmp_path, K):
+    folder = make_folder(tmp_path / "video", n=2)
+    with pytest.raises(DataError, match=r"intrinsics must be finite with fx, fy > 0 .*: the dataset's intrinsics"):
+        frames(folder, intrinsics=K)
+    (folder / "camera.json").write_text(json.dumps({"intrinsic": dict(zip(("fx", "fy", "u0", "v0"), K))}))
+    with pytest.raises(DataError, match=rf"intrinsics must be finite .*: {re.escape(str(folder / 'camera.json'))}"):
+        read_camera_json(folder / "camera.json")
 
 
 def test_resize_and_augment_keep_K_with_the_frames(tmp_path):

@@ -165,7 +165,7 @@ def test_synth_refuses_what_no_split_or_stage_can_use(tmp_path):
 def test_bad_arguments_say_what_was_expected():
     with pytest.raises(DataError, match="split: the synthetic scenes have the splits"):
         SyntheticDataset(SyntheticArgs(**TINY), split="training", offsets=[0])
-    with pytest.raises(ValueError, match="span more frames"):
+    with pytest.raises(DataError, match="span more frames than the train sequences have"):
         SyntheticDataset(SyntheticArgs(**TINY), split="train", offsets=list(range(6)))
     with pytest.raises(pydantic.ValidationError, match="extra"):
         SyntheticArgs(frames=4)

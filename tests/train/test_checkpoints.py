@@ -6,13 +6,17 @@ import os
 import random
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
 
 from filterkit.errors import CheckpointError
+from filterkit.recipe.schema import StageSpec
 from filterkit.train import checkpoint as ckpt
+from filterkit.train.run import restore_stage
+from filterkit.train.stages import build_optimizer, build_scheduler
 
 
 def payload(model, step: int, complete: bool = False) -> dict:
@@ -126,3 +130,34 @@ def test_rng_state_survives_weights_only(tmp_path):
     draws = float(torch.rand(1)), float(np.random.rand())
     ckpt.set_rng_state(state)
     assert (float(torch.rand(1)), float(np.random.rand())) == draws
+
+
+def test_a_resumed_stage_keeps_adams_moments_and_takes_the_recipes_rates(two_module_filter):
+    """A stage resumed after its recipe changed continues the checkpoint's optimisation with the recipe's learning
+    rate and weight decay, at the schedule's position."""
+    def stage(lr: float, weight_decay: float) -> StageSpec:
+        return StageSpec(name="s", frames=[0], losses={"segmentation": 1.0}, trainable=["segmentation_decoder"],
+                         optimizer={"lr": lr, "weight_decay": weight_decay}, batch_size=2, steps=10,
+                         schedule={"name": "step", "step_size": 2, "gamma": 0.5})
+
+    model = two_module_filter()
+    optimizer = build_optimizer(list(model.parameters()), stage(1e-3, 0.0).optimizer)
+    scheduler = build_scheduler(optimizer, stage(1e-3, 0.0))
+    for _ in range(3):
+        for p in model.parameters():
+            p.grad = torch.ones_like(p)
+        optimizer.step()
+        scheduler.step()
+    saved = {**payload(model, 3), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+             "path": "step_3.pt"}
+    changed = stage(1e-4, 0.1)
+    resumed = build_optimizer(list(model.parameters()), changed.optimizer)
+    notes = []
+    step = restore_stage(model, resumed, build_scheduler(resumed, changed), saved,
+                         SimpleNamespace(recipe_hash="cd" * 32), notes.append)
+    group = resumed.param_groups[0]
+    assert step == 3 and group["lr"] == pytest.approx(1e-4 * 0.5) and group["weight_decay"] == 0.1
+    first = next(iter(model.parameters()))
+    assert torch.equal(resumed.state[first]["exp_avg"], optimizer.state[first]["exp_avg"])
+    assert "continuing with the recipe as it is now" in notes[0]
+

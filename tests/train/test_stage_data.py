@@ -8,12 +8,12 @@ import itertools
 import pytest
 import torch
 from torch.utils.data import Dataset, DistributedSampler
+from torch.utils.data._utils.pin_memory import pin_memory
 
-from filterkit.data.sample import Clip
+from filterkit.data.sample import Clip, collate_clips
 from filterkit.errors import DataError
 from filterkit.train import validate as validation
 from filterkit.train.data import EpochItems, StageSampler, evenly_spaced, stage_batches
-from filterkit.train.run import stage_data_seed
 
 
 class Numbered(Dataset):
@@ -64,10 +64,14 @@ def test_batches_carry_the_epoch_to_the_dataset():
     assert EpochItems(data)[(5, 1)].frame_ids.item() == 105
 
 
-def test_no_seed_or_stage_sees_the_clip_order_of_another_an_epoch_later():
-    """The sampler shuffles epoch ``e`` from ``seed + e``; the seeds of (recipe seed, stage) pairs lie far apart."""
-    seeds = sorted(stage_data_seed(seed, stage) for seed in range(10) for stage in range(4))
-    assert min(b - a for a, b in zip(seeds, seeds[1:])) > 10_000  # seed + stage: (0, 1) == (1, 0)
+def test_a_pinning_loader_pins_every_tensor_of_a_batch(monkeypatch):
+    """A DataLoader with ``pin_memory`` pins what has a ``pin_memory`` method; without one a Clip stayed pageable."""
+    pinned = []
+    monkeypatch.setattr(torch.Tensor, "pin_memory", lambda t, *args: pinned.append(t) or t.clone())
+    batch = collate_clips([Numbered(2)[0], Numbered(2)[1]])
+    out = pin_memory(batch)
+    assert isinstance(out, Clip) and len(pinned) == 5  # images, K, labels, label_mask, frame_ids
+    assert torch.equal(out.frame_ids, batch.frame_ids) and out.frame_ids is not batch.frame_ids
 
 
 def test_too_few_clips_for_a_batch():
@@ -81,12 +85,14 @@ def test_consecutive_stages_with_equal_frames_share_a_dataset(tiny_recipe, make_
     from filterkit.recipe.load import load_recipe
 
     run = make_run(load_recipe(tiny_recipe()))
-    clip = run.dataset("train", [-5, -4, -3, -2, -1, 0])
-    val = run.dataset("val", [-5, -4, -3, -2, -1, 0])
-    assert run.dataset("train", [-5, -4, -3, -2, -1, 0]) is clip and val is not clip
-    pair = run.dataset("train", [-1, 0])
-    assert list(run.datasets) == [("train", (-1, 0))]  # the clips of other frames are let go
-    assert run.dataset("train", [-1, 0]) is pair
+    clip = run.dataset("train", [-5, -4, -3, -2, -1, 0], augment=True)
+    val = run.dataset("val", [-5, -4, -3, -2, -1, 0], augment=False)
+    assert run.dataset("train", [-5, -4, -3, -2, -1, 0], augment=True) is clip and val is not clip
+    unaugmented = run.dataset("train", [-5, -4, -3, -2, -1, 0], augment=False)  # validation on the training split
+    assert unaugmented is not clip and clip.augment and not unaugmented.augment
+    pair = run.dataset("train", [-1, 0], augment=True)
+    assert list(run.datasets) == [("train", (-1, 0), True)]  # the clips of other frames are let go
+    assert run.dataset("train", [-1, 0], augment=True) is pair
 
 
 @pytest.mark.parametrize(("length", "count", "expected"), [

@@ -6,9 +6,11 @@ import math
 
 import pytest
 import torch
+from pydantic import ValidationError
 
 from filterkit.errors import RecipeError
 from filterkit.recipe.schema import StageSpec
+from filterkit.train.objectives import StageObjective
 from filterkit.train.stages import (
     active_terms,
     build_optimizer,
@@ -104,8 +106,29 @@ def test_check_stage():
         check_stage(spec(frames=[0], losses={"photometric": 1.0}), "stages.0")
     with pytest.raises(RecipeError, match=r"stages.1.flow_teacher: the residual_flow term distils a flow teacher"):
         check_stage(spec(frames=[-1, 0], losses={"residual_flow": 1.0}), "stages.1")
-    with pytest.raises(RecipeError, match=r"stages.0.frames: every loss term has weight 0"):
+    with pytest.raises(RecipeError, match=r"stages.0.losses: every loss term has weight 0"):
         check_stage(spec(losses={"segmentation": 0.0}), "stages.0")
+    with pytest.raises(RecipeError, match=r"stages.2.frames: ego_photometric run\(s\) the causal filter .* hold a "
+                                          r"frame before it"):
+        check_stage(spec(frames=[0], losses={"ego_photometric": 1.0}), "stages.2")
+
+
+def test_frames_in_time_order_and_weights_not_negative():
+    with pytest.raises(ValidationError, match=r"frame offsets must be distinct and in time order .* got \[0, -1, 1\]"):
+        spec(frames=[0, -1, 1])
+    with pytest.raises(ValidationError, match=r"frame offsets must be distinct"):
+        spec(frames=[-1, 0, 0])
+    with pytest.raises(ValidationError, match=r"greater than or equal to 0"):
+        spec(losses={"segmentation": -1.0})
+
+
+def test_a_stage_that_synthesises_views_segments_its_anchor_per_frame():
+    """On the causal pair of eq. 1 the anchor is still segmented from its own features; a stage without view
+    synthesis on a causal clip segments through the unrolled filter (stage 4)."""
+    stage_1 = {"segmentation": 1.0, "photometric": 2.0}
+    assert not StageObjective(None, spec(frames=[-1, 0], losses=stage_1), None).unrolled_segmentation
+    assert StageObjective(None, spec(frames=[-2, -1, 0], losses={"segmentation": 1.0}), None).unrolled_segmentation
+    assert not StageObjective(None, spec(frames=[-1, 0, 1], losses={"segmentation": 1.0}), None).unrolled_segmentation
 
 
 def test_zero_weight_turns_a_term_off():

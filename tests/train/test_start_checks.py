@@ -9,7 +9,7 @@ import pathlib
 import pytest
 import torch
 
-from filterkit.errors import FilterkitError, RecipeError
+from filterkit.errors import DataError, FilterkitError, RecipeError
 from filterkit.recipe.load import load_recipe
 from filterkit.train import objectives
 from filterkit.train.checkpoint import save_atomic
@@ -34,6 +34,22 @@ def test_freezing_what_a_term_needs_is_an_error_at_start(tiny_recipe, tmp_path):
     assert "stages.0.losses.segmentation" not in text  # segmentation reaches the trainable decoder
     assert not (tmp_path / "out" / base.name).exists()  # nothing was trained or written
 
+
+
+def test_a_later_stages_mistake_is_found_before_the_first_stage_trains(tiny_recipe, tmp_path):
+    stages = load_recipe(tiny_recipe("base.yaml")).stages
+    path = tiny_recipe(stages=[{"name": stages[-1].name, "frames": [-1, 0, 1]}])
+    with pytest.raises(RecipeError, match=rf"stages.{len(stages) - 1}.frames: .* run\(s\) the causal filter"):
+        train(load_recipe(path), path)
+    assert not (tmp_path / "out" / stages[0].name).exists()
+
+
+def test_a_clip_longer_than_the_sequences_names_the_stage(tiny_recipe):
+    first = first_stage(tiny_recipe("base.yaml"))
+    path = tiny_recipe(stages=[{"name": first.name, "frames": [-60, 0]}])
+    with pytest.raises(DataError, match=rf"stage 1 '{first.name}' \(stages.0: frames \[-60, 0\], batch_size \d+\) "
+                                        r"on data.train_split 'train': offsets \[-60, 0\] span more frames than"):
+        train(load_recipe(path), path, stage=1)
 
 
 def test_a_term_the_model_cannot_compute_is_an_error_at_start(tiny_recipe, make_run):

@@ -13,6 +13,7 @@ from filterkit.filter.build import build_filter
 from filterkit.recipe.load import load_recipe
 from filterkit.train import checkpoint as ckpt
 from filterkit.train.engine import train
+from filterkit.train.stages import lr_factor
 
 
 def test_all_stages_chain_and_lay_out_the_output(tiny_recipe, tmp_path):
@@ -33,7 +34,9 @@ def test_all_stages_chain_and_lay_out_the_output(tiny_recipe, tmp_path):
         assert line["loss"] == pytest.approx(sum(w * line[k] for k, w in spec.losses.items()))
         assert line["samples_per_s"] > 0 and math.isfinite(line["loss"])
 
-    for i, spec in enumerate(recipe.stages):
+    for i, spec in enumerate(recipe.stages):  # the rate each logged step trained with
+        logged = [x["lr"] for x in lines if x["stage_index"] == i + 1]
+        assert logged == pytest.approx([spec.optimizer.lr * lr_factor(spec)(step) for step in (0, 1)])
         final = torch.load(out / spec.name / "final.pt", weights_only=True)
         assert (final["stage"], final["stage_index"], final["step"], final["complete"]) == (spec.name, i, 2, True)
         assert final["recipe_hash"] == ckpt.recipe_hash(final["recipe"])

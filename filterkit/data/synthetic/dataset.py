@@ -136,15 +136,15 @@ class SyntheticDataset(torch.utils.data.Dataset):
         if split not in SPLIT_SEEDS:
             raise DataError(f"split: the synthetic scenes have the splits {sorted(SPLIT_SEEDS)}, not {split!r}")
         if len(offsets) == 0:
-            raise ValueError("offsets: expected at least one frame offset, got none")
+            raise DataError("offsets: expected at least one frame offset, got none")
         self.args, self.split, self.offsets = args, split, np.asarray(offsets, dtype=np.int64)
         self.seed, self.augment, self.epoch = seed, augment, 0
         self.sequences = self._sequences()
         self.items = [(s, anchor) for s, sequence in enumerate(self.sequences)
                       for anchor in range(-self.offsets.min(), sequence.length - self.offsets.max())]
         if self.sequences and not self.items:
-            raise ValueError(f"offsets {list(offsets)} span more frames than the sequences have "
-                             f"({min(s.length for s in self.sequences)})")
+            raise DataError(f"offsets {list(offsets)} span more frames than the {split} sequences have "
+                            f"({min(s.length for s in self.sequences)})")
 
     def _sequences(self) -> list[RenderedSequence | DiskSequence]:
         args, first = self.args, SPLIT_SEEDS[self.split]
