@@ -116,8 +116,9 @@ class CityscapesSequences(RecordedClips):
 
     Args:
         args: the dataset arguments.
-        split: ``train``, ``val``, ``test`` (or ``train_extra`` with ``labels="none"``).
-        offsets: frame offsets of a clip relative to its anchor, e.g. ``(-1, 0, 1)``, in the order of the clip.
+        split: ``train``, ``val`` or ``test``, the splits of ``leftImg8bit_sequence`` (Cityscapes publishes no
+            sequences of ``train_extra``, whose coarse annotations cover single frames).
+        offsets: frame offsets of a clip relative to its anchor, in time order, e.g. ``(-1, 0, 1)``.
         seed: seed of the augmentation (see :meth:`set_epoch`).
         augment: apply ``args.augmentation`` (training) or only the hood crop and resize (evaluation).
 

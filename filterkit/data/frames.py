@@ -155,7 +155,9 @@ class FramesDataset(RecordedClips):
         folder = self.args.path
         if not folder.is_dir():
             raise DataError(f"missing frames: no folder or video file at {folder}")
-        frames = sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES), key=_natural_key)
+        # hidden files (macOS's "._frame_1.png" resource forks) are no frames
+        frames = sorted((p for p in folder.iterdir()
+                         if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".")), key=_natural_key)
         if not frames:
             raise DataError(f"no image files ({', '.join(IMAGE_SUFFIXES)}) in the frames folder {folder}")
         return frames

@@ -96,6 +96,17 @@ class PhotometricLossSpec(Strict):
         return strides
 
 
+class LockInSpec(Strict):
+    """The check that self-supervised depth and pose have locked in (docs/training.md, "Lock-in check")."""
+
+    step: int = Field(gt=0, description="the step after which the stage is checked")
+    min_smoothness: float = Field(gt=0, description="the least mean of the smoothness term (the edge-aware "
+                                  "gradient of the mean-normalised inverse depth) over the 50 steps up to `step`: "
+                                  "below it the depth is flat, the failure of a pose that does not follow its input")
+    attempts: int = Field(3, ge=1, description="how often the stage may start, each time from its first weights "
+                          "and with another order of clips and random stream; all fail: an error")
+
+
 class StageSpec(Strict):
     """One training stage (paper, appendix table "training stages and hyper-parameters")."""
 
@@ -116,6 +127,7 @@ class StageSpec(Strict):
         "splatted with its own depth); backward, monodepth2's inverse warp (the source sampled with the anchor's "
         "depth), which encodes only the anchor where the pose head reads pixels")
     on_nonfinite: Literal["stop", "skip"] = "stop"
+    lock_in: LockInSpec | None = None
     skip: bool = False
 
     @field_validator("frames")
@@ -138,6 +150,10 @@ class StageSpec(Strict):
         if self.photometric_loss.strides != [1] and not self.losses.get("photometric"):
             raise ValueError("photometric_loss.strides sets the scales of the photometric loss term, which this stage "
                              "does not weight")
+        if self.lock_in is not None and not self.losses.get("smoothness"):
+            raise ValueError("lock_in reads the smoothness loss term, which this stage does not weight")
+        if self.lock_in is not None and self.lock_in.step >= self.steps:
+            raise ValueError(f"lock_in.step ({self.lock_in.step}) must come before the last step ({self.steps})")
         return self
 
 

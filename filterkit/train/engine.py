@@ -24,13 +24,14 @@ from typing import Any
 import torch
 from torch import nn
 
-from filterkit.errors import CheckpointError, RecipeError
+from filterkit.errors import CheckpointError, FilterkitError, RecipeError
 from filterkit.outputs import output_folder
 from filterkit.recipe.load import dump_recipe
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
+from filterkit.train.lock_in import NotLockedIn
 from filterkit.train.loop import check_stages, run_stage
-from filterkit.train.run import Run
+from filterkit.train.run import Run, Tally
 from filterkit.train.stages import select_stages
 
 
@@ -62,6 +63,44 @@ def _start_weights(run: Run, model: nn.Module, index: int, in_memory: int | None
                               f"of stage {index} {previous.name!r}, {path}, which does not exist; run that stage "
                               f"first (filterkit train RECIPE --stage {index})")
     ckpt.load_weights(model, path)
+
+
+def _first_weights(run: Run, model: nn.Module, index: int, in_memory: int | None, init: str | Path | None) -> None:
+    """Gives the model the weights stage ``index`` starts from: the trained modules of ``init`` (``--init``), else
+    the previous stage's final weights (:func:`_start_weights`)."""
+    if init is None:
+        _start_weights(run, model, index, in_memory)
+        return
+    loaded = ckpt.load_trained_modules(model, init)
+    if run.ctx.is_main:
+        print(f"stage {index + 1} {run.recipe.stages[index].name!r} starts from {init}: {', '.join(loaded)}")
+
+
+def _run_until_locked_in(run: Run, model: nn.Module, index: int, payload: dict | None, init: str | Path | None
+                         ) -> dict[str, Any]:
+    """:func:`~filterkit.train.loop.run_stage`, started again from the stage's first weights after each failed
+    lock-in check while attempts remain (:mod:`filterkit.train.lock_in`).
+
+    Raises:
+        FilterkitError: every attempt failed its check.
+    """
+    spec, spent = run.recipe.stages[index], Tally()
+    while True:
+        try:
+            return run_stage(run, model, index, resume_from=payload, spent=spent)
+        except NotLockedIn as failed:
+            attempt = (Tally.of(payload).attempt if payload is not None else spent.attempt) + 1
+            where = f"stage {index + 1} {spec.name!r}, attempt {attempt} of {spec.lock_in.attempts}"
+            if attempt >= spec.lock_in.attempts:
+                raise FilterkitError(f"{where}: {failed}; every attempt failed: try another seed, or see "
+                                     "docs/results.md, \"How reliably stage 1 locks in\"") from None
+            if run.ctx.is_main:
+                print(f"{where}: {failed}; starting it again from its first weights with another order of clips")
+                ckpt.prune_step_checkpoints(run.stage_folder(index), 0)
+            payload, spent = None, Tally(0, failed.wall_s, attempt)
+            if index == 0:
+                model.load_state_dict(_build_model(run.recipe, run.ctx.device).state_dict())
+            _first_weights(run, model, index, None, init)
 
 
 def _finished_summary(folder: Path, checkpoint: str) -> dict[str, Any]:
@@ -160,13 +199,10 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
             summaries[recipe.stages[index].name] = _finished_summary(folder, payload["path"])
             in_memory = index
             continue
-        if payload is None and init is not None and index == indices[0]:
-            loaded = ckpt.load_trained_modules(model, init)
-            if ctx.is_main:
-                print(f"stage {index + 1} {recipe.stages[index].name!r} starts from {init}: {', '.join(loaded)}")
-        elif payload is None:
-            _start_weights(run, model, index, in_memory)
-        summaries[recipe.stages[index].name] = run_stage(run, model, index, resume_from=payload)
+        stage_init = init if index == indices[0] else None
+        if payload is None:
+            _first_weights(run, model, index, in_memory, stage_init)
+        summaries[recipe.stages[index].name] = _run_until_locked_in(run, model, index, payload, stage_init)
         in_memory = index
     final = str(run.stage_folder(indices[-1]) / ckpt.FINAL_NAME)
     return {"output": str(run.output), "final_checkpoint": final, "stages": summaries}

@@ -32,6 +32,7 @@ from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
 from filterkit.train.data import stage_batches
 from filterkit.train.gradient_paths import check_gradient_paths, trace_gradient_paths
+from filterkit.train.lock_in import LockInWatch, stage_data_seed
 from filterkit.train.objectives import StageObjective
 from filterkit.train.progress import StageProgress, TermMeter
 from filterkit.train.run import Run, Tally, restore_rng, restore_stage, save_stage, seed_stage
@@ -97,8 +98,12 @@ def check_stages(run: Run, model: nn.Module, indices: list[int]) -> None:
         check_batch_norm(model, freeze(model, spec, loc), per_rank, loc)
 
 
-def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None, write) -> Stage:
+def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None, write, spent: Tally = Tally()
+                 ) -> Stage:
     """Freezes, builds the optimiser, schedule, objective and data of a stage and checks it on the first batch.
+
+    ``spent``: what earlier attempts of the stage add up to, when a lock-in check restarted it (the attempt sets the
+    seeds; :mod:`filterkit.train.lock_in`).
 
     Raises:
         RecipeError: frames, trainable modules, batch size or a loss term do not fit (nothing is written).
@@ -112,15 +117,15 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     optimizer = build_optimizer(freezing.parameters, spec.optimizer)
     scheduler = build_scheduler(optimizer, spec)
     objective = StageObjective(model, spec, stage_teacher(spec, ctx.device), loc)
-    start, tally = 0, Tally()
+    start, tally = 0, spent
     if resume_from is not None:
         start = restore_stage(model, optimizer, scheduler, resume_from, run, write)
         tally = Tally.of(resume_from)
         write(f"resuming stage {index + 1} {spec.name!r} at step {start} from {resume_from['path']}")
     else:
-        seed_stage(recipe.seed, index, ctx.rank)
+        seed_stage(recipe.seed, index, ctx.rank, tally.attempt)
 
-    data_seed = recipe.seed + index
+    data_seed = stage_data_seed(recipe.seed, index, tally.attempt)
     try:
         dataset = run.dataset(recipe.data.train_split, spec.frames, augment=True)
         batches = stage_batches(dataset, dist.sampler(dataset, ctx, seed=data_seed), per_rank, start,
@@ -172,6 +177,7 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
     ctx, spec, out = run.ctx, stage.spec, run.recipe.output
     weights = active_terms(spec)
     meter, skipped, last = TermMeter(tuple(weights), ctx.device), stage.tally.skipped, {}
+    watch = LockInWatch(spec.lock_in, ctx.device)
     began = tick = time.perf_counter()
     logged = stage.start  # the step of the last log line
     for step, clip in zip(range(stage.start, spec.steps), stage.batches):
@@ -191,6 +197,7 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
                 torch.nn.utils.clip_grad_norm_(stage.freezing.parameters, spec.grad_clip)
             stage.optimizer.step()
             meter.update(terms)
+            watch.update(step + 1, terms)
         lr = stage.optimizer.param_groups[0]["lr"]  # this step's, before the schedule moves on
         stage.scheduler.step()
         progress.advance()
@@ -202,8 +209,9 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
                     "samples_per_s": (done - logged) * spec.batch_size / (now - tick), "skipped": skipped}
             progress.log(done, last)
             tick, logged = now, done
+        watch.check(done, ctx, stage.tally.wall_s + time.perf_counter() - began)
         if done % out.checkpoint_every == 0 or done == spec.steps:
-            tally = Tally(skipped, stage.tally.wall_s + time.perf_counter() - began)
+            tally = Tally(skipped, stage.tally.wall_s + time.perf_counter() - began, stage.tally.attempt)
             save_stage(run, model, stage.index, done, tally, stage.optimizer, stage.scheduler)
     if stage.start >= spec.steps:  # resumed past the end of a stage whose recipe now has fewer steps
         save_stage(run, model, stage.index, stage.start, stage.tally, stage.optimizer, stage.scheduler)
@@ -220,7 +228,8 @@ def _validate(run: Run, objective: StageObjective, spec, write) -> dict[str, flo
     return validate_stage(objective, data, spec.batch_size, run.ctx.device)
 
 
-def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None = None) -> dict[str, Any]:
+def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None = None, spent: Tally = Tally()
+              ) -> dict[str, Any]:
     """Trains one stage of the recipe.
 
     Args:
@@ -228,6 +237,7 @@ def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None =
         model: the filter, with the weights the stage starts from.
         index: 0-based index of the stage in ``run.recipe.stages``.
         resume_from: a step checkpoint of this stage to continue from, or None to start the stage.
+        spent: what the earlier attempts of a stage restarted by its lock-in check add up to.
 
     Returns:
         The stage summary (also written to ``OUTPUT/<stage>/summary.json``): steps, wall time (``wall_s`` over every
@@ -238,10 +248,11 @@ def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None =
         RecipeError: the stage's frames, trainable modules, batch size or loss terms do not fit the model (before
             anything is written).
         FilterkitError: a non-finite loss with ``on_nonfinite: stop``.
+        NotLockedIn: the stage's lock-in check failed (:mod:`filterkit.train.lock_in`).
     """
     ctx, spec = run.ctx, run.recipe.stages[index]
     write = tqdm.write if ctx.is_main else (lambda _: None)
-    stage = set_up_stage(run, model, index, resume_from, write)
+    stage = set_up_stage(run, model, index, resume_from, write, spent)
     folder = run.stage_folder(index)
     if ctx.is_main:
         folder.mkdir(parents=True, exist_ok=True)
@@ -253,7 +264,8 @@ def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None =
         summary = {"stage": spec.name, "index": index + 1, "steps": spec.steps, "start_step": stage.start,
                    "wall_s": stats["total_wall_s"], "run_wall_s": wall,
                    "samples_per_s": steps * spec.batch_size / wall if wall > 0 else float("nan"),
-                   "skipped": stats["skipped"], "loss": stats["loss"], "checkpoint": str(folder / ckpt.FINAL_NAME),
+                   "skipped": stats["skipped"], "attempts": stage.tally.attempt + 1, "loss": stats["loss"],
+                   "checkpoint": str(folder / ckpt.FINAL_NAME),
                    "validation": {}, "machine": environment()}
         if ctx.is_main:
             summary["validation"] = _validate(run, stage.objective, spec, write)

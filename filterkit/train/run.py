@@ -60,24 +60,26 @@ class Run:
         return self.datasets[key]
 
 
-@dataclass
+@dataclass(frozen=True)
 class Tally:
     """What a stage's steps so far add up to, over every run that trained them: the steps a non-finite loss
-    skipped, and the training wall time (seconds)."""
+    skipped, the training wall time (seconds, of earlier attempts too) and the attempt they belong to (0 unless a
+    lock-in check restarted the stage, :mod:`filterkit.train.lock_in`)."""
 
     skipped: int = 0
     wall_s: float = 0.0
+    attempt: int = 0
 
     @classmethod
     def of(cls, payload: dict) -> Tally:
         """The tally a checkpoint stored (zeros for one written before it was stored)."""
-        return cls(int(payload.get("skipped", 0)), float(payload.get("wall_s", 0.0)))
+        return cls(int(payload.get("skipped", 0)), float(payload.get("wall_s", 0.0)), int(payload.get("attempt", 0)))
 
 
-def seed_stage(seed: int, index: int, rank: int) -> None:
-    """Seeds python, numpy and torch for a stage from ``(seed, stage, rank)``: a stage run on its own draws the
-    same numbers as in a run of all stages."""
-    state = int(np.random.SeedSequence([seed, index, rank]).generate_state(1)[0])
+def seed_stage(seed: int, index: int, rank: int, attempt: int = 0) -> None:
+    """Seeds python, numpy and torch for a stage from ``(seed, stage, rank)`` and, after a restart, the attempt: a
+    stage run on its own draws the same numbers as in a run of all stages."""
+    state = int(np.random.SeedSequence([seed, index, rank, *([attempt] if attempt else [])]).generate_state(1)[0])
     random.seed(state)
     np.random.seed(state)
     torch.manual_seed(state)
@@ -87,7 +89,8 @@ def _payload(run: Run, model: nn.Module, index: int, step: int, tally: Tally, op
     spec = run.recipe.stages[index]
     return {
         "format": ckpt.FORMAT, "stage": spec.name, "stage_index": index, "step": step, "steps": spec.steps,
-        "skipped": tally.skipped, "wall_s": tally.wall_s, "complete": step >= spec.steps, "model": model.state_dict(),
+        "skipped": tally.skipped, "wall_s": tally.wall_s, "attempt": tally.attempt, "complete": step >= spec.steps,
+        "model": model.state_dict(),
         "module_prefixes": ckpt.module_prefixes(model), "optimizer": optimizer.state_dict(),
         "scheduler": scheduler.state_dict(), "rng": rng,
         "world_size": run.ctx.world_size, "recipe": run.recipe_yaml, "recipe_hash": run.recipe_hash,

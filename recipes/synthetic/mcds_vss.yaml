@@ -75,6 +75,9 @@ stages:
     schedule: {name: step, step_size: 2400, gamma: 0.4}  # 2e-4 for the last 400 steps, after depth locked in
     batch_size: 8
     steps: 2800  # 3400 learned no better depth (docs/results.md, "Faster steps")
+    # a flat inverse depth at step 300 (its smoothness term 1e-5 to 5e-4, where runs that lock in have 0.026-0.082)
+    # starts stage 1 again with another order of clips (docs/results.md, "How reliably stage 1 locks in")
+    lock_in: {step: 300, min_smoothness: 0.005, attempts: 3}
   - name: residual_flow
     goal: distillation of object motion (eq. 5)
     frames: [-1, 0]

@@ -65,7 +65,9 @@ def frames(path: Path, offsets=(0,), augment: bool = False, **args) -> FramesDat
 
 
 def test_folder_frames_in_natural_order_with_recipe_intrinsics(tmp_path):
-    data = frames(make_folder(tmp_path / "video"), offsets=(-1, 0, 1), intrinsics=INTRINSICS)
+    folder = make_folder(tmp_path / "video")
+    (folder / "._frame_3.png").write_bytes(b"\0\5\26\7")  # a resource fork a Mac leaves beside a copied file
+    data = frames(folder, offsets=(-1, 0, 1), intrinsics=INTRINSICS)
     assert len(data) == 10  # anchors 1..10 of 12 frames
     clip = data[8]  # anchor 9: frame_9.png comes before frame_10.png
     assert clip.frame_ids.tolist() == [8, 9, 10]
