@@ -46,15 +46,16 @@ class ObjectCompensation(PredictStep):
             # frames are measurements: the decoder learns from L_Flow alone, and no gradient reaches the depth and
             # pose that moved x^_t through it (the teacher's x^_t is detached alike)
             with torch.no_grad():
-                source = p.moved(p.previous.features.image)[0]
+                source, covered = p.moved(p.previous.features.image)
             target = p.features.image
+            seen = {"flow_source": source, "flow_source_valid": covered}  # what the teacher of eq. 5 compares
         else:
-            source, target = self.flow_source(p), p.features.h
+            source, target, seen = self.flow_source(p), p.features.h, {}
         flow = model.estimate_residual_flow(source, target)
 
         def move(x: Tensor) -> tuple[Tensor, Tensor]:
             return backward_warp(x, upsample_flow(flow, tuple(x.shape[-2:])))
 
         s_full, valid = move(p.scene)
-        return PredictResult(s_full, None, {"residual_flow": flow, "object_warped": s_full, "object_valid": valid},
-                             move)
+        return PredictResult(s_full, None, {"residual_flow": flow, "object_warped": s_full, "object_valid": valid,
+                                            **seen}, move)

@@ -105,6 +105,9 @@ class StepOutputs:
             flow-only ablation.
         ego_warped: ``(B, C, h, w)`` ego-compensated state ``s_ego``.
         ego_valid: ``(B, 1, h, w)`` 1 where the forward warp landed a point, 0 in holes.
+        flow_source: ``(B, 3, H, W)`` the frame a residual flow decoder that reads pixels compared with ``x_t``:
+            ``x_{t-1}`` moved as the steps before it moved the state (``x^_t`` after the ego step); with
+            ``flow_source_valid`` ``(B, 1, H, W)``, its coverage.
         object_warped: ``(B, C, h, w)`` state after the flow warp, ``s_full``.
         object_valid: ``(B, 1, h, w)`` 1 where the flow warp sampled inside the grid.
         propagated_valid: ``(B, 1, h, w)`` in [0, 1], where the predicted state (``logits_propagated``'s) holds a
@@ -126,6 +129,8 @@ class StepOutputs:
     residual_flow: Tensor | None = None
     ego_warped: Tensor | None = None
     ego_valid: Tensor | None = None
+    flow_source: Tensor | None = None
+    flow_source_valid: Tensor | None = None
     object_warped: Tensor | None = None
     object_valid: Tensor | None = None
     propagated_valid: Tensor | None = None

@@ -208,10 +208,14 @@ class Rollout:
         return self._cached(("ego_warped", t), compute)
 
     def flow_source_image(self, t: int, term: str) -> tuple[Tensor, Tensor]:
-        """The image that the flow of step ``t`` aligns with ``x_t``, and its validity: the ego-warped image ``x^_t``
-        where the filter compensates ego-motion (the flow is the residual), else ``x_{t-1}`` (the whole flow), as
-        the evaluation decides (:mod:`filterkit.eval.meters`)."""
-        if self.outputs[t].ego_warped is not None:
+        """The image that the flow of step ``t`` aligns with ``x_t``, and its validity: the frame a flow decoder
+        that reads pixels compared (``StepOutputs.flow_source``), else the ego-warped image ``x^_t`` where the
+        filter compensates ego-motion (the flow is the residual), else ``x_{t-1}`` (the whole flow), as the
+        evaluation decides (:mod:`filterkit.eval.meters`)."""
+        out = self.outputs[t]
+        if out.flow_source is not None:
+            return out.flow_source, out.flow_source_valid
+        if out.ego_warped is not None:
             return self.ego_warped_image(t, term)
         previous = self.clip.images[:, t - 1]
         return previous, torch.ones_like(previous[:, :1])

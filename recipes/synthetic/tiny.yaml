@@ -21,7 +21,7 @@ data:
     args: {size: [64, 128], sequences: {train: 2, val: 1, test: 1}, frames_per_sequence: 8}
 
 stages:
-  - {name: geometry, batch_size: 2, steps: 2}
+  - {name: geometry, batch_size: 2, steps: 2, lock_in: null}  # too few steps to check
   - {name: residual_flow, batch_size: 2, steps: 2}
   - {name: ego_filter, frames: [-5, -4, -3, -2, -1, 0], batch_size: 2, steps: 2}  # 6 of its sequences' 8 frames
   - {name: temporal, batch_size: 2, steps: 2}

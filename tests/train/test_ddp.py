@@ -28,8 +28,8 @@ SCRIPT = textwrap.dedent("""
     recipe, output, stage = sys.argv[1], sys.argv[2], sys.argv[3]
     run_stage = engine.run_stage
 
-    def run_and_dump(run, model, index, resume_from=None):
-        summary = run_stage(run, model, index, resume_from)
+    def run_and_dump(run, model, index, resume_from=None, **kwargs):
+        summary = run_stage(run, model, index, resume_from, **kwargs)
         torch.save(model.state_dict(), f"{output}/rank{run.ctx.rank}.pt")
         return summary
 

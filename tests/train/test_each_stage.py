@@ -69,6 +69,22 @@ def test_a_flow_only_filter_distils_the_whole_flow_from_the_previous_frame(tiny_
     assert any(not torch.equal(v, before[k]) for k, v in model.residual_flow_decoder.state_dict().items())
 
 
+def test_the_teacher_compares_the_frame_the_flow_decoder_compared(tiny_recipe):
+    """``L_Flow``'s source is the ``x^_t`` the pixel flow decoder saw, moved by the ego step as it moves every map
+    (here without crack filling), not one the rollout warps again its own way."""
+    recipe = load_recipe(tiny_recipe(steps=2, model={"predict": [
+        {"name": "ego", "args": {"depth_stride": 1, "fill_cracks": False}}, {"name": "object"}]}))
+    model, spec = _build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
+    clip = collate_clips([build_dataset(recipe.data, "train", spec.frames, 0, False)[0]])
+    with torch.no_grad():
+        r = StageObjective(model, spec).rollout(clip)
+        source, valid = r.flow_source_image(1, "residual_flow")
+        rewarped, _ = r.ego_warped_image(1, "residual_flow")  # with the cracks filled
+    out = r.outputs[1]
+    assert source is out.flow_source and valid is out.flow_source_valid and source.shape == clip.images[:, 0].shape
+    assert not torch.equal(source, rewarped)
+
+
 def test_the_ground_truth_teacher_aligns_the_ego_warped_frame_with_the_current_one(tiny_recipe):
     """Stage 2's target is the misalignment the filter's own ego warp leaves (paper eq. 5's teacher on ``x^_t``):
     the ego-warped frame moved by it matches ``x_t`` far better than unmoved or moved by the true object motion."""
