@@ -35,13 +35,12 @@ class NotLockedIn(FilterkitError):
     """The stage's depth is flat at its lock-in check (raised on every rank alike).
 
     Attributes:
-        smoothness: the term's mean over the window.
         wall_s: the stage's training wall time so far, this attempt's and the earlier ones'.
     """
 
-    def __init__(self, message: str, smoothness: float, wall_s: float):
+    def __init__(self, message: str, wall_s: float):
         super().__init__(message)
-        self.smoothness, self.wall_s = smoothness, wall_s
+        self.wall_s = wall_s
 
 
 class LockInWatch:
@@ -73,4 +72,4 @@ class LockInWatch:
         if not smoothness >= self.spec.min_smoothness:
             raise NotLockedIn(f"after step {done} the inverse depth is flat (smoothness {smoothness:.3g}, the mean "
                               f"of its last {WINDOW} steps, below lock_in.min_smoothness {self.spec.min_smoothness:g}): "
-                              "depth and pose did not lock in", smoothness, wall_s)
+                              "depth and pose did not lock in", wall_s)

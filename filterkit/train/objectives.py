@@ -167,11 +167,13 @@ class StageObjective(nn.Module):
             if term in self._terms:
                 self._terms[term] = partial(TERMS[term], match_gain=spec.photometric_loss.match_gain)
 
-    def rollout(self, clip: Clip) -> Rollout:
-        """A rollout of the model over ``clip`` with this stage's frames and teacher."""
+    def rollout(self, clip: Clip, losses: bool = True) -> Rollout:
+        """A rollout of the model over ``clip`` with this stage's frames and teacher; ``losses=False`` leaves out
+        what only the loss terms read (the propagated segmentation of ``L_TC``), for the validation."""
         return Rollout(self.model, clip, self.frames, self._teacher[0], self.loc,
                        decode_segmentation=bool({"segmentation", "temporal_consistency"} & set(self.terms)),
-                       decode_propagated="temporal_consistency" in self.terms, view_synthesis=self.view_synthesis,
+                       decode_propagated=losses and "temporal_consistency" in self.terms,
+                       view_synthesis=self.view_synthesis,
                        synthesis_strides=self.synthesis_strides, unrolled_segmentation=self.unrolled_segmentation)
 
     def forward(self, clip: Clip) -> dict[str, Tensor]:

@@ -92,7 +92,7 @@ def validate(objective: StageObjective, batches: Iterable[Clip], device: torch.d
     miou = MeanIoU(num_classes=model.num_classes)
     model.eval()
     for clip in batches:
-        r = objective.rollout(clip.to(device))
+        r = objective.rollout(clip.to(device), losses=False)
         if "photometric" in terms:
             _depth(r, depth)
         if "residual_flow" in terms:

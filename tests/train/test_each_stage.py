@@ -19,6 +19,7 @@ from filterkit.train.data import build_dataset
 from filterkit.train.engine import _build_model
 from filterkit.train.loop import run_stage
 from filterkit.train.objectives import StageObjective
+from filterkit.train.validate import validate
 
 
 @pytest.mark.parametrize("index", [0, 1, 2, 3])
@@ -83,6 +84,17 @@ def test_the_teacher_compares_the_frame_the_flow_decoder_compared(tiny_recipe):
     out = r.outputs[1]
     assert source is out.flow_source and valid is out.flow_source_valid and source.shape == clip.images[:, 0].shape
     assert not torch.equal(source, rewarped)
+
+
+def test_validation_decodes_only_what_it_measures(tiny_recipe):
+    """Stage 4's validation scores the filter's segmentation; the propagated one only ``L_TC`` reads."""
+    recipe = load_recipe(tiny_recipe(steps=2))
+    model, spec = _build_model(recipe, torch.device("cpu")), recipe.stages[3]
+    clip = collate_clips([build_dataset(recipe.data, "val", spec.frames, 0, False)[0]])
+    decoded = []
+    model.segmentation_decoder.register_forward_hook(lambda *a: decoded.append(1))
+    assert "miou" in validate(StageObjective(model, spec), [clip], torch.device("cpu"))
+    assert len(decoded) == len(spec.frames)  # y_t of every frame, no y~_t
 
 
 def test_the_ground_truth_teacher_aligns_the_ego_warped_frame_with_the_current_one(tiny_recipe):

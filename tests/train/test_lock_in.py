@@ -49,7 +49,7 @@ def test_a_stage_that_fails_its_check_starts_again_with_another_order(tiny_recip
         def check(self, done, ctx, wall_s):
             if self.spec is not None and done == self.spec.step and not failures:
                 failures.append(done)
-                raise NotLockedIn("flat", 0.0, wall_s)
+                raise NotLockedIn("flat", wall_s)
 
     monkeypatch.setattr(loop, "LockInWatch", FailsOnce)
     first = load_recipe(tiny_recipe("base.yaml")).stages[0]
