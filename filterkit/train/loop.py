@@ -84,18 +84,29 @@ def stage_teacher(spec, device: torch.device) -> nn.Module | None:
     return teacher.to(device).eval().requires_grad_(False)
 
 
+def _fit_stage(run: Run, model: nn.Module, index: int) -> tuple[int, Freezing]:
+    """The checks of a stage that need no data; returns its batch per process and freezes the model for it.
+
+    Raises:
+        RecipeError: the stage's frames, loss terms, trainable modules or batch size do not fit.
+    """
+    spec, loc = run.recipe.stages[index], f"stages.{index}"
+    check_stage(spec, loc)
+    per_rank = dist.per_rank_batch(spec.batch_size, run.ctx, f"{loc}.batch_size")
+    freezing = freeze(model, spec, loc)
+    check_batch_norm(model, freezing, per_rank, loc)
+    return per_rank, freezing
+
+
 def check_stages(run: Run, model: nn.Module, indices: list[int]) -> None:
-    """The checks of :func:`set_up_stage` that need no data, for every stage of a run before the first trains: a
-    later stage's mistake is not found hours into the run.
+    """The checks of every stage of a run that need no data, before the first trains: a later stage's mistake is not
+    found hours into the run (each stage freezes the model again when it starts).
 
     Raises:
         RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit.
     """
     for index in indices:
-        spec, loc = run.recipe.stages[index], f"stages.{index}"
-        check_stage(spec, loc)
-        per_rank = dist.per_rank_batch(spec.batch_size, run.ctx, f"{loc}.batch_size")
-        check_batch_norm(model, freeze(model, spec, loc), per_rank, loc)
+        _fit_stage(run, model, index)
 
 
 def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None, write, spent: Tally = Tally()
@@ -110,10 +121,7 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
         CheckpointError: ``resume_from`` belongs to another model.
     """
     recipe, ctx, spec, loc = run.recipe, run.ctx, run.recipe.stages[index], f"stages.{index}"
-    check_stage(spec, loc)
-    per_rank = dist.per_rank_batch(spec.batch_size, ctx, f"{loc}.batch_size")
-    freezing = freeze(model, spec, loc)
-    check_batch_norm(model, freezing, per_rank, loc)
+    per_rank, freezing = _fit_stage(run, model, index)
     optimizer = build_optimizer(freezing.parameters, spec.optimizer)
     scheduler = build_scheduler(optimizer, spec)
     objective = StageObjective(model, spec, stage_teacher(spec, ctx.device), loc)
