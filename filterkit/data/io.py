@@ -123,7 +123,7 @@ def check_intrinsics(K: Tensor, source: object) -> Tensor:
         DataError: it is not (the message names ``source``, the file or field it came from).
     """
     finite = bool(torch.isfinite(K).all())
-    if not finite or K[0, 0] <= 0 or K[1, 1] <= 0 or K[1, 0] != 0 or K[2].tolist() != [0.0, 0.0, 1.0]:
+    if not finite or K[0, 0] <= 0 or K[1, 1] <= 0 or K[2].tolist() != [0.0, 0.0, 1.0]:
         raise DataError(f"intrinsics must be finite with fx, fy > 0 and a last row [0, 0, 1], got {K.tolist()}: "
                         f"{source}")
     return K

@@ -110,7 +110,8 @@ def test_decoding_the_propagated_state_in_training_leaves_the_running_statistics
         torch.manual_seed(0)  # the same dropout
         _, state = model.init(x[:, 0], intrinsics())
         out, _ = model.step(x[:, 1], intrinsics(), state, decode_propagated=propagated)
-        buffers[propagated] = {k: v.clone() for k, v in decoder.state_dict().items() if "running" in k or "tracked" in k}
+        buffers[propagated] = {k: v.clone() for k, v in decoder.state_dict().items()
+                               if "running" in k or "tracked" in k}
     assert buffers[True] and all(torch.equal(buffers[True][k], buffers[False][k]) for k in buffers[True])
     assert any(not torch.equal(buffers[True][k], start[k]) for k in buffers[True])  # s_t's decoding moved them
     assert all(m.track_running_stats for m in decoder.modules() if isinstance(m, torch.nn.BatchNorm2d))
