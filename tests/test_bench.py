@@ -58,6 +58,9 @@ def test_size_must_fit_the_stride():
         pytest.skip("recipes/synthetic/tiny.yaml is not there yet")
     with pytest.raises(FilterkitError, match="multiples of the filter's stride 8"):
         bench(TINY, size=(60, 128), repeats=1, warmup=0, train_memory=False)
+    with pytest.raises(FilterkitError, match=r"--size 8x16: the filter does not run on frames of this size \(a state "
+                                             r"grid of 1x2\): .*[Pp]adding"):
+        bench(TINY, size=(8, 16), repeats=1, warmup=0, train_memory=False)
 
 
 def test_command_line_json(capsys):

@@ -116,9 +116,13 @@ def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[in
     def baseline() -> None:
         run_per_frame(model, clip)
 
-    if compile:
-        run()  # compiles: the memory of inference, not of Dynamo and Inductor
-    inference_memory = peak_memory(run, dev)  # before the allocator holds the memory of the timed runs
+    try:
+        if compile:
+            run()  # compiles: the memory of inference, not of Dynamo and Inductor
+        inference_memory = peak_memory(run, dev)  # before the allocator holds the memory of the timed runs
+    except RuntimeError as error:  # e.g. a padding wider than a state grid of one row
+        raise FilterkitError(f"--size {H}x{W}: the filter does not run on frames of this size (a state grid of "
+                             f"{H // model.stride}x{W // model.stride}): {error}") from None
     timer = ModuleTimer(timed_modules(model, [s.name for s in recipe.model.predict]), sync)  # the compiled ones
     module_ms, outside_ms = module_ms_per_frame(timer, run, CLIP_FRAMES, repeats=repeats, warmup=warmup)
     filter_ms = median_ms_per_frame(run, CLIP_FRAMES, sync, repeats=repeats, warmup=warmup)
