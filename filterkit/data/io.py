@@ -29,7 +29,9 @@ def _read_bytes(path: Path, what: str) -> bytes:
         raise DataError(f"cannot read {what} {path}: {exc}") from None
 
 
-def _decode(path: Path, what: str, flags: int) -> np.ndarray:
+def decode_image(path: Path, what: str, flags: int) -> np.ndarray:
+    """The image file ``path`` decoded by OpenCV with ``flags``; a :class:`DataError` naming ``what`` and ``path``
+    when it is missing, unreadable or not an image."""
     data = np.frombuffer(_read_bytes(path, what), dtype=np.uint8)
     array = cv2.imdecode(data, flags) if data.size else None
     if array is None:
@@ -50,7 +52,7 @@ def read_image(path: Path) -> Tensor:
         DataError: the file is missing or cannot be decoded (message names ``path``).
     """
     # the pixels as stored: a JPEG's EXIF orientation would turn the frame against its labels and intrinsics
-    bgr = _decode(path, "image", cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    bgr = decode_image(path, "image", cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     return torch.from_numpy(np.ascontiguousarray(bgr[..., ::-1])).permute(2, 0, 1).float().div_(255.0)
 
 
@@ -85,7 +87,7 @@ def read_label(path: Path, size: tuple[int, int] | None = None) -> Tensor:
     Raises:
         DataError: the file is missing, cannot be decoded, is not a single-channel 8-bit image or is not ``size``.
     """
-    array = _decode(path, "label image", cv2.IMREAD_UNCHANGED)
+    array = decode_image(path, "label image", cv2.IMREAD_UNCHANGED)
     if array.ndim != 2 or array.dtype != np.uint8:
         raise DataError(
             f"expected a single-channel 8-bit label image (one id per pixel), got shape {array.shape} "
@@ -134,6 +136,15 @@ def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float) -> Tensor:
     return torch.tensor([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=torch.float32)
 
 
+def read_json(path: Path, what: str) -> object:
+    """The JSON document in ``path``; a :class:`DataError` naming ``what`` and ``path`` when it is missing,
+    unreadable or not JSON."""
+    try:
+        return json.loads(_read_bytes(path, what))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"{what} is not valid JSON ({exc}): {path}") from None
+
+
 def read_camera_json(path: Path) -> Tensor:
     """Reads pinhole intrinsics from a camera JSON file.
 
@@ -149,11 +160,7 @@ def read_camera_json(path: Path) -> Tensor:
     Raises:
         DataError: the file is missing, is not JSON, or has neither layout (the message names the field).
     """
-    text = _read_bytes(path, "camera file")
-    try:
-        data = json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"camera file is not valid JSON ({exc}): {path}") from None
+    data = read_json(path, "camera file")
     if isinstance(data, dict) and "K" in data:
         K = torch.tensor(data["K"], dtype=torch.float32) if _is_3x3(data["K"]) else None
         if K is None:

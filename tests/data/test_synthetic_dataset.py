@@ -137,7 +137,7 @@ def test_unreadable_files_are_errors_that_name_them(tmp_path):
     corrupt = tmp_path / "0000000" / "rgb" / "000001.png"
     corrupt.write_bytes(b"not a png")
     dataset[0]
-    with pytest.raises(DataError, match=str(corrupt)):
+    with pytest.raises(DataError, match=f"cannot decode rgb image .*: {corrupt}"):
         dataset[1]
     (tmp_path / "0000000" / "depth" / "000000.npy").write_bytes(b"")  # what a full disk leaves
     with pytest.raises(DataError, match="depth/000000.npy: missing or not a readable .npy file"):
@@ -147,8 +147,16 @@ def test_unreadable_files_are_errors_that_name_them(tmp_path):
         dataset[0]
     with pytest.raises(DataError, match="expected uint8 of shape \\(16, 64, 3\\)"):
         SyntheticDataset(SyntheticArgs(root=tmp_path, size=(16, 64)), split="train", offsets=[0])[0]
-    (tmp_path / "0000000" / "camera.json").write_text("{}")
-    with pytest.raises(DataError, match="camera.json"):
+    camera = tmp_path / "0000000" / "camera.json"
+    K, poses = json.loads(camera.read_text())["K"], json.loads(camera.read_text())["poses"]
+    camera.write_text(json.dumps({"K": [[-K[0][0], 0, K[0][2]], K[1], K[2]], "poses": poses}))
+    with pytest.raises(DataError, match="fx, fy > 0 .*camera.json"):
+        SyntheticDataset(args, split="train", offsets=[0])
+    camera.write_text("{")
+    with pytest.raises(DataError, match="camera file is not valid JSON .*camera.json"):
+        SyntheticDataset(args, split="train", offsets=[0])
+    camera.write_text("{}")
+    with pytest.raises(DataError, match="camera.json: cannot read the camera"):
         SyntheticDataset(args, split="train", offsets=[0])
 
 

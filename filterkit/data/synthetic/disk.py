@@ -8,7 +8,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import torch
 
+from filterkit.data.io import check_intrinsics, decode_image, read_json
 from filterkit.data.synthetic.sequence import Frames
 from filterkit.errors import DataError
 
@@ -80,14 +82,15 @@ def read_camera(folder: Path) -> tuple[np.ndarray, np.ndarray]:
         DataError: when ``camera.json`` is missing, unreadable or malformed.
     """
     path = folder / "camera.json"
+    data = read_json(path, "camera file")
     try:
-        data = json.loads(path.read_text())
         K, poses = np.asarray(data["K"], np.float64), np.asarray(data["poses"], np.float64)
-    except (OSError, ValueError, KeyError, TypeError) as error:
+    except (ValueError, KeyError, TypeError) as error:
         raise DataError(f"{path}: cannot read the camera ({error}); expected {{\"K\": 3x3, \"poses\": [4x4, ...]}}")
     if K.shape != (3, 3) or poses.ndim != 3 or poses.shape[1:] != (4, 4):
         raise DataError(f"{path}: expected \"K\" of shape (3, 3) and \"poses\" of shape (T, 4, 4), got "
                         f"{K.shape} and {poses.shape}")
+    check_intrinsics(torch.from_numpy(K), path)
     return K, poses
 
 
@@ -110,9 +113,7 @@ def read_frames(folder: Path, ids: Sequence[int], poses: np.ndarray, size: tuple
         name = frame_name(int(t))
         for kind, dtype in IMAGES.items():
             path = folder / kind / f"{name}.png"
-            image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-            if image is None:
-                raise DataError(f"{path}: missing or not a readable image")
+            image = decode_image(path, f"{kind} image", cv2.IMREAD_UNCHANGED)
             check(path, image, shapes.get(kind, (H, W)), dtype)
             stacks[kind].append(image[..., ::-1] if kind == "rgb" else image)
         for kind in ARRAYS:

@@ -6,24 +6,22 @@ from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
+import torch
 
+from filterkit.data.cityscapes import CAMERA_SIZE
 from filterkit.data.synthetic.nuisance import Nuisance, apply_nuisance
 from filterkit.data.synthetic.render import Renderer
 from filterkit.data.synthetic.scene import Scene, make_scene
+from filterkit.geometry import scale_intrinsics
 
-CITYSCAPES_K = np.array([[2262.52, 0.0, 1096.98], [0.0, 2265.30, 513.137], [0.0, 0.0, 1.0]])  # of 1024 x 2048 images
-CITYSCAPES_SIZE = (1024, 2048)
+CITYSCAPES_K = np.array([[2262.52, 0.0, 1096.98], [0.0, 2265.30, 513.137], [0.0, 0.0, 1.0]])  # of CAMERA_SIZE images
 
 
 def cityscapes_intrinsics(size: tuple[int, int]) -> np.ndarray:
     """``(3, 3)`` intrinsics of the Cityscapes camera (``fx = 2262.52``, ``fy = 2265.30``, ``cx = 1096.98``,
-    ``cy = 513.137`` at 2048 x 1024) resized to ``size`` ``(H, W)``, with the pixel-area model of
-    ``filterkit.geometry.scale_intrinsics`` (``c' = s (c + 0.5) - 0.5``)."""
-    sy, sx = size[0] / CITYSCAPES_SIZE[0], size[1] / CITYSCAPES_SIZE[1]
-    K = CITYSCAPES_K.copy()
-    K[0, 0], K[0, 2] = sx * K[0, 0], sx * (K[0, 2] + 0.5) - 0.5
-    K[1, 1], K[1, 2] = sy * K[1, 1], sy * (K[1, 2] + 0.5) - 0.5
-    return K
+    ``cy = 513.137`` at 2048 x 1024) resized to ``size`` ``(H, W)`` by ``filterkit.geometry.scale_intrinsics``."""
+    sy, sx = size[0] / CAMERA_SIZE[0], size[1] / CAMERA_SIZE[1]
+    return scale_intrinsics(torch.from_numpy(CITYSCAPES_K)[None], sx, sy)[0].numpy()
 
 
 @dataclass
