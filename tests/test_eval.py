@@ -41,13 +41,13 @@ def evaluated(tmp_path_factory):
     return {"root": root, "recipe": recipe, "filter": filter_ckpt, "results": results}
 
 
-def by_hand(recipe_path, checkpoint):
+def by_hand(recipe_path, checkpoint, depth_range=(0.1, 100.0)):
     """The eval loop written out: the filter online over each validation sequence, the meters fed frame by frame."""
     recipe = load_recipe(recipe_path)
     model, _, _ = load_model(checkpoint, "cpu")
     teacher = build("flow_teachers", "ground_truth", {"kind": "flow"})
     dataset = build_dataset(recipe.data, "val", recipe.eval.frames, 0, augment=False)
-    miou, tc, depth, poses = MeanIoU(19), TemporalConsistency(19), DepthMetrics(0.1, 100.0), RelativePoseError()
+    miou, tc, depth, poses = MeanIoU(19), TemporalConsistency(19), DepthMetrics(*depth_range), RelativePoseError()
     with torch.no_grad():
         for i in range(len(dataset)):
             clip = collate_clips([dataset[i]])
@@ -77,6 +77,19 @@ def test_results_match_the_meters_run_by_hand(evaluated):
     assert ours["ego_motion"]["t_err"] == pytest.approx(poses["t_err"])
     assert ours["summary"]["mIoU"] == pytest.approx(miou["miou"])
     assert list(ours["summary"]) == list(SUMMARY_COLUMNS)
+
+
+def test_every_row_scores_depth_in_the_evaluation_range(evaluated, tmp_path):
+    recipe = write_recipe(tmp_path, eval={"frames": [0, 1, 2, 3], "panels": 0, "depth_range": [0.5, 20.0]})
+    results = evaluate(recipe, [evaluated["filter"]], out=tmp_path / "out", device="cpu", progress=False,
+                       log=lambda _: None, layout_frames=4)
+    near = results["models"]["filter"]["depth"]
+    assert near["abs_rel"] == pytest.approx(by_hand(recipe, evaluated["filter"], (0.5, 20.0))[2]["abs_rel"])
+    assert near["abs_rel"] != pytest.approx(evaluated["results"]["models"]["mcds"]["depth"]["abs_rel"])
+    constant = results["references"]["constant depth"]["depth"]
+    assert constant["abs_rel"] != pytest.approx(evaluated["results"]["references"]["constant depth"]["depth"]["abs_rel"])
+    with pytest.raises(RecipeError, match="min < max"):
+        load_recipe(write_recipe(tmp_path, "reversed", eval={"depth_range": [20.0, 0.5]}))
 
 
 def test_shared_class_tc_averages_the_classes_every_model_scores(evaluated):

@@ -73,7 +73,7 @@ class ModelMeters:
 
     Args:
         num_classes: classes of the segmentation.
-        min_depth: lower end of the evaluated depth range (the model's).
+        min_depth: lower end of the evaluated depth range (``eval.depth_range``).
         max_depth: upper end.
         tc_options: ``occlusion_mask`` and ``etc_compatible`` of :class:`TemporalConsistency`.
     """

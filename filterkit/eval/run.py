@@ -122,7 +122,8 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
     if count == 0:
         raise DataError(f"split {split!r} has no sequence of the evaluation frames {spec.frames}")
     tc_options = {"occlusion_mask": spec.tc_occlusion_mask, "etc_compatible": spec.etc_compatible}
-    meters = {name: ModelMeters(r.model.num_classes, r.model.min_depth, r.model.max_depth, tc_options)
+    depth_range = spec.depth_range or (recipe.model.min_depth, recipe.model.max_depth)  # one for every row
+    meters = {name: ModelMeters(r.model.num_classes, *depth_range, tc_options)
               for name, (_, r, _) in zip(names, models)}
     first = collate_clips([dataset[0]])
     try:
@@ -137,8 +138,7 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
         except ComponentNotFound:
             log("eval: no 'ground_truth' flow teacher is registered; the residual flow is not scored")
     prior = training_layout_prior(recipe, layout_frames) if first.depth is not None else None
-    reference = models[0][1].model
-    references = References(prior, reference.min_depth, reference.max_depth)
+    references = References(prior, *depth_range)
     frames = 0
     for i in tqdm(range(count), desc=f"eval {split}", unit="sequence", disable=not progress):
         clip = (first if i == 0 else collate_clips([dataset[i]])).to(dev)

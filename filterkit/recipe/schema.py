@@ -13,7 +13,7 @@ from functools import cache
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, create_model, field_validator, model_validator
 
 from filterkit.errors import ComponentNotFound, PluginConflict, PluginLoadError
 from filterkit.filter.paper_modules import PAPER_MODULES
@@ -167,6 +167,16 @@ class EvalSpec(Strict):
     etc_compatible: bool = False
     max_sequences: int | None = Field(None, gt=0)
     panels: int = Field(4, ge=0)
+    depth_range: tuple[PositiveFloat, PositiveFloat] | None = Field(
+        None, description="ground-truth depth (m) the depth metrics score, and the range predictions are clamped to, "
+                          "for every model and reference alike; None: the recipe's model.min_depth, max_depth")
+
+    @field_validator("depth_range")
+    @classmethod
+    def _increasing_range(cls, depth_range: tuple[float, float] | None) -> tuple[float, float] | None:
+        if depth_range is not None and not depth_range[0] < depth_range[1]:
+            raise ValueError(f"expected [min, max] with min < max, got {list(depth_range)}")
+        return depth_range
 
     @field_validator("frames")
     @classmethod
