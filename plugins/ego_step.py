@@ -53,7 +53,8 @@ class EgoCompensation(PredictStep):
         decoded = model.estimate_depth(p.scene, p.previous.features, strides=(stride,)).disp[stride]
         disp = disparity_on(decoded, p.scene.shape[-2:])
         D = disp_to_depth(disp, model.min_depth, model.max_depth)
-        decoded_depth = D if disp is decoded else disp_to_depth(decoded, model.min_depth, model.max_depth)
+        frame_disp = disparity_on(decoded, p.features.image_size)
+        warp_depth = D if frame_disp is disp else disp_to_depth(frame_disp, model.min_depth, model.max_depth)
         ego = model.estimate_ego_motion(p.previous.features, p.features, p.camera)
         s_ego, valid = forward_warp(p.scene, D, ego.T, p.K, fill_cracks=self.fill_cracks)
 
@@ -65,7 +66,7 @@ class EgoCompensation(PredictStep):
             return forward_warp(x, depth, ego.T, K, fill_cracks=self.fill_cracks)
 
         return PredictResult(s_ego, ego.camera, {
-            "depth": D, "disp": disp, "warp_depth": decoded_depth, "pose_vec": ego.vec, "pose": ego.T,
+            "depth": D, "disp": disp, "warp_depth": warp_depth, "pose_vec": ego.vec, "pose": ego.T,
             "ego_warped": s_ego, "ego_valid": valid,
         }, move)
 

@@ -156,7 +156,8 @@ class ModelMeters:
         valid = None
         if out.ego_warped is not None:
             self.object_motion.update(pred, flows.gt_residual[t].cpu(), moving)
-            target, valid = flow_into_warped(target, rigid_flow(previous_depth.float(), out.pose.float(), K))
+            depth = out.warp_depth if out.warp_depth is not None else previous_depth  # the depth that moved x^_t
+            target, valid = flow_into_warped(target, rigid_flow(depth.float(), out.pose.float(), K))
             valid = valid.cpu() > 0
         self.flow.update(pred, target.cpu(), moving, valid)
         self.zero_flow.update(torch.zeros_like(pred), target.cpu(), moving, valid)

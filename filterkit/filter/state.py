@@ -93,9 +93,9 @@ class StepOutputs:
         logits_ego: ``(B, K, H, W)`` decoded from ``s_ego`` (appendix figure "effect of each stage"), on request.
         depth: ``(B, 1, h, w)`` depth ``D_{t-1}`` of the state the ego step warped, metres, at the state stride.
         disp: ``(B, 1, h, w)`` its sigmoid disparity.
-        warp_depth: ``(B, 1, H/d, W/d)`` the same depth at the depth decoder level ``d`` the ego step decoded
-            (``depth_stride``), before it was pooled to the state grid: the full-resolution ``D(s_{t-1})`` of the
-            ego-warped image for ``d = 1``.
+        warp_depth: ``(B, 1, H, W)`` the same depth on the frame's grid, as the ego step moves maps of the frame's
+            size (``PredictResult.move``): the decoder level it decoded (``depth_stride``) as decoded for ``d = 1``,
+            resampled in inverse depth otherwise. The ``D(s_{t-1})`` of the ego-warped image ``x^_t``.
         pose_vec: ``(B, 6)`` ego-motion ``T_{t-1 -> t}`` as ``[tx, ty, tz, rx, ry, rz]``.
         pose: ``(B, 4, 4)`` ``T_{t-1 -> t}``.
         residual_flow: ``(B, 2, h', w')`` flow in pixels of the grid its decoder estimates it on (the state grid

@@ -186,9 +186,9 @@ class Rollout:
                           decode_propagated=self.decode_propagated)
 
     def warp_depth(self, t: int) -> Tensor:
-        """``(B, 1, H, W)`` full-resolution ``D(s_{t-1})`` of the ego warp of step ``t``: the depth the ego step
-        decoded (``StepOutputs.warp_depth``) where it read the full-resolution level, else decoded from ``s_{t-1}``
-        here."""
+        """``(B, 1, H, W)`` ``D(s_{t-1})`` of the ego warp of step ``t`` on the frame's grid: the depth the ego step
+        moved the frame's maps with (``StepOutputs.warp_depth``), else, for a step that does not report it, the
+        full-resolution level decoded from ``s_{t-1}`` here."""
         decoded = self.outputs[t].warp_depth
         if decoded is not None and tuple(decoded.shape[-2:]) == self.size:
             return decoded

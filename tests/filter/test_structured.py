@@ -135,7 +135,11 @@ def test_depth_of_the_ego_step_is_the_state_stride_level_only(tmp_path):
         block.register_forward_hook(lambda *a: ran.append(1))
     out, _ = model.step(x[:, 1], intrinsics(), state)
     assert len(ran) == 2  # blocks 1-2 of 5: the stride-8 level, no full-resolution decoding
-    assert out.depth.shape == (2, 1, H // 8, W // 8) and out.warp_depth is out.depth
+    assert out.depth.shape == (2, 1, H // 8, W // 8)
+    # on the frame's grid, the state's depth upsampled in inverse depth, as the step's move warps frames with it
+    upsampled = torch.nn.functional.interpolate(1 / out.depth, size=(H, W), mode="bilinear", align_corners=False)
+    assert out.warp_depth.shape == (2, 1, H, W)
+    torch.testing.assert_close(1 / out.warp_depth, upsampled, rtol=1e-5, atol=1e-6)
     full = model.estimate_depth(state.scene, state.features)
     assert sorted(full.disp) == [1, 2, 4, 8] and full.depth[1].shape == (2, 1, H, W)
     assert torch.allclose(full.depth[8], out.depth)

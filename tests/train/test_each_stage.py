@@ -86,6 +86,25 @@ def test_the_teacher_compares_the_frame_the_flow_decoder_compared(tiny_recipe):
     assert not torch.equal(source, rewarped)
 
 
+def test_the_rollout_warps_with_the_depth_the_ego_step_moved_the_frame_with(tiny_recipe):
+    """At the state's stride (``depth_stride: null``) the ego step moves the frame with its depth upsampled; the
+    ``D(s_{t-1})`` of ``L_Ego`` and of the teacher's displacement is that depth, not another decoding."""
+    recipe = load_recipe(tiny_recipe(steps=2, model={"predict": [
+        {"name": "ego", "args": {"depth_stride": None, "fill_cracks": False}}, {"name": "object"}]}))
+    model, spec = _build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
+    clip = collate_clips([build_dataset(recipe.data, "train", spec.frames, 0, False)[0]])
+    with torch.no_grad():
+        r = StageObjective(model, spec).rollout(clip)
+        out = r.outputs[1]
+        rewarped, valid = forward_warp(clip.images[:, 0], r.warp_depth(1), out.pose, clip.K, fill_cracks=False)
+        decoded = model.estimate_depth(r.outputs[0].state, r.outputs[0].features, (1,)).depth[1]
+    assert r.warp_depth(1) is out.warp_depth and not torch.allclose(decoded, out.warp_depth, rtol=0.01)
+    # the step's K is scaled to the state grid and back: a point within a rounding of a pixel's edge may land on the
+    # next pixel
+    differ = (rewarped - out.flow_source).abs().amax(1) > 1e-4
+    assert differ.float().mean() < 0.002 and ((valid > 0) != (out.flow_source_valid > 0)).float().mean() < 0.002
+
+
 def test_validation_decodes_only_what_it_measures(tiny_recipe):
     """Stage 4's validation scores the filter's segmentation; the propagated one only ``L_TC`` reads."""
     recipe = load_recipe(tiny_recipe(steps=2))
