@@ -21,14 +21,18 @@ import yaml
 from pydantic import BaseModel, ValidationError
 from torch import Tensor, nn
 
-from filterkit.data.io import intrinsics_matrix
-from filterkit.errors import CheckpointError
+from filterkit.data.io import check_intrinsics, intrinsics_matrix
+from filterkit.errors import CheckpointError, FilterkitError
 from filterkit.filter.build import build_filter
 from filterkit.filter.state import FilterState, StepOutputs
 from filterkit.recipe.load import named_components
 from filterkit.recipe.schema import recipe_model
 from filterkit.train.checkpoint import check_compatible, load_trained_modules, read_checkpoint
 from filterkit.train.distributed import pick_device
+
+
+#: a camera's intrinsics in pixels: ``(fx, fy, cx, cy)`` or a ``(3, 3)`` matrix
+Intrinsics = tuple[float, float, float, float] | Tensor | np.ndarray
 
 
 def checkpoint_recipe(checkpoint: dict[str, Any]) -> BaseModel:
@@ -84,28 +88,52 @@ def needs_intrinsics(model: nn.Module) -> bool:
 
 
 def as_frame(frame: Tensor | np.ndarray) -> Tensor:
-    """A frame as a ``(1, 3, H, W)`` float tensor in ``[0, 1]``.
+    """A frame as a ``(1, 3, H, W)`` float32 tensor in ``[0, 1]``.
 
     Args:
-        frame: ``(3, H, W)`` or ``(1, 3, H, W)`` float tensor in ``[0, 1]``, or an ``(H, W, 3)`` uint8 RGB array.
+        frame: ``(3, H, W)`` or ``(1, 3, H, W)`` float tensor in ``[0, 1]`` (any float dtype), or an ``(H, W, 3)``
+            uint8 RGB array.
+
+    Raises:
+        FilterkitError: anything else, a value outside ``[0, 1]`` (a frame in ``[0, 255]``) or not finite.
     """
     if isinstance(frame, np.ndarray):
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
-            raise ValueError(f"frame: expected an (H, W, 3) uint8 RGB array, got {frame.shape} {frame.dtype}")
+            raise FilterkitError(f"frame: expected an (H, W, 3) uint8 RGB array, got {frame.shape} {frame.dtype}")
         return torch.from_numpy(np.ascontiguousarray(frame)).permute(2, 0, 1)[None].float() / 255.0
+    if not isinstance(frame, Tensor):
+        raise FilterkitError(f"frame: expected a torch tensor or a numpy array, got {type(frame).__name__}")
     if frame.dim() == 3:
         frame = frame[None]
     if frame.dim() != 4 or frame.shape[:2] != (1, 3) or not frame.is_floating_point():
-        raise ValueError(f"frame: expected a float (3, H, W) or (1, 3, H, W) tensor, got {tuple(frame.shape)} "
-                         f"{frame.dtype}")
+        raise FilterkitError(f"frame: expected a float (3, H, W) or (1, 3, H, W) tensor, got {tuple(frame.shape)} "
+                             f"{frame.dtype}")
+    frame = frame.float()
+    if not bool(torch.isfinite(frame).all()):
+        raise FilterkitError("frame: holds values that are not finite (NaN or infinite)")
+    low, high = frame.aminmax()
+    if low < 0 or high > 1:
+        raise FilterkitError(f"frame: expected values in [0, 1], got [{low.item():g}, {high.item():g}] (a frame in "
+                             "[0, 255] is divided by 255 first)")
     return frame
 
 
-def _camera_matrix(K: Tensor) -> Tensor:
-    """``(1, 3, 3)`` float intrinsics from a ``(3, 3)`` (or ``(1, 3, 3)``) matrix."""
-    if K.numel() != 9:
-        raise ValueError(f"K: expected (3, 3) intrinsics in pixels, got shape {tuple(K.shape)}")
-    return K.reshape(1, 3, 3).float()
+def camera_matrix(K: tuple[float, float, float, float] | Tensor | np.ndarray) -> Tensor:
+    """``(1, 3, 3)`` float32 intrinsics from ``(fx, fy, cx, cy)`` or a ``(3, 3)`` (or ``(1, 3, 3)``) matrix.
+
+    Raises:
+        FilterkitError: neither, or not a pinhole camera (:func:`~filterkit.data.io.check_intrinsics`).
+    """
+    if isinstance(K, np.ndarray | Tensor):
+        matrix = torch.as_tensor(K, dtype=torch.float32).cpu()
+        if matrix.numel() != 9:
+            raise FilterkitError(f"intrinsics: expected a (3, 3) matrix in pixels, got shape {tuple(matrix.shape)}")
+        matrix = matrix.reshape(3, 3)
+    elif isinstance(K, tuple | list) and len(K) == 4 and all(isinstance(v, int | float) for v in K):
+        matrix = intrinsics_matrix(*K)
+    else:
+        raise FilterkitError(f"intrinsics: expected (fx, fy, cx, cy) or a (3, 3) matrix in pixels, got {K!r}")
+    return check_intrinsics(matrix, "intrinsics")[None]
 
 
 class OnlineFilter:
@@ -114,16 +142,17 @@ class OnlineFilter:
     Args:
         model: the filter (``filterkit.filter.StructuredFilter``), in eval mode.
         recipe: its recipe.
-        K: ``(3, 3)`` intrinsics of the frames in pixels, or None (then every frame must be given one, or the
-            filter must not need them).
+        K: intrinsics of the frames in pixels (``(fx, fy, cx, cy)`` or ``(3, 3)``), or None (then every frame must
+            be given them, or the filter must not need them).
         decode_stages: also decode the segmentation after each predict step (``logits_ego``,
             ``logits_propagated``) for the "effect of each stage" panel; costs one decoder pass per stage.
     """
 
-    def __init__(self, model: nn.Module, recipe: BaseModel, K: Tensor | None = None, *, decode_stages: bool = False):
+    def __init__(self, model: nn.Module, recipe: BaseModel, K: Intrinsics | None = None, *,
+                 decode_stages: bool = False):
         self.model, self.recipe, self.decode_stages = model, recipe, decode_stages
         self.device = next(model.parameters()).device
-        self.K = None if K is None else _camera_matrix(K)
+        self.K = None if K is None else camera_matrix(K)
         self.state: FilterState | None = None
         self.size: tuple[int, int] | None = None  # of the video's frames, set by its first
 
@@ -131,46 +160,65 @@ class OnlineFilter:
         """Forgets the state: the next frame starts a new video."""
         self.state, self.size = None, None
 
-    def _intrinsics(self, K: Tensor | None, size: tuple[int, int]) -> Tensor:
-        K = self.K if K is None else _camera_matrix(K)
+    def _intrinsics(self, K: Intrinsics | None, size: tuple[int, int]) -> Tensor:
+        K = self.K if K is None else camera_matrix(K)
         if K is None:
             if needs_intrinsics(self.model):
-                raise ValueError("this filter warps with depth and ego-motion and needs the camera intrinsics: "
-                                 "give filterkit.load(..., intrinsics=(fx, fy, cx, cy)) or step(frame, K=...)")
+                raise FilterkitError("this filter warps with depth and ego-motion and needs the camera intrinsics: "
+                                     "give filterkit.load(..., intrinsics=(fx, fy, cx, cy)) or step(frame, K=...)")
             H, W = size  # unused by the filter's steps; any pinhole will do
             K = intrinsics_matrix(W, W, (W - 1) / 2, (H - 1) / 2)[None]
         return K.to(self.device)
 
     @torch.no_grad()
-    def step(self, frame: Tensor | np.ndarray, K: Tensor | None = None) -> StepOutputs:
+    def step(self, frame: Tensor | np.ndarray, K: Intrinsics | None = None) -> StepOutputs:
         """Filters the next frame.
+
+        The first frame of a video is also run through one filter step on itself (its outputs dropped), so that a
+        frame size the filter cannot run on fails there, not at the second frame.
 
         Args:
             frame: ``(3, H, W)`` float in ``[0, 1]`` or ``(H, W, 3)`` uint8 RGB; ``H`` and ``W`` divisible by the
                 filter's stride, and the size of the video's first frame.
-            K: ``(3, 3)`` intrinsics of this frame, overriding those given at load time.
+            K: intrinsics of this frame (``(fx, fy, cx, cy)`` or ``(3, 3)``), overriding those given at load time.
 
         Returns:
             The step's outputs with a batch dimension of 1 (``logits`` ``(1, K, H, W)``; ``depth``,
             ``residual_flow``, ``update_gate`` at the state stride, None on the first frame).
+
+        Raises:
+            FilterkitError: a frame or intrinsics of another form (:func:`as_frame`, :func:`camera_matrix`), a frame
+                of another size than the video's first, or a first frame the filter cannot run on.
         """
         x = as_frame(frame).to(self.device)
         size = tuple(x.shape[-2:])
         if self.state is not None and size != self.size:
-            raise ValueError(f"frame: {size[0]}x{size[1]}, but this video's frames are {self.size[0]}x{self.size[1]}; "
-                             "call reset() before the frames of another video")
+            raise FilterkitError(f"frame: {size[0]}x{size[1]}, but this video's frames are "
+                                 f"{self.size[0]}x{self.size[1]}; call reset() before the frames of another video")
         K = self._intrinsics(K, size)
         if self.state is None:
-            out, self.state = self.model.init(x, K)
-            self.size = size
+            out, state = self.model.init(x, K)
+            self._check_runs_on(x, K, state)
+            self.state, self.size = state, size
         else:
             out, self.state = self.model.step(x, K, self.state, decode_propagated=self.decode_stages,
                                               decode_ego=self.decode_stages)
         return out
 
+    def _check_runs_on(self, x: Tensor, K: Tensor, state: FilterState) -> None:
+        H, W = x.shape[-2:]
+        try:
+            self.model.step(x, K, state, decode_propagated=False)
+        except FilterkitError:
+            raise
+        except Exception as error:  # a plugin's own: a padding wider than the grid, a pyramid level of no pixel...
+            h, w = state.scene.shape[-2:]
+            raise FilterkitError(f"frame: the filter does not run on frames of {H}x{W} (a state grid of {h}x{w}): "
+                                 f"{type(error).__name__}: {error}") from error
 
-def load(checkpoint: str | Path, *, intrinsics: tuple[float, float, float, float] | Tensor | None = None,
-         device: str = "auto", decode_stages: bool = False) -> OnlineFilter:
+
+def load(checkpoint: str | Path, *, intrinsics: Intrinsics | None = None, device: str = "auto",
+         decode_stages: bool = False) -> OnlineFilter:
     """Loads a trained filter for online use.
 
     Args:
@@ -185,10 +233,9 @@ def load(checkpoint: str | Path, *, intrinsics: tuple[float, float, float, float
 
     Raises:
         CheckpointError: the checkpoint cannot be loaded.
-        ValueError: ``intrinsics`` are neither four numbers nor a ``(3, 3)`` matrix.
+        FilterkitError: ``intrinsics`` are not a pinhole camera's four numbers or ``(3, 3)`` matrix, or ``device``
+            is none of ``auto``, ``cpu``, ``cuda``.
     """
-    if not (intrinsics is None or isinstance(intrinsics, Tensor) or len(intrinsics) == 4):
-        raise ValueError(f"intrinsics: expected (fx, fy, cx, cy) or a (3, 3) matrix, got {intrinsics!r}")
+    K = None if intrinsics is None else camera_matrix(intrinsics)
     model, recipe, _ = load_model(checkpoint, device)
-    K = intrinsics if intrinsics is None or isinstance(intrinsics, Tensor) else intrinsics_matrix(*intrinsics)
     return OnlineFilter(model, recipe, K, decode_stages=decode_stages)

@@ -10,6 +10,9 @@ import argparse
 import math
 from pathlib import Path
 
+#: what a recipe's ``device``, the ``device`` of ``filterkit.load`` and the commands' ``--device`` may say
+DEVICES = ("auto", "cpu", "cuda")
+
 
 class ArgumentValueError(argparse.ArgumentTypeError, ValueError):
     """A command-line value that does not parse: argparse prints its message (it hides a plain ValueError's)."""
@@ -80,7 +83,7 @@ def add_eval_arguments(parser: argparse.ArgumentParser) -> None:
                              "trained (e.g. one without a predict step); '-' rebuilds the checkpoint's own")
     parser.add_argument("--split", help="split to evaluate (default: the recipe's eval.split)")
     parser.add_argument("--out", type=Path, help="output folder (default: <output.dir>/eval)")
-    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), help="default: the recipe's device")
+    parser.add_argument("--device", choices=DEVICES, help="default: the recipe's device")
     parser.add_argument("--max-sequences", type=whole_number(1), help="evaluate at most this many sequences")
 
 
@@ -95,14 +98,14 @@ def add_infer_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--point-cloud", action="store_true", help="also write RGB and semantic PLY point clouds")
     parser.add_argument("--size", type=parse_size, metavar="HxW",
                         help="resize the frames (default: their size floored to the filter's stride)")
-    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    parser.add_argument("--device", choices=DEVICES, default="auto")
     parser.add_argument("--fps", type=positive_float, default=10.0, help="frame rate of panels.mp4")
 
 
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     """The arguments of ``filterkit bench``."""
     parser.add_argument("recipe", help="recipe whose model to measure (randomly initialised)")
-    parser.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu")
+    parser.add_argument("--device", choices=DEVICES, default="cpu")
     parser.add_argument("--size", type=parse_size, default=(256, 512), metavar="HxW", help="frame size (256x512)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
     parser.add_argument("--compile", action="store_true", help="measure with torch.compile")

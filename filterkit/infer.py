@@ -64,16 +64,17 @@ def open_frames(path: Path, intrinsics: tuple[float, float, float, float] | None
                             f"were asked for); pass --intrinsics fx,fy,cx,cy or put a camera.json at "
                             f"{camera_json_places(path)}")
         intrinsics = (1.0, 1.0, 0.0, 0.0)  # a placeholder the filter never reads
-    args = FramesArgs(path=path, intrinsics=intrinsics)
+    frames = FramesDataset(FramesArgs(path=path, intrinsics=intrinsics), split="infer", offsets=(0,))
     if size is None:
-        height, width = FramesDataset(args, split="infer", offsets=(0,))[0].images.shape[-2:]
+        height, width = frames[0].images.shape[-2:]
         if min(height, width) < stride:
             raise DataError(f"{path}: frames of {height}x{width} are smaller than the filter's stride {stride}")
         size = (height // stride * stride, width // stride * stride)
     if size[0] % stride or size[1] % stride or min(size) < stride:
         raise DataError(f"--size {size[0]}x{size[1]}: height and width must be positive multiples of the filter's "
                         f"stride {stride}")
-    return FramesDataset(args.model_copy(update={"size": size}), split="infer", offsets=(0,))
+    frames.args = frames.args.model_copy(update={"size": size})  # read at each item; the video stays open
+    return frames
 
 
 def _file(out: Path, kind: str, name: str) -> Path:

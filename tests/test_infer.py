@@ -16,7 +16,7 @@ from filterkit.api import load
 from filterkit.arguments import add_infer_arguments, parse_intrinsics, parse_size
 from filterkit.data.synthetic.dataset import SyntheticArgs, SyntheticDataset
 from filterkit.data.io import VideoFile
-from filterkit.errors import DataError, VideoEnded
+from filterkit.errors import DataError, FilterkitError, VideoEnded
 from filterkit.infer import infer, main
 from filterkit.viz.panels import MIN_TILE_WIDTH, TITLE_HEIGHT
 
@@ -140,18 +140,54 @@ def test_load_api_steps_frame_by_frame(workspace):
     assert second.pose.shape == (1, 4, 4) and second.residual_flow.shape == (1, 2, H // 4, W // 4)
     online.reset()
     assert online.step(workspace["images"][2]).pose is None  # a new video starts
-    with pytest.raises(ValueError, match="needs the camera intrinsics"):
+    with pytest.raises(FilterkitError, match="needs the camera intrinsics"):
         load(workspace["filter"], device="cpu").step(workspace["images"][0])
-    with pytest.raises(ValueError, match="frame: expected"):
+    with pytest.raises(FilterkitError, match="frame: expected"):
         online.step(torch.zeros(2, 3, H, W))
-    with pytest.raises(ValueError, match=rf"frame: {H // 2}x{W}, but this video's frames are {H}x{W}; call reset"):
+    with pytest.raises(FilterkitError, match=rf"frame: {H // 2}x{W}, but this video's frames are {H}x{W}; call reset"):
         online.step(workspace["images"][0][:, : H // 2])  # another video's frames, without reset()
     online.reset()
     assert online.step(workspace["images"][0][:, : H // 2]).pose is None
-    with pytest.raises(ValueError, match=r"K: expected \(3, 3\) intrinsics in pixels, got shape \(4,\)"):
+    with pytest.raises(FilterkitError, match=r"intrinsics: expected a \(3, 3\) matrix in pixels, got shape \(4,\)"):
         load(workspace["filter"], intrinsics=torch.tensor([100.0, 100.0, 63.5, 31.5]), device="cpu")
-    with pytest.raises(ValueError, match=r"intrinsics: expected \(fx, fy, cx, cy\) or a \(3, 3\) matrix, got \(1, 2"):
+    with pytest.raises(FilterkitError, match=r"intrinsics: expected \(fx, fy, cx, cy\) or a \(3, 3\) matrix .*\(1, 2"):
         load(workspace["filter"], intrinsics=(1, 2, 3), device="cpu")
+
+
+def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
+    """Frames, intrinsics and devices of another form are errors naming them, before they reach the state."""
+    online = load(workspace["filter"], intrinsics=workspace["K"], device="cpu")
+    frame = workspace["images"][0]
+    for bad, match in [(frame * 255, r"values in \[0, 1\], got \[\d+, 2\d\d\]"),  # a frame in [0, 255]
+                       (frame.clone().index_fill_(1, torch.tensor([3]), float("nan")), "not finite"),
+                       (Image.fromarray(np.zeros((H, W, 3), np.uint8)), "torch tensor or a numpy array, got Image"),
+                       (frame.numpy(), r"\(H, W, 3\) uint8 RGB array, got \(3, "),
+                       (frame[:1], r"float \(3, H, W\) or \(1, 3, H, W\) tensor, got \(1, 1, ")]:
+        with pytest.raises(FilterkitError, match=match):
+            online.step(bad)
+    assert online.state is None  # nothing was filtered
+    fx, fy, cx, cy = (workspace["K"][i, j].item() for i, j in ((0, 0), (1, 1), (0, 2), (1, 2)))
+    for bad, match in [((0.0, fy, cx, cy), "fx, fy > 0"), ((fx, float("nan"), cx, cy), "finite"),
+                       ("100,100,63,31", "expected \\(fx, fy, cx, cy\\)")]:
+        with pytest.raises(FilterkitError, match=match):
+            load(workspace["filter"], intrinsics=bad, device="cpu")
+        with pytest.raises(FilterkitError, match=match):
+            online.step(frame, K=bad)
+    with pytest.raises(FilterkitError, match="device: expected one of auto, cpu, cuda, got 'gpu'"):
+        load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="gpu")
+    # the same frame as float64, the camera as a (3, 3) numpy matrix or tensor: the same outputs
+    matrix = workspace["K"].double().numpy()
+    reference = load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="cpu")
+    for given, camera in [(frame.double(), None), (frame, matrix), (frame, torch.from_numpy(matrix))]:
+        online.reset(), reference.reset()
+        for image in workspace["images"][:2]:
+            expected = reference.step(image)
+            out = online.step(given if image is workspace["images"][0] else image, K=camera)
+        torch.testing.assert_close(out.logits, expected.logits)
+    small = load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="cpu")
+    with pytest.raises(FilterkitError, match=r"frame: the filter does not run on frames of 8x8 \(a state grid of 1x1\)"):
+        small.step(frame[:, :8, :8])  # found at the first frame, not the second
+    assert small.state is None
 
 
 def test_argument_parsers(capsys):

@@ -15,6 +15,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, create_model, field_validator, model_validator
 
+from filterkit.arguments import DEVICES
 from filterkit.errors import ComponentNotFound, PluginConflict, PluginLoadError
 from filterkit.filter.paper_modules import PAPER_MODULES
 from filterkit.registry import Registry, default_registry
@@ -313,7 +314,7 @@ def recipe_model(registry: Registry | None = None, named: frozenset[tuple[str, s
         __base__=Strict,
         __validators__={"unique_stage_names": field_validator("stages")(_unique_stage_names)},
         seed=(int, Field(0, ge=0)),
-        device=(Literal["auto", "cpu", "cuda"], "auto"),
+        device=(Literal[DEVICES], "auto"),
         model=(model, ...),
         data=(data, ...),
         stages=(list[stage], []),

@@ -146,7 +146,8 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
     """Loads a checkpoint on the CPU with ``weights_only=True``.
 
     Raises:
-        CheckpointError: the file is missing, truncated or corrupt, or not a filterkit checkpoint (names the path).
+        CheckpointError: the file is missing, truncated or corrupt (unreadable, or weights that are not finite), or
+            not a filterkit checkpoint (names the path).
     """
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
@@ -157,6 +158,11 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
     missing = [k for k in REQUIRED if not isinstance(payload, dict) or k not in payload]
     if missing or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a {FORMAT} file (missing {', '.join(missing) or 'format tag'})")
+    weights = payload["model"] if isinstance(payload["model"], dict) else {}
+    damaged = [k for k, v in weights.items() if torch.is_tensor(v) and v.is_floating_point() and not v.isfinite().all()]
+    if damaged:  # e.g. bytes changed on disk: such weights would poison every state they reach
+        raise CheckpointError(f"{path}: corrupt checkpoint, {len(damaged)} tensor(s) hold values that are not finite "
+                              f"({', '.join(damaged[:3])}{', ...' if len(damaged) > 3 else ''})")
     return payload
 
 

@@ -22,6 +22,7 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DistributedSampler
 
+from filterkit.arguments import DEVICES
 from filterkit.errors import FilterkitError, RecipeError, RecipeIssue
 
 
@@ -59,8 +60,11 @@ def pick_device(preference: str, local_rank: int = 0) -> torch.device:
 
     Raises:
         RecipeError: ``device: cuda`` on a machine without a usable GPU.
-        FilterkitError: more processes on this machine than it has GPUs (one GPU per process).
+        FilterkitError: another ``preference``, or more processes on this machine than it has GPUs (one GPU per
+            process).
     """
+    if preference not in DEVICES:
+        raise FilterkitError(f"device: expected one of {', '.join(DEVICES)}, got {preference!r}")
     if preference == "cuda" and not torch.cuda.is_available():
         raise RecipeError([RecipeIssue(None, None, "device", "is 'cuda' but no CUDA device is available")])
     if preference == "cpu" or not torch.cuda.is_available():

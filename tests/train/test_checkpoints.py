@@ -60,6 +60,18 @@ def test_truncated_newest_is_skipped(tmp_path, two_module_filter):
         ckpt.read_checkpoint(newest)
 
 
+def test_weights_that_are_not_finite_are_a_corrupt_checkpoint_and_skipped(tmp_path, two_module_filter):
+    model, folder = two_module_filter(), tmp_path / "s"
+    ckpt.save_atomic(payload(model, 2), folder / ckpt.STEP_NAME.format(step=2))
+    damaged = payload(model, 4)
+    damaged["model"] = {**damaged["model"], "decoder.weight": damaged["model"]["decoder.weight"].clone()}
+    damaged["model"]["decoder.weight"].view(-1)[1] = float("inf")  # as changed bytes of the file may decode
+    newest = ckpt.save_atomic(damaged, folder / ckpt.STEP_NAME.format(step=4))
+    with pytest.raises(CheckpointError, match=r"step_0000004.pt: corrupt checkpoint, 1 tensor\(s\) .*decoder.weight"):
+        ckpt.read_checkpoint(newest)
+    assert ckpt.find_resumable(folder, log=lambda _: None)["step"] == 2
+
+
 def test_final_is_preferred_and_empty_folder_has_none(tmp_path, two_module_filter):
     model, folder = two_module_filter(), tmp_path / "s"
     assert ckpt.find_resumable(folder) is None
