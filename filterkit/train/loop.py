@@ -221,7 +221,7 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
         if done % out.checkpoint_every == 0 or done == spec.steps:
             tally = Tally(skipped, stage.tally.wall_s + time.perf_counter() - began, stage.tally.attempt)
             save_stage(run, model, stage.index, done, tally, stage.optimizer, stage.scheduler)
-    if stage.start >= spec.steps:  # resumed past the end of a stage whose recipe now has fewer steps
+    if stage.start == spec.steps:  # resumed at the step where the recipe now ends the stage: it is complete
         save_stage(run, model, stage.index, stage.start, stage.tally, stage.optimizer, stage.scheduler)
     wall = time.perf_counter() - began
     return {"wall_s": wall, "total_wall_s": stage.tally.wall_s + wall, "skipped": skipped, "loss": last}

@@ -16,6 +16,7 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
+from filterkit.errors import RecipeError, RecipeIssue
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
 from filterkit.train.data import build_dataset
@@ -119,8 +120,16 @@ def restore_stage(model: nn.Module, optimizer, scheduler, payload: dict, run: Ru
     The optimiser's state (Adam's moments) and the schedule's position come from the checkpoint; its
     hyper-parameters (learning rate, weight decay, betas) and the schedule's base rate from the recipe as it is now,
     which for the recipe that wrote the checkpoint are the same.
+
+    Raises:
+        RecipeError: the recipe now gives the stage fewer steps than the checkpoint has trained.
     """
     ckpt.check_compatible(model, payload)
+    index, steps = int(payload["stage_index"]), run.recipe.stages[int(payload["stage_index"])].steps
+    if int(payload["step"]) > steps:
+        raise RecipeError([RecipeIssue(None, None, f"stages.{index}.steps",
+                                       f"is {steps}, but {payload['path']} is at step {payload['step']}: give at least "
+                                       f"{payload['step']} steps to resume it, or train the stage in a new output")])
     if payload["recipe_hash"] != run.recipe_hash:
         write(f"note: {payload['path']} was written by another version of the recipe "
               f"({payload['recipe_hash'][:12]}, now {run.recipe_hash[:12]}); continuing with the recipe as it is now")

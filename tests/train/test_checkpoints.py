@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from filterkit.errors import CheckpointError
+from filterkit.errors import CheckpointError, RecipeError
 from filterkit.recipe.schema import StageSpec
 from filterkit.train import checkpoint as ckpt
 from filterkit.train.run import restore_stage
@@ -165,11 +165,14 @@ def test_a_resumed_stage_keeps_adams_moments_and_takes_the_recipes_rates(two_mod
     changed = stage(1e-4, 0.1)
     resumed = build_optimizer(list(model.parameters()), changed.optimizer)
     notes = []
-    step = restore_stage(model, resumed, build_scheduler(resumed, changed), saved,
-                         SimpleNamespace(recipe_hash="cd" * 32), notes.append)
+    run = SimpleNamespace(recipe_hash="cd" * 32, recipe=SimpleNamespace(stages=[changed]))
+    step = restore_stage(model, resumed, build_scheduler(resumed, changed), saved, run, notes.append)
     group = resumed.param_groups[0]
     assert step == 3 and group["lr"] == pytest.approx(1e-4 * 0.5) and group["weight_decay"] == 0.1
     first = next(iter(model.parameters()))
     assert torch.equal(resumed.state[first]["exp_avg"], optimizer.state[first]["exp_avg"])
     assert "continuing with the recipe as it is now" in notes[0]
-
+    two_steps = changed.model_copy(update={"steps": 2})  # the recipe now ends the stage before the checkpoint
+    shorter = SimpleNamespace(recipe_hash="cd" * 32, recipe=SimpleNamespace(stages=[two_steps]))
+    with pytest.raises(RecipeError, match=r"stages.0.steps: is 2, but step_3.pt is at step 3: give at least 3 steps"):
+        restore_stage(model, resumed, build_scheduler(resumed, changed), saved, shorter, notes.append)
