@@ -29,6 +29,7 @@ from tqdm import tqdm
 
 from filterkit.api import OnlineFilter, load_model, needs_intrinsics
 from filterkit.data.frames import FramesArgs, FramesDataset, camera_json_places, default_camera_json
+from filterkit.data.io import check_intrinsics, intrinsics_matrix
 from filterkit.errors import CheckpointError, DataError, VideoEnded
 from filterkit.filter.state import StepOutputs
 from filterkit.geometry import upsample_flow
@@ -58,7 +59,9 @@ def open_frames(path: Path, intrinsics: tuple[float, float, float, float] | None
     """
     if not path.exists():
         raise DataError(f"missing input: no video file or folder of frames at {path}")
-    if intrinsics is None and default_camera_json(path) is None:
+    if intrinsics is not None:
+        check_intrinsics(intrinsics_matrix(*intrinsics), "--intrinsics")
+    elif default_camera_json(path) is None:
         if need_K:
             raise DataError(f"no intrinsics for {path}: the filter warps with depth and ego-motion (or point clouds "
                             f"were asked for); pass --intrinsics fx,fy,cx,cy or put a camera.json at "

@@ -129,6 +129,9 @@ def test_missing_intrinsics_is_a_clear_error_only_when_needed(workspace, tmp_pat
     Image.fromarray(np.zeros((4, 6, 3), np.uint8)).save(tiny / "f_0.png")
     with pytest.raises(DataError, match=r"tiny: frames of 4x6 are smaller than the filter's stride 8"):
         infer(workspace["per_frame"], tiny, tmp_path / "c", progress=False)
+    with pytest.raises(DataError, match=r"fx, fy > 0 .*: --intrinsics"):
+        infer(workspace["filter"], workspace["frames"], tmp_path / "d", progress=False,
+              intrinsics=(-60.0, 60.0, 31.5, 15.5))
 
 
 def test_load_api_steps_frame_by_frame(workspace):
@@ -185,7 +188,7 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
             out = online.step(given if image is workspace["images"][0] else image, K=camera)
         torch.testing.assert_close(out.logits, expected.logits)
     small = load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="cpu")
-    with pytest.raises(FilterkitError, match=r"frame: the filter does not run on frames of 8x8 \(a state grid of 1x1\)"):
+    with pytest.raises(FilterkitError, match=r"the filter does not run on frames of 8x8 \(a state grid of 1x1\)"):
         small.step(frame[:, :8, :8])  # found at the first frame, not the second
     assert small.state is None
 

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Literal
 
 import torch
+from PIL import Image
 from pydantic import Field, PositiveInt, model_validator
 
 from filterkit.data.augment import AugmentArgs, item_generator, prepare_clip
@@ -100,6 +101,24 @@ def _natural_key(path: Path) -> list:
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
 
 
+def _check_one_size(paths: list[Path]) -> None:
+    """Raises :class:`DataError` naming the first of the frames ``paths`` whose stored size differs from the first's:
+    the frames of one video share one camera, whose intrinsics are in pixels of that size. Reads the headers only;
+    a file that is no image fails when it is read."""
+    first = None
+    for path in paths:
+        try:
+            with Image.open(path) as image:
+                size = image.size
+        except (OSError, ValueError):
+            continue
+        if first is None:
+            first = path, size
+        elif size != first[1]:
+            raise DataError(f"frames of one video must share one size (their intrinsics are in its pixels): {path} is "
+                            f"{size[1]}x{size[0]}, {first[0]} is {first[1][1]}x{first[1][0]}")
+
+
 class FramesDataset(RecordedClips):
     """Clips of one video given as a folder of frames or a video file.
 
@@ -123,6 +142,7 @@ class FramesDataset(RecordedClips):
         self.args = args
         self.video = VideoFile(args.path) if args.path.is_file() else None
         self.frame_paths = [] if self.video else self._find_frames()
+        _check_one_size(self.frame_paths)
         self.num_frames = self.video.count_decodable() if self.video else len(self.frame_paths)
         self.K = self._read_intrinsics()
         self.label_paths = self._find_labels()
@@ -173,13 +193,18 @@ class FramesDataset(RecordedClips):
         if not folder.is_dir():
             raise DataError(f"missing labels folder: {folder}")
         names = {p.name for p in folder.iterdir()}
-        return {f: folder / f"{self.frame_stem(f)}.png" for f in range(self.num_frames)
-                if f"{self.frame_stem(f)}.png" in names}
+        found = {f: folder / f"{self.frame_stem(f)}.png" for f in range(self.num_frames)
+                 if f"{self.frame_stem(f)}.png" in names}
+        if not found:
+            raise DataError(f"labels folder {folder} holds no label of any of the {self.num_frames} frames of "
+                            f"{self.args.path}: expected <frame name>.png, e.g. {self.frame_stem(0)}.png")
+        return found
 
     def _read_intrinsics(self) -> torch.Tensor:
         args = self.args
         if args.intrinsics is not None:
-            return check_intrinsics(intrinsics_matrix(*args.intrinsics), "the dataset's intrinsics")
+            return check_intrinsics(intrinsics_matrix(*args.intrinsics), "the frames dataset's `intrinsics` "
+                                    "(data.dataset.args.intrinsics)")
         if args.kitti_calib is not None:
             return read_kitti_intrinsics(args.kitti_calib, args.kitti_camera)
         if args.camera_json is not None:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import pickle
 import random
 import re
 import sys
@@ -153,7 +154,11 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no such checkpoint") from None
-    except Exception as exc:  # torch raises RuntimeError, EOFError, UnpicklingError... for a damaged file
+    except pickle.UnpicklingError as exc:  # torch's advice to load with weights_only=False is not ours to give
+        found = re.search(r"WeightsUnpickler error:\s*(.+?)(?:\.\s|\n|$)", str(exc))
+        raise CheckpointError(f"{path}: not a checkpoint: no file torch.save wrote, or one holding objects other "
+                              f"than tensors and plain values ({found.group(1) if found else exc})") from exc
+    except Exception as exc:  # torch raises RuntimeError, EOFError... for a damaged file
         raise CheckpointError(f"{path}: cannot read checkpoint ({type(exc).__name__}: {exc})") from exc
     missing = [k for k in REQUIRED if not isinstance(payload, dict) or k not in payload]
     if missing or payload.get("format") != FORMAT:

@@ -177,6 +177,12 @@ def test_labels_folder_marks_labelled_frames_and_converts_label_ids(tmp_path):
     with pytest.raises(DataError, match=r"label image holds ids \[26\], which are no train ids \(0-18, 255 ignored\);"
                                         rf" if it holds Cityscapes label ids, read it as labelIds: .*frame_2.png"):
         frames(folder, offsets=(0,), intrinsics=INTRINSICS, labels=labels)[2]  # label ids read as train ids
+    misnamed = tmp_path / "misnamed"
+    misnamed.mkdir()
+    cv2.imwrite(str(misnamed / "000002.png"), np.zeros((H, W), np.uint8))  # a video's names for a folder's frames
+    with pytest.raises(DataError, match=f"labels folder {re.escape(str(misnamed))} holds no label of any of the 4 "
+                                        "frames .*: expected <frame name>.png, e.g. frame_0.png"):
+        frames(folder, offsets=(0,), intrinsics=INTRINSICS, labels=misnamed)
     cv2.imwrite(str(labels / "frame_2.png"), np.zeros((H // 2, W), np.uint8))
     with pytest.raises(DataError, match=f"label image of size .*{re.escape(str(labels / 'frame_2.png'))}"):
         frames(folder, offsets=(0,), intrinsics=INTRINSICS, labels=labels)[2]
@@ -209,7 +215,7 @@ def test_a_jpeg_frame_is_read_as_stored_whatever_its_exif_orientation(tmp_path):
 @pytest.mark.parametrize("K", [(0.0, 62.0, 30.0, 14.0), (60.0, float("nan"), 30.0, 14.0)])
 def test_intrinsics_that_are_no_camera_name_their_source(tmp_path, K):
     folder = make_folder(tmp_path / "video", n=2)
-    with pytest.raises(DataError, match=r"intrinsics must be finite with fx, fy > 0 .*: the dataset's intrinsics"):
+    with pytest.raises(DataError, match=r"intrinsics must be finite with fx, fy > 0 .*data.dataset.args.intrinsics"):
         frames(folder, intrinsics=K)
     (folder / "camera.json").write_text(json.dumps({"intrinsic": dict(zip(("fx", "fy", "u0", "v0"), K))}))
     with pytest.raises(DataError, match=rf"intrinsics must be finite .*: {re.escape(str(folder / 'camera.json'))}"):
@@ -232,9 +238,10 @@ def test_bad_frames_name_the_file(tmp_path):
     (folder / "frame_1.png").write_bytes(b"\x89PNG\r\n\x1a\n garbage")
     with pytest.raises(DataError, match=f"cannot decode image .*{re.escape(str(folder / 'frame_1.png'))}"):
         frames(folder, intrinsics=INTRINSICS)[1]
-    cv2.imwrite(str(folder / "frame_1.png"), np.zeros((H, W + 2, 3), np.uint8))
-    with pytest.raises(DataError, match=f"frame of size \\(32, 66\\) .*{re.escape(str(folder / 'frame_1.png'))}"):
-        frames(folder, offsets=(-1, 0), intrinsics=INTRINSICS)[0]
+    cv2.imwrite(str(folder / "frame_2.png"), np.zeros((H, W + 2, 3), np.uint8))  # no clip holds it with frame 0
+    with pytest.raises(DataError, match=f"must share one size .*: {re.escape(str(folder / 'frame_2.png'))} is "
+                                        f"{H}x{W + 2}, {re.escape(str(folder / 'frame_0.png'))} is {H}x{W}"):
+        frames(folder, offsets=(-1, 0), intrinsics=INTRINSICS)
     empty = tmp_path / "empty"
     empty.mkdir()
     with pytest.raises(DataError, match="no image files"):

@@ -85,6 +85,11 @@ def test_not_a_checkpoint(tmp_path):
     torch.save({"weights": torch.zeros(1)}, path)
     with pytest.raises(CheckpointError, match=r"x.pt: not a filterkit-checkpoint/1 file \(missing format"):
         ckpt.read_checkpoint(path)
+    image = tmp_path / "frame.png"
+    image.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(64))
+    with pytest.raises(CheckpointError, match=r"frame.png: not a checkpoint: no file torch.save wrote") as error:
+        ckpt.read_checkpoint(image)
+    assert "weights_only" not in str(error.value)  # not torch's advice to load it unsafely
 
 
 def test_prune_keeps_newest(tmp_path, two_module_filter):
