@@ -66,14 +66,21 @@ class GroundTruthFlow(FlowTeacher):
         super().__init__()
         self.kind, self.iterations = args.kind, args.inversion_iterations
 
+    def missing_ground_truth(self, clip: Clip) -> str | None:
+        if clip.flow is None or (self.kind == "residual_flow" and clip.residual_flow is None):
+            what = "flow" if self.kind == "flow" else "flow and residual flow"
+            return (f"flow teacher ground_truth ({self.kind}) needs clips with ground-truth {what}; this dataset "
+                    "gives none (use opencv_dis or raft)")
+        return None
+
     @torch.no_grad()
     def forward(self, source: Tensor, target: Tensor, *, clip: Clip, pair: tuple[int, int],
                 source_warp: Tensor | None = None) -> Tensor:
         i, j = pair
         flow, residual = clip.flow, clip.residual_flow
-        if flow is None or (self.kind == "residual_flow" and residual is None):
-            raise DataError(f"flow teacher ground_truth ({self.kind}) needs clips with ground-truth flow and "
-                            f"residual flow; this dataset gives none (use opencv_dis or raft)")
+        missing = self.missing_ground_truth(clip)
+        if missing:
+            raise DataError(missing)
         gap = set((clip.frame_ids[:, i] - clip.frame_ids[:, j]).tolist())
         if gap == {1}:  # source after target: the target's forward flow points into the source
             out = flow[:, j] if self.kind == "flow" else residual[:, j]

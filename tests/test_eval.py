@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import re
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -17,6 +19,7 @@ from filterkit.data.sample import collate_clips
 from filterkit.errors import FilterkitError, RecipeError
 from filterkit.eval import SUMMARY_COLUMNS, evaluate, model_names
 from filterkit.eval.report import add_shared_class_tc, shared_class_tc, shared_classes
+from filterkit.eval.flows import tc_teacher
 from filterkit.eval.run import main
 from filterkit.metrics import DepthMetrics, MeanIoU, RelativePoseError, TemporalConsistency, relative_poses
 from filterkit.recipe import load_recipe
@@ -162,6 +165,16 @@ def test_tc_with_the_residual_flow_teacher_is_refused(evaluated, tmp_path):
     path.write_text(yaml.safe_dump(recipe))
     with pytest.raises(RecipeError, match=rf"^{re.escape(str(path))}: eval.flow_teacher.args.kind: .*kind: flow"):
         evaluate(path, [evaluated["filter"]], out=tmp_path, device="cpu", progress=False, log=lambda _: None)
+
+
+def test_tc_with_ground_truth_the_data_lack_is_refused_at_its_field(evaluated):
+    recipe = load_recipe(evaluated["recipe"])
+    clip = collate_clips([build_dataset(recipe.data, "val", recipe.eval.frames, 0, augment=False)[0]])
+    spec = SimpleNamespace(name="ground_truth", args={"kind": "flow"})
+    assert tc_teacher(spec, clip)[1] == "ground_truth"
+    with pytest.raises(RecipeError, match=r"eval.flow_teacher: flow teacher ground_truth \(flow\) needs clips with "
+                                          r"ground-truth flow; this dataset gives none \(use opencv_dis or raft\)"):
+        tc_teacher(spec, dataclasses.replace(clip, flow=None))  # a video of one's own
 
 
 def test_model_names_from_run_folders(tmp_path):

@@ -20,7 +20,7 @@ from torch import Tensor, nn
 
 from filterkit.data.sample import Clip
 from filterkit.errors import RecipeError, RecipeIssue
-from filterkit.filter.interfaces import teacher_flow
+from filterkit.filter.interfaces import missing_ground_truth, teacher_flow
 from filterkit.geometry import backward_warp
 from filterkit.registry import build
 
@@ -59,7 +59,8 @@ def tc_teacher(spec: BaseModel | None, clip: Clip) -> tuple[nn.Module, str]:
         clip: the first evaluation clip.
 
     Raises:
-        RecipeError: the teacher is ``ground_truth`` of the residual flow only (TC needs the whole flow).
+        RecipeError: the teacher is ``ground_truth`` of the residual flow only (TC needs the whole flow), or needs
+            ground truth the clips do not have.
     """
     if spec is None:
         name, args = (GROUND_TRUTH, {"kind": "flow"}) if has_flow_ground_truth(clip) else (FALLBACK, {})
@@ -68,7 +69,11 @@ def tc_teacher(spec: BaseModel | None, clip: Clip) -> tuple[nn.Module, str]:
         if name == GROUND_TRUTH and getattr(args, "kind", "flow") != "flow":
             raise RecipeError([RecipeIssue(None, None, "eval.flow_teacher.args.kind",
                                            "temporal consistency needs the whole optical flow: set kind: flow")])
-    return build("flow_teachers", name, args).eval(), name
+    teacher = build("flow_teachers", name, args).eval()
+    missing = missing_ground_truth(teacher, clip)
+    if missing:
+        raise RecipeError([RecipeIssue(None, None, "eval.flow_teacher", missing)])
+    return teacher, name
 
 
 @torch.no_grad()

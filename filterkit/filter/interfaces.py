@@ -209,6 +209,11 @@ class FlowTeacher(nn.Module, ABC):
 
     needs_clip: bool = False
 
+    def missing_ground_truth(self, clip: Any) -> str | None:
+        """What the teacher needs of a clip that ``clip`` lacks (checked on a dataset's first clip before training
+        or evaluating with it), or None; a teacher that reads only the images needs nothing."""
+        return None
+
     @abstractmethod
     def forward(self, source: Tensor, target: Tensor, **clip_info) -> Tensor:
         """Flow at the target's pixels pointing into the source: ``backward_warp(source, flow) ~ target``.
@@ -220,6 +225,13 @@ class FlowTeacher(nn.Module, ABC):
         Returns:
             ``(B, 2, H, W)`` flow in pixels, no gradient.
         """
+
+
+def missing_ground_truth(teacher: nn.Module, clip: Any) -> str | None:
+    """:meth:`FlowTeacher.missing_ground_truth` of a teacher (a plugin's teacher that does not derive from
+    :class:`FlowTeacher` needs nothing of the clip)."""
+    check = getattr(teacher, "missing_ground_truth", None)
+    return None if check is None else check(clip)
 
 
 @torch.no_grad()

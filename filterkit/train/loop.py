@@ -26,11 +26,12 @@ from tqdm import tqdm
 
 from filterkit.data.sample import Clip
 from filterkit.environment import environment
-from filterkit.errors import DataError, FilterkitError
+from filterkit.errors import DataError, FilterkitError, RecipeError, RecipeIssue
+from filterkit.filter.interfaces import missing_ground_truth
 from filterkit.registry import build
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
-from filterkit.train.data import stage_batches
+from filterkit.train.data import build_dataset, stage_batches
 from filterkit.train.gradient_paths import check_gradient_paths, trace_gradient_paths
 from filterkit.train.lock_in import LockInWatch, stage_data_seed
 from filterkit.train.objectives import StageObjective
@@ -99,14 +100,24 @@ def _fit_stage(run: Run, model: nn.Module, index: int) -> tuple[int, Freezing]:
 
 
 def check_stages(run: Run, model: nn.Module, indices: list[int]) -> None:
-    """The checks of every stage of a run that need no data, before the first trains: a later stage's mistake is not
-    found hours into the run (each stage freezes the model again when it starts).
+    """The checks of every stage of a run before the first trains, so that a later stage's mistake is not found
+    hours into the run (each stage freezes the model again when it starts): those that need no data, and that a
+    flow teacher which reads the clips' ground truth finds it in the first training clip.
 
     Raises:
-        RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit.
+        RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit, or its flow teacher
+            needs ground truth the data do not have.
     """
     for index in indices:
         _fit_stage(run, model, index)
+        spec = run.recipe.stages[index]
+        teacher = stage_teacher(spec, torch.device("cpu"))
+        if teacher is None or not getattr(teacher, "needs_clip", False):
+            continue
+        data = run.recipe.data
+        missing = missing_ground_truth(teacher, build_dataset(data, data.train_split, spec.frames, run.recipe.seed, False)[0])
+        if missing:
+            raise RecipeError([RecipeIssue(None, None, f"stages.{index}.flow_teacher", missing)])
 
 
 def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None, write, spent: Tally = Tally()

@@ -6,8 +6,10 @@ import json
 import math
 import pathlib
 
+import numpy as np
 import pytest
 import torch
+from PIL import Image
 
 from filterkit.errors import DataError, FilterkitError, RecipeError
 from filterkit.recipe.load import load_recipe
@@ -42,6 +44,22 @@ def test_a_later_stages_mistake_is_found_before_the_first_stage_trains(tiny_reci
     with pytest.raises(RecipeError, match=rf"stages.{len(stages) - 1}.frames: .* run\(s\) the causal filter"):
         train(load_recipe(path), path)
     assert not (tmp_path / "out" / stages[0].name).exists()
+
+
+def test_a_teacher_of_ground_truth_on_data_without_it_is_found_before_the_first_stage_trains(tiny_recipe, tmp_path):
+    """A video of one's own has no ground-truth flow: stage 2's ``ground_truth`` teacher is refused at its field."""
+    frames = tmp_path / "video"
+    frames.mkdir()
+    for i in range(8):
+        Image.fromarray(np.full((64, 128, 3), 20 * i, np.uint8)).save(frames / f"frame_{i}.png")
+    data = {"dataset": {"name": "frames", "args": {"path": str(frames), "intrinsics": [141.0, 141.0, 63.5, 31.5]}},
+            "train_split": "train", "val_split": "train"}
+    path = tiny_recipe(data=data)
+    index = next(i for i, s in enumerate(load_recipe(path).stages) if s.flow_teacher is not None)
+    with pytest.raises(RecipeError, match=rf"{path}: stages.{index}.flow_teacher: flow teacher ground_truth \(flow\) "
+                                          r"needs clips with ground-truth flow; this dataset gives none"):
+        train(load_recipe(path), path)
+    assert not (tmp_path / "out" / load_recipe(path).stages[0].name).exists()  # found before stage 1 trained
 
 
 def test_a_clip_longer_than_the_sequences_names_the_stage(tiny_recipe):
