@@ -18,15 +18,14 @@ from typing import Any
 import numpy as np
 import torch
 import yaml
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel
 from torch import Tensor, nn
 
 from filterkit.data.io import check_intrinsics, intrinsics_matrix
-from filterkit.errors import CheckpointError, FilterkitError
+from filterkit.errors import CheckpointError, FilterkitError, RecipeError
 from filterkit.filter.build import build_filter
 from filterkit.filter.state import FilterState, StepOutputs
-from filterkit.recipe.load import named_components
-from filterkit.recipe.schema import recipe_model
+from filterkit.recipe.load import validate_recipe
 from filterkit.train.checkpoint import check_compatible, load_trained_modules, read_checkpoint
 from filterkit.train.distributed import pick_device
 
@@ -46,10 +45,10 @@ def checkpoint_recipe(checkpoint: dict[str, Any]) -> BaseModel:
     if not isinstance(text, str):
         raise CheckpointError(f"{where}: holds no recipe, so its model cannot be rebuilt")
     try:
-        data = yaml.safe_load(text)
-        return recipe_model(named=named_components(data)).model_validate(data)
-    except (ValidationError, yaml.YAMLError) as exc:
-        raise CheckpointError(f"{where}: its recipe does not validate with the installed plugins:\n{exc}") from None
+        return validate_recipe(yaml.safe_load(text), Path(where))
+    except (RecipeError, yaml.YAMLError) as exc:
+        raise CheckpointError(f"{where}: its recipe does not validate with the plugins installed now (is a plugin "
+                              f"package it was trained with missing?):\n{exc}") from None
 
 
 def load_model(checkpoint: str | Path, device: str | torch.device = "auto", recipe: BaseModel | None = None

@@ -29,22 +29,39 @@ def write_distribution(root: Path, name: str, entry_points: dict[str, dict[str, 
 
 TOY_COMPONENTS = """
 from typing import Literal
+
+from torch import nn
+
+from filterkit.filter.fuse import Fusion as FusionInterface
+from filterkit.filter.interfaces import FeatureInfo, ImageEncoder, SegmentationHead
 from filterkit.registry import PluginArgs
 
 class Component:
     def __init__(self, args, **context):
         self.args = args
 
-class Backbone(Component):
+class Built(nn.Module):  # a filter part that is built (recipe check builds the filter) but never run
+    def __init__(self, args, **context):
+        super().__init__()
+        self.args = args
+
+    def forward(self, *inputs):
+        raise NotImplementedError
+
+class Backbone(Built, ImageEncoder):
     class Args(PluginArgs):
         depth: int = 18
         channels: int = 64
 
-class Head(Component):
+    def __init__(self, args, **context):
+        super().__init__(args)
+        self.feature_info = FeatureInfo(channels=args.channels, stride=8)
+
+class Head(Built, SegmentationHead):
     class Args(PluginArgs):
         dropout: float = 0.0
 
-class Fusion(Component):
+class Fusion(Built, FusionInterface):
     class Args(PluginArgs):
         kind: Literal["gate", "sum"] = "gate"
 

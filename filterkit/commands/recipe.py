@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from filterkit.errors import FilterkitError
 from filterkit.recipe import dump_recipe, load_recipe
 
 
@@ -17,8 +18,15 @@ def summarize(recipe) -> str:
 
 
 def check(path: str | Path) -> int:
-    """Validates a recipe and prints a one-line summary (errors raise RecipeError, exit 2)."""
+    """Validates a recipe, builds its filter (a plugin that cannot be built with the recipe's arguments is an error
+    too) and prints a one-line summary; errors raise RecipeError or FilterkitError, exit 2."""
+    from filterkit.filter.build import build_filter  # torch and the plugins: only once the recipe validates
+
     recipe = load_recipe(path)
+    try:
+        build_filter(recipe.model)
+    except FilterkitError as exc:
+        raise FilterkitError(f"{path}: {exc}") from exc
     print(f"{path}: valid: {summarize(recipe)}")
     return 0
 

@@ -8,7 +8,8 @@ import torch
 from pydantic import BaseModel
 from torch import Tensor, nn
 
-from filterkit.errors import PluginLoadError
+from filterkit.errors import FilterkitError, PluginLoadError
+from filterkit.filter.contracts import check_feature_info
 from filterkit.filter.fuse import Fusion
 from filterkit.filter.interfaces import DepthHead, FlowHead, ImageEncoder, PoseHead, SegmentationHead
 from filterkit.filter.predict import PredictStep
@@ -17,11 +18,22 @@ from filterkit.registry import Registry, default_registry
 
 
 def _build(registry: Registry, group: str, where: str, component: Any, interface: type, **context: Any) -> Any:
-    """Builds one component ``{name, args}`` of ``group`` and checks that it implements ``interface``."""
-    built = registry.build(group, component.name, component.args, **context)
+    """Builds one component ``{name, args}`` of ``group`` and checks that it implements ``interface`` and has the
+    attributes the interface declares."""
+    plugin = f"{where}: plugin {component.name!r} of group 'filterkit.{group}'"
+    try:
+        built = registry.build(group, component.name, component.args, **context)
+    except FilterkitError:
+        raise
+    except Exception as exc:  # the plugin's own check of its arguments or of the features it is sized from
+        raise PluginLoadError(f"{plugin} cannot be built with these arguments: {type(exc).__name__}: {exc}") from exc
     if not isinstance(built, interface):
-        raise PluginLoadError(f"{where}: plugin {component.name!r} of group 'filterkit.{group}' built a "
-                              f"{type(built).__name__}, which is not a {interface.__module__}.{interface.__name__}")
+        raise PluginLoadError(f"{plugin} built a {type(built).__name__}, which is not a "
+                              f"{interface.__module__}.{interface.__name__}")
+    missing = [name for name in getattr(interface, "__annotations__", {}) if not hasattr(built, name)]
+    if missing:
+        raise PluginLoadError(f"{plugin} built a {type(built).__name__} without {', '.join(missing)}, which every "
+                              f"{interface.__name__} has (docs/plugins.md)")
     return built
 
 
@@ -37,12 +49,13 @@ def build_filter(spec: BaseModel, registry: Registry | None = None) -> Structure
         registry: where plugins are looked up (the default registry when None).
 
     Raises:
-        PluginLoadError: a plugin cannot be loaded or does not implement its interface.
+        PluginLoadError: a plugin cannot be loaded or built, or does not implement its interface.
+        PluginOutputError: the backbone's ``feature_info`` is no :class:`~filterkit.filter.interfaces.FeatureInfo`.
         FilterkitError: a predict step needs a part the recipe does not give (e.g. ``ego`` without a depth head).
     """
     registry = registry or default_registry()
     encoder = _build(registry, "backbones", "model.backbone", spec.backbone, ImageEncoder)
-    info = encoder.feature_info
+    info = check_feature_info(encoder)
     optional = {
         "depth_decoder": ("depth_heads", "model.depth_head", spec.depth_head, DepthHead),
         "pose_head": ("pose_heads", "model.pose_head", spec.pose_head, PoseHead),

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor, nn
 
+from filterkit.filter.contracts import PluginOutputError
 from filterkit.filter.state import INTERMEDIATES, Features, FilterState
 
 if TYPE_CHECKING:
@@ -126,8 +127,12 @@ def run_predict_steps(
         result = step(model, p)
         unknown = set(result.intermediates) - INTERMEDIATES
         if unknown:
-            raise ValueError(f"predict step {type(step).__name__} reported unknown intermediates {sorted(unknown)}; "
-                             f"known: {sorted(INTERMEDIATES)}")
+            raise PluginOutputError(f"predict step {type(step).__name__} reported unknown intermediates "
+                                    f"{sorted(unknown)}; known: {sorted(INTERMEDIATES)}")
+        if result.scene.shape != p.scene.shape:
+            raise PluginOutputError(f"predict step {type(step).__name__} returned a scene state of shape "
+                                    f"{tuple(result.scene.shape)}, expected that of the state it moved, "
+                                    f"{tuple(p.scene.shape)}")
         intermediates.update(result.intermediates)
         camera = p.camera if result.camera is None else result.camera
         p = Prediction(p.previous, p.features, p.K, result.scene, camera, (*p.moves, result.move))

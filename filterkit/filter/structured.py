@@ -30,6 +30,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from filterkit.errors import FilterkitError
+from filterkit.filter.contracts import PluginOutputError, check_features, check_flow, check_pose
 from filterkit.filter.fuse import Fusion
 from filterkit.filter.interfaces import DepthHead, FlowHead, ImageEncoder, PoseHead, SegmentationHead
 from filterkit.filter.predict import Move, Prediction, PredictStep, apply_moves, run_predict_steps
@@ -112,9 +113,12 @@ class StructuredFilter(nn.Module):
         self.skip_memory = skip_memory if self.predict_steps else 0.0  # nothing moves the skips without steps
         for step in self.predict_steps:
             for part in step.requires:
-                if getattr(self, part, None) is None:
+                if part not in RECIPE_KEYS:
+                    raise FilterkitError(f"model.predict: step {type(step).__name__} requires {part!r}, which is no "
+                                         f"part of a filter; PredictStep.requires names parts of {sorted(RECIPE_KEYS)}")
+                if getattr(self, part) is None:
                     raise FilterkitError(f"model.predict: step {type(step).__name__} needs the filter's {part}; "
-                                         f"add model.{RECIPE_KEYS.get(part, part)} to the recipe")
+                                         f"add model.{RECIPE_KEYS[part]} to the recipe")
 
     def paper_modules(self) -> dict[str, nn.Module]:
         """The paper's learnable modules present in this filter, by their ``PAPER_MODULES`` names."""
@@ -147,7 +151,8 @@ class StructuredFilter(nn.Module):
         if H % self.stride or W % self.stride:
             raise ValueError(f"images: height and width must be divisible by the filter's stride {self.stride}, "
                              f"got {H}x{W}")
-        return replace(self.image_encoder(images), image_size=(H, W), image=images)
+        features = check_features(self.image_encoder, self.image_encoder(images), images)
+        return replace(features, image_size=(H, W), image=images)
 
     def decode_segmentation(self, scene: Tensor, features: Features) -> Tensor:
         """``y = D_seg(s)``, with the skips of ``features`` (the current frame's); ``(B, K, H, W)`` logits."""
@@ -176,13 +181,15 @@ class StructuredFilter(nn.Module):
                             camera_state: Tensor | None = None) -> EgoMotion:
         """``c_t = U(E_mot(h_{t-1}, h_t), c_{t-1})``, ``T_{t-1 -> t} = D_ego(c_t)`` (eq. 6) from the features of frames
         ``t-1`` and ``t`` (:meth:`encode`); ``c = None`` is zeros."""
-        vec, camera = self._part("pose_head")(previous, current, camera_state)
+        head = self._part("pose_head")
+        vec, camera = check_pose(head, head(previous, current, camera_state), current.h)
         return EgoMotion(vec, pose_vec_to_mat(vec), camera)
 
     def estimate_residual_flow(self, source: Tensor, target: Tensor) -> Tensor:
         """``Delta_t = D_flow(s_ego, h_t)``: ``(B, 2, h, w)`` pixels, ``warp(s_ego, Delta_t) ~ h_t``; for a decoder
         that reads pixels (``FlowHead.reads_pixels``) ``D_flow(x^_t, x_t)``, on the decoder's own grid."""
-        return self._part("residual_flow_decoder")(source, target)
+        head = self._part("residual_flow_decoder")
+        return check_flow(head, head(source, target), source)
 
     # --- the filter ---------------------------------------------------------------------------------------------
 
@@ -228,8 +235,11 @@ class StructuredFilter(nn.Module):
         fused = self.feature_fusion(predicted.scene, features.h)  # s_t = u * s_full + (1 - u) * h_t
         unknown = set(fused.intermediates) - INTERMEDIATES
         if unknown:
-            raise ValueError(f"fusion {type(self.feature_fusion).__name__} reported unknown intermediates "
-                             f"{sorted(unknown)}; known: {sorted(INTERMEDIATES)}")
+            raise PluginOutputError(f"fusion {type(self.feature_fusion).__name__} reported unknown intermediates "
+                                    f"{sorted(unknown)}; known: {sorted(INTERMEDIATES)}")
+        if fused.state.shape != features.h.shape:
+            raise PluginOutputError(f"fusion {type(self.feature_fusion).__name__} returned a state of shape "
+                                    f"{tuple(fused.state.shape)}, expected that of h_t, {tuple(features.h.shape)}")
         decoded = features if skips is None else replace(features, skips=skips)
         out = StepOutputs(
             logits=self.decode_segmentation(fused.state, decoded) if decode_segmentation else None,  # D_seg(s_t, k_t)

@@ -231,12 +231,25 @@ def load_recipe(path: str | Path, registry: Registry | None = None) -> BaseModel
     registry = registry or default_registry()
     path = Path(path)
     data = _drop_skipped(resolve(path))
+    return validate_recipe(data, path.resolve(), registry)
+
+
+def validate_recipe(data: Any, source: Path, registry: Registry | None = None) -> BaseModel:
+    """Validates resolved recipe data (after ``extends``), e.g. the recipe stored in a checkpoint.
+
+    Args:
+        data: the recipe, plain or with the lines of its values (:func:`resolve`).
+        source: the file the issues of values without a line are put in.
+
+    Raises:
+        RecipeError: every problem at once, each with its field path (and line, where ``data`` has it).
+    """
+    registry = registry or default_registry()
+    plain = _plain(data)
     try:
-        plain = _plain(data)
         return recipe_model(registry, named_components(plain)).model_validate(plain)
     except ValidationError as exc:
-        issues = [_issue(e, data, path.resolve(), registry) for e in exc.errors()]
-        raise RecipeError(issues) from None
+        raise RecipeError([_issue(e, data, source, registry) for e in exc.errors()]) from None
 
 
 def dump_recipe(recipe: BaseModel) -> str:

@@ -1,0 +1,141 @@
+"""A plugin that breaks its interface is an error naming it, the tensor and what was expected: when it is built and
+when it runs (``filterkit.filter.contracts``)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from types import SimpleNamespace
+
+import pytest
+import torch
+import yaml
+from tiny_recipes import REPO, tiny_recipe
+
+from filterkit.api import checkpoint_recipe
+from filterkit.errors import CheckpointError, FilterkitError, PluginLoadError
+from filterkit.filter.build import _build, build_filter
+from filterkit.filter.contracts import PluginOutputError
+from filterkit.filter.interfaces import ImageEncoder, PoseHead
+from filterkit.filter.predict import PredictResult
+from filterkit.recipe import dump_recipe
+
+H, W = 32, 64
+
+
+@pytest.fixture(scope="module")
+def recipe(tmp_path_factory):
+    return tiny_recipe(REPO / "recipes/cityscapes/mcds_vss_r18.yaml", tmp_path_factory.mktemp("tiny"))
+
+
+@pytest.fixture
+def model(recipe):
+    torch.manual_seed(0)
+    return build_filter(recipe.model).eval()
+
+
+def K(B: int = 1) -> torch.Tensor:
+    return torch.tensor([[30.0, 0.0, W / 2 - 0.5], [0.0, 30.0, H / 2 - 0.5], [0.0, 0.0, 1.0]]).expand(B, 3, 3)
+
+
+def two_steps(model) -> None:
+    x = torch.rand(2, 1, 3, H, W, generator=torch.Generator().manual_seed(1))
+    _, state = model.init(x[0], K())
+    model.step(x[1], K(), state)
+
+
+def registry_building(cls):
+    return SimpleNamespace(build=lambda group, name, args, **context: cls(args, **context))
+
+
+def test_a_constructor_that_raises_is_an_error_at_the_recipe_field():
+    def refuses(args, **context):
+        raise ValueError("width must be even")
+
+    with pytest.raises(PluginLoadError, match=r"model.backbone: plugin 'acme' of group 'filterkit.backbones' cannot "
+                                              r"be built with these arguments: ValueError: width must be even"):
+        _build(registry_building(refuses), "backbones", "model.backbone", SimpleNamespace(name="acme", args={}),
+               ImageEncoder)
+
+
+def test_an_attribute_the_interface_declares_is_required(recipe):
+    class Monolithic(PoseHead):  # overrides forward, as PoseHead allows, and has none of the paper's three parts
+        camera_channels = 8
+
+        def __init__(self, args, **context):
+            super().__init__()
+
+        def forward(self, previous, current, camera):
+            raise NotImplementedError
+
+    with pytest.raises(PluginLoadError, match=r"model.pose_head: plugin 'mono' .* built a Monolithic without "
+                                              r"motion_encoder, motion_update, ego_motion_decoder, which every "
+                                              r"PoseHead has"):
+        _build(registry_building(Monolithic), "pose_heads", "model.pose_head", SimpleNamespace(name="mono", args={}),
+               PoseHead)
+
+
+def test_a_predict_step_that_requires_no_part_of_a_filter_says_so(recipe, model):
+    step = model.predict_steps[0]
+    step.requires = ("flow_decoder",)
+    parts = dict(image_encoder=model.image_encoder, segmentation_decoder=model.segmentation_decoder,
+                 feature_fusion=model.feature_fusion, depth_decoder=model.depth_decoder, pose_head=model.pose_head,
+                 residual_flow_decoder=model.residual_flow_decoder)
+    with pytest.raises(FilterkitError, match=r"requires 'flow_decoder', which is no part of a filter; "
+                                             r"PredictStep.requires names parts of \['depth_decoder', 'pose_head', "
+                                             r"'residual_flow_decoder'\]"):
+        type(model)(predict_steps=[step], num_classes=19, **parts)
+
+
+@pytest.mark.parametrize("broken, match", [
+    ("stride", r"backbone \w+ returned h of shape \(1, \d+, 8, 16\), expected \(1, \d+, 4, 8\)"),
+    ("skips", r"backbone \w+ returned 0 skip\(s\), its feature_info declares 1"),
+    ("dtype", r"backbone \w+ returned h as torch.float64, expected torch.float32"),
+    ("type", r"backbone \w+ returned a Tensor, expected filterkit.filter.Features"),
+])
+def test_an_encoder_returns_what_its_feature_info_declares(model, broken, match):
+    encode = model.image_encoder.forward
+
+    def encoder(images):
+        features = encode(images)
+        return {"stride": lambda: replace(features, h=features.h.repeat_interleave(2, -1).repeat_interleave(2, -2)),
+                "skips": lambda: replace(features, skips=()),
+                "dtype": lambda: replace(features, h=features.h.double()),
+                "type": lambda: features.h}[broken]()
+
+    model.image_encoder.forward = encoder
+    with pytest.raises(PluginOutputError, match=match):
+        model.init(torch.rand(1, 3, H, W), K())
+
+
+def test_heads_and_predict_steps_return_what_their_interfaces_promise(model):
+    pose, flow, step = model.pose_head.forward, model.residual_flow_decoder.forward, model.predict_steps[-1].forward
+    model.pose_head.forward = lambda *a: (pose(*a)[0][:, :5], pose(*a)[1])
+    with pytest.raises(PluginOutputError, match=r"pose_head \w+ returned the pose vector of shape \(1, 5\), "
+                                                r"expected \(1, 6\)"):
+        two_steps(model)
+    model.pose_head.forward = pose
+    model.residual_flow_decoder.forward = lambda *a: torch.cat([flow(*a), flow(*a)[:, :1]], 1)
+    with pytest.raises(PluginOutputError, match=r"flow_head \w+ returned the flow of shape \(1, 3, \d+, \d+\), "
+                                                r"expected \(1, 2, \d+, \d+\)"):
+        two_steps(model)
+    model.residual_flow_decoder.forward = flow
+
+    def cropped(m, p):
+        result = step(m, p)
+        return PredictResult(result.scene[..., :-1], result.camera, result.intermediates, result.move)
+
+    model.predict_steps[-1].forward = cropped
+    with pytest.raises(PluginOutputError, match=r"predict step \w+ returned a scene state of shape \(1, \d+, 4, 7\), "
+                                                r"expected that of the state it moved, \(1, \d+, 4, 8\)"):
+        two_steps(model)
+    model.predict_steps[-1].forward = step
+    two_steps(model)  # the filter as built runs
+
+
+def test_a_checkpoint_whose_plugin_is_gone_names_the_field(recipe):
+    data = yaml.safe_load(dump_recipe(recipe))
+    data["model"]["backbone"]["name"] = "acme_convnet"
+    with pytest.raises(CheckpointError, match=r"ckpt.pt: its recipe does not validate with the plugins installed "
+                                              r"now .*\n.*ckpt.pt: model.backbone.name: unknown backbone "
+                                              r"'acme_convnet'.*Registered:"):
+        checkpoint_recipe({"recipe": yaml.safe_dump(data), "path": "ckpt.pt"})
