@@ -1,7 +1,7 @@
 """What the filter checks of its parts' outputs, so that a plugin that breaks its interface is an error that names it,
 the tensor and what its interface promises, not a failure further on in another module.
 
-Shapes are compared exactly; dtypes must be those of the input, or autocast's where it is on.
+Shapes are compared exactly; a dtype must be the input's, float32, or autocast's where it is on.
 """
 
 from __future__ import annotations
@@ -28,11 +28,12 @@ def _check_tensor(part: str, name: str, value: object, shape: tuple[int, ...], l
                                 f"{shape}")
     if tuple(value.shape) != shape:
         raise PluginOutputError(f"{part} returned {name} of shape {tuple(value.shape)}, expected {shape}")
-    autocast = torch.is_autocast_enabled(like.device.type)
-    allowed = {like.dtype, torch.get_autocast_dtype(like.device.type)} if autocast else {like.dtype}
+    allowed = {like.dtype, torch.float32}
+    if torch.is_autocast_enabled(like.device.type):
+        allowed.add(torch.get_autocast_dtype(like.device.type))
     if value.dtype not in allowed:
-        raise PluginOutputError(f"{part} returned {name} as {value.dtype}, expected {' or '.join(map(str, allowed))} "
-                                "(the dtype of its input)")
+        raise PluginOutputError(f"{part} returned {name} as {value.dtype}, expected "
+                                f"{' or '.join(sorted(map(str, allowed)))} (its input's, float32 or autocast's)")
 
 
 def check_features(encoder: nn.Module, features: object, images: Tensor) -> Features:
