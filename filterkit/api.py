@@ -12,6 +12,7 @@ Example::
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -25,8 +26,8 @@ from filterkit.data.io import check_intrinsics, intrinsics_matrix
 from filterkit.errors import CheckpointError, FilterkitError, RecipeError
 from filterkit.filter.build import build_filter
 from filterkit.filter.state import FilterState, StepOutputs
-from filterkit.recipe.load import validate_recipe
-from filterkit.train.checkpoint import check_compatible, load_trained_modules, read_checkpoint
+from filterkit.recipe.load import load_recipe, validate_recipe
+from filterkit.train.checkpoint import check_compatible, load_trained_modules, read_checkpoint, trained_modules
 from filterkit.train.distributed import pick_device
 
 
@@ -217,7 +218,7 @@ class OnlineFilter:
 
 
 def load(checkpoint: str | Path, *, intrinsics: Intrinsics | None = None, device: str = "auto",
-         decode_stages: bool = False) -> OnlineFilter:
+         decode_stages: bool = False, recipe: str | Path | BaseModel | None = None) -> OnlineFilter:
     """Loads a trained filter for online use.
 
     Args:
@@ -226,6 +227,9 @@ def load(checkpoint: str | Path, *, intrinsics: Intrinsics | None = None, device
             filters that warp with depth and ego-motion unless each :meth:`OnlineFilter.step` gets ``K``.
         device: ``auto`` | ``cpu`` | ``cuda``.
         decode_stages: decode each predict step's state too (see :class:`OnlineFilter`).
+        recipe: build this recipe's filter (a path or a loaded recipe) and give it the modules the checkpoint has
+            trained, e.g. ``recipes/synthetic/per_frame.yaml`` for the per-frame model of a stage-1 checkpoint;
+            None for the checkpoint's own recipe.
 
     Returns:
         An :class:`OnlineFilter`; call ``step(frame)`` per frame.
@@ -234,7 +238,17 @@ def load(checkpoint: str | Path, *, intrinsics: Intrinsics | None = None, device
         CheckpointError: the checkpoint cannot be loaded.
         FilterkitError: ``intrinsics`` are not a pinhole camera's four numbers or ``(3, 3)`` matrix, or ``device``
             is none of ``auto``, ``cpu``, ``cuda``.
+
+    Warns:
+        UserWarning: the filter has modules that no stage up to the checkpoint's trained (a stage-1 checkpoint
+        loaded with its own recipe: the update gate and the residual flow decoder are as initialised).
     """
     K = None if intrinsics is None else camera_matrix(intrinsics)
-    model, recipe, _ = load_model(checkpoint, device)
+    recipe = load_recipe(recipe) if isinstance(recipe, str | Path) else recipe
+    model, recipe, payload = load_model(checkpoint, device, recipe)
+    learnable = {name for name, module in model.paper_modules().items() if any(True for _ in module.parameters())}
+    untrained = sorted(learnable - set(trained_modules(payload)))
+    if untrained:
+        warnings.warn(f"{checkpoint}: no stage up to {payload['stage']!r} trained the filter's {', '.join(untrained)}; "
+                      "give load(..., recipe=) the recipe of the model it is (e.g. the per-frame one)", stacklevel=2)
     return OnlineFilter(model, recipe, K, decode_stages=decode_stages)

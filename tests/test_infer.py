@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import warnings
 
 import cv2
 import numpy as np
@@ -191,6 +192,18 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
     with pytest.raises(FilterkitError, match=r"the filter does not run on frames of 8x8 \(a state grid of 1x1\)"):
         small.step(frame[:, :8, :8])  # found at the first frame, not the second
     assert small.state is None
+
+
+def test_an_earlier_stages_checkpoint_warns_of_the_modules_it_did_not_train(workspace):
+    """The tiny checkpoints are of stage 1: the full filter's update gate and flow decoder are as initialised."""
+    with pytest.warns(UserWarning, match=r"filter.pt: no stage up to 'random' trained the filter's feature_fusion, "
+                                         r"residual_flow_decoder; give load\(..., recipe=\)"):
+        load(workspace["filter"], intrinsics=workspace["K"], device="cpu")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        per_frame = load(workspace["filter"], intrinsics=workspace["K"], device="cpu",
+                         recipe=workspace["root"] / "per_frame.yaml")
+    assert not per_frame.model.predict_steps and per_frame.step(workspace["images"][0]).logits.shape == (1, 19, H, W)
 
 
 def test_argument_parsers(capsys):
