@@ -15,6 +15,15 @@ from pathlib import Path
 class FilterkitError(Exception):
     """Base class of the errors filterkit reports to its users."""
 
+    def user_message(self) -> str:
+        """The message, without the worker's traceback that a DataLoader worker process puts before it when it
+        raises the error again in the main process."""
+        text = str(self)
+        marker = f"{type(self).__module__}.{type(self).__qualname__}: "
+        if "\nOriginal Traceback" in text and marker in text:  # what came before it, e.g. the stage, is kept
+            return text.split("Caught ", 1)[0] + text.rsplit(marker, 1)[1].rstrip()
+        return text
+
 
 @dataclass(frozen=True)
 class RecipeIssue:

@@ -95,7 +95,7 @@ def reproduce(out: Path, *, ablations: bool = False, recipes: Path = RECIPES, lo
     }
     write_text_atomic(out / "results.json", json.dumps(summary, indent=2))
     table = markdown_table(results)
-    write_text_atomic(out / "results.md", _report(table, summary))
+    write_text_atomic(out / "results.md", _report(table, summary, loaded[FILTER].data.dataset.name))
     log(table)
     for warning in summary["warnings"]:
         log(f"reproduce: warning: {warning}")
@@ -123,10 +123,10 @@ def stage1_warnings(results: dict[str, Any]) -> list[str]:
             f"reliably stage 1 locks in\"); train again with another seed"]
 
 
-def _report(table: str, summary: dict[str, Any]) -> str:
+def _report(table: str, summary: dict[str, Any], dataset: str) -> str:
     times = "\n".join(f"* {name}: " + ", ".join(f"{stage} {s:.0f} s" for stage, s in model["stage_wall_time_s"].items())
                       for name, model in summary["models"].items() if model["stage_wall_time_s"])
-    return (f"# MCDS-VSS on synthetic scenes\n\n{table}\n\n"
+    return (f"# MCDS-VSS on the {dataset} data\n\n{table}\n\n"
             f"Columns: {', '.join(SUMMARY_COLUMNS)}; mIoU and the TCs in percent on the {summary['split']} split "
             f"({summary['sequences']} sequences, {summary['frames']} frames). Rows in italics are reference "
             f"predictors.\n\nWall time per stage:\n{times}\n* evaluation: {summary['wall_time_s']['evaluation']:.0f} s"

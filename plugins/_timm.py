@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Annotated
 
 import timm
+from timm.models import load_state_dict
 from pydantic import AfterValidator
 from torch import nn
 
@@ -38,7 +39,7 @@ def create_features(model: str, weights: Path | None, *, field: str, **kwargs) -
         **kwargs: passed to ``timm.create_model`` (``out_indices``, ``output_stride``, ...).
 
     Raises:
-        CheckpointError: ``weights`` is given but is not a file.
+        CheckpointError: ``weights`` is given but is not a file, cannot be read, or lacks weights of the model.
     """
     if weights is None:
         return timm.create_model(model, pretrained=False, features_only=True, **kwargs)
@@ -46,8 +47,21 @@ def create_features(model: str, weights: Path | None, *, field: str, **kwargs) -
     if not path.is_file():
         raise CheckpointError(f"{field}: weights file {str(path)!r} does not exist (download the timm weights of "
                               f"{model!r} once and give their local path, or set it to null for random init)")
-    return timm.create_model(model, pretrained=True, features_only=True,
-                             pretrained_cfg_overlay={"file": str(path)}, **kwargs)
+    try:
+        state = load_state_dict(str(path))
+        network = timm.create_model(model, pretrained=True, features_only=True,
+                                    pretrained_cfg_overlay={"file": str(path)}, **kwargs)
+    except Exception as exc:  # not a state dict, or one timm cannot load into the model
+        raise CheckpointError(f"{field}: {str(path)!r} cannot be read as the weights of the timm model {model!r} "
+                              f"({type(exc).__name__}: {exc})") from exc
+    # timm loads a features_only model non-strictly: weights of another model (or prefixed keys) would be ignored
+    expected = [k for k in network.state_dict() if not k.endswith("num_batches_tracked")]
+    missing = [k for k in expected if k not in state]
+    if missing:
+        raise CheckpointError(f"{field}: {str(path)!r} holds no weights for {len(missing)} of the {len(expected)} "
+                              f"tensors of the timm model {model!r} (e.g. {missing[0]!r}; the file's keys begin with "
+                              f"{next(iter(state), None)!r}): not the weights of this model")
+    return network
 
 
 def output_positions(features: nn.Module, levels: tuple[int, ...], name: str) -> tuple[int, ...]:

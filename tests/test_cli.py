@@ -8,8 +8,10 @@ import subprocess
 import sys
 
 import pytest
+import torch
 
 from filterkit.cli import build_parser, main
+from filterkit.errors import DataError
 from tests.conftest import REPO, TOY_RECIPE
 
 
@@ -114,3 +116,20 @@ def test_summary_sets_the_counts_beside_the_papers(capsys):
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].split() == ["module", "parameters", "paper", "ours", "/", "paper"]
     assert lines[-1].split()[0] == "total" and 0.95 < float(lines[-1].split()[-1]) < 1.05
+
+
+def test_an_error_raised_in_a_dataloader_worker_is_reported_without_its_traceback():
+    class Broken(torch.utils.data.Dataset):
+        def __len__(self):
+            return 1
+
+        def __getitem__(self, index):
+            raise DataError("label image of size (1024, 2048) for a frame of size (128, 256): y.png")
+
+    with pytest.raises(DataError) as error:
+        next(iter(torch.utils.data.DataLoader(Broken(), num_workers=1)))
+    assert "Original Traceback" in str(error.value)  # torch's re-raise in the main process
+    assert error.value.user_message() == "label image of size (1024, 2048) for a frame of size (128, 256): y.png"
+    wrapped = DataError(f"stage 1 'geometry': {error.value}")
+    assert wrapped.user_message() == "stage 1 'geometry': label image of size (1024, 2048) for a frame of size " \
+                                     "(128, 256): y.png"

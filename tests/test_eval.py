@@ -8,9 +8,11 @@ import json
 import re
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 import torch
 import yaml
+from PIL import Image
 from tiny_checkpoints import PER_FRAME, one_thread, save_checkpoint, write_recipe
 
 from filterkit.api import load_model
@@ -175,6 +177,31 @@ def test_tc_with_ground_truth_the_data_lack_is_refused_at_its_field(evaluated):
     with pytest.raises(RecipeError, match=r"eval.flow_teacher: flow teacher ground_truth \(flow\) needs clips with "
                                           r"ground-truth flow; this dataset gives none \(use opencv_dis or raft\)"):
         tc_teacher(spec, dataclasses.replace(clip, flow=None))  # a video of one's own
+
+
+def test_labels_on_the_first_frame_only_are_noted(evaluated, tmp_path):
+    """A video labelled at its first frame: the filter has no history there, so mIoU scores no filtering."""
+    frames, labels = tmp_path / "video", tmp_path / "labels"
+    frames.mkdir(), labels.mkdir()
+    for i in range(4):
+        Image.fromarray(np.full((64, 128, 3), 40 * i, np.uint8)).save(frames / f"frame_{i}.png")
+    Image.fromarray(np.zeros((64, 128), np.uint8)).save(labels / "frame_0.png")
+    data = {"dataset": {"name": "frames", "args": {"path": str(frames), "labels": str(labels),
+                                                    "intrinsics": [141.0, 141.0, 63.5, 31.5]}},
+            "train_split": "train", "val_split": "train"}
+    recipe = write_recipe(tmp_path, "video", data=data, eval={"split": "train", "frames": [0, 1, 2, 3], "panels": 0,
+                                                              "flow_teacher": {"name": "opencv_dis"}})
+    notes = []
+    evaluate(recipe, [evaluated["filter"]], out=tmp_path / "out", device="cpu", progress=False, log=notes.append)
+    assert any("the labelled frame is the first of its sequence (eval.frames [0, 1, 2, 3])" in n for n in notes)
+    assert not any("first of its sequence" in n for n in evaluated_notes(evaluated, tmp_path))
+
+
+def evaluated_notes(evaluated, tmp_path) -> list[str]:
+    notes = []
+    evaluate(evaluated["recipe"], [evaluated["filter"]], out=tmp_path / "again", device="cpu", progress=False,
+             log=notes.append, layout_frames=2)
+    return notes
 
 
 def test_model_names_from_run_folders(tmp_path):

@@ -179,10 +179,19 @@ class CityscapesSequences(RecordedClips):
         return self._folder("gtFine", snippet.city) / f"{snippet.name}_gtFine_{kind}.png"
 
     def _read_labels(self, snippet: Snippet, size: tuple[int, int]) -> torch.Tensor:
-        train_ids = self.label_path(snippet, "labelTrainIds")
-        if self.args.labels == "trainIds" and train_ids.is_file():
-            return read_train_ids(train_ids, size, "trainIds")
-        return read_train_ids(self.label_path(snippet, "labelIds"), size, "labelIds")
+        """The annotated frame's train ids at ``size``, the frames' stored size: labels at the camera's 1024x2048
+        beside downsampled frames are downsampled by nearest neighbour, the id at each output pixel's centre (as the
+        frames' intrinsics are scaled, by the pixel-area model)."""
+        path, label_format = self.label_path(snippet, "labelTrainIds"), "trainIds"
+        if self.args.labels != "trainIds" or not path.is_file():
+            path, label_format = self.label_path(snippet, "labelIds"), "labelIds"
+        stored = read_train_ids(path, None, label_format)
+        if tuple(stored.shape) == tuple(size):
+            return stored
+        if tuple(stored.shape) != CAMERA_SIZE:
+            raise DataError(f"label image of size {tuple(stored.shape)} for frames of size {tuple(size)} (or of "
+                            f"{CAMERA_SIZE[0]}x{CAMERA_SIZE[1]}, the camera's): {path}")
+        return torch.nn.functional.interpolate(stored[None, None].float(), size=size, mode="nearest-exact")[0, 0].long()
 
     def _find_snippets(self) -> list[Snippet]:
         kinds = {"camera": "*_camera.json"}
@@ -191,6 +200,8 @@ class CityscapesSequences(RecordedClips):
         snippets = set()
         for kind, pattern in kinds.items():
             for path in self._folder(kind).glob(f"*/{pattern}"):
+                if path.name.startswith(".") or path.parent.name.startswith((".", "__")):
+                    continue  # macOS's "._" resource forks and "__MACOSX" folders of an unzipped copy
                 match = _STEM.match(path.name)
                 if match:
                     snippets.add(Snippet(match["city"], int(match["seq"]), int(match["frame"])))

@@ -126,6 +126,9 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
     meters = {name: ModelMeters(r.model.num_classes, *depth_range, tc_options)
               for name, (_, r, _) in zip(names, models)}
     first = collate_clips([dataset[0]])
+    if first.label_mask[0].nonzero().flatten().tolist() == [0]:
+        log(f"eval: the labelled frame is the first of its sequence (eval.frames {spec.frames}), where a filter has "
+            "no history yet, so mIoU scores no filtering: give eval.frames offsets before the labelled one")
     try:
         teacher, teacher_name = tc_teacher(spec.flow_teacher, first)
     except RecipeError as exc:

@@ -95,6 +95,9 @@ stages:
 
 eval:
   split: val
+  # the whole snippet around its annotated frame (offset 0): the label is frame 20 of 30, with 19 frames of history
+  frames: [-19, -18, -17, -16, -15, -14, -13, -12, -11, -10, -9, -8, -7, -6, -5, -4, -3, -2, -1, 0, 1, 2, 3, 4, 5, 6,
+           7, 8, 9, 10]
   flow_teacher:
     name: raft
     args: {model: raft_large, weights: weights/raft_large_C_T_SKHT_V2-ff5fadd5.pth}

@@ -126,6 +126,28 @@ def test_train_ids_are_preferred_and_label_ids_are_the_fallback(tmp_path, tree):
     assert dataset(only_ids, (0,))[0].labels[0, 0, :: W // 8].tolist() == list(TRAIN_IDS)
 
 
+def test_full_size_labels_beside_downsampled_frames_are_downsampled_at_pixel_centres(tmp_path):
+    root = make_tree(tmp_path, snippets=SNIPPETS[:1])
+    label = root / "gtFine/train/aachen/aachen_000000_000019_gtFine_labelTrainIds.png"
+    full = np.full((H * SCALE, W * SCALE), 255, np.uint8)  # the official gtFine at 1024x2048
+    full[SCALE // 2 :: SCALE, SCALE // 2 :: SCALE] = 7  # the centre pixel of each 32x32 block is a sign
+    write_png(label, full)
+    labels = dataset(root, (0,))[0].labels[0]
+    assert labels.shape == (H, W) and (labels == 7).all()
+    write_png(label, np.zeros((H * 2, W * 2), np.uint8))  # neither the frames' size nor the camera's
+    with pytest.raises(DataError, match=rf"label image of size \({2 * H}, {2 * W}\) for frames of size \({H}, {W}\)"):
+        dataset(root, (0,))[0]
+
+
+def test_macos_copies_of_files_are_no_snippets(tmp_path):
+    root = make_tree(tmp_path, snippets=SNIPPETS[:1])
+    camera = root / "camera/train/aachen"
+    (camera / "._aachen_000000_000019_camera.json").write_bytes(b"\x00\x05\x16\x07")  # an AppleDouble fork
+    (root / "camera/train/__MACOSX").mkdir()
+    (root / "camera/train/__MACOSX/aachen_000001_000019_camera.json").write_text("{}")
+    assert len(dataset(root, (0,))) == 1
+
+
 def test_labels_none_needs_no_gtfine(tmp_path):
     root = make_tree(tmp_path, labels="none", snippets=SNIPPETS[:1])
     clip = dataset(root, (0, 1), labels="none")[0]

@@ -92,6 +92,20 @@ def test_weights_come_from_a_local_file(tmp_path):
     assert not torch.equal(fresh.backbone.conv1[0].weight, reference.conv1[0].weight)
 
 
+def test_weights_of_another_model_or_no_weights_file_are_clear_errors(tmp_path):
+    prefixed = tmp_path / "prefixed.pth"  # a training framework's keys: timm would load none of them, silently
+    torch.save({f"encoder.{k}": v for k, v in timm.create_model("resnet10t").state_dict().items()}, prefixed)
+    with pytest.raises(CheckpointError, match=r"model.backbone.args.weights: '.*prefixed.pth' holds no weights for "
+                                              r"\d+ of the \d+ tensors of the timm model 'resnet10t' \(e.g. 'conv1.0."
+                                              r"weight'; the file's keys begin with 'encoder.conv1.0.weight'\)"):
+        build("backbones", "deeplabv3plus", {"model": "resnet10t", "weights": prefixed, "aspp_channels": 8})
+    junk = tmp_path / "junk.pth"
+    junk.write_text("junk")
+    with pytest.raises(CheckpointError, match=r"model.backbone.args.weights: '.*junk.pth' cannot be read as the "
+                                              r"weights of the timm model 'resnet10t'"):
+        build("backbones", "deeplabv3plus", {"model": "resnet10t", "weights": junk, "aspp_channels": 8})
+
+
 def test_a_missing_weights_file_is_a_clear_error(tmp_path):
     with pytest.raises(CheckpointError, match=r"model.backbone.args.weights: weights file '.*nowhere.pth' does not "
                                               r"exist"):
