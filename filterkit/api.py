@@ -12,6 +12,7 @@ Example::
 
 from __future__ import annotations
 
+import numbers
 import warnings
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,10 @@ from filterkit.filter.state import FilterState, StepOutputs
 from filterkit.recipe.load import load_recipe, validate_recipe
 from filterkit.train.checkpoint import check_compatible, load_trained_modules, read_checkpoint, trained_modules
 from filterkit.train.distributed import pick_device
+
+
+class OnlineInputError(FilterkitError, ValueError):
+    """A frame, intrinsics or frame size the online filter cannot filter (a ``ValueError`` too, as it was)."""
 
 
 #: a camera's intrinsics in pixels: ``(fx, fy, cx, cy)`` or a ``(3, 3)`` matrix
@@ -87,6 +92,10 @@ def needs_intrinsics(model: nn.Module) -> bool:
     return any("depth_decoder" in step.requires or "pose_head" in step.requires for step in model.predict_steps)
 
 
+#: how far outside [0, 1] a frame's values may lie (an antialiased resize overshoots by a few float32 steps)
+RANGE_TOLERANCE = 1e-3
+
+
 def as_frame(frame: Tensor | np.ndarray) -> Tensor:
     """A frame as a ``(1, 3, H, W)`` float32 tensor in ``[0, 1]``.
 
@@ -95,44 +104,47 @@ def as_frame(frame: Tensor | np.ndarray) -> Tensor:
             uint8 RGB array.
 
     Raises:
-        FilterkitError: anything else, a value outside ``[0, 1]`` (a frame in ``[0, 255]``) or not finite.
+        OnlineInputError: anything else, a value outside ``[0, 1]`` (a frame in ``[0, 255]``; by more than
+            :data:`RANGE_TOLERANCE`, the overshoot of an antialiased resize, which is clamped) or not finite.
     """
     if isinstance(frame, np.ndarray):
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
-            raise FilterkitError(f"frame: expected an (H, W, 3) uint8 RGB array, got {frame.shape} {frame.dtype}")
+            raise OnlineInputError(f"frame: expected an (H, W, 3) uint8 RGB array, got {frame.shape} {frame.dtype}")
         return torch.from_numpy(np.ascontiguousarray(frame)).permute(2, 0, 1)[None].float() / 255.0
     if not isinstance(frame, Tensor):
-        raise FilterkitError(f"frame: expected a torch tensor or a numpy array, got {type(frame).__name__}")
+        raise OnlineInputError(f"frame: expected a torch tensor or a numpy array, got {type(frame).__name__}")
     if frame.dim() == 3:
         frame = frame[None]
     if frame.dim() != 4 or frame.shape[:2] != (1, 3) or not frame.is_floating_point():
-        raise FilterkitError(f"frame: expected a float (3, H, W) or (1, 3, H, W) tensor, got {tuple(frame.shape)} "
-                             f"{frame.dtype}")
+        raise OnlineInputError(f"frame: expected a float (3, H, W) or (1, 3, H, W) tensor, got {tuple(frame.shape)} "
+                               f"{frame.dtype}")
     frame = frame.float()
     if not bool(torch.isfinite(frame).all()):
-        raise FilterkitError("frame: holds values that are not finite (NaN or infinite)")
+        raise OnlineInputError("frame: holds values that are not finite (NaN or infinite)")
     low, high = frame.aminmax()
-    if low < 0 or high > 1:
-        raise FilterkitError(f"frame: expected values in [0, 1], got [{low.item():g}, {high.item():g}] (a frame in "
-                             "[0, 255] is divided by 255 first)")
-    return frame
+    if low < -RANGE_TOLERANCE or high > 1 + RANGE_TOLERANCE:
+        raise OnlineInputError(f"frame: expected values in [0, 1], got [{low.item():.7g}, {high.item():.7g}] (a frame "
+                               "in [0, 255] is divided by 255 first)")
+    return frame.clamp(0.0, 1.0)
 
 
 def camera_matrix(K: tuple[float, float, float, float] | Tensor | np.ndarray) -> Tensor:
     """``(1, 3, 3)`` float32 intrinsics from ``(fx, fy, cx, cy)`` or a ``(3, 3)`` (or ``(1, 3, 3)``) matrix.
 
     Raises:
-        FilterkitError: neither, or not a pinhole camera (:func:`~filterkit.data.io.check_intrinsics`).
+        OnlineInputError: neither (four numbers may be a sequence, an array or a tensor).
+        DataError: not a pinhole camera (:func:`~filterkit.data.io.check_intrinsics`).
     """
-    if isinstance(K, np.ndarray | Tensor):
-        matrix = torch.as_tensor(K, dtype=torch.float32).cpu()
-        if matrix.numel() != 9:
-            raise FilterkitError(f"intrinsics: expected a (3, 3) matrix in pixels, got shape {tuple(matrix.shape)}")
-        matrix = matrix.reshape(3, 3)
-    elif isinstance(K, tuple | list) and len(K) == 4 and all(isinstance(v, int | float) for v in K):
-        matrix = intrinsics_matrix(*K)
+    values = torch.as_tensor(K, dtype=torch.float32).cpu() if isinstance(K, np.ndarray | Tensor) else None
+    if values is not None and values.numel() == 9:
+        matrix = values.reshape(3, 3)
+    elif values is not None and values.shape == (4,):
+        matrix = intrinsics_matrix(*values.tolist())
+    elif isinstance(K, tuple | list) and len(K) == 4 and all(isinstance(v, numbers.Real) for v in K):
+        matrix = intrinsics_matrix(*map(float, K))
     else:
-        raise FilterkitError(f"intrinsics: expected (fx, fy, cx, cy) or a (3, 3) matrix in pixels, got {K!r}")
+        got = f"shape {tuple(values.shape)}" if values is not None else repr(K)
+        raise OnlineInputError(f"intrinsics: expected (fx, fy, cx, cy) or a (3, 3) matrix in pixels, got {got}")
     return check_intrinsics(matrix, "intrinsics")[None]
 
 
@@ -164,8 +176,8 @@ class OnlineFilter:
         K = self.K if K is None else camera_matrix(K)
         if K is None:
             if needs_intrinsics(self.model):
-                raise FilterkitError("this filter warps with depth and ego-motion and needs the camera intrinsics: "
-                                     "give filterkit.load(..., intrinsics=(fx, fy, cx, cy)) or step(frame, K=...)")
+                raise OnlineInputError("this filter warps with depth and ego-motion and needs the camera intrinsics: "
+                                       "give filterkit.load(..., intrinsics=(fx, fy, cx, cy)) or step(frame, K=...)")
             H, W = size  # unused by the filter's steps; any pinhole will do
             K = intrinsics_matrix(W, W, (W - 1) / 2, (H - 1) / 2)[None]
         return K.to(self.device)
@@ -187,34 +199,36 @@ class OnlineFilter:
             ``residual_flow``, ``update_gate`` at the state stride, None on the first frame).
 
         Raises:
-            FilterkitError: a frame or intrinsics of another form (:func:`as_frame`, :func:`camera_matrix`), a frame
-                of another size than the video's first, or a first frame the filter cannot run on.
+            OnlineInputError: a frame or intrinsics of another form (:func:`as_frame`, :func:`camera_matrix`), a
+                frame of another size than the video's first, or a first frame the filter cannot run on.
+            DataError: intrinsics that are no pinhole camera.
         """
         x = as_frame(frame).to(self.device)
         size = tuple(x.shape[-2:])
         if self.state is not None and size != self.size:
-            raise FilterkitError(f"frame: {size[0]}x{size[1]}, but this video's frames are "
-                                 f"{self.size[0]}x{self.size[1]}; call reset() before the frames of another video")
+            raise OnlineInputError(f"frame: {size[0]}x{size[1]}, but this video's frames are "
+                                   f"{self.size[0]}x{self.size[1]}; call reset() before the frames of another video")
         K = self._intrinsics(K, size)
         if self.state is None:
-            out, state = self.model.init(x, K)
-            self._check_runs_on(x, K, state)
-            self.state, self.size = state, size
+            out, self.state = self._first(x, K)
+            self.size = size
         else:
             out, self.state = self.model.step(x, K, self.state, decode_propagated=self.decode_stages,
                                               decode_ego=self.decode_stages)
         return out
 
-    def _check_runs_on(self, x: Tensor, K: Tensor, state: FilterState) -> None:
-        H, W = x.shape[-2:]
+    def _first(self, x: Tensor, K: Tensor) -> tuple[StepOutputs, FilterState]:
+        """``init`` on the video's first frame, and one step on it that checks the filter runs on its size."""
         try:
+            out, state = self.model.init(x, K)
             self.model.step(x, K, state, decode_propagated=False)
         except FilterkitError:
             raise
-        except Exception as error:  # a plugin's own: a padding wider than the grid, a pyramid level of no pixel...
-            h, w = state.scene.shape[-2:]
-            raise FilterkitError(f"frame: the filter does not run on frames of {H}x{W} (a state grid of {h}x{w}): "
-                                 f"{type(error).__name__}: {error}") from error
+        except Exception as error:  # the stride, or a plugin's own: a padding wider than the grid, an empty level...
+            (H, W), stride = x.shape[-2:], self.model.stride
+            raise OnlineInputError(f"frame: the filter does not run on frames of {H}x{W} (a state grid of "
+                                   f"{H // stride}x{W // stride}): {type(error).__name__}: {error}") from error
+        return out, state
 
 
 def load(checkpoint: str | Path, *, intrinsics: Intrinsics | None = None, device: str = "auto",

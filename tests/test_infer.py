@@ -152,8 +152,9 @@ def test_load_api_steps_frame_by_frame(workspace):
         online.step(workspace["images"][0][:, : H // 2])  # another video's frames, without reset()
     online.reset()
     assert online.step(workspace["images"][0][:, : H // 2]).pose is None
-    with pytest.raises(FilterkitError, match=r"intrinsics: expected a \(3, 3\) matrix in pixels, got shape \(4,\)"):
-        load(workspace["filter"], intrinsics=torch.tensor([100.0, 100.0, 63.5, 31.5]), device="cpu")
+    with pytest.raises(FilterkitError, match=r"intrinsics: expected \(fx, fy, cx, cy\) or a \(3, 3\) matrix in "
+                                             r"pixels, got shape \(2, 3\)"):
+        load(workspace["filter"], intrinsics=torch.ones(2, 3), device="cpu")
     with pytest.raises(FilterkitError, match=r"intrinsics: expected \(fx, fy, cx, cy\) or a \(3, 3\) matrix .*\(1, 2"):
         load(workspace["filter"], intrinsics=(1, 2, 3), device="cpu")
 
@@ -179,18 +180,27 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
             online.step(frame, K=bad)
     with pytest.raises(FilterkitError, match="device: expected one of auto, cpu, cuda, got 'gpu'"):
         load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="gpu")
-    # the same frame as float64, the camera as a (3, 3) numpy matrix or tensor: the same outputs
+    # the same frame as float64 or overshooting [0, 1] by an antialiased resize's rounding, the camera as a (3, 3)
+    # matrix or as four numpy numbers: the same outputs
     matrix = workspace["K"].double().numpy()
+    white = frame.clone()
+    white[:, 0, 0] = 1.0
+    overshoot = white.clone()
+    overshoot[:, 0, 0] = 1 + 2.4e-7
+    four = np.array([fx, fy, cx, cy], np.float32)
     reference = load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="cpu")
-    for given, camera in [(frame.double(), None), (frame, matrix), (frame, torch.from_numpy(matrix))]:
+    for given, first, camera in [(frame.double(), frame, None), (overshoot, white, None), (frame, frame, matrix),
+                                 (frame, frame, torch.from_numpy(matrix)), (frame, frame, four),
+                                 (frame, frame, tuple(four))]:
         online.reset(), reference.reset()
-        for image in workspace["images"][:2]:
-            expected = reference.step(image)
-            out = online.step(given if image is workspace["images"][0] else image, K=camera)
+        expected, out = reference.step(first), online.step(given, K=camera)
+        expected, out = reference.step(workspace["images"][1]), online.step(workspace["images"][1], K=camera)
         torch.testing.assert_close(out.logits, expected.logits)
     small = load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="cpu")
-    with pytest.raises(FilterkitError, match=r"the filter does not run on frames of 8x8 \(a state grid of 1x1\)"):
+    with pytest.raises(ValueError, match=r"the filter does not run on frames of 8x8 \(a state grid of 1x1\)"):
         small.step(frame[:, :8, :8])  # found at the first frame, not the second
+    with pytest.raises(FilterkitError, match=r"frames of 60x124 .*divisible by the filter's stride 8"):
+        small.step(frame[:, :60, :124])
     assert small.state is None
 
 

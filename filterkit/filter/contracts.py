@@ -72,6 +72,12 @@ def check_flow(head: nn.Module, flow: object, source: Tensor) -> Tensor:
     return flow
 
 
+def check_state(part: nn.Module, role: str, state: object, given: Tensor) -> Tensor:
+    """``state`` if it has the shape (and a dtype) of the state ``given`` to the part (a predict step, a fusion)."""
+    _check_tensor(_name(part, role), "a scene state", state, tuple(given.shape), given)
+    return state
+
+
 def check_feature_info(encoder: nn.Module) -> FeatureInfo:
     """``encoder.feature_info`` if it is a :class:`FeatureInfo` with one stride per skip."""
     info = getattr(encoder, "feature_info", None)

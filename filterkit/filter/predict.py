@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor, nn
 
-from filterkit.filter.contracts import PluginOutputError
+from filterkit.filter.contracts import PluginOutputError, check_state
 from filterkit.filter.state import INTERMEDIATES, Features, FilterState
 
 if TYPE_CHECKING:
@@ -129,10 +129,7 @@ def run_predict_steps(
         if unknown:
             raise PluginOutputError(f"predict step {type(step).__name__} reported unknown intermediates "
                                     f"{sorted(unknown)}; known: {sorted(INTERMEDIATES)}")
-        if result.scene.shape != p.scene.shape:
-            raise PluginOutputError(f"predict step {type(step).__name__} returned a scene state of shape "
-                                    f"{tuple(result.scene.shape)}, expected that of the state it moved, "
-                                    f"{tuple(p.scene.shape)}")
+        check_state(step, "predict step", result.scene, p.scene)
         intermediates.update(result.intermediates)
         camera = p.camera if result.camera is None else result.camera
         p = Prediction(p.previous, p.features, p.K, result.scene, camera, (*p.moves, result.move))

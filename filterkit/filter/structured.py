@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from filterkit.errors import FilterkitError
-from filterkit.filter.contracts import PluginOutputError, check_features, check_flow, check_pose
+from filterkit.filter.contracts import PluginOutputError, check_features, check_flow, check_pose, check_state
 from filterkit.filter.fuse import Fusion
 from filterkit.filter.interfaces import DepthHead, FlowHead, ImageEncoder, PoseHead, SegmentationHead
 from filterkit.filter.predict import Move, Prediction, PredictStep, apply_moves, run_predict_steps
@@ -56,6 +56,8 @@ def running_statistics_kept(module: nn.Module):
 
 #: Recipe key of each optional filter part, for the messages of a filter that lacks one.
 RECIPE_KEYS = {"depth_decoder": "depth_head", "pose_head": "pose_head", "residual_flow_decoder": "flow_head"}
+#: The parts every filter has.
+ALWAYS_PRESENT = ("image_encoder", "segmentation_decoder", "feature_fusion")
 
 
 class StructuredFilter(nn.Module):
@@ -113,9 +115,9 @@ class StructuredFilter(nn.Module):
         self.skip_memory = skip_memory if self.predict_steps else 0.0  # nothing moves the skips without steps
         for step in self.predict_steps:
             for part in step.requires:
-                if part not in RECIPE_KEYS:
+                if part not in (*RECIPE_KEYS, *ALWAYS_PRESENT):
                     raise FilterkitError(f"model.predict: step {type(step).__name__} requires {part!r}, which is no "
-                                         f"part of a filter; PredictStep.requires names parts of {sorted(RECIPE_KEYS)}")
+                                         f"part of a filter; its parts: {', '.join((*RECIPE_KEYS, *ALWAYS_PRESENT))}")
                 if getattr(self, part) is None:
                     raise FilterkitError(f"model.predict: step {type(step).__name__} needs the filter's {part}; "
                                          f"add model.{RECIPE_KEYS[part]} to the recipe")
@@ -237,9 +239,7 @@ class StructuredFilter(nn.Module):
         if unknown:
             raise PluginOutputError(f"fusion {type(self.feature_fusion).__name__} reported unknown intermediates "
                                     f"{sorted(unknown)}; known: {sorted(INTERMEDIATES)}")
-        if fused.state.shape != features.h.shape:
-            raise PluginOutputError(f"fusion {type(self.feature_fusion).__name__} returned a state of shape "
-                                    f"{tuple(fused.state.shape)}, expected that of h_t, {tuple(features.h.shape)}")
+        check_state(self.feature_fusion, "fusion", fused.state, features.h)
         decoded = features if skips is None else replace(features, skips=skips)
         out = StepOutputs(
             logits=self.decode_segmentation(fused.state, decoded) if decode_segmentation else None,  # D_seg(s_t, k_t)

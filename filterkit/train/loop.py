@@ -99,6 +99,17 @@ def _fit_stage(run: Run, model: nn.Module, index: int) -> tuple[int, Freezing]:
     return per_rank, freezing
 
 
+@contextlib.contextmanager
+def _named_stage_data(run: Run, index: int) -> Iterator[None]:
+    """A :class:`DataError` of the stage's training data, said with the stage, its frames, batch and split."""
+    spec = run.recipe.stages[index]
+    try:
+        yield
+    except DataError as exc:
+        raise DataError(f"stage {index + 1} {spec.name!r} (stages.{index}: frames {spec.frames}, batch_size "
+                        f"{spec.batch_size}) on data.train_split {run.recipe.data.train_split!r}: {exc}") from exc
+
+
 def check_stages(run: Run, model: nn.Module, indices: list[int]) -> None:
     """The checks of every stage of a run before the first trains, so that a later stage's mistake is not found
     hours into the run (each stage freezes the model again when it starts): those that need no data, and that a
@@ -115,7 +126,9 @@ def check_stages(run: Run, model: nn.Module, indices: list[int]) -> None:
         if teacher is None or not getattr(teacher, "needs_clip", False):
             continue
         data = run.recipe.data
-        missing = missing_ground_truth(teacher, build_dataset(data, data.train_split, spec.frames, run.recipe.seed, False)[0])
+        with _named_stage_data(run, index):
+            first = build_dataset(data, data.train_split, spec.frames, run.recipe.seed, augment=False)[0]
+        missing = missing_ground_truth(teacher, first)
         if missing:
             raise RecipeError([RecipeIssue(None, None, f"stages.{index}.flow_teacher", missing)])
 
@@ -138,20 +151,17 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     objective = StageObjective(model, spec, stage_teacher(spec, ctx.device), loc)
     start, tally = 0, spent
     if resume_from is not None:
-        start = restore_stage(model, optimizer, scheduler, resume_from, run, write)
+        start = restore_stage(model, optimizer, scheduler, resume_from, run, index, write)
         tally = Tally.of(resume_from)
         write(f"resuming stage {index + 1} {spec.name!r} at step {start} from {resume_from['path']}")
     else:
         seed_stage(recipe.seed, index, ctx.rank, tally.attempt)
 
     data_seed = stage_data_seed(recipe.seed, index, tally.attempt)
-    try:
+    with _named_stage_data(run, index):
         dataset = run.dataset(recipe.data.train_split, spec.frames, augment=True)
         batches = stage_batches(dataset, dist.sampler(dataset, ctx, seed=data_seed), per_rank, start,
                                 recipe.data.num_workers, data_seed, pin_memory=ctx.device.type == "cuda")
-    except DataError as exc:  # which stage's frames or batch, of which split
-        raise DataError(f"stage {index + 1} {spec.name!r} ({loc}: frames {spec.frames}, batch_size "
-                        f"{spec.batch_size}) on data.train_split {recipe.data.train_split!r}: {exc}") from exc
     first = next(batches)
     paths = trace_gradient_paths(objective, model, first.to(ctx.device))
     check_gradient_paths(paths, freezing.trainable, loc)

@@ -114,8 +114,9 @@ def save_stage(run: Run, model: nn.Module, index: int, step: int, tally: Tally, 
     ckpt.prune_step_checkpoints(folder, 0 if complete else KEEP_STEP_CHECKPOINTS)
 
 
-def restore_stage(model: nn.Module, optimizer, scheduler, payload: dict, run: Run, write) -> int:
-    """Loads a step checkpoint into the model, optimiser and scheduler; returns its step.
+def restore_stage(model: nn.Module, optimizer, scheduler, payload: dict, run: Run, index: int, write) -> int:
+    """Loads a step checkpoint of stage ``index`` (of the recipe as it is now) into the model, optimiser and
+    scheduler; returns its step.
 
     The optimiser's state (Adam's moments) and the schedule's position come from the checkpoint; its
     hyper-parameters (learning rate, weight decay, betas) and the schedule's base rate from the recipe as it is now,
@@ -125,7 +126,7 @@ def restore_stage(model: nn.Module, optimizer, scheduler, payload: dict, run: Ru
         RecipeError: the recipe now gives the stage fewer steps than the checkpoint has trained.
     """
     ckpt.check_compatible(model, payload)
-    index, steps = int(payload["stage_index"]), run.recipe.stages[int(payload["stage_index"])].steps
+    steps = run.recipe.stages[index].steps  # the stage the checkpoint's folder holds, wherever the recipe puts it now
     if int(payload["step"]) > steps:
         raise RecipeError([RecipeIssue(None, None, f"stages.{index}.steps",
                                        f"is {steps}, but {payload['path']} is at step {payload['step']}: give at least "

@@ -80,10 +80,11 @@ def test_a_predict_step_that_requires_no_part_of_a_filter_says_so(recipe, model)
     parts = dict(image_encoder=model.image_encoder, segmentation_decoder=model.segmentation_decoder,
                  feature_fusion=model.feature_fusion, depth_decoder=model.depth_decoder, pose_head=model.pose_head,
                  residual_flow_decoder=model.residual_flow_decoder)
-    with pytest.raises(FilterkitError, match=r"requires 'flow_decoder', which is no part of a filter; "
-                                             r"PredictStep.requires names parts of \['depth_decoder', 'pose_head', "
-                                             r"'residual_flow_decoder'\]"):
+    with pytest.raises(FilterkitError, match=r"requires 'flow_decoder', which is no part of a filter; its parts: "
+                                             r"depth_decoder, pose_head, residual_flow_decoder, image_encoder, "):
         type(model)(predict_steps=[step], num_classes=19, **parts)
+    step.requires = ("residual_flow_decoder", "image_encoder")  # a part every filter has
+    assert type(model)(predict_steps=[step], num_classes=19, **parts).predict_steps[0] is step
 
 
 @pytest.mark.parametrize("broken, match", [
@@ -126,7 +127,16 @@ def test_heads_and_predict_steps_return_what_their_interfaces_promise(model):
 
     model.predict_steps[-1].forward = cropped
     with pytest.raises(PluginOutputError, match=r"predict step \w+ returned a scene state of shape \(1, \d+, 4, 7\), "
-                                                r"expected that of the state it moved, \(1, \d+, 4, 8\)"):
+                                                r"expected \(1, \d+, 4, 8\)"):
+        two_steps(model)
+
+    def half(m, p):
+        result = step(m, p)
+        return PredictResult(result.scene.half(), result.camera, result.intermediates, result.move)
+
+    model.predict_steps[-1].forward = half
+    with pytest.raises(PluginOutputError, match=r"predict step \w+ returned a scene state as torch.float16, expected "
+                                                r"torch.float32"):
         two_steps(model)
     model.predict_steps[-1].forward = step
     two_steps(model)  # the filter as built runs

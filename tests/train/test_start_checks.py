@@ -68,6 +68,10 @@ def test_a_clip_longer_than_the_sequences_names_the_stage(tiny_recipe):
     with pytest.raises(DataError, match=rf"stage 1 '{first.name}' \(stages.0: frames \[-60, 0\], batch_size \d+\) "
                                         r"on data.train_split 'train': offsets \[-60, 0\] span more frames than"):
         train(load_recipe(path), path, stage=1)
+    later = tiny_recipe("later.yaml", stages=[{"name": "residual_flow", "frames": [-60, 0]}])  # its teacher's check
+    with pytest.raises(DataError, match=r"stage 2 'residual_flow' \(stages.1: frames \[-60, 0\], batch_size \d+\) "
+                                        r"on data.train_split 'train': offsets \[-60, 0\] span more frames than"):
+        train(load_recipe(later), later)
 
 
 def test_a_term_the_model_cannot_compute_is_an_error_at_start(tiny_recipe, make_run):
