@@ -135,6 +135,7 @@ def test_missing_intrinsics_is_a_clear_error_only_when_needed(workspace, tmp_pat
               intrinsics=(-60.0, 60.0, 31.5, 15.5))
 
 
+@pytest.mark.filterwarnings("ignore:.*no stage up to:UserWarning")  # the tiny checkpoints are of stage 1
 def test_load_api_steps_frame_by_frame(workspace):
     online = load(workspace["filter"], intrinsics=workspace["K"], device="cpu")
     first = online.step(workspace["images"][0])
@@ -159,6 +160,7 @@ def test_load_api_steps_frame_by_frame(workspace):
         load(workspace["filter"], intrinsics=(1, 2, 3), device="cpu")
 
 
+@pytest.mark.filterwarnings("ignore:.*no stage up to:UserWarning")  # the tiny checkpoints are of stage 1
 def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
     """Frames, intrinsics and devices of another form are errors naming them, before they reach the state."""
     online = load(workspace["filter"], intrinsics=workspace["K"], device="cpu")
