@@ -79,11 +79,13 @@ def _zbuffer(depth: torch.Tensor, M: torch.Tensor, e: torch.Tensor, min_depth: f
         S = M.new_tensor([[1.0, 0.0, 1.5], [0.0, 1.0, 1.5]])
         uv = torch.addcmul((S @ e)[..., None], _affine_in_pixels(S @ M, H, W), depth)
         uv.div_(z)  # where z <= min_depth this may be inf or nan: those points are dropped below
+        uv.nan_to_num_(0.0, W + 1, 0.0)  # as a depth that is not finite leaves them: onto the ring, then dropped
         uv[:, 0].clamp_(0, W + 1)
         uv[:, 1].clamp_(0, H + 1)
         uv.floor_()  # before the sum: whole numbers stay exact in float32 up to 2^24, a fraction beside 2^20 does not
         target = torch.add(uv[:, 0], uv[:, 1], alpha=W + 2).view(B, H * W).long()
-        dropped = (z <= min_depth) | (depth <= min_depth)  # behind or at either camera (a depth of 0: none measured)
+        # behind or at either camera (a depth of 0: none measured), or not finite (NaN compares false)
+        dropped = ~((z > min_depth) & (depth > min_depth) & z.isfinite())
         target.masked_fill_(dropped.view(B, H * W), 0)  # onto the ring's corner
         if z.requires_grad:
             depth_bits = z.view(B, H * W).float().view(torch.int32).long()

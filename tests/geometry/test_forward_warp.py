@@ -278,6 +278,21 @@ def test_pixels_without_depth_are_holes():
     assert valid.sum() == 81 - 9
 
 
+@pytest.mark.parametrize("grad", [False, True])
+def test_points_whose_depth_is_not_finite_are_dropped(grad):
+    """A NaN or infinite depth (a diverged depth head) leaves holes, not an index error, with and without gradient."""
+    src, depth = torch.rand(1, 2, 9, 9), torch.full((1, 1, 9, 9), 3.0)
+    depth[0, 0, 2, 2], depth[0, 0, 4, 5], depth[0, 0, 6, 1] = float("nan"), float("inf"), -float("inf")
+    depth.requires_grad_(grad)
+    warped, valid = forward_warp(src, depth, translation(0.1, 0, 0), pinhole(9, 9, 9.0), fill_cracks=False)
+    finite = depth.detach().nan_to_num(3.0, 3.0, 3.0)
+    expected, expected_valid = forward_warp(src, finite, translation(0.1, 0, 0), pinhole(9, 9, 9.0),
+                                            fill_cracks=False)
+    dropped = expected_valid.sum() - valid.sum()
+    assert torch.isfinite(warped).all() and 1 <= dropped <= 3
+    assert torch.equal(warped * valid, expected * valid)  # where the rest landed, as without them
+
+
 def test_a_source_point_without_depth_does_not_hide_what_the_moved_camera_sees():
     """Depth 0 with the camera moved backwards would give the point the depth t_z: it must not win at the epipole."""
     src, depth = torch.rand(1, 1, 9, 9), torch.full((1, 1, 9, 9), 3.0)
