@@ -110,17 +110,36 @@ def _named_stage_data(run: Run, index: int) -> Iterator[None]:
                         f"{spec.batch_size}) on data.train_split {run.recipe.data.train_split!r}: {exc}") from exc
 
 
+def _check_validation_data(run: Run, index: int) -> None:
+    """Reads the first validation clip of a stage, so that a broken file there fails before training, not after the
+    stage; a split that cannot be built is left to :func:`_validate` (the stage trains and says it did not validate)."""
+    spec, data = run.recipe.stages[index], run.recipe.data
+    try:
+        dataset = build_dataset(data, data.val_split, spec.frames, run.recipe.seed, augment=False)
+    except DataError:
+        return
+    try:
+        if len(dataset):
+            dataset[0]
+    except DataError as exc:
+        raise DataError(f"stage {index + 1} {spec.name!r}: its validation data (data.val_split {data.val_split!r}, "
+                        f"frames {spec.frames}): {exc}") from exc
+
+
 def check_stages(run: Run, model: nn.Module, indices: list[int]) -> None:
     """The checks of every stage of a run before the first trains, so that a later stage's mistake is not found
-    hours into the run (each stage freezes the model again when it starts): those that need no data, and that a
-    flow teacher which reads the clips' ground truth finds it in the first training clip.
+    hours into the run (each stage freezes the model again when it starts): those that need no data, that the first
+    validation clip reads, and that a flow teacher which reads the clips' ground truth finds it in the first training
+    clip.
 
     Raises:
         RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit, or its flow teacher
             needs ground truth the data do not have.
+        DataError: a stage's first validation or (for such a teacher) training clip cannot be read.
     """
     for index in indices:
         _fit_stage(run, model, index)
+        _check_validation_data(run, index)
         spec = run.recipe.stages[index]
         teacher = stage_teacher(spec, torch.device("cpu"))
         if teacher is None or not getattr(teacher, "needs_clip", False):

@@ -11,6 +11,7 @@ import pytest
 import torch
 from PIL import Image
 
+from filterkit.data.synthetic import write_dataset
 from filterkit.errors import DataError, FilterkitError, RecipeError
 from filterkit.recipe.load import load_recipe
 from filterkit.train import objectives
@@ -60,6 +61,20 @@ def test_a_teacher_of_ground_truth_on_data_without_it_is_found_before_the_first_
                                           r"needs clips with ground-truth flow; this dataset gives none"):
         train(load_recipe(path), path)
     assert not (tmp_path / "out" / load_recipe(path).stages[0].name).exists()  # found before stage 1 trained
+
+
+def test_a_broken_validation_file_is_found_before_the_first_stage_trains(tiny_recipe, tmp_path):
+    root = tmp_path / "scenes"
+    for seed in (0, 1000000):  # one training and one validation sequence, as filterkit synth writes them
+        write_dataset(root, sequences=1, frames=8, size=(64, 128), seed=seed)
+    broken = root / "1000000" / "depth" / "000001.npy"
+    broken.write_bytes(b"")  # what a full disk leaves
+    path = tiny_recipe(data={"dataset": {"name": "synthetic", "args": {"root": str(root), "size": [64, 128]}}})
+    stages = load_recipe(path).stages
+    with pytest.raises(DataError, match=rf"stage 1 '{stages[0].name}': its validation data \(data.val_split 'val', "
+                                        rf"frames .*\): {broken}: missing or not a readable .npy file"):
+        train(load_recipe(path), path)
+    assert not (tmp_path / "out" / stages[0].name).exists()
 
 
 def test_a_clip_longer_than_the_sequences_names_the_stage(tiny_recipe):
