@@ -119,16 +119,16 @@ def as_frame(frame: Tensor | np.ndarray) -> Tensor:
         raise OnlineInputError(f"frame: expected a float (3, H, W) or (1, 3, H, W) tensor, got {tuple(frame.shape)} "
                                f"{frame.dtype}")
     frame = frame.float()
-    if not bool(torch.isfinite(frame).all()):
-        raise OnlineInputError("frame: holds values that are not finite (NaN or infinite)")
-    low, high = frame.aminmax()
-    if low < -RANGE_TOLERANCE or high > 1 + RANGE_TOLERANCE:
+    low, high = frame.aminmax()  # NaN where a value is NaN
+    if not bool((low >= -RANGE_TOLERANCE) & (high <= 1 + RANGE_TOLERANCE)):  # one read of the device per frame
+        if not (low.isfinite() and high.isfinite()):
+            raise OnlineInputError("frame: holds values that are not finite (NaN or infinite)")
         raise OnlineInputError(f"frame: expected values in [0, 1], got [{low.item():.7g}, {high.item():.7g}] (a frame "
                                "in [0, 255] is divided by 255 first)")
     return frame.clamp(0.0, 1.0)
 
 
-def camera_matrix(K: tuple[float, float, float, float] | Tensor | np.ndarray) -> Tensor:
+def camera_matrix(K: Intrinsics) -> Tensor:
     """``(1, 3, 3)`` float32 intrinsics from ``(fx, fy, cx, cy)`` or a ``(3, 3)`` (or ``(1, 3, 3)``) matrix.
 
     Raises:

@@ -126,6 +126,19 @@ def _check_validation_data(run: Run, index: int) -> None:
                         f"frames {spec.frames}): {exc}") from exc
 
 
+def _check_teacher_data(run: Run, index: int) -> None:
+    """That the first training clip of a stage whose flow teacher reads ground truth holds what the teacher needs."""
+    spec, data = run.recipe.stages[index], run.recipe.data
+    teacher = stage_teacher(spec, torch.device("cpu"))
+    if teacher is None or not getattr(teacher, "needs_clip", False):
+        return
+    with _named_stage_data(run, index):
+        first = build_dataset(data, data.train_split, spec.frames, run.recipe.seed, augment=False)[0]
+    missing = missing_ground_truth(teacher, first)
+    if missing:
+        raise RecipeError([RecipeIssue(None, None, f"stages.{index}.flow_teacher", missing)])
+
+
 def check_stages(run: Run, model: nn.Module, indices: list[int]) -> None:
     """The checks of every stage of a run before the first trains, so that a later stage's mistake is not found
     hours into the run (each stage freezes the model again when it starts): those that need no data, that the first
@@ -140,16 +153,7 @@ def check_stages(run: Run, model: nn.Module, indices: list[int]) -> None:
     for index in indices:
         _fit_stage(run, model, index)
         _check_validation_data(run, index)
-        spec = run.recipe.stages[index]
-        teacher = stage_teacher(spec, torch.device("cpu"))
-        if teacher is None or not getattr(teacher, "needs_clip", False):
-            continue
-        data = run.recipe.data
-        with _named_stage_data(run, index):
-            first = build_dataset(data, data.train_split, spec.frames, run.recipe.seed, augment=False)[0]
-        missing = missing_ground_truth(teacher, first)
-        if missing:
-            raise RecipeError([RecipeIssue(None, None, f"stages.{index}.flow_teacher", missing)])
+        _check_teacher_data(run, index)
 
 
 def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None, write, spent: Tally = Tally()
