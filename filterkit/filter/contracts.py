@@ -11,7 +11,7 @@ from torch import Tensor, nn
 
 from filterkit.errors import FilterkitError
 from filterkit.filter.interfaces import FeatureInfo
-from filterkit.filter.state import Features
+from filterkit.filter.state import INTERMEDIATES, Features
 
 
 class PluginOutputError(FilterkitError, ValueError):
@@ -76,6 +76,14 @@ def check_state(part: nn.Module, role: str, state: object, given: Tensor) -> Ten
     """``state`` if it has the shape (and a dtype) of the state ``given`` to the part (a predict step, a fusion)."""
     _check_tensor(_name(part, role), "a scene state", state, tuple(given.shape), given)
     return state
+
+
+def check_intermediates(part: nn.Module, role: str, intermediates: dict[str, Tensor]) -> None:
+    """That a predict step or a fusion reports only ``StepOutputs`` fields (:data:`INTERMEDIATES`)."""
+    unknown = set(intermediates) - INTERMEDIATES
+    if unknown:
+        raise PluginOutputError(f"{_name(part, role)} reported unknown intermediates {sorted(unknown)}; known: "
+                                f"{sorted(INTERMEDIATES)}")
 
 
 def check_feature_info(encoder: nn.Module) -> FeatureInfo:

@@ -20,8 +20,8 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor, nn
 
-from filterkit.filter.contracts import PluginOutputError, check_state
-from filterkit.filter.state import INTERMEDIATES, Features, FilterState
+from filterkit.filter.contracts import check_intermediates, check_state
+from filterkit.filter.state import Features, FilterState
 
 if TYPE_CHECKING:
     from filterkit.filter.structured import StructuredFilter
@@ -125,10 +125,7 @@ def run_predict_steps(
     intermediates: dict[str, Tensor] = {}
     for step in steps:
         result = step(model, p)
-        unknown = set(result.intermediates) - INTERMEDIATES
-        if unknown:
-            raise PluginOutputError(f"predict step {type(step).__name__} reported unknown intermediates "
-                                    f"{sorted(unknown)}; known: {sorted(INTERMEDIATES)}")
+        check_intermediates(step, "predict step", result.intermediates)
         check_state(step, "predict step", result.scene, p.scene)
         intermediates.update(result.intermediates)
         camera = p.camera if result.camera is None else result.camera

@@ -30,11 +30,11 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from filterkit.errors import FilterkitError
-from filterkit.filter.contracts import PluginOutputError, check_features, check_flow, check_pose, check_state
+from filterkit.filter.contracts import check_features, check_flow, check_intermediates, check_pose, check_state
 from filterkit.filter.fuse import Fusion
 from filterkit.filter.interfaces import DepthHead, FlowHead, ImageEncoder, PoseHead, SegmentationHead
 from filterkit.filter.predict import Move, Prediction, PredictStep, apply_moves, run_predict_steps
-from filterkit.filter.state import INTERMEDIATES, Depth, EgoMotion, Features, FilterState, StepOutputs
+from filterkit.filter.state import Depth, EgoMotion, Features, FilterState, StepOutputs
 from filterkit.geometry import pose_vec_to_mat, scale_intrinsics
 from filterkit.geometry.shapes import check_shape
 from filterkit.losses import disp_to_depth
@@ -235,10 +235,7 @@ class StructuredFilter(nn.Module):
         )
         skips = self._filtered_skips(state, features, moves) if self.skip_memory and decode_segmentation else None
         fused = self.feature_fusion(predicted.scene, features.h)  # s_t = u * s_full + (1 - u) * h_t
-        unknown = set(fused.intermediates) - INTERMEDIATES
-        if unknown:
-            raise PluginOutputError(f"fusion {type(self.feature_fusion).__name__} reported unknown intermediates "
-                                    f"{sorted(unknown)}; known: {sorted(INTERMEDIATES)}")
+        check_intermediates(self.feature_fusion, "fusion", fused.intermediates)
         check_state(self.feature_fusion, "fusion", fused.state, features.h)
         decoded = features if skips is None else replace(features, skips=skips)
         out = StepOutputs(
