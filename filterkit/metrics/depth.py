@@ -162,14 +162,16 @@ class DepthMetrics:
 
         Returns:
             ``{measure: mean over images}`` for :data:`DEPTH_MEASURES` (NaN before any image), ``"images"``, and
-            with median scaling ``"scale_median"`` / ``"scale_std"``, the median and standard deviation of the
-            per-image scale factors (a small spread means the model's scale is consistent).
+            with median scaling ``"scale_median"`` / ``"scale_std"``, the median of the per-image scale factors and
+            their standard deviation relative to it (monodepth2's ``std(ratios / median)``: a small spread means the
+            model's scale is consistent, comparable between models of other scales).
         """
         n = self.images
         result: dict[str, float | int] = {k: (v / n if n else float("nan")) for k, v in self.sums.items()}
         result["images"] = n
         if self.median_scaling:
             ratios = torch.tensor(self.ratios, dtype=torch.float64)
-            result["scale_median"] = float(median(ratios)) if n else float("nan")
-            result["scale_std"] = float(ratios.std(correction=0)) if n else float("nan")
+            scale = median(ratios) if n else torch.tensor(float("nan"))
+            result["scale_median"] = float(scale)
+            result["scale_std"] = float((ratios / scale).std(correction=0)) if n else float("nan")
         return result

@@ -57,7 +57,9 @@ def pose_errors(pred: Tensor, gt: Tensor) -> tuple[Tensor, Tensor]:
         gt: ``(B, N, 4, 4)`` true poses of the same pairs.
 
     Returns:
-        ``t_err`` ``(B, N)`` metres after scale alignment and ``r_err`` ``(B, N)`` degrees.
+        ``t_err`` ``(B, N)`` metres after scale alignment and ``r_err`` ``(B, N)`` degrees. The scale is the
+        least-squares one, but not below 0: a clip whose translations point backwards scores as a clip of no motion,
+        where a negative scale would turn them round and score them as right.
 
     Example:
         >>> gt = torch.eye(4).repeat(1, 2, 1, 1)
@@ -69,7 +71,7 @@ def pose_errors(pred: Tensor, gt: Tensor) -> tuple[Tensor, Tensor]:
     """
     check_same("pred and gt shape", pred=check_shape("pred", pred, "B N 4 4"), gt=check_shape("gt", gt, "B N 4 4"))
     t_pred, t_gt = pred[..., :3, 3].double(), gt[..., :3, 3].double()
-    scale = (t_gt * t_pred).sum((1, 2)) / t_pred.square().sum((1, 2)).clamp(min=1e-12)
+    scale = (t_gt * t_pred).sum((1, 2)).clamp(min=0.0) / t_pred.square().sum((1, 2)).clamp(min=1e-12)
     t_err = (scale[:, None, None] * t_pred - t_gt).norm(dim=-1)
     r_err = rotation_angle_deg(gt[..., :3, :3].double().transpose(-1, -2) @ pred[..., :3, :3].double())
     return t_err, r_err

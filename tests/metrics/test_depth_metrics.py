@@ -22,6 +22,18 @@ def test_prediction_right_up_to_scale_is_perfect_after_median_scaling():
     assert result["scale_median"] == pytest.approx(0.5)
 
 
+def test_scale_spread_is_relative_to_the_median_scale():
+    # per-image scale factors 1, 2 and 3 (each image predicted at 1, 1/2 and 1/3 of the truth): median 2, and the
+    # spread of 1/2, 1 and 3/2 is sqrt(1/6) whatever the model's own scale
+    for unit in (1.0, 40.0):
+        meter = DepthMetrics(max_depth=80.0)
+        for factor in (1.0, 2.0, 3.0):
+            meter.update(GT / (factor * unit), GT)
+        result = meter.compute()
+        assert result["scale_median"] == pytest.approx(2.0 * unit)
+        assert result["scale_std"] == pytest.approx(math.sqrt(1.0 / 6.0))
+
+
 def test_twice_too_deep_without_scaling_by_hand():
     meter = DepthMetrics(max_depth=80.0, median_scaling=False)
     meter.update(2.0 * GT, GT)

@@ -64,6 +64,15 @@ def test_scale_is_aligned_per_clip_not_per_batch():
     assert torch.allclose(t_err, torch.zeros(2, 1, dtype=torch.float64))
 
 
+def test_translations_pointing_backwards_score_as_no_motion():
+    # forward at 1 and 3 m; predicted backwards: a negative scale would turn them round and score them 0
+    gt = torch.stack([pose((0.0, 0.0, 1.0)), pose((0.0, 0.0, 3.0))])[None]
+    pred = gt.clone()
+    pred[..., :3, 3] *= -0.5
+    t_err, _ = pose_errors(pred, gt)
+    assert t_err[0].tolist() == pytest.approx([1.0, 3.0])  # s = 0: the whole true motion is the error
+
+
 def test_translation_error_parts_of_a_constant_speed_guess():
     # forward at 1, 2, 3 m: the trivial guess has the right direction, and its whole error is the speed's
     gt = torch.stack([pose((0.0, 0.0, z)) for z in (1.0, 2.0, 3.0)])[None]
