@@ -18,10 +18,11 @@ from tiny_checkpoints import PER_FRAME, one_thread, save_checkpoint, write_recip
 from filterkit.api import load_model
 from filterkit.arguments import add_eval_arguments
 from filterkit.data.sample import collate_clips
-from filterkit.errors import FilterkitError, RecipeError
+from filterkit.errors import DataError, FilterkitError, RecipeError
 from filterkit.eval import SUMMARY_COLUMNS, evaluate, model_names
 from filterkit.eval.report import add_shared_class_tc, shared_class_tc, shared_classes
-from filterkit.eval.flows import tc_teacher
+from filterkit.eval.flows import SequenceFlows, moving_pixels, tc_teacher
+from filterkit.eval.meters import ModelMeters
 from filterkit.eval.run import main
 from filterkit.metrics import DepthMetrics, MeanIoU, RelativePoseError, TemporalConsistency, relative_poses
 from filterkit.recipe import load_recipe
@@ -197,11 +198,69 @@ def test_labels_on_the_first_frame_only_are_noted(evaluated, tmp_path):
     assert not any("first of its sequence" in n for n in evaluated_notes(evaluated, tmp_path))
 
 
+def test_tc_on_the_sequences_a_list_names(evaluated, tmp_path):
+    """As the paper scores TC, on a list of snippets (ETC's file names), and mIoU on every sequence."""
+    recipe = load_recipe(evaluated["recipe"])
+    dataset = build_dataset(recipe.data, "val", recipe.eval.frames, 0, augment=False)
+    listed = dataset[0].sequence
+    names = tmp_path / "tc.lst"
+    names.write_text(f"# the snippets TC is scored on\n{listed}_leftImg8bit.txt\n\nnot_a_sequence\n")
+    first_only = evaluate(evaluated["recipe"], [evaluated["filter"]], out=tmp_path / "first", device="cpu",
+                          progress=False, log=lambda _: None, max_sequences=1, layout_frames=2)
+    listed_path = write_recipe(tmp_path, "listed",
+                               eval={"frames": [0, 1, 2, 3], "panels": 0, "tc_sequences": str(names)})
+    notes = []
+    results = evaluate(listed_path, [evaluated["filter"]], out=tmp_path / "listed", device="cpu", progress=False,
+                       log=notes.append, layout_frames=2)
+    scores, full = results["models"]["filter"], evaluated["results"]["models"]["mcds"]
+    assert results["sequences"] == len(dataset) == 2 and results["protocol"]["tc_sequences"] == 1
+    assert scores["temporal_consistency"]["pairs"] == 3
+    assert scores["temporal_consistency"]["tc"] == first_only["models"]["filter"]["temporal_consistency"]["tc"]
+    assert scores["segmentation"]["miou"] == full["segmentation"]["miou"]  # still over both sequences
+    assert any("1 of the 2 sequences of eval.tc_sequences" in n and "not_a_sequence" in n for n in notes)
+    assert "TC on 1 of them" in (tmp_path / "listed" / "results.md").read_text()
+
+
+def test_a_tc_list_that_names_nothing_is_refused(evaluated, tmp_path):
+    empty = tmp_path / "empty.lst"
+    empty.write_text("# nothing\n")
+    for path, message in ((empty, "names no sequence"), (tmp_path / "missing.lst", "cannot read")):
+        recipe = write_recipe(tmp_path, "bad", eval={"frames": [0, 1, 2, 3], "tc_sequences": str(path)})
+        with pytest.raises(DataError, match=rf"eval.tc_sequences: .*{message}"):
+            evaluate(recipe, [evaluated["filter"]], out=tmp_path / "out", device="cpu", progress=False,
+                     log=lambda _: None)
+
+
 def evaluated_notes(evaluated, tmp_path) -> list[str]:
     notes = []
     evaluate(evaluated["recipe"], [evaluated["filter"]], out=tmp_path / "again", device="cpu", progress=False,
              log=notes.append, layout_frames=2)
     return notes
+
+
+def test_the_moving_pixels_of_a_step_are_those_that_moved_since_the_frame_before():
+    # a one-pixel agent at column 1 of frame 0 moves to column 2 of frame 1 and stops there
+    moving = torch.zeros(1, 2, 1, 1, 4, dtype=torch.bool)
+    moving[0, 0, 0, 0, 1] = True  # frame 0: the agent moves on to the next frame; frame 1: nothing moves on
+    flow_to_previous = torch.zeros(1, 2, 1, 4)
+    flow_to_previous[0, 0, 0, 2] = -1.0  # column 2 of frame 1 came from column 1 of frame 0
+    mask = moving_pixels(SimpleNamespace(moving=moving), 1, flow_to_previous)
+    # the agent's new pixel, and the static background it uncovered at column 1 (flow zero, so it reads the agent)
+    assert mask[0, 0, 0].tolist() == [False, True, True, False]
+
+
+def test_a_flow_only_model_is_scored_where_the_true_flow_has_a_source():
+    # the true flow of frame t into t-1 is 2 px to the left everywhere: column 0's point was not in view
+    target = torch.zeros(1, 2, 1, 4)
+    target[:, 0] = -2.0
+    flows = SequenceFlows(gt_flow=[None, target], gt_moving=[None, torch.zeros(1, 1, 1, 4, dtype=torch.bool)])
+    meters = ModelMeters(num_classes=2, min_depth=0.1, max_depth=100.0)
+    out = SimpleNamespace(residual_flow=torch.zeros(1, 2, 1, 4), ego_warped=None)  # a flow-only step, zero flow
+    meters._flow(out, flows, 1, None, torch.eye(3)[None])
+    result = meters.flow.compute()
+    assert meters.flow_kind == "optical_flow"
+    assert result["static_pixels"] == 2  # columns 2 and 3 (column 1's source -1 is half a pixel out)
+    assert result["epe_static"] == pytest.approx(2.0)
 
 
 def test_model_names_from_run_folders(tmp_path):

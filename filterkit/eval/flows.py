@@ -13,13 +13,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import torch
 from pydantic import BaseModel
 from torch import Tensor, nn
 
 from filterkit.data.sample import Clip
-from filterkit.errors import RecipeError, RecipeIssue
+from filterkit.errors import DataError, RecipeError, RecipeIssue
 from filterkit.filter.interfaces import missing_ground_truth, teacher_flow
 from filterkit.geometry import backward_warp
 from filterkit.registry import build
@@ -32,7 +33,7 @@ class SequenceFlows:
     """Flows of one clip (batch of 1), each list indexed by the later frame ``t`` of the pair (index 0 is None).
 
     Attributes:
-        cur_to_prev: ``(1, 2, H, W)`` teacher flow from ``t`` to ``t - 1``.
+        cur_to_prev: ``(1, 2, H, W)`` teacher flow from ``t`` to ``t - 1``, or None where TC is not scored.
         prev_to_cur: ``(1, 2, H, W)`` teacher flow from ``t - 1`` to ``t``, or None when not needed.
         gt_flow: ``(1, 2, H, W)`` true flow from ``t`` to ``t - 1``, or None without ground truth.
         gt_residual: ``(1, 2, H, W)`` its object-motion part (the residual flow after ego compensation), or None.
@@ -76,14 +77,39 @@ def tc_teacher(spec: BaseModel | None, clip: Clip) -> tuple[nn.Module, str]:
     return teacher, name
 
 
+def tc_sequence_names(path: Path) -> set[str]:
+    """The names of the sequences ``eval.tc_sequences`` lists, one per line (blank lines and ``#`` comments aside).
+
+    A line may be a name as the dataset gives it (``frankfurt_000000_000294``, a Cityscapes snippet named by its
+    annotated frame) or a file of it: its folder, extension and ``_leftImg8bit`` are dropped, so that ETC's list of
+    snippets (``frankfurt_000000_000294_leftImg8bit.txt`` per line) serves as it is.
+
+    Raises:
+        DataError: the file cannot be read or names no sequence.
+    """
+    try:
+        lines = Path(path).read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataError(f"eval.tc_sequences: cannot read {path}: {exc}") from None
+    names = set()
+    for line in lines:
+        line = line.split("#", 1)[0].strip()
+        if line:
+            names.add(Path(line).name.split(".", 1)[0].removesuffix("_leftImg8bit"))
+    if not names:
+        raise DataError(f"eval.tc_sequences: {path} names no sequence (expected one name per line)")
+    return names
+
+
 @torch.no_grad()
-def sequence_flows(clip: Clip, teacher: nn.Module, *, both_directions: bool,
+def sequence_flows(clip: Clip, teacher: nn.Module | None, *, both_directions: bool,
                    ground_truth: tuple[nn.Module, nn.Module] | None) -> SequenceFlows:
     """The flows of every neighbouring pair of a clip (module docstring).
 
     Args:
         clip: one evaluation sequence, batch of 1.
-        teacher: the TC flow teacher.
+        teacher: the TC flow teacher, or None where the clip's TC is not scored (``cur_to_prev`` and ``prev_to_cur``
+            are then None).
         both_directions: also compute ``prev_to_cur``.
         ground_truth: the ``ground_truth`` teachers of kinds ``flow`` and ``residual_flow``, or None.
     """
@@ -92,16 +118,24 @@ def sequence_flows(clip: Clip, teacher: nn.Module, *, both_directions: bool,
 
     flows = SequenceFlows([None], [None], [None], [None], [None])
     for t in range(1, clip.images.shape[1]):
-        flows.cur_to_prev.append(flow(teacher, t - 1, t))
-        flows.prev_to_cur.append(flow(teacher, t, t - 1) if both_directions else None)
+        flows.cur_to_prev.append(flow(teacher, t - 1, t) if teacher is not None else None)
+        flows.prev_to_cur.append(flow(teacher, t, t - 1) if teacher is not None and both_directions else None)
         full = residual = moving = None
         if ground_truth is not None and has_flow_ground_truth(clip):
             full, residual = (flow(g, t - 1, t) for g in ground_truth)
-            moving = backward_warp(clip.moving[:, t - 1].float(), full, mode="nearest")[0] > 0.5
+            moving = moving_pixels(clip, t, full)
         flows.gt_flow.append(full)
         flows.gt_residual.append(residual)
         flows.gt_moving.append(moving)
     return flows
+
+
+def moving_pixels(clip: Clip, t: int, flow_to_previous: Tensor) -> Tensor:
+    """``(B, 1, H, W)`` bool: the pixels of ``x_t`` whose point moved by itself between ``t - 1`` and ``t``, the pixels
+    the residual flow of step ``t`` is scored on. The data's ``moving`` mask of ``t - 1`` (agents that move to the next
+    frame) carried to ``t`` along the true flow ``flow_to_previous`` from ``t`` to ``t - 1``; the mask of ``t`` itself
+    says which agents move on to ``t + 1``."""
+    return backward_warp(clip.moving[:, t - 1].float(), flow_to_previous, mode="nearest")[0] > 0.5
 
 
 def ground_truth_teachers() -> tuple[nn.Module, nn.Module]:

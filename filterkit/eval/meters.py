@@ -99,7 +99,7 @@ class ModelMeters:
         Args:
             model: the filter, in eval mode, on the clip's device.
             clip: one evaluation sequence.
-            flows: its flows (:func:`~filterkit.eval.flows.sequence_flows`).
+            flows: its flows (:func:`~filterkit.eval.flows.sequence_flows`; without the TC flows its TC is not scored).
             panel_at: a frame index to keep the pictures of (decoding each stage there), or None.
 
         Returns:
@@ -119,7 +119,8 @@ class ModelMeters:
                 self.miou.update(pred, clip.labels[:, t])
             depth = self._depth(model, out, clip, t, size)
             if t > 0:
-                self.tc.update(previous, pred, flows.cur_to_prev[t], flows.prev_to_cur[t])
+                if flows.cur_to_prev[t] is not None:
+                    self.tc.update(previous, pred, flows.cur_to_prev[t], flows.prev_to_cur[t])
                 predicted_poses.append(self._pose(model, out, previous_features))
                 self._flow(out, flows, t, previous_depth, K)
             if t == panel_at:
@@ -153,12 +154,13 @@ class ModelMeters:
         target, moving = flows.gt_flow[t], flows.gt_moving[t].cpu()
         pred = upsample_flow(out.residual_flow.float(), tuple(target.shape[-2:])).cpu()
         self.flow_kind = "residual_flow" if out.ego_warped is not None else "optical_flow"
-        valid = None
+        displacement = torch.zeros_like(target)  # flow-only: the flow from x_{t-1} itself
         if out.ego_warped is not None:
             self.object_motion.update(pred, flows.gt_residual[t].cpu(), moving)
             depth = out.warp_depth if out.warp_depth is not None else previous_depth  # the depth that moved x^_t
-            target, valid = flow_into_warped(target, rigid_flow(depth.float(), out.pose.float(), K))
-            valid = valid.cpu() > 0
+            displacement = rigid_flow(depth.float(), out.pose.float(), K)
+        target, valid = flow_into_warped(target, displacement)  # scored where the pixel's source is in view
+        valid = valid.cpu() > 0
         self.flow.update(pred, target.cpu(), moving, valid)
         self.zero_flow.update(torch.zeros_like(pred), target.cpu(), moving, valid)
 

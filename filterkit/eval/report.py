@@ -163,12 +163,14 @@ def write_results(results: dict[str, Any], out: Path) -> tuple[Path, Path]:
     json_path, md_path = out / "results.json", out / "results.md"
     write_text_atomic(json_path, json.dumps(_json_safe(results), indent=2) + "\n")
     protocol = results["protocol"]
+    tc_on = protocol["tc_sequences"]
     write_text_atomic(
         md_path,
         f"# Evaluation on split `{results['split']}`\n\n"
         f"{results['sequences']} sequences, {results['frames']} frames; TC flow: {protocol['tc_flow']}"
         f"{', occlusion mask' if protocol['tc_occlusion_mask'] else ''}"
-        f"{', ETC-compatible' if protocol['etc_compatible'] else ''}.\n\n"
+        f"{', ETC-compatible' if protocol['etc_compatible'] else ''}"
+        f"{'' if tc_on == results['sequences'] else f', TC on {tc_on} of them'}.\n\n"
         f"{markdown_table(results)}\n\n## Per class\n\n{per_class_table(results)}\n"
     )
     return json_path, md_path

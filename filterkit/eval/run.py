@@ -23,7 +23,13 @@ from filterkit.api import load_model
 from filterkit.data.sample import collate_clips
 from filterkit.environment import environment
 from filterkit.errors import ComponentNotFound, DataError, FilterkitError, RecipeError
-from filterkit.eval.flows import ground_truth_teachers, has_flow_ground_truth, sequence_flows, tc_teacher
+from filterkit.eval.flows import (
+    ground_truth_teachers,
+    has_flow_ground_truth,
+    sequence_flows,
+    tc_sequence_names,
+    tc_teacher,
+)
 from filterkit.eval.meters import ModelMeters, PanelFrame, References
 from filterkit.eval.report import add_shared_class_tc, summary, write_results
 from filterkit.metrics import layout_prior
@@ -122,6 +128,7 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
     if count == 0:
         raise DataError(f"split {split!r} has no sequence of the evaluation frames {spec.frames}")
     tc_options = {"occlusion_mask": spec.tc_occlusion_mask, "etc_compatible": spec.etc_compatible}
+    tc_names = tc_sequence_names(spec.tc_sequences) if spec.tc_sequences is not None else None
     depth_range = spec.depth_range or (recipe.model.min_depth, recipe.model.max_depth)  # one for every row
     meters = {name: ModelMeters(r.model.num_classes, *depth_range, tc_options)
               for name, (_, r, _) in zip(names, models)}
@@ -142,11 +149,13 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
             log("eval: no 'ground_truth' flow teacher is registered; the residual flow is not scored")
     prior = training_layout_prior(recipe, layout_frames) if first.depth is not None else None
     references = References(prior, *depth_range)
-    frames = 0
+    frames, tc_scored = 0, []
     for i in tqdm(range(count), desc=f"eval {split}", unit="sequence", disable=not progress):
         clip = (first if i == 0 else collate_clips([dataset[i]])).to(dev)
-        flows = sequence_flows(clip, teacher, both_directions=meters[names[0]].tc.needs_flow_prev_to_cur,
-                               ground_truth=ground_truth)
+        scores_tc = tc_names is None or clip.sequence[0] in tc_names
+        tc_scored += [clip.sequence[0]] if scores_tc else []
+        flows = sequence_flows(clip, teacher if scores_tc else None,
+                               both_directions=meters[names[0]].tc.needs_flow_prev_to_cur, ground_truth=ground_truth)
         references.update(clip)
         T = clip.images.shape[1]
         panel_at = T - 1 if i < spec.panels else None
@@ -155,9 +164,14 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
         if panel_at is not None:
             _write_panels(out, f"{clip.sequence[0]}_{int(clip.frame_ids[0, panel_at]):06d}", panels)
         frames += T
+    if tc_names is not None and tc_names - set(tc_scored):
+        unmet = sorted(tc_names - set(tc_scored))
+        log(f"eval: {len(unmet)} of the {len(tc_names)} sequences of eval.tc_sequences ({spec.tc_sequences}) are not "
+            f"among the {count} evaluated, so TC is scored on {len(tc_scored)}: {', '.join(unmet[:5])}"
+            + (", ..." if len(unmet) > 5 else ""))
     results: dict[str, Any] = {
         "split": split, "sequences": count, "frames": frames,
-        "protocol": {"frames": list(spec.frames), "tc_flow": teacher_name,
+        "protocol": {"frames": list(spec.frames), "tc_flow": teacher_name, "tc_sequences": len(tc_scored),
                      "tc_occlusion_mask": spec.tc_occlusion_mask, "etc_compatible": spec.etc_compatible},
         "models": {}, "references": references.results(), "machine": environment(),
     }

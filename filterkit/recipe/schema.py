@@ -167,6 +167,9 @@ class EvalSpec(Strict):
     tc_occlusion_mask: bool = False
     etc_compatible: bool = False
     max_sequences: int | None = Field(None, gt=0)
+    tc_sequences: Path | None = Field(
+        None, description="a text file naming the sequences TC is scored on, one per line (ETC's list of Cityscapes "
+                          "snippets as it is); None: every evaluated sequence")
     panels: int = Field(4, ge=0)
     depth_range: tuple[PositiveFloat, PositiveFloat] | None = Field(
         None, description="ground-truth depth (m) the depth metrics score, and the range predictions are clamped to, "

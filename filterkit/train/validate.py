@@ -17,6 +17,8 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from filterkit.data.sample import Clip, collate_clips
+from filterkit.eval.flows import ground_truth_teachers, has_flow_ground_truth, moving_pixels
+from filterkit.filter.interfaces import teacher_flow
 from filterkit.losses import photometric_error
 from filterkit.metrics.depth import DepthMetrics
 from filterkit.metrics.miou import MeanIoU
@@ -47,10 +49,15 @@ def _depth(r: Rollout, meter: DepthMetrics) -> None:
 
 
 def _residual_flow(r: Rollout, ours: FlowEPE, zero: FlowEPE) -> None:
+    true_flow = ground_truth_teachers()[0] if has_flow_ground_truth(r.clip) else None
     for t in range(1, r.T):
         valid = r.flow_source_image(t, "residual_flow")[1].bool()
         teacher = r.teacher_flow(t, "residual_flow")
-        moving = r.clip.moving[:, t] if r.clip.moving is not None else torch.zeros_like(valid)
+        moving = torch.zeros_like(valid)
+        if true_flow is not None:
+            images = r.clip.images
+            full = teacher_flow(true_flow, images[:, t - 1], images[:, t], r.clip, (t - 1, t))
+            moving = moving_pixels(r.clip, t, full)
         ours.update(r.residual_flow(t, "residual_flow"), teacher, moving, valid)
         zero.update(torch.zeros_like(teacher), teacher, moving, valid)
 

@@ -101,6 +101,8 @@ eval:
   flow_teacher:
     name: raft
     args: {model: raft_large, weights: weights/raft_large_C_T_SKHT_V2-ff5fadd5.pth}
+  # the paper scores TC on ETC's 100 snippets, mIoU on all 500: give ETC's list (data/list/cityscapes/
+  # val_video_list_sam.lst of its repository) as `tc_sequences: PATH` to score TC so
 
 output:
   dir: runs/cityscapes/mcds_vss_r18
