@@ -24,7 +24,7 @@ from pydantic import BaseModel
 from torch import Tensor, nn
 
 from filterkit.data.io import check_intrinsics, intrinsics_matrix
-from filterkit.errors import CheckpointError, FilterkitError, RecipeError
+from filterkit.errors import CheckpointError, DataError, FilterkitError, RecipeError
 from filterkit.filter.build import build_filter
 from filterkit.filter.state import FilterState, StepOutputs
 from filterkit.recipe.load import load_recipe, validate_recipe
@@ -132,8 +132,8 @@ def camera_matrix(K: Intrinsics) -> Tensor:
     """``(1, 3, 3)`` float32 intrinsics from ``(fx, fy, cx, cy)`` or a ``(3, 3)`` (or ``(1, 3, 3)``) matrix.
 
     Raises:
-        OnlineInputError: neither (four numbers may be a sequence, an array or a tensor).
-        DataError: not a pinhole camera (:func:`~filterkit.data.io.check_intrinsics`).
+        OnlineInputError: neither (four numbers may be a sequence, an array or a tensor), or not a pinhole camera
+            (:func:`~filterkit.data.io.check_intrinsics`).
     """
     values = torch.as_tensor(K, dtype=torch.float32).cpu() if isinstance(K, np.ndarray | Tensor) else None
     if values is not None and values.numel() == 9:
@@ -145,7 +145,10 @@ def camera_matrix(K: Intrinsics) -> Tensor:
     else:
         got = f"shape {tuple(values.shape)}" if values is not None else repr(K)
         raise OnlineInputError(f"intrinsics: expected (fx, fy, cx, cy) or a (3, 3) matrix in pixels, got {got}")
-    return check_intrinsics(matrix, "intrinsics")[None]
+    try:
+        return check_intrinsics(matrix, "intrinsics")[None]
+    except DataError as exc:
+        raise OnlineInputError(str(exc)) from None
 
 
 class OnlineFilter:
@@ -201,7 +204,6 @@ class OnlineFilter:
         Raises:
             OnlineInputError: a frame or intrinsics of another form (:func:`as_frame`, :func:`camera_matrix`), a
                 frame of another size than the video's first, or a first frame the filter cannot run on.
-            DataError: intrinsics that are no pinhole camera.
         """
         x = as_frame(frame).to(self.device)
         size = tuple(x.shape[-2:])

@@ -13,7 +13,7 @@ import torch
 from PIL import Image
 from tiny_checkpoints import PER_FRAME, one_thread, save_checkpoint, write_recipe
 
-from filterkit.api import load
+from filterkit.api import OnlineInputError, load
 from filterkit.arguments import add_infer_arguments, parse_intrinsics, parse_size
 from filterkit.data.synthetic.dataset import SyntheticArgs, SyntheticDataset
 from filterkit.data.io import VideoFile
@@ -176,9 +176,9 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
     fx, fy, cx, cy = (workspace["K"][i, j].item() for i, j in ((0, 0), (1, 1), (0, 2), (1, 2)))
     for bad, match in [((0.0, fy, cx, cy), "fx, fy > 0"), ((fx, float("nan"), cx, cy), "finite"),
                        ("100,100,63,31", "expected \\(fx, fy, cx, cy\\)")]:
-        with pytest.raises(FilterkitError, match=match):
+        with pytest.raises(OnlineInputError, match=match):  # a ValueError too, as the docs promise
             load(workspace["filter"], intrinsics=bad, device="cpu")
-        with pytest.raises(FilterkitError, match=match):
+        with pytest.raises(ValueError, match=match):
             online.step(frame, K=bad)
     with pytest.raises(FilterkitError, match="device: expected one of auto, cpu, cuda, got 'gpu'"):
         load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="gpu")
