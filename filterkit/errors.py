@@ -55,11 +55,19 @@ class RecipeError(FilterkitError):
         super().__init__("\n".join(str(i) for i in self.issues))
 
     def located(self, path: str | Path | None) -> RecipeError:
-        """The same issues, those without a file put in ``path`` (checks after validation know the field, their
-        caller knows the file); itself when ``path`` is None."""
+        """The same issues, those without a file put at their field's line in the recipe ``path`` (checks after
+        validation know the field, their caller knows the file); itself when ``path`` is None."""
         if path is None:
             return self
-        return RecipeError([replace(i, file=i.file or Path(path)) for i in self.issues])
+        from filterkit.recipe.load import value_location  # the recipe reader raises these errors itself
+
+        def locate(issue: RecipeIssue) -> RecipeIssue:
+            if issue.file is not None:
+                return issue
+            file, line = value_location(path, issue.loc) if issue.loc else (None, None)
+            return replace(issue, file=file or Path(path), line=line)
+
+        return RecipeError([locate(i) for i in self.issues])
 
 
 def close_matches(name: str, choices: Iterable[str]) -> list[str]:

@@ -45,13 +45,31 @@ def test_recipe_check_reports_located_errors_without_traceback(case, toy_plugins
 def test_recipe_check_and_show_a_valid_recipe(toy_plugins, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr("filterkit.registry._default", None)  # discover the toy plugins in this process
     path = tmp_path / "recipe.yaml"
-    path.write_text(TOY_RECIPE)
+    # the toy filter has no residual flow decoder: its second stage trains the segmentation over pairs instead
+    path.write_text(TOY_RECIPE.replace("frames: [0, 1]\n    losses: {residual_flow: 1.0}\n    trainable: "
+                                       "[residual_flow_decoder]", "frames: [-1, 0]\n    losses: {segmentation: 1.0}\n"
+                                       "    trainable: [segmentation_decoder]"))
     assert main(["recipe", "check", str(path)]) == 0
     out = capsys.readouterr().out
     assert out.strip() == (f"{path}: valid: backbone toy_backbone, predict [none (per-frame)], fusion toy_fusion; "
                            "dataset toy_dataset; 2 stage(s): first, second")
     assert main(["recipe", "show", str(path)]) == 0
     assert "channels: 64" in capsys.readouterr().out  # defaults are shown
+
+
+@pytest.mark.parametrize("override, expected", [
+    ("stages:\n  - {name: residual_flow, skip: false, trainable: [residual_flow_decoder]}\n",
+     ":3: stages.1.trainable: residual_flow_decoder not in this model"),  # at the line of the field
+    ("stages:\n  - {name: geometry, batch_size: 1}\n", ":3: stages.0.batch_size: gives 1 clip per process"),
+    ("eval:\n  flow_teacher: {name: raft, args: {model: raft_small, weights: no/such.pth}}\n",
+     ": eval: flow_teacher.args.weights: RAFT weights file 'no/such.pth' does not exist"),
+])
+def test_recipe_check_runs_the_checks_training_runs_before_its_first_step(override, expected, tmp_path, capsys):
+    """What training would refuse before its first step, without reading data: check says so, exit 2."""
+    path = tmp_path / "recipe.yaml"
+    path.write_text(f"extends: {REPO / 'recipes/synthetic/per_frame.yaml'}\n{override}")
+    assert main(["recipe", "check", str(path)]) == 2
+    assert f"{path}{expected}" in capsys.readouterr().err
 
 
 def test_plugins_json_lists_every_group_and_broken_entries(toy_plugins):

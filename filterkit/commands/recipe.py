@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from filterkit.errors import FilterkitError
+from filterkit.errors import FilterkitError, RecipeError
 from filterkit.recipe import dump_recipe, load_recipe
 
 
@@ -19,12 +19,29 @@ def summarize(recipe) -> str:
 
 def check(path: str | Path) -> int:
     """Validates a recipe, builds its filter (a plugin that cannot be built with the recipe's arguments is an error
-    too) and prints a one-line summary; errors raise RecipeError or FilterkitError, exit 2."""
-    from filterkit.filter.build import build_filter  # torch and the plugins: only once the recipe validates
+    too), runs the checks of each stage that need no data, as training runs them before its first step (frames and
+    terms, trainable modules, BatchNorm and the batch of one process, the flow teacher built), builds the evaluation's
+    flow teacher, and prints a one-line summary; errors raise RecipeError or FilterkitError, exit 2."""
+    import torch  # torch and the plugins: only once the recipe validates
+
+    from filterkit.filter.build import build_filter
+    from filterkit.registry import build
+    from filterkit.train.loop import stage_teacher
+    from filterkit.train.stages import fit_stage
 
     recipe = load_recipe(path)
     try:
-        build_filter(recipe.model)
+        model = build_filter(recipe.model)
+        for index, spec in enumerate(recipe.stages):
+            fit_stage(model, spec, f"stages.{index}", spec.batch_size)
+            stage_teacher(spec, torch.device("cpu"), f"stages.{index}")
+        if recipe.eval.flow_teacher is not None:
+            try:
+                build("flow_teachers", recipe.eval.flow_teacher.name, recipe.eval.flow_teacher.args)
+            except FilterkitError as exc:
+                raise FilterkitError(f"eval: {exc}") from exc
+    except RecipeError as exc:
+        raise exc.located(path) from None
     except FilterkitError as exc:
         raise FilterkitError(f"{path}: {exc}") from exc
     print(f"{path}: valid: {summarize(recipe)}")

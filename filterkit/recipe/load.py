@@ -167,6 +167,29 @@ def _drop_skipped(data: LocatedDict) -> LocatedDict:
     return data
 
 
+def _step(node: Any, part: Any, where: tuple) -> tuple[Any, tuple]:
+    """The value at key or index ``part`` of ``node`` and its (file, line), else None and ``where``."""
+    if isinstance(node, dict) and part in node:
+        return node[part], getattr(node, "where", {}).get(part) or where
+    if isinstance(node, list) and isinstance(part, int) and part < len(node):
+        item_where = getattr(node, "where", [])
+        return node[part], (item_where[part] if part < len(item_where) else None) or where
+    return None, where
+
+
+def value_location(path: str | Path, loc: str) -> tuple[Path | None, int | None]:
+    """The file and line of the value at the dotted field path ``loc`` (``stages.1.trainable``) of the recipe at
+    ``path``, after ``extends`` and skipped stages; the nearest enclosing value's where the field is not written."""
+    try:
+        node = _drop_skipped(resolve(path))
+    except RecipeError:
+        return None, None
+    where: tuple = (None, None)
+    for part in loc.split("."):
+        node, where = _step(node, int(part) if part.isdigit() else part, where)
+    return where
+
+
 def _issue(error: dict, data: Any, default_file: Path, registry: Registry) -> RecipeIssue:
     """Turns one pydantic error into a located issue, dropping union tags from the path."""
     node, where, loc = data, (default_file, None), []
@@ -175,15 +198,7 @@ def _issue(error: dict, data: Any, default_file: Path, registry: Registry) -> Re
         if isinstance(node, dict) and part not in node and node.get("name") == part:
             continue  # the discriminated union's tag, not a key of the recipe
         loc.append(str(part))
-        if isinstance(node, dict) and part in node:
-            where = getattr(node, "where", {}).get(part) or where
-            node = node[part]
-        elif isinstance(node, list) and isinstance(part, int) and part < len(node):
-            item_where = getattr(node, "where", [])
-            where = (item_where[part] if part < len(item_where) else None) or where
-            node = node[part]
-        else:
-            node = None
+        node, where = _step(node, part, where)
         parent_key = part if isinstance(part, str) else parent_key
     if error["type"] == "union_tag_invalid" and isinstance(node, dict) and "name" in node:
         loc.append("name")  # the offending value is the component's name

@@ -42,9 +42,7 @@ from filterkit.train.stages import (
     active_terms,
     build_optimizer,
     build_scheduler,
-    check_batch_norm,
-    check_stage,
-    freeze,
+    fit_stage,
     set_modes,
 )
 from filterkit.train.validate import validate_stage
@@ -77,11 +75,18 @@ class Stage:
     tally: Tally
 
 
-def stage_teacher(spec, device: torch.device) -> nn.Module | None:
-    """The stage's flow teacher on ``device``, frozen and in eval mode; None when the stage has none."""
+def stage_teacher(spec, device: torch.device, loc: str) -> nn.Module | None:
+    """The stage's flow teacher on ``device``, frozen and in eval mode; None when the stage has none.
+
+    Raises:
+        FilterkitError: the teacher cannot be built (e.g. a missing weights file), said at the stage ``loc``.
+    """
     if spec.flow_teacher is None:
         return None
-    teacher = build("flow_teachers", spec.flow_teacher.name, spec.flow_teacher.args)
+    try:
+        teacher = build("flow_teachers", spec.flow_teacher.name, spec.flow_teacher.args)
+    except FilterkitError as exc:
+        raise FilterkitError(f"{loc}: {exc}") from exc
     return teacher.to(device).eval().requires_grad_(False)
 
 
@@ -92,11 +97,8 @@ def _fit_stage(run: Run, model: nn.Module, index: int) -> tuple[int, Freezing]:
         RecipeError: the stage's frames, loss terms, trainable modules or batch size do not fit.
     """
     spec, loc = run.recipe.stages[index], f"stages.{index}"
-    check_stage(spec, loc)
     per_rank = dist.per_rank_batch(spec.batch_size, run.ctx, f"{loc}.batch_size")
-    freezing = freeze(model, spec, loc)
-    check_batch_norm(model, freezing, per_rank, loc)
-    return per_rank, freezing
+    return per_rank, fit_stage(model, spec, loc, per_rank)
 
 
 @contextlib.contextmanager
@@ -129,7 +131,7 @@ def _check_validation_data(run: Run, index: int) -> None:
 def _check_teacher_data(run: Run, index: int) -> None:
     """That the first training clip of a stage whose flow teacher reads ground truth holds what the teacher needs."""
     spec, data = run.recipe.stages[index], run.recipe.data
-    teacher = stage_teacher(spec, torch.device("cpu"))
+    teacher = stage_teacher(spec, torch.device("cpu"), f"stages.{index}")
     if teacher is None or not getattr(teacher, "needs_clip", False):
         return
     with _named_stage_data(run, index):
@@ -171,7 +173,7 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     per_rank, freezing = _fit_stage(run, model, index)
     optimizer = build_optimizer(freezing.parameters, spec.optimizer)
     scheduler = build_scheduler(optimizer, spec)
-    objective = StageObjective(model, spec, stage_teacher(spec, ctx.device), loc)
+    objective = StageObjective(model, spec, stage_teacher(spec, ctx.device, loc), loc)
     start, tally = 0, spent
     if resume_from is not None:
         start = restore_stage(model, optimizer, scheduler, resume_from, run, index, write)
@@ -229,6 +231,7 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
     ctx, spec, out = run.ctx, stage.spec, run.recipe.output
     weights = active_terms(spec)
     meter, skipped, last = TermMeter(tuple(weights), ctx.device), stage.tally.skipped, {}
+    silent = set(weights)  # the weighted terms that were 0 at every logged step so far
     watch = LockInWatch(spec.lock_in, ctx.device)
     began = tick = time.perf_counter()
     logged = stage.start  # the step of the last log line
@@ -256,6 +259,7 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
         done = step + 1
         if done % out.log_every == 0 or done == spec.steps:
             means, now = meter.mean(ctx), time.perf_counter()
+            silent -= {k for k, v in means.items() if v != 0.0}
             last = {"loss": sum(weights[k] * v for k, v in means.items()), **means,
                     "lr": lr,
                     "samples_per_s": (done - logged) * spec.batch_size / (now - tick), "skipped": skipped}
@@ -265,6 +269,11 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
         if done % out.checkpoint_every == 0 or done == spec.steps:
             tally = Tally(skipped, stage.tally.wall_s + time.perf_counter() - began, stage.tally.attempt)
             save_stage(run, model, stage.index, done, tally, stage.optimizer, stage.scheduler)
+    for term in sorted(silent if stage.start < spec.steps else ()):
+        progress.write(f"stage {stage.index + 1} {spec.name!r}: stages.{stage.index}.losses.{term} (weight "
+                       f"{weights[term]:g}) was 0 at every step, so it trained nothing"
+                       + (": no clip held a labelled frame (data without labels? then weight it 0)"
+                          if term == "segmentation" else ""))
     if stage.start == spec.steps:  # resumed at the step where the recipe now ends the stage: it is complete
         save_stage(run, model, stage.index, stage.start, stage.tally, stage.optimizer, stage.scheduler)
     wall = time.perf_counter() - began

@@ -192,3 +192,16 @@ def check_stage(spec: StageSpec, loc: str) -> None:
                                    "teacher's flow: name one (e.g. ground_truth on synthetic data, raft)"))
     if located:
         raise RecipeError(located)
+
+
+def fit_stage(model: nn.Module, spec: StageSpec, loc: str, per_process: int) -> Freezing:
+    """The checks of a stage that need no data (:func:`check_stage`, its ``trainable`` modules, BatchNorm against
+    ``per_process`` clips); freezes ``model`` for the stage.
+
+    Raises:
+        RecipeError: the stage's frames, loss terms, trainable modules or batch size do not fit.
+    """
+    check_stage(spec, loc)
+    freezing = freeze(model, spec, loc)
+    check_batch_norm(model, freezing, per_process, loc)
+    return freezing

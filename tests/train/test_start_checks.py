@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import pathlib
+import re
 
 import numpy as np
 import pytest
@@ -32,7 +33,9 @@ def test_freezing_what_a_term_needs_is_an_error_at_start(tiny_recipe, tmp_path):
     with pytest.raises(RecipeError) as err:
         train(load_recipe(path), path, stage=1)
     text = str(err.value)
-    assert f"{path}: stages.0.losses.photometric: reaches only frozen modules (" in text
+    # at the line of the term, in the recipe it comes from
+    assert re.search(r"recipes/synthetic/\w+\.yaml:\d+: stages\.0\.losses\.photometric: reaches only frozen modules \(",
+                     text)
     assert "depth_decoder" in text and "make one of them trainable in stages.0.trainable" in text
     assert "stages.0.losses.segmentation" not in text  # segmentation reaches the trainable decoder
     assert not (tmp_path / "out" / base.name).exists()  # nothing was trained or written
@@ -57,7 +60,7 @@ def test_a_teacher_of_ground_truth_on_data_without_it_is_found_before_the_first_
             "train_split": "train", "val_split": "train"}
     path = tiny_recipe(data=data)
     index = next(i for i, s in enumerate(load_recipe(path).stages) if s.flow_teacher is not None)
-    with pytest.raises(RecipeError, match=rf"{path}: stages.{index}.flow_teacher: flow teacher ground_truth \(flow\) "
+    with pytest.raises(RecipeError, match=rf"\.yaml:\d+: stages.{index}.flow_teacher: flow teacher ground_truth \(flow\) "
                                           r"needs clips with ground-truth flow; this dataset gives none"):
         train(load_recipe(path), path)
     assert not (tmp_path / "out" / load_recipe(path).stages[0].name).exists()  # found before stage 1 trained
@@ -140,3 +143,16 @@ def test_nonfinite_loss_skipped_and_counted(tiny_recipe, monkeypatch):
     (folder / "summary.json").write_text('{"stage": "cut sh')  # a kill mid-write of an older version
     again = train(load_recipe(path), path, stage=1, resume=True)
     assert again["stages"][stage.name]["resumed_complete"] is True
+
+
+def test_a_weighted_term_that_stays_zero_is_reported_when_its_stage_ends(tiny_recipe, monkeypatch, capsys):
+    """Unlabelled data: the segmentation term is 0 at every step; the stage says it trained nothing."""
+    path = tiny_recipe(steps=2)
+    stage = first_stage(path)
+    real = objectives.TERMS["segmentation"]
+    monkeypatch.setitem(objectives.TERMS, "segmentation", lambda r: real(r) * 0.0)  # as on clips without labels
+    train(load_recipe(path), path, stage=1)
+    out = capsys.readouterr().out + capsys.readouterr().err
+    assert (f"stage 1 '{stage.name}': stages.0.losses.segmentation (weight 1) was 0 at every step, so it trained "
+            "nothing: no clip held a labelled frame") in out
+    assert "losses.photometric" not in out
