@@ -187,16 +187,18 @@ def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | Non
 def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init: str | Path | None) -> dict[str, Any]:
     """The loop of :func:`train` over the selected stages (its arguments and return value)."""
     ctx = run.ctx
+    say = print if ctx.is_main else lambda _: None
     model = _build_model(recipe, ctx.device)
     check_stages(run, model, indices)
     summaries: dict[str, Any] = {}
     in_memory: int | None = None
     for index in indices:
         folder = run.stage_folder(index)
-        payload = ckpt.find_resumable(folder, log=print if ctx.is_main else lambda _: None) if resume else None
+        payload = ckpt.find_resumable(folder, log=say) if resume else None
         if payload is not None and payload["complete"]:
             ckpt.load_weights(model, payload["path"])
             summaries[recipe.stages[index].name] = _finished_summary(folder, payload["path"])
+            say(f"stage {index + 1} {recipe.stages[index].name!r}: finished in an earlier run ({payload['path']})")
             in_memory = index
             continue
         stage_init = init if index == indices[0] else None
@@ -204,5 +206,7 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
             _first_weights(run, model, index, in_memory, stage_init)
         summaries[recipe.stages[index].name] = _run_until_locked_in(run, model, index, payload, stage_init)
         in_memory = index
+    if all(s.get("resumed_complete") for s in summaries.values()):
+        say(f"every stage was finished in an earlier run: nothing to train in {run.output}")
     final = str(run.stage_folder(indices[-1]) / ckpt.FINAL_NAME)
     return {"output": str(run.output), "final_checkpoint": final, "stages": summaries}

@@ -16,7 +16,7 @@ from filterkit.train.engine import train
 from filterkit.train.stages import lr_factor
 
 
-def test_all_stages_chain_and_lay_out_the_output(tiny_recipe, tmp_path):
+def test_all_stages_chain_and_lay_out_the_output(tiny_recipe, tmp_path, capsys):
     path = tiny_recipe(steps=2)
     recipe = load_recipe(path)
     out = tmp_path / "out"
@@ -55,8 +55,12 @@ def test_all_stages_chain_and_lay_out_the_output(tiny_recipe, tmp_path):
     with pytest.raises(CheckpointError, match="already holds checkpoints of stage 1; pass --resume"):
         train(other, path)
     assert (out / "recipe.yaml").read_text() == written  # the refused run wrote nothing
+    capsys.readouterr()
     again = train(recipe, path, resume=True)
     assert all(s.get("resumed_complete") for s in again["stages"].values())
+    said = capsys.readouterr().out
+    assert f"stage 1 '{recipe.stages[0].name}': finished in an earlier run" in said
+    assert f"every stage was finished in an earlier run: nothing to train in {out}" in said
 
 
 def test_a_later_stage_needs_the_previous_final(tiny_recipe, tmp_path):
