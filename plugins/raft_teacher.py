@@ -52,7 +52,7 @@ class RAFTFlow(FlowTeacher):
         self.net = build(weights=None)
         try:
             self.net.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
-        except (RuntimeError, ValueError, OSError, pickle.UnpicklingError) as exc:
+        except (RuntimeError, ValueError, TypeError, AttributeError, OSError, EOFError, pickle.UnpicklingError) as exc:
             raise CheckpointError(f"flow_teacher.args.weights: {str(path)!r} is not a {args.model} state dict: "
                                   f"{exc}") from exc
         self.net.requires_grad_(False)

@@ -129,6 +129,8 @@ def test_raft_loads_a_local_file_and_stays_frozen(tmp_path):
     assert not teacher.training and not any(p.requires_grad for p in teacher.parameters())
     flow = teacher(torch.rand(1, 3, 130, 126), torch.rand(1, 3, 130, 126))  # padded to a multiple of 8 inside
     assert flow.shape == (1, 2, 130, 126) and torch.isfinite(flow).all()
-    (tmp_path / "bad.pth").write_bytes(b"not a state dict")
-    with pytest.raises(CheckpointError, match="is not a raft_small state dict"):
-        build("flow_teachers", "raft", {"model": "raft_small", "weights": tmp_path / "bad.pth"})
+    torch.save([1, 2], tmp_path / "list.pth")
+    for content in (b"not a state dict", b"", (tmp_path / "list.pth").read_bytes()):  # garbage, empty, no dict
+        (tmp_path / "bad.pth").write_bytes(content)
+        with pytest.raises(CheckpointError, match="is not a raft_small state dict"):
+            build("flow_teachers", "raft", {"model": "raft_small", "weights": tmp_path / "bad.pth"})
