@@ -31,6 +31,7 @@ from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
 from filterkit.train.lock_in import NotLockedIn
 from filterkit.train.loop import check_stages, run_stage
+from filterkit.train.recipe_changes import check_recipe_changes
 from filterkit.train.run import Run, Tally
 from filterkit.train.stages import select_stages
 
@@ -101,6 +102,28 @@ def _run_until_locked_in(run: Run, model: nn.Module, index: int, payload: dict |
             if index == 0:
                 model.load_state_dict(_build_model(run.recipe, run.ctx.device).state_dict())
             _first_weights(run, model, index, None, init)
+
+
+def _resumable(run: Run, indices: list[int], say) -> dict[int, dict | None]:
+    """The newest checkpoint of each stage to resume from (of a finished stage, only its path and ``complete``),
+    checked against the recipe as it is now (:mod:`filterkit.train.recipe_changes`).
+
+    Raises:
+        RecipeError: a change of the recipe that the trained weights do not allow.
+    """
+    names, found = [s.name for s in run.recipe.stages], {}
+    for index in indices:
+        payload = ckpt.find_resumable(run.stage_folder(index), log=say)
+        if payload is not None:
+            changes = check_recipe_changes(payload["recipe"], run.recipe_yaml, names, index, payload["complete"],
+                                           payload["path"])
+            if changes:
+                say(f"note: {payload['path']} was trained with another recipe; the stage continues with the recipe "
+                    f"as it is now: {'; '.join(changes)}")
+            if payload["complete"]:
+                payload = {"path": payload["path"], "complete": True}
+        found[index] = payload
+    return found
 
 
 def _finished_summary(folder: Path, checkpoint: str) -> dict[str, Any]:
@@ -175,7 +198,6 @@ def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | Non
                                   "pass --resume to continue it, or choose another --output")
         if ctx.is_main:
             output_folder(out, "output.dir")
-            ckpt.write_text_atomic(out / "recipe.yaml", recipe_yaml)
         with _numerics(ctx.device):
             return _train_stages(run, recipe, indices, resume, init)
     except RecipeError as exc:  # the stage checks know the field, the caller knows the file
@@ -192,9 +214,11 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
     check_stages(run, model, indices)
     summaries: dict[str, Any] = {}
     in_memory: int | None = None
+    payloads = _resumable(run, indices, say) if resume else dict.fromkeys(indices)
+    if ctx.is_main:  # once the checkpoints it resumes are known to be of this recipe
+        ckpt.write_text_atomic(run.output / "recipe.yaml", run.recipe_yaml)
     for index in indices:
-        folder = run.stage_folder(index)
-        payload = ckpt.find_resumable(folder, log=say) if resume else None
+        folder, payload = run.stage_folder(index), payloads[index]
         if payload is not None and payload["complete"]:
             ckpt.load_weights(model, payload["path"])
             summaries[recipe.stages[index].name] = _finished_summary(folder, payload["path"])

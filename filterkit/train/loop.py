@@ -176,7 +176,7 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     objective = StageObjective(model, spec, stage_teacher(spec, ctx.device, loc), loc)
     start, tally = 0, spent
     if resume_from is not None:
-        start = restore_stage(model, optimizer, scheduler, resume_from, run, index, write)
+        start = restore_stage(model, optimizer, scheduler, resume_from, run, index)
         tally = Tally.of(resume_from)
         write(f"resuming stage {index + 1} {spec.name!r} at step {start} from {resume_from['path']}")
     else:

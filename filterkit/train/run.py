@@ -114,7 +114,7 @@ def save_stage(run: Run, model: nn.Module, index: int, step: int, tally: Tally, 
     ckpt.prune_step_checkpoints(folder, 0 if complete else KEEP_STEP_CHECKPOINTS)
 
 
-def restore_stage(model: nn.Module, optimizer, scheduler, payload: dict, run: Run, index: int, write) -> int:
+def restore_stage(model: nn.Module, optimizer, scheduler, payload: dict, run: Run, index: int) -> int:
     """Loads a step checkpoint of stage ``index`` (of the recipe as it is now) into the model, optimiser and
     scheduler; returns its step.
 
@@ -131,9 +131,6 @@ def restore_stage(model: nn.Module, optimizer, scheduler, payload: dict, run: Ru
         raise RecipeError([RecipeIssue(None, None, f"stages.{index}.steps",
                                        f"is {steps}, but {payload['path']} is at step {payload['step']}: give at least "
                                        f"{payload['step']} steps to resume it, or train the stage in a new output")])
-    if payload["recipe_hash"] != run.recipe_hash:
-        write(f"note: {payload['path']} was written by another version of the recipe "
-              f"({payload['recipe_hash'][:12]}, now {run.recipe_hash[:12]}); continuing with the recipe as it is now")
     model.load_state_dict(payload["model"])
     recipe_groups = [{k: v for k, v in group.items() if k != "params"} for group in optimizer.param_groups]
     base_lrs = list(scheduler.base_lrs)

@@ -169,15 +169,13 @@ def test_a_resumed_stage_keeps_adams_moments_and_takes_the_recipes_rates(two_mod
              "path": "step_3.pt", "stage_index": 3}  # the stage's index before an earlier stage was dropped
     changed = stage(1e-4, 0.1)
     resumed = build_optimizer(list(model.parameters()), changed.optimizer)
-    notes = []
     run = SimpleNamespace(recipe_hash="cd" * 32, recipe=SimpleNamespace(stages=[changed]))
-    step = restore_stage(model, resumed, build_scheduler(resumed, changed), saved, run, 0, notes.append)
+    step = restore_stage(model, resumed, build_scheduler(resumed, changed), saved, run, 0)
     group = resumed.param_groups[0]
     assert step == 3 and group["lr"] == pytest.approx(1e-4 * 0.5) and group["weight_decay"] == 0.1
     first = next(iter(model.parameters()))
     assert torch.equal(resumed.state[first]["exp_avg"], optimizer.state[first]["exp_avg"])
-    assert "continuing with the recipe as it is now" in notes[0]
     two_steps = changed.model_copy(update={"steps": 2})  # the recipe now ends the stage before the checkpoint
     shorter = SimpleNamespace(recipe_hash="cd" * 32, recipe=SimpleNamespace(stages=[two_steps]))
     with pytest.raises(RecipeError, match=r"stages.0.steps: is 2, but step_3.pt is at step 3: give at least 3 steps"):
-        restore_stage(model, resumed, build_scheduler(resumed, changed), saved, shorter, 0, notes.append)
+        restore_stage(model, resumed, build_scheduler(resumed, changed), saved, shorter, 0)

@@ -8,7 +8,7 @@ import math
 import pytest
 import torch
 
-from filterkit.errors import CheckpointError
+from filterkit.errors import CheckpointError, RecipeError
 from filterkit.filter.build import build_filter
 from filterkit.recipe.load import load_recipe
 from filterkit.train import checkpoint as ckpt
@@ -61,6 +61,11 @@ def test_all_stages_chain_and_lay_out_the_output(tiny_recipe, tmp_path, capsys):
     said = capsys.readouterr().out
     assert f"stage 1 '{recipe.stages[0].name}': finished in an earlier run" in said
     assert f"every stage was finished in an earlier run: nothing to train in {out}" in said
+    reseeded = tiny_recipe("reseeded.yaml", steps=2, seed=recipe.seed + 1)  # the same output folder
+    with pytest.raises(RecipeError, match=rf"reseeded.yaml:\d+: seed: is {recipe.seed + 1}, but .*final.pt was "
+                                          rf"trained with {recipe.seed}: resume with the recipe it was trained with"):
+        train(load_recipe(reseeded), reseeded, resume=True)
+    assert (out / "recipe.yaml").read_text() == written  # the refused resume wrote nothing
 
 
 def test_a_later_stage_needs_the_previous_final(tiny_recipe, tmp_path):
