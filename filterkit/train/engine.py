@@ -105,8 +105,9 @@ def _run_until_locked_in(run: Run, model: nn.Module, index: int, payload: dict |
 
 
 def _resumable(run: Run, indices: list[int], say) -> dict[int, dict | None]:
-    """The newest checkpoint of each stage to resume from (of a finished stage, only its path and ``complete``),
-    checked against the recipe as it is now (:mod:`filterkit.train.recipe_changes`).
+    """The newest checkpoint of each stage to resume from, checked against the recipe as it is now
+    (:mod:`filterkit.train.recipe_changes`); of a finished stage that wrote its summary only the path, ``complete``
+    and the ``summary``.
 
     Raises:
         RecipeError: a change of the recipe that the trained weights do not allow.
@@ -120,19 +121,20 @@ def _resumable(run: Run, indices: list[int], say) -> dict[int, dict | None]:
             if changes:
                 say(f"note: {payload['path']} was trained with another recipe; the stage continues with the recipe "
                     f"as it is now: {'; '.join(changes)}")
-            if payload["complete"]:
-                payload = {"path": payload["path"], "complete": True}
+            summary = _finished_summary(run.stage_folder(index)) if payload["complete"] else None
+            if summary is not None:  # passed over: its weights are read again from the file
+                payload = {"path": payload["path"], "complete": True, "summary": summary}
         found[index] = payload
     return found
 
 
-def _finished_summary(folder: Path, checkpoint: str) -> dict[str, Any]:
-    """The summary a finished stage wrote (``summary.json``; a file that does not parse counts as missing), marked as
-    passed over by ``--resume``."""
+def _finished_summary(folder: Path) -> dict[str, Any] | None:
+    """The summary a finished stage wrote (``summary.json``), marked as passed over by ``--resume``; None when the
+    run stopped between the stage's ``final.pt`` and its summary (a file that does not parse counts as missing)."""
     try:
         summary = json.loads((folder / "summary.json").read_text())
     except (OSError, json.JSONDecodeError):
-        summary = {"checkpoint": checkpoint}
+        return None
     return {**summary, "resumed_complete": True}
 
 
@@ -218,17 +220,20 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
     if ctx.is_main:  # once the checkpoints it resumes are known to be of this recipe
         ckpt.write_text_atomic(run.output / "recipe.yaml", run.recipe_yaml)
     for index in indices:
-        folder, payload = run.stage_folder(index), payloads[index]
-        if payload is not None and payload["complete"]:
+        payload, name = payloads[index], recipe.stages[index].name
+        if payload is not None and "summary" in payload:
             ckpt.load_weights(model, payload["path"])
-            summaries[recipe.stages[index].name] = _finished_summary(folder, payload["path"])
-            say(f"stage {index + 1} {recipe.stages[index].name!r}: finished in an earlier run ({payload['path']})")
+            summaries[name] = payload["summary"]
+            say(f"stage {index + 1} {name!r}: finished in an earlier run ({payload['path']})")
             in_memory = index
             continue
+        if payload is not None and payload["complete"]:  # killed after final.pt: its validation and summary
+            say(f"stage {index + 1} {name!r}: finished in an earlier run that stopped before its summary; "
+                "validating it")
         stage_init = init if index == indices[0] else None
         if payload is None:
             _first_weights(run, model, index, in_memory, stage_init)
-        summaries[recipe.stages[index].name] = _run_until_locked_in(run, model, index, payload, stage_init)
+        summaries[name] = _run_until_locked_in(run, model, index, payload, stage_init)
         in_memory = index
     if all(s.get("resumed_complete") for s in summaries.values()):
         say(f"every stage was finished in an earlier run: nothing to train in {run.output}")

@@ -36,7 +36,7 @@ from filterkit.train.gradient_paths import check_gradient_paths, trace_gradient_
 from filterkit.train.lock_in import LockInWatch, stage_data_seed
 from filterkit.train.objectives import StageObjective
 from filterkit.train.progress import StageProgress, TermMeter
-from filterkit.train.run import Run, Tally, restore_rng, restore_stage, save_stage, seed_stage
+from filterkit.train.run import Run, Tally, restore_rng, restore_stage, restored_meters, save_stage, seed_stage
 from filterkit.train.stages import (
     Freezing,
     active_terms,
@@ -61,6 +61,8 @@ class Stage:
         batches: this rank's batches from the first step to run on.
         start: steps already done.
         tally: how many of them were skipped (a non-finite loss with ``on_nonfinite: skip``), and their wall time.
+        meters: the running sums of the loss terms at ``start`` (:meth:`~filterkit.train.progress.TermMeter.state`,
+            by meter: ``log``, ``lock_in``), empty for a stage that starts at its first step.
     """
 
     index: int
@@ -73,6 +75,7 @@ class Stage:
     batches: Iterator[Clip]
     start: int
     tally: Tally
+    meters: dict[str, Any]
 
 
 def stage_teacher(spec, device: torch.device, loc: str) -> nn.Module | None:
@@ -196,8 +199,9 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     trainer = dist.wrap(objective, ctx, find_unused_parameters=bool(paths.unused))
     if resume_from is not None:
         restore_rng(resume_from, run, index, write)
+    meters = restored_meters(resume_from, run) if resume_from is not None else {}
     return Stage(index, spec, freezing, optimizer, scheduler, objective, trainer,
-                 itertools.chain([first], batches), start, tally)
+                 itertools.chain([first], batches), start, tally, meters)
 
 
 def _nonfinite(stage: Stage, step: int, terms: dict[str, torch.Tensor], ctx: dist.Distributed) -> FilterkitError:
@@ -233,6 +237,8 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
     meter, skipped, last = TermMeter(tuple(weights), ctx.device), stage.tally.skipped, {}
     silent = set(weights)  # the weighted terms that were 0 at every logged step so far
     watch = LockInWatch(spec.lock_in, ctx.device)
+    meter.load_state(stage.meters.get("log"))
+    watch.meter.load_state(stage.meters.get("lock_in"))
     began = tick = time.perf_counter()
     logged = stage.start  # the step of the last log line
     for step, clip in zip(range(stage.start, spec.steps), stage.batches):
@@ -268,7 +274,8 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
         watch.check(done, ctx, stage.tally.wall_s + time.perf_counter() - began)
         if done % out.checkpoint_every == 0 or done == spec.steps:
             tally = Tally(skipped, stage.tally.wall_s + time.perf_counter() - began, stage.tally.attempt)
-            save_stage(run, model, stage.index, done, tally, stage.optimizer, stage.scheduler)
+            save_stage(run, model, stage.index, done, tally, stage.optimizer, stage.scheduler,
+                       {"log": meter.state(), "lock_in": watch.meter.state()})
     for term in sorted(silent if stage.start < spec.steps else ()):
         progress.write(f"stage {stage.index + 1} {spec.name!r}: stages.{stage.index}.losses.{term} (weight "
                        f"{weights[term]:g}) was 0 at every step, so it trained nothing"
@@ -317,6 +324,8 @@ def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None =
     folder = run.stage_folder(index)
     if ctx.is_main:
         folder.mkdir(parents=True, exist_ok=True)
+    if resume_from is None and stage.tally.attempt > 0:  # a run killed before this attempt's first checkpoint
+        save_stage(run, model, index, 0, stage.tally, stage.optimizer, stage.scheduler)  # resumes in it
     progress = StageProgress(run.output, index + 1, len(run.recipe.stages), spec.name, spec.steps, stage.start, ctx,
                              run.recipe.output.tensorboard)
     try:

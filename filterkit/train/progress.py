@@ -52,6 +52,16 @@ class TermMeter:
         self.sums += torch.stack([values[t].detach().double() for t in self.terms])
         self.count += 1
 
+    def state(self) -> dict[str, Any]:
+        """The sums so far, for a checkpoint: a run resumed mid-window logs the window's mean as if never stopped."""
+        return {"terms": list(self.terms), "sums": self.sums.tolist(), "count": self.count}
+
+    def load_state(self, state: dict[str, Any] | None) -> None:
+        """Continues from :meth:`state` (of the same terms; anything else leaves the meter empty)."""
+        if state and state["terms"] == list(self.terms):
+            self.sums.copy_(torch.tensor(state["sums"], dtype=torch.float64))
+            self.count = int(state["count"])
+
     def mean(self, ctx: Distributed) -> dict[str, float]:
         """Means since the last call, over the steps and the processes (a collective: every rank calls it); NaN
         when every step since was skipped (the ranks skip together)."""

@@ -86,31 +86,35 @@ def seed_stage(seed: int, index: int, rank: int, attempt: int = 0) -> None:
     torch.manual_seed(state)
 
 
-def _payload(run: Run, model: nn.Module, index: int, step: int, tally: Tally, optimizer, scheduler, rng: list) -> dict:
+def _payload(run: Run, model: nn.Module, index: int, step: int, tally: Tally, optimizer, scheduler, rng: list,
+             meters: list) -> dict:
     spec = run.recipe.stages[index]
     return {
         "format": ckpt.FORMAT, "stage": spec.name, "stage_index": index, "step": step, "steps": spec.steps,
         "skipped": tally.skipped, "wall_s": tally.wall_s, "attempt": tally.attempt, "complete": step >= spec.steps,
         "model": model.state_dict(),
         "module_prefixes": ckpt.module_prefixes(model), "optimizer": optimizer.state_dict(),
-        "scheduler": scheduler.state_dict(), "rng": rng,
+        "scheduler": scheduler.state_dict(), "rng": rng, "meters": meters,
         "world_size": run.ctx.world_size, "recipe": run.recipe_yaml, "recipe_hash": run.recipe_hash,
     }
 
 
-def save_stage(run: Run, model: nn.Module, index: int, step: int, tally: Tally, optimizer, scheduler) -> None:
+def save_stage(run: Run, model: nn.Module, index: int, step: int, tally: Tally, optimizer, scheduler,
+               meters: dict[str, Any] | None = None) -> None:
     """Writes the stage's checkpoint after ``step`` steps and what they add up to; every rank calls it.
 
-    A step checkpoint replaces the oldest of the :data:`KEEP_STEP_CHECKPOINTS` kept; ``final.pt``, after the last
-    step, replaces them all.
+    ``meters``: this rank's running sums of the loss terms (``{name: TermMeter.state()}``), gathered with the RNG
+    states of every rank. A step checkpoint replaces the oldest of the :data:`KEEP_STEP_CHECKPOINTS` kept;
+    ``final.pt``, after the last step, replaces them all.
     """
-    rng = dist.gather_objects(ckpt.rng_state(), run.ctx)  # a collective: every rank takes part
+    rng = dist.gather_objects(ckpt.rng_state(), run.ctx)  # collectives: every rank takes part
+    meters = dist.gather_objects(meters or {}, run.ctx)
     if not run.ctx.is_main:
         return
     complete = step >= run.recipe.stages[index].steps
     folder = run.stage_folder(index)
     name = ckpt.FINAL_NAME if complete else ckpt.STEP_NAME.format(step=step)
-    ckpt.save_atomic(_payload(run, model, index, step, tally, optimizer, scheduler, rng), folder / name)
+    ckpt.save_atomic(_payload(run, model, index, step, tally, optimizer, scheduler, rng, meters), folder / name)
     ckpt.prune_step_checkpoints(folder, 0 if complete else KEEP_STEP_CHECKPOINTS)
 
 
@@ -140,6 +144,13 @@ def restore_stage(model: nn.Module, optimizer, scheduler, payload: dict, run: Ru
     for group, hyper, base, factor in zip(optimizer.param_groups, recipe_groups, base_lrs, scheduler.lr_lambdas):
         group.update(hyper, lr=base * factor(scheduler.last_epoch))
     return int(payload["step"])
+
+
+def restored_meters(payload: dict, run: Run) -> dict[str, Any]:
+    """This rank's running sums of the loss terms a checkpoint stored; none when the number of processes changed
+    (or the checkpoint predates them)."""
+    meters = payload.get("meters", [])
+    return meters[run.ctx.rank] if len(meters) == run.ctx.world_size else {}
 
 
 def restore_rng(payload: dict, run: Run, index: int, write) -> None:

@@ -57,7 +57,8 @@ def assert_bitwise(a: dict, b: dict) -> None:
 
 
 def test_sigkill_then_resume_is_bitwise_equal(tiny_recipe, tmp_path):
-    recipe_path = tiny_recipe(steps=6, output={"checkpoint_every": 2, "log_every": 1})
+    # a log window (3 steps) that a checkpoint (every 2) cuts: the resumed run logs the window's mean all the same
+    recipe_path = tiny_recipe(steps=6, output={"checkpoint_every": 2, "log_every": 3})
     stage = load_recipe(recipe_path).stages[0].name
     script = tmp_path / "run_stage.py"
     script.write_text(SCRIPT)
@@ -78,5 +79,62 @@ def test_sigkill_then_resume_is_bitwise_equal(tiny_recipe, tmp_path):
     assert "skipping damaged checkpoint" in resumed.stdout and "step_0000004.pt" in resumed.stdout
     assert f"resuming stage 1 '{stage}' at step 2" in resumed.stdout
     assert_bitwise(final_state(killed, stage), final_state(reference, stage))
-    steps = [json.loads(x)["step"] for x in (killed / "metrics.jsonl").read_text().splitlines()]
-    assert steps == [1, 2, 3, 4, 5, 6]  # the lines of steps 3 and 4 written before the kill are not doubled
+    def logged(output):
+        return [{k: v for k, v in json.loads(x).items() if k not in ("samples_per_s", "time")}
+                for x in (output / "metrics.jsonl").read_text().splitlines()]
+
+    assert [r["step"] for r in logged(killed)] == [3, 6]  # the line of step 3 written before the kill is not doubled
+    assert logged(killed) == logged(reference)
+
+
+# Stage 1 whose lock-in check fails once (the first time a marker file is missing): the stage starts again.
+FAILS_ONCE = textwrap.dedent("""
+    import pathlib
+    from filterkit.train import lock_in, loop
+
+    class FailsOnce(lock_in.LockInWatch):
+        def check(self, done, ctx, wall_s):
+            marker = pathlib.Path(sys.argv[2]) / "failed_once"
+            if self.spec is not None and done == self.spec.step and not marker.exists():
+                marker.touch()
+                raise lock_in.NotLockedIn("flat", wall_s)
+
+    loop.LockInWatch = FailsOnce
+""")
+
+
+def test_a_run_killed_as_its_stage_starts_again_resumes_in_that_attempt(tiny_recipe, tmp_path):
+    first = load_recipe(tiny_recipe("base.yaml")).stages[0]
+    recipe_path = tiny_recipe(steps=4, stages=[{"name": first.name, "lock_in": {"step": 2, "min_smoothness": 1e-9}}],
+                              output={"checkpoint_every": 2, "log_every": 1})
+    script = tmp_path / "run_stage.py"
+    script.write_text(SCRIPT.replace("checkpoint.save_atomic = save_then_die", FAILS_ONCE
+                                     + "checkpoint.save_atomic = save_then_die"))
+    reference = tmp_path / "reference"
+    assert run(script, recipe_path, reference).returncode == 0
+    killed = tmp_path / "killed"
+    died = run(script, recipe_path, killed, kill_at=0)  # right after the second attempt's first checkpoint
+    assert died.returncode == -signal.SIGKILL, died.stderr[-2000:]
+    assert "attempt 1 of 3: flat; starting it again" in died.stdout
+    resumed = run(script, recipe_path, killed, resume=True)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert f"resuming stage 1 '{first.name}' at step 0" in resumed.stdout and "flat" not in resumed.stdout
+    assert_bitwise(final_state(killed, first.name), final_state(reference, first.name))
+    assert final_state(killed, first.name)["attempt"] == 1
+
+
+def test_a_run_killed_between_final_and_summary_writes_them_when_resumed(tiny_recipe, tmp_path):
+    recipe_path = tiny_recipe(steps=2, output={"checkpoint_every": 1, "log_every": 1})
+    stage = load_recipe(recipe_path).stages[0].name
+    script = tmp_path / "run_stage.py"
+    script.write_text(SCRIPT)
+    killed = tmp_path / "killed"
+    died = run(script, recipe_path, killed, kill_at=2)  # right after final.pt, before validation and summary.json
+    assert died.returncode == -signal.SIGKILL, died.stderr[-2000:]
+    assert (killed / stage / "final.pt").exists() and not (killed / stage / "summary.json").exists()
+    resumed = run(script, recipe_path, killed, resume=True)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert "stopped before its summary; validating it" in resumed.stdout
+    summary = json.loads((killed / stage / "summary.json").read_text())
+    assert summary["steps"] == 2 and summary["validation"]
+    assert sorted(p.name for p in (killed / stage).iterdir()) == ["final.pt", "summary.json"]

@@ -141,8 +141,9 @@ def test_nonfinite_loss_skipped_and_counted(tiny_recipe, monkeypatch):
     summary = resumed["stages"][stage.name]  # the time of both runs
     assert summary["wall_s"] == pytest.approx(final["wall_s"] + summary["run_wall_s"], rel=0.05)
     (folder / "summary.json").write_text('{"stage": "cut sh')  # a kill mid-write of an older version
-    again = train(load_recipe(path), path, stage=1, resume=True)
-    assert again["stages"][stage.name]["resumed_complete"] is True
+    again = train(load_recipe(path), path, stage=1, resume=True)  # validates final.pt and writes the summary again
+    assert again["stages"][stage.name]["start_step"] == 3 and again["stages"][stage.name]["skipped"] == 1
+    assert json.loads((folder / "summary.json").read_text())["stage"] == stage.name
 
 
 def test_a_weighted_term_that_stays_zero_is_reported_when_its_stage_ends(tiny_recipe, monkeypatch, capsys):
