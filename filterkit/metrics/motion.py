@@ -122,20 +122,23 @@ def translation_error_parts(pred: Tensor, gt: Tensor) -> dict[str, Tensor]:
 
 
 def trivial_poses(gt: Tensor) -> Tensor:
-    """The trivial ego-motion: identity rotation and a unit forward translation ``(0, 0, 1)`` for every pair.
+    """The trivial ego-motion: identity rotation and a unit translation along the optical axis, ``(0, 0, +-1)``, for
+    every pair, in the direction each clip travels (a camera driving forward moves the scene back: its
+    ``T_{t-1 -> t}`` has ``t_z < 0``).
 
     With the per-clip scale alignment of :func:`pose_errors` the translation becomes the clip's mean forward motion
-    (``s = mean t_z``), so this scores both trivial references at once: identity rotation for ``r_err`` and constant
+    (``s = |mean t_z|``), so this scores both trivial references at once: identity rotation for ``r_err`` and constant
     mean forward translation for ``t_err``.
 
     Args:
-        gt: ``(B, N, 4, 4)`` poses whose shape, dtype and device to take.
+        gt: ``(B, N, 4, 4)`` true poses of the pairs of ``B`` clips (their shape, dtype, device and direction).
 
     Returns:
         ``(B, N, 4, 4)`` poses.
     """
     poses = torch.eye(4, dtype=gt.dtype, device=gt.device).expand(gt.shape).clone()
-    poses[..., 2, 3] = 1.0
+    backwards = gt[..., 2, 3].sum(1, keepdim=True) < 0
+    poses[..., 2, 3] = torch.where(backwards, -1.0, 1.0).to(gt.dtype).expand(gt.shape[:2])
     return poses
 
 

@@ -57,6 +57,17 @@ def test_trivial_baseline_on_a_turning_clip_by_hand():
     assert result["pairs"] == 2
 
 
+def test_the_trivial_motion_follows_each_clips_direction_of_travel():
+    # a camera driving forward 1 m then 3 m moves the scene back: t_z = -1, -3 (relative_poses' convention)
+    forward = relative_poses(torch.stack([pose((0.0, 0.0, z)) for z in (0.0, 1.0, 4.0)])[None])
+    assert forward[0, :, 2, 3].tolist() == [-1.0, -3.0]
+    backward = forward.clone()
+    backward[..., :3, 3] *= -1.0
+    for gt in (forward, backward):
+        t_err, _ = pose_errors(trivial_poses(gt), gt)
+        assert t_err[0].tolist() == pytest.approx([1.0, 1.0])  # the mean motion, 2 m, both ways
+
+
 def test_scale_is_aligned_per_clip_not_per_batch():
     gt = torch.stack([torch.stack([pose((0.0, 0.0, 1.0))]), torch.stack([pose((0.0, 0.0, 10.0))])])
     pred = torch.stack([torch.stack([pose((0.0, 0.0, 1.0))]), torch.stack([pose((0.0, 0.0, 1.0))])])
