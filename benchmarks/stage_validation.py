@@ -33,7 +33,8 @@ def main() -> None:
     spec = recipe.stages[names.index(args.stage)]
     model = load_model(args.checkpoint, device="cpu")[0]
     device = next(model.parameters()).device
-    objective = StageObjective(model, spec, stage_teacher(spec, device), f"stages.{names.index(args.stage)}")
+    loc = f"stages.{names.index(args.stage)}"
+    objective = StageObjective(model, spec, stage_teacher(spec, device, loc), loc)
     data = build_dataset(recipe.data, recipe.data.val_split, spec.frames, recipe.seed, augment=False)
     for name, value in validate_stage(objective, data, spec.batch_size, device, args.batches).items():
         print(f"{name}: {value:.4f}")

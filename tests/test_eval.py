@@ -166,7 +166,7 @@ def test_tc_with_the_residual_flow_teacher_is_refused(evaluated, tmp_path):
     recipe["eval"]["flow_teacher"] = {"name": "ground_truth", "args": {"kind": "residual_flow"}}
     path = tmp_path / "bad.yaml"
     path.write_text(yaml.safe_dump(recipe))
-    with pytest.raises(RecipeError, match=rf"^{re.escape(str(path))}: eval.flow_teacher.args.kind: .*kind: flow"):
+    with pytest.raises(RecipeError, match=rf"^{re.escape(str(path))}:\d+: eval.flow_teacher.args.kind: .*kind: flow"):
         evaluate(path, [evaluated["filter"]], out=tmp_path, device="cpu", progress=False, log=lambda _: None)
 
 

@@ -77,12 +77,16 @@ def tc_teacher(spec: BaseModel | None, clip: Clip) -> tuple[nn.Module, str]:
     return teacher, name
 
 
+#: File extensions a line of ``eval.tc_sequences`` may end with (ETC's lists name ``.txt`` files).
+LIST_EXTENSIONS = (".txt", ".png", ".jpg", ".jpeg", ".mp4", ".avi", ".mov", ".mkv")
+
+
 def tc_sequence_names(path: Path) -> set[str]:
     """The names of the sequences ``eval.tc_sequences`` lists, one per line (blank lines and ``#`` comments aside).
 
     A line may be a name as the dataset gives it (``frankfurt_000000_000294``, a Cityscapes snippet named by its
-    annotated frame) or a file of it: its folder, extension and ``_leftImg8bit`` are dropped, so that ETC's list of
-    snippets (``frankfurt_000000_000294_leftImg8bit.txt`` per line) serves as it is.
+    annotated frame) or a file of it: its folder, a file extension (:data:`LIST_EXTENSIONS`) and ``_leftImg8bit`` are
+    dropped, so that ETC's list of snippets (``frankfurt_000000_000294_leftImg8bit.txt`` per line) serves as it is.
 
     Raises:
         DataError: the file cannot be read or names no sequence.
@@ -95,7 +99,9 @@ def tc_sequence_names(path: Path) -> set[str]:
     for line in lines:
         line = line.split("#", 1)[0].strip()
         if line:
-            names.add(Path(line).name.split(".", 1)[0].removesuffix("_leftImg8bit"))
+            name = Path(line)
+            name = name.stem if name.suffix.lower() in LIST_EXTENSIONS else name.name
+            names.add(name.removesuffix("_leftImg8bit"))
     if not names:
         raise DataError(f"eval.tc_sequences: {path} names no sequence (expected one name per line)")
     return names

@@ -4,8 +4,8 @@ Ego-motion: the relative pose error of each frame pair (Sturm et al., "A Benchma
 Systems", IROS 2012): for a predicted ``T_{t-1 -> t}`` and the true one, the translation error
 ``|s t_pred - t_gt|`` (metres) and the rotation error, the angle of ``R_gt^T R_pred`` (degrees). A monocular model
 knows translation only up to scale, so one scale ``s`` per clip aligns the predicted translations with the true ones
-in the least-squares sense, ``s = sum t_gt . t_pred / sum |t_pred|^2`` (the alignment of monodepth2's
-``compute_ate``, applied to the pairs of a clip). The trivial reference (:func:`trivial_poses`) is the identity
+in the least-squares sense, ``s = max(0, sum t_gt . t_pred / sum |t_pred|^2)`` (the alignment of monodepth2's
+``compute_ate``, applied to the pairs of a clip, not below 0: translations that point backwards are not turned round). The trivial reference (:func:`trivial_poses`) is the identity
 rotation with a constant forward translation, which the scale alignment turns into the clip's mean forward motion.
 
 Object motion: the end-point error of the residual flow, on the pixels of independently moving objects and on the

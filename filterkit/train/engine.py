@@ -104,8 +104,10 @@ def _run_until_locked_in(run: Run, model: nn.Module, index: int, payload: dict |
             _first_weights(run, model, index, None, init)
 
 
-def _resumable(run: Run, indices: list[int], say) -> dict[int, dict | None]:
-    """The newest checkpoint of each stage to resume from, checked against the recipe as it is now
+def _checked_starts(run: Run, indices: list[int], resume: bool, init: str | Path | None, say
+                    ) -> dict[int, dict | None]:
+    """The newest checkpoint of each stage to resume from (None for each without ``resume``), and these and the
+    previous stage's ``final.pt`` the first stage would start from checked against the recipe as it is now
     (:mod:`filterkit.train.recipe_changes`); of a finished stage that wrote its summary only the path, ``complete``
     and the ``summary``.
 
@@ -113,8 +115,13 @@ def _resumable(run: Run, indices: list[int], say) -> dict[int, dict | None]:
         RecipeError: a change of the recipe that the trained weights do not allow.
     """
     names, found = [s.name for s in run.recipe.stages], {}
+    first = indices[0]
+    previous = run.stage_folder(first - 1) / ckpt.FINAL_NAME if first > 0 else None
     for index in indices:
-        payload = ckpt.find_resumable(run.stage_folder(index), log=say)
+        payload = ckpt.find_resumable(run.stage_folder(index), log=say) if resume else None
+        if index == first and payload is None and init is None and previous is not None and previous.exists():
+            check_recipe_changes(ckpt.read_checkpoint(previous)["recipe"], run.recipe_yaml, names, first - 1, True,
+                                 str(previous))
         if payload is not None:
             changes = check_recipe_changes(payload["recipe"], run.recipe_yaml, names, index, payload["complete"],
                                            payload["path"])
@@ -216,7 +223,7 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
     check_stages(run, model, indices)
     summaries: dict[str, Any] = {}
     in_memory: int | None = None
-    payloads = _resumable(run, indices, say) if resume else dict.fromkeys(indices)
+    payloads = _checked_starts(run, indices, resume, init, say)
     if ctx.is_main:  # once the checkpoints it resumes are known to be of this recipe
         ckpt.write_text_atomic(run.output / "recipe.yaml", run.recipe_yaml)
     for index in indices:
@@ -235,7 +242,7 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
             _first_weights(run, model, index, in_memory, stage_init)
         summaries[name] = _run_until_locked_in(run, model, index, payload, stage_init)
         in_memory = index
-    if all(s.get("resumed_complete") for s in summaries.values()):
+    if len(indices) == len(recipe.stages) and all(s.get("resumed_complete") for s in summaries.values()):
         say(f"every stage was finished in an earlier run: nothing to train in {run.output}")
     final = str(run.stage_folder(indices[-1]) / ckpt.FINAL_NAME)
     return {"output": str(run.output), "final_checkpoint": final, "stages": summaries}

@@ -17,6 +17,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from filterkit.data.sample import Clip, collate_clips
+from filterkit.errors import ComponentNotFound
 from filterkit.eval.flows import ground_truth_teachers, has_flow_ground_truth, moving_pixels
 from filterkit.filter.interfaces import teacher_flow
 from filterkit.losses import photometric_error
@@ -49,7 +50,10 @@ def _depth(r: Rollout, meter: DepthMetrics) -> None:
 
 
 def _residual_flow(r: Rollout, ours: FlowEPE, zero: FlowEPE) -> None:
-    true_flow = ground_truth_teachers()[0] if has_flow_ground_truth(r.clip) else None
+    try:
+        true_flow = ground_truth_teachers()[0] if has_flow_ground_truth(r.clip) else None
+    except ComponentNotFound:  # the moving pixels are then unknown: every pixel counts as static
+        true_flow = None
     for t in range(1, r.T):
         valid = r.flow_source_image(t, "residual_flow")[1].bool()
         teacher = r.teacher_flow(t, "residual_flow")

@@ -63,3 +63,29 @@ def test_a_finished_stage_passed_over_may_not_change_either():
     with pytest.raises(RecipeError, match=r"stages.1.optimizer.lr: is 5e-05, but step_2.pt was trained with 0.0001"):
         check(changed(stages__1__optimizer__lr=5e-5), complete=True)
     assert check(changed(stages__1__optimizer__lr=5e-5), index=0, complete=True) == []  # a later stage's change
+
+
+def test_the_stages_that_trained_and_their_order_may_not_change():
+    dropped = yaml.safe_load(yaml.safe_dump(TRAINED))
+    dropped["stages"] = dropped["stages"][1:]  # geometry left out: the weights went through it all the same
+    with pytest.raises(RecipeError, match=r"stages: the stages up to 'residual_flow' are \['residual_flow'\], but "
+                                          r"step_2.pt was trained after \['geometry', 'residual_flow'\]"):
+        check_recipe_changes(yaml.safe_dump(TRAINED), yaml.safe_dump(dropped), ["residual_flow"], 0, False,
+                             "step_2.pt")
+    inserted = yaml.safe_load(yaml.safe_dump(TRAINED))
+    inserted["stages"].insert(1, {"name": "extra", "steps": 1})
+    with pytest.raises(RecipeError) as err:
+        check_recipe_changes(yaml.safe_dump(TRAINED), yaml.safe_dump(inserted), ["geometry", "extra", "residual_flow"],
+                             2, False, "step_2.pt")
+    assert [i.loc for i in err.value.issues] == ["stages"]  # one issue, not one per field
+
+
+def test_what_the_resumed_stages_optimiser_state_is_made_of_may_not_change():
+    with pytest.raises(RecipeError, match=r"stages.1.trainable: is \['a', 'b'\]"):
+        check(changed(stages__1__trainable=["a", "b"]))
+    with pytest.raises(RecipeError, match=r"stages.1.optimizer.name: is 'sgd'"):
+        check(changed(stages__1__optimizer={"lr": 1e-4, "name": "sgd"}))
+
+
+def test_a_stages_goal_is_no_change():
+    assert check(changed(stages__0__goal="depth first"), index=1, complete=True) == []

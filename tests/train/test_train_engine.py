@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 
 import pytest
 import torch
@@ -66,6 +67,10 @@ def test_all_stages_chain_and_lay_out_the_output(tiny_recipe, tmp_path, capsys):
                                           rf"trained with {recipe.seed}: resume with the recipe it was trained with"):
         train(load_recipe(reseeded), reseeded, resume=True)
     assert (out / "recipe.yaml").read_text() == written  # the refused resume wrote nothing
+    shutil.rmtree(out / recipe.stages[1].name)  # stage 2 to train again, from stage 1's final.pt of the old seed
+    with pytest.raises(RecipeError, match=rf"reseeded.yaml:\d+: seed: is {recipe.seed + 1}, but "
+                                          rf".*{recipe.stages[0].name}/final.pt was trained with {recipe.seed}"):
+        train(load_recipe(reseeded), reseeded, stage=2, resume=True)
 
 
 def test_a_later_stage_needs_the_previous_final(tiny_recipe, tmp_path):
