@@ -35,7 +35,7 @@ from filterkit.train.data import build_dataset, stage_batches
 from filterkit.train.gradient_paths import check_gradient_paths, trace_gradient_paths
 from filterkit.train.lock_in import LockInWatch, stage_data_seed
 from filterkit.train.objectives import StageObjective
-from filterkit.train.progress import StageProgress, TermMeter
+from filterkit.train.progress import StageProgress, TermMeter, last_logged
 from filterkit.train.run import Run, Tally, restore_rng, restore_stage, restored_meters, save_stage, seed_stage
 from filterkit.train.stages import (
     Freezing,
@@ -284,6 +284,7 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
     if stage.start == spec.steps:  # resumed at the step where the recipe now ends the stage: it is complete
         save_stage(run, model, stage.index, stage.start, stage.tally, stage.optimizer, stage.scheduler)
     wall = time.perf_counter() - began
+    last = last or last_logged(progress.path, stage.index + 1)  # a finished stage validated again: its last line
     return {"wall_s": wall, "total_wall_s": stage.tally.wall_s + wall, "skipped": skipped, "loss": last}
 
 

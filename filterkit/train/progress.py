@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -25,19 +26,28 @@ from filterkit.train.checkpoint import write_text_atomic
 from filterkit.train.distributed import Distributed, mean_over_ranks
 
 
+def _records(path: Path) -> Iterator[tuple[str, dict[str, Any]]]:
+    """The lines of a metrics file that parse, with their records (a line cut short by a kill does not)."""
+    for line in path.read_text().splitlines() if path.exists() else ():
+        try:
+            yield line, json.loads(line)
+        except json.JSONDecodeError:
+            continue
+
+
 def trim_metrics(path: Path, stage_index: int, step: int) -> None:
     """Drops the lines of stage ``stage_index`` (1-based) after ``step`` and of every later stage."""
     if not path.exists():
         return
-    kept = []
-    for line in path.read_text().splitlines():
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # a line cut short by a kill
-        if record["stage_index"] < stage_index or (record["stage_index"] == stage_index and record["step"] <= step):
-            kept.append(line)
+    kept = [line for line, record in _records(path)
+            if record["stage_index"] < stage_index or (record["stage_index"] == stage_index and record["step"] <= step)]
     write_text_atomic(path, "".join(f"{line}\n" for line in kept))  # a kill now loses no line kept
+
+
+def last_logged(path: Path, stage_index: int) -> dict[str, Any]:
+    """The last record logged for stage ``stage_index`` (1-based), without its stage, step and time; empty if none."""
+    found = [r for _, r in _records(path) if r["stage_index"] == stage_index]
+    return {k: v for k, v in found[-1].items() if k not in ("stage", "stage_index", "step", "time")} if found else {}
 
 
 class TermMeter:

@@ -137,4 +137,6 @@ def test_a_run_killed_between_final_and_summary_writes_them_when_resumed(tiny_re
     assert "stopped before its summary; validating it" in resumed.stdout
     summary = json.loads((killed / stage / "summary.json").read_text())
     assert summary["steps"] == 2 and summary["validation"]
+    last = json.loads((killed / "metrics.jsonl").read_text().splitlines()[-1])
+    assert last["step"] == 2 and summary["loss"]["loss"] == last["loss"]  # the last line the stage logged
     assert sorted(p.name for p in (killed / stage).iterdir()) == ["final.pt", "summary.json"]
