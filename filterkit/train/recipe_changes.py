@@ -13,9 +13,12 @@ from __future__ import annotations
 
 from typing import Any
 
+from pathlib import Path
+
 import yaml
 
 from filterkit.errors import RecipeError, RecipeIssue
+from filterkit.recipe.load import dump_recipe, validate_recipe
 
 #: Fields of a recipe that leave the trained weights as they are.
 FREE_FIELDS = ("output", "device", "eval", "data.num_workers")
@@ -48,6 +51,15 @@ def _fields(recipe_yaml: str) -> tuple[dict[str, Any], list[str], dict[str, dict
     return top, [s["name"] for s in stages], fields
 
 
+def _as_now(recipe_yaml: str, path: str) -> str:
+    """A checkpoint's recipe as the schema now writes it, with the defaults of fields added since it was written
+    (as it was, where it no longer validates)."""
+    try:
+        return dump_recipe(validate_recipe(yaml.safe_load(recipe_yaml), Path(path)))
+    except RecipeError:
+        return recipe_yaml
+
+
 def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[tuple[str, Any, Any]]:
     return [(k, old.get(k), new.get(k)) for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
 
@@ -72,7 +84,8 @@ def check_recipe_changes(trained_yaml: str, recipe_yaml: str, stage_names: list[
         RecipeError: the seed, the model, the data, the stages up to this one or their order, this one when it is
             finished, or what its optimiser's state is made of changed.
     """
-    (old_top, old_names, old_stages), (new_top, _, new_stages) = _fields(trained_yaml), _fields(recipe_yaml)
+    (old_top, old_names, old_stages) = _fields(_as_now(trained_yaml, path))
+    new_top, _, new_stages = _fields(recipe_yaml)
     name, trained = stage_names[index], stage_names[: index + 1]
     if name not in old_names or old_names[: old_names.index(name) + 1] != trained:
         before = old_names[: old_names.index(name) + 1] if name in old_names else old_names

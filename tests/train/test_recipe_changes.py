@@ -6,7 +6,9 @@ import pytest
 import yaml
 
 from filterkit.errors import RecipeError
+from filterkit.recipe.load import dump_recipe, load_recipe
 from filterkit.train.recipe_changes import check_recipe_changes
+from tests.conftest import REPO
 
 TRAINED = {
     "seed": 0, "device": "auto",
@@ -89,3 +91,16 @@ def test_what_the_resumed_stages_optimiser_state_is_made_of_may_not_change():
 
 def test_a_stages_goal_is_no_change():
     assert check(changed(stages__0__goal="depth first"), index=1, complete=True) == []
+
+
+def test_a_checkpoint_of_an_older_schema_compares_with_its_fields_defaults():
+    """A field added to the schema since the checkpoint was written is no change where it holds its default."""
+    now = dump_recipe(load_recipe(REPO / "recipes" / "synthetic" / "mcds_vss.yaml"))
+    older = yaml.safe_load(now)
+    for stage in older["stages"]:
+        del stage["grad_clip"]  # as a recipe written before the field existed
+    names = [s["name"] for s in older["stages"]]
+    assert check_recipe_changes(yaml.safe_dump(older), now, names, 1, False, "step_2.pt") == []
+    older["stages"][0]["grad_clip"] = 1.0  # but a value other than the default is one
+    with pytest.raises(RecipeError, match=r"stages.0.grad_clip: is None, but step_2.pt was trained with 1.0"):
+        check_recipe_changes(yaml.safe_dump(older), now, names, 1, False, "step_2.pt")
