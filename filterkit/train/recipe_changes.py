@@ -84,7 +84,7 @@ def check_recipe_changes(trained_yaml: str, recipe_yaml: str, stage_names: list[
         RecipeError: the seed, the model, the data, the stages up to this one or their order, this one when it is
             finished, or what its optimiser's state is made of changed.
     """
-    (old_top, old_names, old_stages) = _fields(_as_now(trained_yaml, path))
+    old_top, old_names, old_stages = _fields(_as_now(trained_yaml, path))
     new_top, _, new_stages = _fields(recipe_yaml)
     name, trained = stage_names[index], stage_names[: index + 1]
     if name not in old_names or old_names[: old_names.index(name) + 1] != trained:
