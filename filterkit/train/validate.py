@@ -18,12 +18,13 @@ from torch.utils.data import DataLoader, Dataset, Subset
 
 from filterkit.data.sample import Clip, collate_clips
 from filterkit.errors import ComponentNotFound
-from filterkit.eval.flows import ground_truth_teachers, has_flow_ground_truth, moving_pixels
+from filterkit.eval.flows import GROUND_TRUTH, has_flow_ground_truth, moving_pixels
 from filterkit.filter.interfaces import teacher_flow
 from filterkit.losses import photometric_error
 from filterkit.metrics.depth import DepthMetrics
 from filterkit.metrics.miou import MeanIoU
 from filterkit.metrics.motion import FlowEPE, RelativePoseError, relative_poses
+from filterkit.registry import build
 from filterkit.train.data import evenly_spaced
 from filterkit.train.objectives import StageObjective
 from filterkit.train.rollout import FULL_RES, Rollout
@@ -49,11 +50,17 @@ def _depth(r: Rollout, meter: DepthMetrics) -> None:
         meter.update(r.frame_depth(r.anchor).depth[FULL_RES].float(), r.clip.depth[:, r.anchor])
 
 
-def _residual_flow(r: Rollout, ours: FlowEPE, zero: FlowEPE) -> None:
+def _true_flow_teacher() -> nn.Module | None:
+    """The ``ground_truth`` teacher of the whole flow, which carries the moving pixels to the frame they are scored
+    at; None where none is registered (every pixel then counts as static)."""
     try:
-        true_flow = ground_truth_teachers()[0] if has_flow_ground_truth(r.clip) else None
-    except ComponentNotFound:  # the moving pixels are then unknown: every pixel counts as static
-        true_flow = None
+        return build("flow_teachers", GROUND_TRUTH, {"kind": "flow"}).eval()
+    except ComponentNotFound:
+        return None
+
+
+def _residual_flow(r: Rollout, ours: FlowEPE, zero: FlowEPE, true_flow: nn.Module | None) -> None:
+    true_flow = true_flow if has_flow_ground_truth(r.clip) else None
     for t in range(1, r.T):
         valid = r.flow_source_image(t, "residual_flow")[1].bool()
         teacher = r.teacher_flow(t, "residual_flow")
@@ -101,13 +108,14 @@ def validate(objective: StageObjective, batches: Iterable[Clip], device: torch.d
     ours, zero, poses = FlowEPE(), FlowEPE(), RelativePoseError()
     warped_error, identity_error = _Mean(), _Mean()
     miou = MeanIoU(num_classes=model.num_classes)
+    true_flow = _true_flow_teacher() if "residual_flow" in terms else None
     model.eval()
     for clip in batches:
         r = objective.rollout(clip.to(device), losses=False)
         if "photometric" in terms:
             _depth(r, depth)
         if "residual_flow" in terms:
-            _residual_flow(r, ours, zero)
+            _residual_flow(r, ours, zero, true_flow)
         if "ego_photometric" in terms:
             _ego(r, warped_error, identity_error, poses)
         if "segmentation" in terms:
