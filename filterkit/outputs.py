@@ -1,10 +1,28 @@
-"""The output folders of the commands, made before any work starts."""
+"""The output folders and files of the commands: folders made before any work starts, files written atomically.
+
+A file is written to a temporary file ``.<name>.<pid>.tmp`` in the same folder, flushed and ``fsync``-ed, then
+renamed over the target with ``os.replace`` (atomic on POSIX), and the folder is ``fsync``-ed: a kill at any moment
+leaves either the previous file or the new one, never a part of one. The temporary files that killed writers left
+are deleted at the next write into their folder.
+"""
 
 from __future__ import annotations
 
+import os
+import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+from PIL import Image
 
 from filterkit.errors import FilterkitError
+
+#: A temporary file untouched for this long is stale even if a process of its writer's ID is alive: the ID may be
+#: another process's now (a restarted machine or container), and a writer at work touches its file continuously.
+STALE_AFTER_S = 3600.0
 
 
 def output_folder(path: str | Path, what: str) -> Path:
@@ -25,3 +43,74 @@ def output_folder(path: str | Path, what: str) -> Path:
     except OSError as exc:
         raise FilterkitError(f"{what} {path}: cannot be created ({exc.strerror})") from None
     return path
+
+
+def _fsync_dir(folder: Path) -> None:
+    if sys.platform == "win32":
+        return
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _writer_alive(pid: int) -> bool:
+    """Whether process ``pid`` may still be writing: another live process (this one writes one file at a time, so
+    a temporary file of its own ID that it is not writing now is a killed predecessor's)."""
+    if sys.platform == "win32":  # os.kill there terminates the process: keep every file
+        return True
+    if pid == os.getpid():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # a process of another user
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder: Path) -> None:
+    """Deletes the temporary files (``.<name>.<pid>.tmp``) that writers killed mid-write left in ``folder``: those
+    whose writer's process is gone, and those untouched for :data:`STALE_AFTER_S` seconds."""
+    now = time.time()
+    for tmp in folder.glob(".*.tmp"):
+        pid = tmp.name[:-len(".tmp")].rpartition(".")[2]
+        if not pid.isdigit():
+            continue
+        try:
+            idle = now - tmp.stat().st_mtime
+        except FileNotFoundError:  # its writer renamed it meanwhile
+            continue
+        if idle > STALE_AFTER_S or not _writer_alive(int(pid)):
+            tmp.unlink(missing_ok=True)
+
+
+def write_atomic(path: Path, write: Callable[[BinaryIO], object]) -> Path:
+    """Writes a file atomically (the module's docstring): ``write(file)`` into a temporary file beside ``path``,
+    first deleting what killed writers left in the folder (:func:`remove_stale_temporaries`). A reader sees the old
+    file or the new one, never a part."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(path.parent)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    _fsync_dir(path.parent)
+    return path
+
+
+def write_text_atomic(path: Path, text: str) -> Path:
+    """Writes ``text`` (UTF-8) to ``path`` atomically (:func:`write_atomic`)."""
+    return write_atomic(path, lambda f: f.write(text.encode()))
+
+
+def write_png_atomic(path: Path, image: np.ndarray) -> Path:
+    """Writes ``image`` (``(H, W)`` or ``(H, W, 3)`` uint8) as a PNG to ``path`` atomically (:func:`write_atomic`)."""
+    return write_atomic(path, lambda f: Image.fromarray(image).save(f, format="PNG"))

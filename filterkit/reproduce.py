@@ -23,9 +23,8 @@ from pydantic import BaseModel
 import filterkit_recipes
 from filterkit.environment import describe
 from filterkit.eval.report import SUMMARY_COLUMNS, markdown_table
-from filterkit.outputs import output_folder
+from filterkit.outputs import output_folder, write_text_atomic
 from filterkit.recipe import load_recipe
-from filterkit.train.checkpoint import write_text_atomic
 from filterkit.viz.curves import plot_loss_curves
 
 #: The synthetic recipes as installed (the repository's ``recipes/synthetic``, package ``filterkit_recipes``).

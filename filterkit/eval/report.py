@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from filterkit.data.labels import CLASS_NAMES
-from filterkit.train.checkpoint import write_text_atomic
+from filterkit.outputs import write_text_atomic
 
 #: Columns of the main table and keys of each model's ``summary`` in ``results.json`` (fractions, metres, degrees,
 #: pixels: the table shows mIoU and the two TCs in percent).

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from PIL import Image
 from pydantic import BaseModel
 from tqdm import tqdm
 
@@ -33,7 +32,7 @@ from filterkit.eval.flows import (
 from filterkit.eval.meters import ModelMeters, PanelFrame, References
 from filterkit.eval.report import add_shared_class_tc, summary, write_results
 from filterkit.metrics import layout_prior
-from filterkit.outputs import output_folder
+from filterkit.outputs import output_folder, write_png_atomic
 from filterkit.recipe import load_recipe
 from filterkit.train.data import build_dataset, evenly_spaced
 from filterkit.train.distributed import pick_device
@@ -66,14 +65,14 @@ def _write_panels(out: Path, name: str, panels: dict[str, PanelFrame]) -> None:
     folder = out / "panels"
     folder.mkdir(parents=True, exist_ok=True)
     for label, p in panels.items():
-        Image.fromarray(stage_panel(p.image, p.seg_ego, p.seg_object, p.labels, p.update_gate)).save(
-            folder / f"{name}_{label}_stages.png")
+        write_png_atomic(folder / f"{name}_{label}_stages.png",
+                         stage_panel(p.image, p.seg_ego, p.seg_object, p.labels, p.update_gate))
     per_frame = next((label for label, p in panels.items() if p.memoryless), None)
     for label, p in panels.items():
         if per_frame is not None and label != per_frame:
             panel = comparison_panel(p.image, panels[per_frame].labels, p.labels, p.depth, p.residual_flow,
                                      p.update_gate, filter_name=label)
-            Image.fromarray(panel).save(folder / f"{name}_{label}_vs_{per_frame}.png")
+            write_png_atomic(folder / f"{name}_{label}_vs_{per_frame}.png", panel)
 
 
 def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: str | None = None,

@@ -9,9 +9,8 @@ reads it without running any pickled code::
      "optimizer": ..., "scheduler": ..., "rng": [one RNG state per rank], "world_size": 2,
      "recipe": "<the resolved recipe as YAML>", "recipe_hash": "<sha256 of it>"}
 
-It is written to a temporary file in the same folder, flushed and ``fsync``-ed, then renamed over the target with
-``os.replace`` (atomic on POSIX), and the folder is ``fsync``-ed: a kill at any moment leaves either the previous
-file or the new one, never half of one (and the temporary files of killed writers are deleted at the next write).
+It is written atomically (:func:`filterkit.outputs.write_atomic`): a kill at any moment leaves either the previous
+file or the new one, never half of one.
 :func:`find_resumable` still tries every candidate, newest first, and skips files that do not load (a disk that
 filled up, a copy cut short). ``skipped`` counts the steps before ``step`` that a non-finite loss skipped.
 """
@@ -19,14 +18,11 @@ filled up, a copy cut short). ``skipped`` counts the steps before ``step`` that 
 from __future__ import annotations
 
 import hashlib
-import os
 import pickle
 import random
 import re
-import sys
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import numpy as np
 import torch
@@ -34,6 +30,7 @@ import yaml
 from torch import nn
 
 from filterkit.errors import CheckpointError
+from filterkit.outputs import write_atomic
 
 FORMAT = "filterkit-checkpoint/1"
 STEP_NAME = "step_{step:07d}.pt"
@@ -83,64 +80,9 @@ def set_rng_state(state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def _fsync_dir(folder: Path) -> None:
-    if sys.platform == "win32":
-        return
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _alive(pid: int) -> bool:
-    if sys.platform == "win32":  # os.kill there terminates the process: keep every file
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # a process of another user
-        return True
-    return True
-
-
-def remove_stale_temporaries(folder: Path) -> None:
-    """Deletes the temporary files (``.<name>.<pid>.tmp``) that writers killed mid-write left in ``folder``: those of
-    processes no longer alive on this machine."""
-    for tmp in folder.glob(".*.tmp"):
-        pid = tmp.name[:-len(".tmp")].rpartition(".")[2]
-        if pid.isdigit() and not _alive(int(pid)):
-            tmp.unlink(missing_ok=True)
-
-
-def write_atomic(path: Path, write: Callable[[BinaryIO], object]) -> Path:
-    """Writes a file atomically: ``write(file)`` into a temporary file beside ``path``, fsync, ``os.replace``, then
-    the folder's fsync, first deleting what killed writers left in the folder (:func:`remove_stale_temporaries`).
-    A reader sees the old file or the new one, never a part."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(path.parent)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    _fsync_dir(path.parent)
-    return path
-
-
 def save_atomic(payload: dict[str, Any], path: Path) -> Path:
     """Writes ``payload`` with ``torch.save`` to ``path`` atomically (:func:`write_atomic`)."""
     return write_atomic(path, lambda f: torch.save(payload, f))
-
-
-def write_text_atomic(path: Path, text: str) -> Path:
-    """Writes ``text`` (UTF-8) to ``path`` atomically (:func:`write_atomic`)."""
-    return write_atomic(path, lambda f: f.write(text.encode()))
 
 
 def read_checkpoint(path: Path) -> dict[str, Any]:

@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 from filterkit.errors import CheckpointError, FilterkitError, RecipeError
-from filterkit.outputs import output_folder
+from filterkit.outputs import output_folder, write_text_atomic
 from filterkit.recipe.load import dump_recipe
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
@@ -225,7 +225,7 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
     in_memory: int | None = None
     payloads = _checked_starts(run, indices, resume, init, say)
     if ctx.is_main:  # once the checkpoints it resumes are known to be of this recipe
-        ckpt.write_text_atomic(run.output / "recipe.yaml", run.recipe_yaml)
+        write_text_atomic(run.output / "recipe.yaml", run.recipe_yaml)
     for index in indices:
         payload, name = payloads[index], recipe.stages[index].name
         if payload is not None and "summary" in payload:

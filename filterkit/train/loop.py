@@ -28,6 +28,7 @@ from filterkit.data.sample import Clip
 from filterkit.environment import environment
 from filterkit.errors import DataError, FilterkitError, RecipeError, RecipeIssue
 from filterkit.filter.interfaces import missing_ground_truth
+from filterkit.outputs import write_text_atomic
 from filterkit.registry import build
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
@@ -340,7 +341,7 @@ def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None =
                    "validation": {}, "machine": environment()}
         if ctx.is_main:
             summary["validation"] = _validate(run, stage.objective, spec, write)
-            ckpt.write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2))
+            write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2))
             write(_summary_line(summary, spec))
     finally:
         progress.close()

@@ -22,7 +22,7 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from filterkit.train.checkpoint import write_text_atomic
+from filterkit.outputs import write_text_atomic
 from filterkit.train.distributed import Distributed, mean_over_ranks
 
 

@@ -11,6 +11,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from filterkit.outputs import write_atomic  # noqa: E402
+
 NON_TERMS = {"stage", "stage_index", "step", "lr", "samples_per_s", "skipped", "time"}
 
 
@@ -32,7 +34,7 @@ def read_metrics(path: Path) -> dict[str, dict[str, list[tuple[int, float]]]]:
 
 
 def plot_loss_curves(runs: dict[str, Path], out: Path) -> Path:
-    """One row of plots per run, one plot per stage, every loss term on a log axis; saved as a PNG."""
+    """One row of plots per run, one plot per stage, every loss term on a log axis; saved as a PNG, atomically."""
     curves = {name: read_metrics(path) for name, path in runs.items() if Path(path).exists()}
     columns = max((len(stages) for stages in curves.values()), default=1)
     fig, axes = plt.subplots(max(len(curves), 1), columns, figsize=(4 * columns, 3 * max(len(curves), 1)),
@@ -50,7 +52,6 @@ def plot_loss_curves(runs: dict[str, Path], out: Path) -> Path:
         for col in range(len(stages), columns):
             axes[row][col].axis("off")
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
+    write_atomic(out, lambda f: fig.savefig(f, format="png", dpi=100))
     plt.close(fig)
     return out

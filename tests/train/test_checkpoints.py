@@ -6,6 +6,7 @@ import os
 import random
 import subprocess
 import sys
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -39,10 +40,20 @@ def test_temporaries_of_killed_writers_are_deleted_at_the_next_save(tmp_path, tw
     folder.mkdir()
     dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
                               text=True, check=True).stdout)
-    (folder / f".step_0000006.pt.{dead}.tmp").write_bytes(b"partial")  # its writer was killed
-    (folder / f".step_0000002.pt.{os.getpid()}.tmp").write_bytes(b"partial")  # a writer still at work
-    ckpt.save_atomic(payload(two_module_filter(), 4), folder / ckpt.STEP_NAME.format(step=4))
-    assert sorted(p.name for p in folder.iterdir()) == [f".step_0000002.pt.{os.getpid()}.tmp", "step_0000004.pt"]
+    writer = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])  # another writer at work
+    try:
+        (folder / f".step_0000006.pt.{dead}.tmp").write_bytes(b"partial")  # its writer was killed
+        (folder / f".step_0000008.pt.{os.getpid()}.tmp").write_bytes(b"partial")  # a killed run of this process ID
+        (folder / f".step_0000002.pt.{writer.pid}.tmp").write_bytes(b"partial")
+        idle = folder / f".step_0000010.pt.{writer.pid}.tmp"  # the ID alive again, the file untouched for hours
+        idle.write_bytes(b"partial")
+        hours_ago = time.time() - 2 * 3600
+        os.utime(idle, (hours_ago, hours_ago))
+        ckpt.save_atomic(payload(two_module_filter(), 4), folder / ckpt.STEP_NAME.format(step=4))
+        assert sorted(p.name for p in folder.iterdir()) == [f".step_0000002.pt.{writer.pid}.tmp", "step_0000004.pt"]
+    finally:
+        writer.kill()
+        writer.wait()
 
 
 def test_truncated_newest_is_skipped(tmp_path, two_module_filter):
