@@ -220,7 +220,7 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
     ctx = run.ctx
     say = print if ctx.is_main else lambda _: None
     model = _build_model(recipe, ctx.device)
-    check_stages(run, model, indices)
+    check_stages(run, model, indices, say)
     summaries: dict[str, Any] = {}
     in_memory: int | None = None
     payloads = _checked_starts(run, indices, resume, init, say)

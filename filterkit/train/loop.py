@@ -16,7 +16,7 @@ import itertools
 import json
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -116,13 +116,16 @@ def _named_stage_data(run: Run, index: int) -> Iterator[None]:
                         f"{spec.batch_size}) on data.train_split {run.recipe.data.train_split!r}: {exc}") from exc
 
 
-def _check_validation_data(run: Run, index: int) -> None:
+def _check_validation_data(run: Run, index: int, write: Callable[[str], None]) -> None:
     """Reads the first validation clip of a stage, so that a broken file there fails before training, not after the
-    stage; a split that cannot be built is left to :func:`_validate` (the stage trains and says it did not validate)."""
+    stage. A split that cannot be built is no error: the stage trains without validation (:func:`_validate`), and
+    ``write`` says so now, before the training."""
     spec, data = run.recipe.stages[index], run.recipe.data
     try:
         dataset = build_dataset(data, data.val_split, spec.frames, run.recipe.seed, augment=False)
-    except DataError:
+    except DataError as exc:
+        write(f"stage {index + 1} {spec.name!r} will train without validation: data.val_split {data.val_split!r} "
+              f"cannot be built ({exc})")
         return
     try:
         if len(dataset):
@@ -145,11 +148,11 @@ def _check_teacher_data(run: Run, index: int) -> None:
         raise RecipeError([RecipeIssue(None, None, f"stages.{index}.flow_teacher", missing)])
 
 
-def check_stages(run: Run, model: nn.Module, indices: list[int]) -> None:
+def check_stages(run: Run, model: nn.Module, indices: list[int], write: Callable[[str], None]) -> None:
     """The checks of every stage of a run before the first trains, so that a later stage's mistake is not found
     hours into the run (each stage freezes the model again when it starts): those that need no data, that the first
     validation clip reads, and that a flow teacher which reads the clips' ground truth finds it in the first training
-    clip.
+    clip. ``write`` names the stages that will train without validation.
 
     Raises:
         RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit, or its flow teacher
@@ -158,7 +161,7 @@ def check_stages(run: Run, model: nn.Module, indices: list[int]) -> None:
     """
     for index in indices:
         _fit_stage(run, model, index)
-        _check_validation_data(run, index)
+        _check_validation_data(run, index, write)
         _check_teacher_data(run, index)
 
 

@@ -18,7 +18,7 @@ from filterkit.recipe.load import load_recipe
 from filterkit.train import objectives
 from filterkit.train.checkpoint import save_atomic
 from filterkit.train.engine import _build_model, train
-from filterkit.train.loop import run_stage
+from filterkit.train.loop import check_stages, run_stage
 
 
 def first_stage(recipe_path):
@@ -157,3 +157,16 @@ def test_a_weighted_term_that_stays_zero_is_reported_when_its_stage_ends(tiny_re
     assert (f"stage 1 '{stage.name}': stages.0.losses.segmentation (weight 1) was 0 at every step, so it trained "
             "nothing: no clip held a labelled frame") in out
     assert "losses.photometric" not in out
+
+
+def test_a_validation_split_that_cannot_be_built_is_said_before_the_first_stage_trains(tiny_recipe, tmp_path,
+                                                                                       make_run):
+    root = tmp_path / "scenes"
+    write_dataset(root, sequences=1, frames=8, size=(64, 128), seed=0)  # training sequences only
+    path = tiny_recipe(data={"dataset": {"name": "synthetic", "args": {"root": str(root), "size": [64, 128]}}})
+    recipe = load_recipe(path)
+    seen = []
+    check_stages(make_run(recipe), _build_model(recipe, torch.device("cpu")), [0], seen.append)
+    assert len(seen) == 1
+    assert re.match(rf"stage 1 '{recipe.stages[0].name}' will train without validation: data.val_split 'val' cannot "
+                    r"be built \(.+\)$", seen[0])
