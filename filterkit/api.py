@@ -7,7 +7,8 @@ Example::
     for frame in frames:                      # (3, H, W) float in [0, 1], or (H, W, 3) uint8 RGB
         out = f.step(frame)                   # filterkit.filter.state.StepOutputs
         labels = out.logits.argmax(1)         # (1, H, W) train ids
-        depth = out.depth                     # (1, 1, h, w) metres at the state stride (None at the first frame)
+        depth = out.depth                     # (1, 1, h, w) D_{t-1}, the depth the step warped with, at the state
+                                              # stride, in the model's unit (docs/online.md, "Scale"); None at first
 """
 
 from __future__ import annotations
@@ -110,15 +111,14 @@ def as_frame(frame: Tensor | np.ndarray) -> Tensor:
     if isinstance(frame, np.ndarray):
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
             raise OnlineInputError(f"frame: expected an (H, W, 3) uint8 RGB array, got {frame.shape} {frame.dtype}")
-        return torch.from_numpy(np.ascontiguousarray(frame)).permute(2, 0, 1)[None].float() / 255.0
+        return torch.tensor(frame).permute(2, 0, 1)[None].float() / 255.0  # a copy: the array may be read-only
     if not isinstance(frame, Tensor):
         raise OnlineInputError(f"frame: expected a torch tensor or a numpy array, got {type(frame).__name__}")
-    if frame.dim() == 3:
-        frame = frame[None]
-    if frame.dim() != 4 or frame.shape[:2] != (1, 3) or not frame.is_floating_point():
+    if frame.shape[-3:-2] != (3,) or frame.dim() not in (3, 4) or frame.shape[:-3] not in ((), (1,)) \
+            or not frame.is_floating_point():
         raise OnlineInputError(f"frame: expected a float (3, H, W) or (1, 3, H, W) tensor, got {tuple(frame.shape)} "
                                f"{frame.dtype}")
-    frame = frame.float()
+    frame = frame.reshape(1, *frame.shape[-3:]).float()
     low, high = frame.aminmax()  # NaN where a value is NaN
     if not bool((low >= -RANGE_TOLERANCE) & (high <= 1 + RANGE_TOLERANCE)):  # one read of the device per frame
         if not (low.isfinite() and high.isfinite()):
@@ -169,11 +169,10 @@ class OnlineFilter:
         self.device = next(model.parameters()).device
         self.K = None if K is None else camera_matrix(K)
         self.state: FilterState | None = None
-        self.size: tuple[int, int] | None = None  # of the video's frames, set by its first
 
     def reset(self) -> None:
         """Forgets the state: the next frame starts a new video."""
-        self.state, self.size = None, None
+        self.state = None
 
     def _intrinsics(self, K: Intrinsics | None, size: tuple[int, int]) -> Tensor:
         K = self.K if K is None else camera_matrix(K)
@@ -198,26 +197,38 @@ class OnlineFilter:
             K: intrinsics of this frame (``(fx, fy, cx, cy)`` or ``(3, 3)``), overriding those given at load time.
 
         Returns:
-            The step's outputs with a batch dimension of 1 (``logits`` ``(1, K, H, W)``; ``depth``,
-            ``residual_flow``, ``update_gate`` at the state stride, None on the first frame).
+            The step's outputs with a batch dimension of 1 (``logits`` ``(1, K, H, W)``; ``depth`` ``D_{t-1}`` and
+            ``update_gate`` at the state stride, ``residual_flow`` on its decoder's grid, each None on the first
+            frame; :class:`~filterkit.filter.state.StepOutputs`).
 
         Raises:
             OnlineInputError: a frame or intrinsics of another form (:func:`as_frame`, :func:`camera_matrix`), a
-                frame of another size than the video's first, or a first frame the filter cannot run on.
+                frame of another size than the video's first, or a first frame the filter cannot run on; an
+                ``online.state`` set to something else than a :class:`FilterState`.
         """
         x = as_frame(frame).to(self.device)
         size = tuple(x.shape[-2:])
-        if self.state is not None and size != self.size:
-            raise OnlineInputError(f"frame: {size[0]}x{size[1]}, but this video's frames are "
-                                   f"{self.size[0]}x{self.size[1]}; call reset() before the frames of another video")
+        if self.state is not None:
+            self._check_state(size)
         K = self._intrinsics(K, size)
         if self.state is None:
             out, self.state = self._first(x, K)
-            self.size = size
         else:
             out, self.state = self.model.step(x, K, self.state, decode_propagated=self.decode_stages,
                                               decode_ego=self.decode_stages)
         return out
+
+    def _check_state(self, size: tuple[int, int]) -> None:
+        """That ``self.state`` (possibly set from another filter's) is a state of one frame of ``size``."""
+        if not isinstance(self.state, FilterState):
+            raise OnlineInputError(f"state: expected a filterkit.filter.FilterState or None, got "
+                                   f"{type(self.state).__name__}")
+        batch, video = self.state.scene.shape[0], tuple(self.state.features.image_size)
+        if batch != 1:
+            raise OnlineInputError(f"state: holds {batch} videos (a batch of {batch}); the online filter runs one")
+        if size != video:
+            raise OnlineInputError(f"frame: {size[0]}x{size[1]}, but this video's frames are {video[0]}x{video[1]}; "
+                                   "call reset() before the frames of another video")
 
     def _first(self, x: Tensor, K: Tensor) -> tuple[StepOutputs, FilterState]:
         """``init`` on the video's first frame, and one step on it that checks the filter runs on its size."""

@@ -4,7 +4,7 @@ For a video file or a folder of frames, each frame is filtered once, in order (c
 ``OUT``::
 
     seg/<frame>.png          train ids (8-bit, 255 = none)        overlay/<frame>.png   Cityscapes colours on the frame
-    depth/<frame>.png        colour-mapped disparity              depth/<frame>.npy     depth, float32 metres (H, W)
+    depth/<frame>.png        colour-mapped disparity              depth/<frame>.npy     depth, float32 (H, W), model unit
     residual_flow/<frame>.png  colour wheel (absent on frame 1)   update_gate/<frame>.png  channel mean of u
     stages/<frame>.png       the "effect of each stage" panel: input, ego-compensated, object-compensated, fused, gate
     panels.mp4               the stage panels as a video (mp4v)
@@ -30,6 +30,7 @@ from tqdm import tqdm
 from filterkit.api import OnlineFilter, load_model, needs_intrinsics
 from filterkit.data.frames import FramesArgs, FramesDataset, camera_json_places, default_camera_json
 from filterkit.data.io import check_intrinsics, intrinsics_matrix
+from filterkit.data.labels import CLASS_NAMES
 from filterkit.errors import CheckpointError, DataError, VideoEnded
 from filterkit.filter.state import StepOutputs
 from filterkit.geometry import upsample_flow
@@ -46,8 +47,9 @@ from filterkit.viz import (
     write_ply,
 )
 
-#: Points beyond this fraction of the model's maximum depth (the sky, saturated at the far end) are not written.
-FAR_FRACTION = 0.9
+#: The class whose pixels the point clouds leave out: the sky has no surface, and a self-supervised depth there is
+#: whatever the range's far end is in the model's unit.
+SKY = CLASS_NAMES.index("sky")
 
 
 def open_frames(path: Path, intrinsics: tuple[float, float, float, float] | None, size: tuple[int, int] | None,
@@ -125,9 +127,9 @@ def write_frame(out: Path, name: str, image: torch.Tensor, K: torch.Tensor, step
     panel = stage_panel(image, seg_ego, seg_object, labels, gate)
     _save(out, "stages", f"{name}.png", panel)
     if point_clouds and depth is not None:
-        far = FAR_FRACTION * model.max_depth
+        keep = (labels != SKY).cpu().numpy()
         for kind, colours in (("rgb", to_uint8_image(image)), ("semantic", colorize_labels(labels))):
-            write_ply(_file(out, "points", f"{name}_{kind}.ply"), *point_cloud(depth, K, colours, max_depth=far))
+            write_ply(_file(out, "points", f"{name}_{kind}.ply"), *point_cloud(depth, K, colours, keep=keep))
     return panel
 
 

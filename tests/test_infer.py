@@ -18,7 +18,7 @@ from filterkit.arguments import add_infer_arguments, parse_intrinsics, parse_siz
 from filterkit.data.synthetic.dataset import SyntheticArgs, SyntheticDataset
 from filterkit.data.io import VideoFile
 from filterkit.errors import DataError, FilterkitError, VideoEnded
-from filterkit.infer import infer, main
+from filterkit.infer import SKY, infer, main
 from filterkit.viz.panels import MIN_TILE_WIDTH, TITLE_HEIGHT
 
 H, W, FRAMES = 64, 128, 3
@@ -64,7 +64,7 @@ def test_infer_writes_every_output_with_the_frame_size(workspace, tmp_path):
         for kind in ("rgb", "semantic"):
             header = (out / "points" / f"{name}_{kind}.ply").read_bytes().split(b"end_header\n")[0].decode()
             vertices = int(header.split("element vertex ")[1].split()[0])
-            assert 0 < vertices <= H * W
+            assert vertices == (seg != SKY).sum() > 0  # every pixel but those segmented as sky
     # the first frame is segmented directly: it has no residual flow and no update gate
     for kind in ("residual_flow", "update_gate"):
         assert sorted(p.stem for p in (out / kind).iterdir()) == sorted(names[1:])
@@ -161,6 +161,25 @@ def test_load_api_steps_frame_by_frame(workspace):
 
 
 @pytest.mark.filterwarnings("ignore:.*no stage up to:UserWarning")  # the tiny checkpoints are of stage 1
+def test_a_state_set_from_another_online_filter_continues_its_video(workspace):
+    """Everything the filter remembers is ``online.state``: another filter given it goes on as the first would."""
+    images = workspace["images"]
+    first, second = (load(workspace["filter"], intrinsics=workspace["K"], device="cpu") for _ in range(2))
+    first.step(images[0])
+    second.state = first.state
+    torch.testing.assert_close(second.step(images[1]).logits, first.step(images[1]).logits, rtol=0, atol=0)
+    second.reset()
+    second.step(images[0][:, : H // 2])
+    first.state = second.state  # a state of another video's size
+    with pytest.raises(OnlineInputError, match=rf"frame: {H}x{W}, but this video's frames are {H // 2}x{W}; call "
+                                               r"reset\(\)"):
+        first.step(images[2])
+    first.state = {"scene": torch.zeros(1)}
+    with pytest.raises(OnlineInputError, match=r"state: expected a filterkit.filter.FilterState or None, got dict"):
+        first.step(images[2])
+
+
+@pytest.mark.filterwarnings("ignore:.*no stage up to:UserWarning")  # the tiny checkpoints are of stage 1
 def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
     """Frames, intrinsics and devices of another form are errors naming them, before they reach the state."""
     online = load(workspace["filter"], intrinsics=workspace["K"], device="cpu")
@@ -169,7 +188,8 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
                        (frame.clone().index_fill_(1, torch.tensor([3]), float("nan")), "not finite"),
                        (Image.fromarray(np.zeros((H, W, 3), np.uint8)), "torch tensor or a numpy array, got Image"),
                        (frame.numpy(), r"\(H, W, 3\) uint8 RGB array, got \(3, "),
-                       (frame[:1], r"float \(3, H, W\) or \(1, 3, H, W\) tensor, got \(1, 1, ")]:
+                       (frame[:1], rf"float \(3, H, W\) or \(1, 3, H, W\) tensor, got \(1, {H}, {W}\) "),
+                       (frame.permute(1, 2, 0), rf"tensor, got \({H}, {W}, 3\) torch.float32")]:  # as given
         with pytest.raises(FilterkitError, match=match):
             online.step(bad)
     assert online.state is None  # nothing was filtered

@@ -91,7 +91,8 @@ class StepOutputs:
             MCDS-VSS, ``s_ego`` for geom-only, the flow-warped state for flow-only): the ``y~_t`` of ``L_TC``
             (eq. 10). None when the filter has no predict step.
         logits_ego: ``(B, K, H, W)`` decoded from ``s_ego`` (appendix figure "effect of each stage"), on request.
-        depth: ``(B, 1, h, w)`` depth ``D_{t-1}`` of the state the ego step warped, metres, at the state stride.
+        depth: ``(B, 1, h, w)`` depth ``D_{t-1}`` of the state the ego step warped, at the state stride (in metres
+            up to the one scale a self-supervised model leaves open, docs/online.md "Scale").
         disp: ``(B, 1, h, w)`` its sigmoid disparity.
         warp_depth: ``(B, 1, H, W)`` the same depth on the frame's grid, as the ego step moves maps of the frame's
             size (``PredictResult.move``): the decoder level it decoded (``depth_stride``) as decoded for ``d = 1``,

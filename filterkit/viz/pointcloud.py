@@ -15,20 +15,21 @@ from torch import Tensor
 from filterkit.geometry import backproject
 
 
-def point_cloud(depth: Tensor, K: Tensor, colors: np.ndarray, *, max_depth: float | None = None,
+def point_cloud(depth: Tensor, K: Tensor, colors: np.ndarray, *, keep: np.ndarray | None = None,
                 stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """The 3D points of a depth map with one colour each.
 
     Args:
-        depth: ``(1, H, W)`` depth, metres.
+        depth: ``(1, H, W)`` depth (metres, or the unit of a self-supervised model's depth).
         K: ``(3, 3)`` intrinsics of ``depth``, pixels.
         colors: ``(H, W, 3)`` uint8 colour of each pixel.
-        max_depth: points farther than this (the sky at the depth range's end) are left out; None keeps all but
-            those at an infinite depth.
+        keep: ``(H, W)`` bool, the pixels to write (``filterkit infer`` leaves out those segmented as sky, whose
+            depth says nothing); None writes all. Pixels at a depth that is not finite and positive never are.
         stride: keep every ``stride``-th pixel in each direction.
 
     Returns:
-        ``points`` ``(N, 3)`` float32 camera coordinates (metres) and ``colors`` ``(N, 3)`` uint8.
+        ``points`` ``(N, 3)`` float32 camera coordinates (in the unit of ``depth``) and ``colors`` ``(N, 3)``
+        uint8.
 
     Raises:
         ValueError: shapes do not fit.
@@ -37,12 +38,14 @@ def point_cloud(depth: Tensor, K: Tensor, colors: np.ndarray, *, max_depth: floa
         raise ValueError(f"expected depth (1, H, W) and K (3, 3), got {tuple(depth.shape)} and {tuple(K.shape)}")
     if colors.shape != (*depth.shape[1:], 3):
         raise ValueError(f"colors: expected shape {(*depth.shape[1:], 3)}, got {colors.shape}")
+    if keep is not None and keep.shape != tuple(depth.shape[1:]):
+        raise ValueError(f"keep: expected shape {tuple(depth.shape[1:])}, got {keep.shape}")
     points = backproject(depth[None].float(), K[None].float())[0].permute(1, 2, 0).detach().cpu().numpy()
     points, colors = points[::stride, ::stride].reshape(-1, 3), colors[::stride, ::stride].reshape(-1, 3)
-    keep = (points[:, 2] > 0) & np.isfinite(points).all(axis=1)
-    if max_depth is not None:
-        keep &= points[:, 2] <= max_depth
-    return points[keep].astype(np.float32), colors[keep].astype(np.uint8)
+    written = (points[:, 2] > 0) & np.isfinite(points).all(axis=1)
+    if keep is not None:
+        written &= keep[::stride, ::stride].reshape(-1)
+    return points[written].astype(np.float32), colors[written].astype(np.uint8)
 
 
 def write_ply(path: Path, points: np.ndarray, colors: np.ndarray) -> None:

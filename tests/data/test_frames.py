@@ -175,7 +175,7 @@ def test_labels_folder_marks_labelled_frames_and_converts_label_ids(tmp_path):
     cv2.imwrite(str(labels / "frame_1.png"), np.full((H, W), 255, np.uint8))  # train ids: all ignored
     assert (frames(folder, offsets=(0,), intrinsics=INTRINSICS, labels=labels)[1].labels == 255).all()
     with pytest.raises(DataError, match=r"label image holds ids \[26\], which are no train ids \(0-18, 255 ignored\);"
-                                        rf" if it holds Cityscapes label ids, read it as labelIds: .*frame_2.png"):
+                                        r" if it holds Cityscapes label ids, read it as labelIds: .*frame_2.png"):
         frames(folder, offsets=(0,), intrinsics=INTRINSICS, labels=labels)[2]  # label ids read as train ids
     misnamed = tmp_path / "misnamed"
     misnamed.mkdir()

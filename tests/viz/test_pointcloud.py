@@ -27,14 +27,19 @@ def test_a_fronto_parallel_plane_back_projects_to_z_equal_depth():
     assert (cols == colors.reshape(-1, 3)).all()
 
 
-def test_far_points_are_dropped_and_stride_subsamples():
+def test_left_out_pixels_are_dropped_and_stride_subsamples():
     depth = torch.tensor([[[1.0, 50.0], [2.0, 3.0]]])
-    points, _ = point_cloud(depth, K, np.zeros((2, 2, 3), np.uint8), max_depth=10.0)
-    assert sorted(points[:, 2].tolist()) == [1.0, 2.0, 3.0]
-    points, _ = point_cloud(depth, K, np.zeros((2, 2, 3), np.uint8), stride=2)
+    colors = np.arange(12, dtype=np.uint8).reshape(2, 2, 3)
+    sky = np.array([[False, True], [False, False]])
+    points, cols = point_cloud(depth, K, colors, keep=~sky)
+    assert points[:, 2].tolist() == [1.0, 2.0, 3.0] and cols.tolist() == [[0, 1, 2], [6, 7, 8], [9, 10, 11]]
+    points, _ = point_cloud(depth, K, colors, stride=2)
     assert points[:, 2].tolist() == [1.0]
-    depth[0, 0, 1] = float("inf")  # no limit given: only what is infinitely far is left out
-    assert sorted(point_cloud(depth, K, np.zeros((2, 2, 3), np.uint8))[0][:, 2].tolist()) == [1.0, 2.0, 3.0]
+    assert point_cloud(depth, K, colors, keep=~sky, stride=2)[0][:, 2].tolist() == [1.0]
+    depth[0, 0, 1] = float("inf")  # nothing left out: only what is infinitely far is not written
+    assert sorted(point_cloud(depth, K, colors)[0][:, 2].tolist()) == [1.0, 2.0, 3.0]
+    with pytest.raises(ValueError, match=r"keep: expected shape \(2, 2\), got \(2, 3\)"):
+        point_cloud(depth, K, colors, keep=np.ones((2, 3), bool))
 
 
 def test_write_ply_round_trip(tmp_path):
