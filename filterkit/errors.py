@@ -16,13 +16,13 @@ class FilterkitError(Exception):
     """Base class of the errors filterkit reports to its users."""
 
     def user_message(self) -> str:
-        """The message, without the worker's traceback that a DataLoader worker process puts before it when it
-        raises the error again in the main process."""
+        """The message and its notes (``add_note``: where it was raised), without the worker's traceback that a
+        DataLoader worker process puts before it when it raises the error again in the main process."""
         text = str(self)
         marker = f"{type(self).__module__}.{type(self).__qualname__}: "
         if "\nOriginal Traceback" in text and marker in text:  # what came before it, e.g. the stage, is kept
-            return text.split("Caught ", 1)[0] + text.rsplit(marker, 1)[1].rstrip()
-        return text
+            text = text.split("Caught ", 1)[0] + text.rsplit(marker, 1)[1].rstrip()
+        return "\n".join([text, *getattr(self, "__notes__", ())])
 
 
 @dataclass(frozen=True)
@@ -78,16 +78,18 @@ def close_matches(name: str, choices: Iterable[str]) -> list[str]:
 class ComponentNotFound(FilterkitError, KeyError):
     """No plugin of a group is registered under a name; suggests close matches."""
 
-    def __init__(self, group: str, name: str, registered: Iterable[str]):
-        self.group, self.name, self.registered = group, name, sorted(registered)
+    def __init__(self, group: str, name: str, registered: Iterable[str], why: str = ""):
+        self.group, self.name, self.registered, self.why = group, name, sorted(registered), why
         self.suggestions = close_matches(name, self.registered)
         super().__init__(self.describe())
 
     def describe(self, kind: str | None = None) -> str:
-        """The message, naming the component ``kind`` (e.g. ``backbone``) or the entry-point group."""
+        """The message, naming the component ``kind`` (e.g. ``backbone``) or the entry-point group, and why a
+        plugin of that name is installed but not found (``why``), where the registry knows."""
         what = f"unknown {kind} {self.name!r}" if kind else f"No 'filterkit.{self.group}' plugin named {self.name!r}"
         hint = f"; did you mean {' or '.join(repr(s) for s in self.suggestions)}?" if self.suggestions else ""
-        return f"{what}{hint} Registered: {', '.join(self.registered) or '(none)'}"
+        why = f" ({self.why})" if self.why else ""
+        return f"{what}{why}{hint} Registered: {', '.join(self.registered) or '(none)'}"
 
     def __str__(self) -> str:  # KeyError would quote the message
         return self.describe()

@@ -89,6 +89,7 @@ class Registry:
         self._eps: dict[PluginEntry, metadata.EntryPoint] = {}
         self._loaded: dict[tuple[str, str], type] = {}
         self._errors: dict[tuple[str, str], str] = {}
+        self._disabled: set[tuple[str, str, str]] = set()  # (group, name, distribution) left out by the switch
 
     def _discover(self) -> dict[str, dict[str, list[PluginEntry]]]:
         if self._entries is None:
@@ -98,6 +99,7 @@ class Registry:
                 for ep in self._entry_points(group=GROUP_PREFIX + group):
                     entry = PluginEntry(group, ep.name, ep.value, _distribution_name(ep))
                     if not self.autoload and entry.distribution != FIRST_PARTY:
+                        self._disabled.add((group, ep.name, entry.distribution))
                         continue
                     claims = by_name.setdefault(ep.name, [])
                     if entry not in claims:  # one distribution seen twice on sys.path is one claim
@@ -143,6 +145,16 @@ class Registry:
             if len(claims) > 1
         ]
 
+    def not_found(self, group: str, name: str) -> ComponentNotFound:
+        """The error for ``name``, which ``group`` does not have, with the reason where an installed plugin of that
+        name is not found: third-party loading is off, or its package registers it in a misspelt group."""
+        self._discover()
+        why = [f"{dist!r} registers it, but {AUTOLOAD_ENV}=1 turns third-party plugins off"
+               for g, n, dist in sorted(self._disabled) if (g, n) == (group, name)]
+        why += [f"{e.distribution!r} registers it in the group {misspelt!r}, which filterkit does not have"
+                for misspelt, entries in self.unknown_groups().items() for e in entries if e.name == name]
+        return ComponentNotFound(group, name, self.names(group), "; ".join(why))
+
     def entry(self, group: str, name: str) -> PluginEntry:
         """The single claim of ``name`` in ``group``.
 
@@ -153,7 +165,7 @@ class Registry:
         self._check_group(group)
         claims = self._discover()[group].get(name)
         if not claims:
-            raise ComponentNotFound(group, name, self.names(group))
+            raise self.not_found(group, name)
         if len(claims) > 1:
             raise _conflict(claims)
         return claims[0]
@@ -198,7 +210,8 @@ def _conflict(claims: list[PluginEntry]) -> PluginConflict:
     dists = " and ".join(repr(c.distribution) for c in claims)
     return PluginConflict(
         f"the name {first.name!r} in group '{GROUP_PREFIX}{first.group}' is registered by {dists}: "
-        f"{'; '.join(c.target for c in claims)}. Uninstall one of them."
+        f"{'; '.join(c.target for c in claims)}. A plugin package registers names of its own: rename the entry point "
+        f"in the package that reuses it (filterkit's own names are listed by `filterkit plugins`), or uninstall one."
     )
 
 

@@ -51,6 +51,12 @@ def test_typo_in_a_component_argument_is_located_in_its_args(tmp_path, registry)
     assert issue == f"{path}:6: model.backbone.args.dept: extra inputs are not permitted"
 
 
+def test_a_required_argument_left_out_with_all_args_is_named(tmp_path, registry):
+    path = write(tmp_path, "r.yaml", VALID.replace("    args: {root: /data}\n", ""))
+    [issue] = issues_of(path, registry)
+    assert issue == f"{path}:10: data.dataset.args.root: field required"  # at the component
+
+
 def test_every_error_is_reported_at_once_with_its_line(tmp_path, registry):
     text = VALID.replace("seed: 3", "seed: 3\nmodle: {}").replace("steps: 5", "steps: many")
     text = text.replace("{name: toy_fusion}", "{name: toy_fusion, args: {kind: product}}")

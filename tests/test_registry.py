@@ -85,6 +85,9 @@ def test_a_misspelt_group_is_reported_with_the_group_meant(tmp_path, on_sys_path
     registry = Registry()
     [entry] = registry.unknown_groups()["filterkit.backbone"]
     assert (entry.name, entry.distribution) == ("widget", "typo-plugins") and "widget" not in registry.names("backbones")
+    with pytest.raises(ComponentNotFound, match=r"plugin named 'widget' \('typo-plugins' registers it in the group "
+                                                r"'filterkit.backbone', which filterkit does not have\)"):
+        registry.get("backbones", "widget")
     assert run_plugins(registry=registry, load=False) == 1
     assert ("UNKNOWN GROUP: filterkit.backbone (did you mean filterkit.backbones?): widget (typo-plugins) will never "
             "be found") in capsys.readouterr().out
@@ -113,6 +116,7 @@ def test_two_distributions_claiming_one_name_is_an_error_naming_both(acme, tmp_p
     with pytest.raises(PluginConflict) as info:
         registry.get("backbones", "widget")
     assert "'acme-plugins'" in str(info.value) and "'bolt-plugins'" in str(info.value)
+    assert "rename the entry point in the package that reuses it" in str(info.value)
     assert len(registry.conflicts()) == 1
     assert registry.get("backbones", "resnet18x").__name__ == "Widget"  # the rest keeps working
 
@@ -123,6 +127,9 @@ def test_disable_autoload_keeps_first_party_only(acme, monkeypatch):
     assert not registry.autoload
     assert "widget" not in registry.names("backbones")
     assert all(e.distribution == "filterkit" for g in ("backbones", "fusions") for e in registry.entries(g))
+    assert registry.not_found("backbones", "widget").describe("backbone").startswith(
+        "unknown backbone 'widget' ('acme-plugins' registers it, but FILTERKIT_DISABLE_PLUGIN_AUTOLOAD=1 turns "
+        "third-party plugins off)")
 
 
 def test_unknown_group_is_reported():

@@ -43,7 +43,7 @@ def check(path: str | Path) -> int:
     except RecipeError as exc:
         raise exc.located(path) from None
     except FilterkitError as exc:
-        raise FilterkitError(f"{path}: {exc}") from exc
+        raise FilterkitError(f"{path}: {exc.user_message()}") from exc
     print(f"{path}: valid: {summarize(recipe)}")
     return 0
 

@@ -15,6 +15,8 @@ from dataclasses import dataclass, fields, replace
 import torch
 from torch import Tensor
 
+from filterkit.errors import DataError
+
 
 @dataclass
 class Clip:
@@ -73,15 +75,60 @@ class Clip:
 OPTIONAL_FIELDS = ("depth", "poses", "flow", "residual_flow", "moving")
 
 
+#: field -> (shape with ``T``, ``H``, ``W`` for the clip's sizes, the dtypes allowed) of what :class:`Clip` documents
+CLIP_FIELDS = {
+    "images": (("T", 3, "H", "W"), (torch.float32,)),
+    "K": ((3, 3), (torch.float32,)),
+    "labels": (("T", "H", "W"), (torch.int64,)),
+    "label_mask": (("T",), (torch.bool,)),
+    "frame_ids": (("T",), (torch.int64,)),
+    "depth": (("T", 1, "H", "W"), (torch.float32,)),
+    "poses": (("T", 4, 4), (torch.float32,)),
+    "flow": (("T", 2, "H", "W"), (torch.float32,)),
+    "residual_flow": (("T", 2, "H", "W"), (torch.float32,)),
+    "moving": (("T", 1, "H", "W"), (torch.bool,)),
+}
+
+
+def check_clip(clip: object) -> Clip:
+    """``clip`` if it is a :class:`Clip` whose tensors have the shapes and dtypes its docstring gives, for its
+    ``T`` frames of ``H x W``: what a dataset plugin returns, checked before it is batched.
+
+    Raises:
+        DataError: the item is no ``Clip``, or a field is not what :class:`Clip` documents (the message names it).
+    """
+    if not isinstance(clip, Clip):
+        raise DataError(f"a dataset item is a {type(clip).__name__}, expected a filterkit.data.Clip")
+    T, _, H, W = clip.images.shape if isinstance(clip.images, Tensor) and clip.images.dim() == 4 else (0, 0, 0, 0)
+    sizes = {"T": T, "H": H, "W": W}
+    for name, (pattern, dtypes) in CLIP_FIELDS.items():
+        value = getattr(clip, name)
+        if value is None and name in OPTIONAL_FIELDS:
+            continue
+        shape = tuple(sizes.get(n, n) for n in pattern)
+        expected = f"a {' or '.join(map(str, dtypes))} tensor of shape ({', '.join(map(str, pattern))}) = {shape}"
+        if not isinstance(value, Tensor):
+            raise DataError(f"Clip.{name} of sequence {clip.sequence!r} is a {type(value).__name__}, expected "
+                            f"{expected}")
+        if tuple(value.shape) != shape or value.dtype not in dtypes:
+            raise DataError(f"Clip.{name} of sequence {clip.sequence!r} is a {value.dtype} tensor of shape "
+                            f"{tuple(value.shape)}, expected {expected}")
+    return clip
+
+
 def collate_clips(clips: list[Clip]) -> Clip:
-    """Stacks clips into a batch (``torch.utils.data.DataLoader``'s ``collate_fn``).
+    """Stacks clips into a batch (``torch.utils.data.DataLoader``'s ``collate_fn``), each first checked
+    (:func:`check_clip`).
 
     Required tensors are stacked along a new first dimension. An optional ground-truth field is
     stacked when every clip has it and dropped (None) otherwise.
 
     Raises:
+        DataError: a clip is not what :class:`Clip` documents.
         ValueError: when clips disagree on the number of frames or the image size.
     """
+    for clip in clips:
+        check_clip(clip)
     shapes = {tuple(c.images.shape) for c in clips}
     if len(shapes) != 1:
         raise ValueError(f"collate_clips: clips of one batch must share (T, 3, H, W); got {sorted(shapes)}")

@@ -23,7 +23,9 @@ def _build(registry: Registry, group: str, where: str, component: Any, interface
     plugin = f"{where}: plugin {component.name!r} of group 'filterkit.{group}'"
     try:
         built = registry.build(group, component.name, component.args, **context)
-    except FilterkitError:
+    except FilterkitError as exc:  # the plugin's own, e.g. of a component it builds: it may not know its field
+        if where not in str(exc):
+            exc.add_note(f"(in {where}, when {plugin[len(where) + 2:]} was built)")
         raise
     except Exception as exc:  # the plugin's own check of its arguments or of the features it is sized from
         raise PluginLoadError(f"{plugin} cannot be built with these arguments: {type(exc).__name__}: {exc}") from exc

@@ -1,7 +1,8 @@
 """What the filter checks of its parts' outputs, so that a plugin that breaks its interface is an error that names it,
 the tensor and what its interface promises, not a failure further on in another module.
 
-Shapes are compared exactly; a dtype must be the input's, float32, or autocast's where it is on.
+Shapes are compared exactly (a letter in an expected shape, ``(B, 2, h, w)``, is any size); a tensor must be on its
+input's device, and its dtype the input's, float32, or autocast's where it is on.
 """
 
 from __future__ import annotations
@@ -22,12 +23,20 @@ def _name(part: nn.Module, role: str) -> str:
     return f"{role} {type(part).__name__}"
 
 
-def _check_tensor(part: str, name: str, value: object, shape: tuple[int, ...], like: Tensor) -> None:
+def _shape_text(shape: tuple[int | str, ...]) -> str:
+    return f"({', '.join(map(str, shape))})"
+
+
+def _check_tensor(part: str, name: str, value: object, shape: tuple[int | str, ...], like: Tensor) -> None:
     if not isinstance(value, Tensor):
         raise PluginOutputError(f"{part} returned {name} as a {type(value).__name__}, expected a tensor of shape "
-                                f"{shape}")
-    if tuple(value.shape) != shape:
-        raise PluginOutputError(f"{part} returned {name} of shape {tuple(value.shape)}, expected {shape}")
+                                f"{_shape_text(shape)}")
+    if value.dim() != len(shape) or any(isinstance(n, int) and n != m for n, m in zip(shape, value.shape)):
+        raise PluginOutputError(f"{part} returned {name} of shape {tuple(value.shape)}, expected "
+                                f"{_shape_text(shape)}")
+    if value.device != like.device:
+        raise PluginOutputError(f"{part} returned {name} on {value.device}, expected its input's device, "
+                                f"{like.device}")
     allowed = {like.dtype, torch.float32}
     if torch.is_autocast_enabled(like.device.type):
         allowed.add(torch.get_autocast_dtype(like.device.type))
@@ -65,17 +74,48 @@ def check_pose(head: nn.Module, outputs: object, like: Tensor) -> tuple[Tensor, 
 
 
 def check_flow(head: nn.Module, flow: object, source: Tensor) -> Tensor:
-    """``flow`` if it is ``(B, 2, h, w)`` in the source's dtype (any grid: a head that reads pixels has its own)."""
-    part = _name(head, "flow_head")
-    shape = tuple(flow.shape[-2:]) if isinstance(flow, Tensor) and flow.dim() == 4 else (1, 1)
-    _check_tensor(part, "the flow", flow, (source.shape[0], 2, *shape), source)
+    """``flow`` if it is ``(B, 2, h, w)`` on the source's grid, or any grid for a head that reads pixels
+    (``FlowHead.reads_pixels``), which has its own."""
+    grid = ("h", "w") if getattr(head, "reads_pixels", False) else tuple(source.shape[-2:])
+    _check_tensor(_name(head, "flow_head"), "the flow", flow, (source.shape[0], 2, *grid), source)
     return flow
+
+
+def check_logits(head: nn.Module, logits: object, scene: Tensor, num_classes: int) -> Tensor:
+    """``logits`` if they are ``(B, K, h, w)`` for the filter's ``K`` classes (any grid: they are resized to the
+    frame's)."""
+    _check_tensor(_name(head, "seg_head"), "the logits", logits, (scene.shape[0], num_classes, "h", "w"), scene)
+    return logits
+
+
+def check_disparity(head: nn.Module, disp: object, strides: tuple[int, ...], scene: Tensor, image_size: tuple[int, int]
+                    ) -> dict[int, Tensor]:
+    """``disp`` if it maps each of ``strides`` to a ``(B, 1, H/stride, W/stride)`` disparity of the frame's size
+    ``(H, W)``."""
+    part = _name(head, "depth_head")
+    if not isinstance(disp, dict):
+        raise PluginOutputError(f"{part} returned a {type(disp).__name__}, expected a dict stride -> disparity")
+    missing = [s for s in strides if s not in disp]
+    if missing:
+        raise PluginOutputError(f"{part} returned the disparity at strides {sorted(disp)}, not at the requested "
+                                f"{missing} (its strides: {tuple(getattr(head, 'strides', ()))})")
+    (H, W), B = image_size, scene.shape[0]
+    for s in strides:
+        _check_tensor(part, f"the disparity at stride {s}", disp[s], (B, 1, H // s, W // s), scene)
+    return disp
 
 
 def check_state(part: nn.Module, role: str, state: object, given: Tensor) -> Tensor:
     """``state`` if it has the shape (and a dtype) of the state ``given`` to the part (a predict step, a fusion)."""
     _check_tensor(_name(part, role), "a scene state", state, tuple(given.shape), given)
     return state
+
+
+def check_returned(part: nn.Module, role: str, result: object, kind: type) -> None:
+    """That a predict step or a fusion returned its result type (``PredictResult``, ``FusionResult``)."""
+    if not isinstance(result, kind):
+        raise PluginOutputError(f"{_name(part, role)} returned a {type(result).__name__}, expected a "
+                                f"{kind.__module__}.{kind.__name__}")
 
 
 def check_intermediates(part: nn.Module, role: str, intermediates: dict[str, Tensor]) -> None:

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor, nn
 
-from filterkit.filter.contracts import check_intermediates, check_state
+from filterkit.filter.contracts import check_intermediates, check_returned, check_state
 from filterkit.filter.state import Features, FilterState
 
 if TYPE_CHECKING:
@@ -125,6 +125,7 @@ def run_predict_steps(
     intermediates: dict[str, Tensor] = {}
     for step in steps:
         result = step(model, p)
+        check_returned(step, "predict step", result, PredictResult)
         check_intermediates(step, "predict step", result.intermediates)
         check_state(step, "predict step", result.scene, p.scene)
         intermediates.update(result.intermediates)

@@ -30,8 +30,17 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from filterkit.errors import FilterkitError
-from filterkit.filter.contracts import check_features, check_flow, check_intermediates, check_pose, check_state
-from filterkit.filter.fuse import Fusion
+from filterkit.filter.contracts import (
+    check_disparity,
+    check_features,
+    check_flow,
+    check_intermediates,
+    check_logits,
+    check_pose,
+    check_returned,
+    check_state,
+)
+from filterkit.filter.fuse import Fusion, FusionResult
 from filterkit.filter.interfaces import DepthHead, FlowHead, ImageEncoder, PoseHead, SegmentationHead
 from filterkit.filter.predict import Move, Prediction, PredictStep, apply_moves, run_predict_steps
 from filterkit.filter.state import Depth, EgoMotion, Features, FilterState, StepOutputs
@@ -158,7 +167,8 @@ class StructuredFilter(nn.Module):
 
     def decode_segmentation(self, scene: Tensor, features: Features) -> Tensor:
         """``y = D_seg(s)``, with the skips of ``features`` (the current frame's); ``(B, K, H, W)`` logits."""
-        logits = self.segmentation_decoder(scene, features.skips)
+        logits = check_logits(self.segmentation_decoder, self.segmentation_decoder(scene, features.skips), scene,
+                              self.num_classes)
         if tuple(logits.shape[-2:]) != features.image_size:
             logits = F.interpolate(logits, size=features.image_size, mode="bilinear", align_corners=False)
         return logits
@@ -176,7 +186,9 @@ class StructuredFilter(nn.Module):
             ``Depth`` with ``disp`` and ``depth`` keyed by stride, ``(B, 1, H/stride, W/stride)``.
         """
         head: DepthHead = self._part("depth_decoder")
-        disp = head(scene, head.strides if strides is None else tuple(strides), features.skips)
+        strides = head.strides if strides is None else tuple(strides)
+        image_size = tuple(n * self.stride for n in scene.shape[-2:])
+        disp = check_disparity(head, head(scene, strides, features.skips), strides, scene, image_size)
         return Depth(disp, {s: disp_to_depth(d, self.min_depth, self.max_depth) for s, d in disp.items()})
 
     def estimate_ego_motion(self, previous: Features, current: Features,
@@ -235,6 +247,7 @@ class StructuredFilter(nn.Module):
         )
         skips = self._filtered_skips(state, features, moves) if self.skip_memory and decode_segmentation else None
         fused = self.feature_fusion(predicted.scene, features.h)  # s_t = u * s_full + (1 - u) * h_t
+        check_returned(self.feature_fusion, "fusion", fused, FusionResult)
         check_intermediates(self.feature_fusion, "fusion", fused.intermediates)
         check_state(self.feature_fusion, "fusion", fused.state, features.h)
         decoded = features if skips is None else replace(features, skips=skips)

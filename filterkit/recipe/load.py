@@ -18,7 +18,7 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from filterkit.errors import ComponentNotFound, RecipeError, RecipeIssue
+from filterkit.errors import RecipeError, RecipeIssue
 from filterkit.recipe.schema import KINDS, recipe_model
 from filterkit.registry import Registry, default_registry
 
@@ -209,7 +209,7 @@ def _issue(error: dict, data: Any, default_file: Path, registry: Registry) -> Re
 def _message(error: dict, key: Any, registry: Registry) -> str:
     group = COMPONENT_KEYS.get(key)
     if error["type"] == "union_tag_invalid" and group:
-        return ComponentNotFound(group, error["ctx"]["tag"], registry.names(group)).describe(KINDS[group])
+        return registry.not_found(group, error["ctx"]["tag"]).describe(KINDS[group])
     if error["type"] == "union_tag_not_found" and group:
         return f"a {KINDS[group]} needs a `name`; registered: {', '.join(registry.names(group)) or '(none)'}"
     msg = error["msg"].removeprefix("Value error, ")

@@ -16,7 +16,7 @@ from typing import Annotated, Any, Literal, Union
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, create_model, field_validator, model_validator
 
 from filterkit.arguments import DEVICES
-from filterkit.errors import ComponentNotFound, PluginConflict, PluginLoadError
+from filterkit.errors import PluginConflict, PluginLoadError
 from filterkit.filter.paper_modules import PAPER_MODULES
 from filterkit.registry import Registry, default_registry
 
@@ -212,15 +212,14 @@ def _component(group: str, registry: Registry, named: frozenset[tuple[str, str]]
 def _member(group: str, name: str, registry: Registry) -> type[BaseModel]:
     try:
         args_model: Any = registry.get(group, name).Args
-        default = _default_args(args_model)
     except (PluginLoadError, PluginConflict) as exc:
         return _broken(group, name, str(exc))
-    args_field = (args_model, Field(default_factory=args_model)) if default else (args_model, ...)
     return create_model(
         f"{KINDS[group]} {name!r}",
         __config__=ConfigDict(extra="forbid"),
         name=(Literal[name], ...),
-        args=args_field,
+        # no `args` is `args: {}`, validated: an argument without a default is then missing at `args.<name>`
+        args=(args_model, Field(default_factory=dict, validate_default=True)),
     )
 
 
@@ -235,10 +234,6 @@ def _unique_stage_names(stages: list) -> list:
     if len(set(names)) != len(names):
         raise ValueError(f"stage names must be unique, got {names}")
     return stages
-
-
-def _default_args(args_model: type[BaseModel]) -> bool:
-    return all(not f.is_required() for f in args_model.model_fields.values())
 
 
 def _broken(group: str, name: str, error: str) -> type[BaseModel]:
@@ -262,7 +257,7 @@ def _unimported(group: str, name: str) -> type[BaseModel]:
 def _unregistered(group: str, registry: Registry) -> type[BaseModel]:
     def refuse(value: Any) -> Any:
         name = value.get("name") if isinstance(value, dict) else value
-        raise ValueError(ComponentNotFound(group, str(name), registry.names(group)).describe(KINDS[group]))
+        raise ValueError(registry.not_found(group, str(name)).describe(KINDS[group]))
 
     return create_model(
         f"{KINDS[group]} (none registered)",

@@ -16,7 +16,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
 from filterkit.data.sample import Clip, collate_clips
-from filterkit.errors import DataError
+from filterkit.errors import DataError, FilterkitError, PluginLoadError
 from filterkit.registry import get
 
 
@@ -29,13 +29,29 @@ def build_dataset(data_spec, split: str, frames: list[int], seed: int, augment: 
         frames: the stage's frame offsets around the anchor.
         seed: the augmentation seed (the recipe's ``seed``).
         augment: augment the clips (training); passed to datasets that take an ``augment`` argument.
+
+    Raises:
+        PluginLoadError: the plugin's constructor does not take ``(args, *, split, offsets, seed)``.
+        DataError: the dataset cannot be built (its own error, or any other the plugin raised, named).
     """
     component = data_spec.dataset
     cls = get("datasets", component.name)
+    plugin = f"data.dataset: plugin {component.name!r} of group 'filterkit.datasets'"
     kwargs = {"split": split, "offsets": list(frames), "seed": seed}
-    if "augment" in inspect.signature(cls).parameters:
+    signature = inspect.signature(cls)
+    if "augment" in signature.parameters:
         kwargs["augment"] = augment
-    return cls(component.args, **kwargs)
+    try:
+        signature.bind(component.args, **kwargs)
+    except TypeError as exc:
+        raise PluginLoadError(f"{plugin}: its constructor must take (args, *, split, offsets, seed[, augment]) "
+                              f"(docs/plugins.md): {exc}") from None
+    try:
+        return cls(component.args, **kwargs)
+    except FilterkitError:
+        raise
+    except Exception as exc:
+        raise DataError(f"{plugin} cannot be built for split {split!r}: {type(exc).__name__}: {exc}") from exc
 
 
 def evenly_spaced(length: int, count: int) -> list[int]:

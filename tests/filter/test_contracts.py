@@ -12,10 +12,10 @@ import yaml
 from tiny_recipes import REPO, tiny_recipe
 
 from filterkit.api import checkpoint_recipe
-from filterkit.errors import CheckpointError, FilterkitError, PluginLoadError
+from filterkit.errors import CheckpointError, ComponentNotFound, FilterkitError, PluginLoadError
 from filterkit.filter.build import _build, build_filter
 from filterkit.filter.contracts import PluginOutputError
-from filterkit.filter.interfaces import ImageEncoder, PoseHead
+from filterkit.filter.interfaces import FlowHead, ImageEncoder, PoseHead
 from filterkit.filter.predict import PredictResult
 from filterkit.recipe import dump_recipe
 
@@ -55,6 +55,18 @@ def test_a_constructor_that_raises_is_an_error_at_the_recipe_field():
                                               r"be built with these arguments: ValueError: width must be even"):
         _build(registry_building(refuses), "backbones", "model.backbone", SimpleNamespace(name="acme", args={}),
                ImageEncoder)
+
+
+def test_an_error_of_a_component_a_plugin_builds_says_where_it_was_built():
+    def builds_a_teacher(args, **context):
+        raise ComponentNotFound("flow_teachers", "opencv_diss", ["opencv_dis", "raft"])
+
+    with pytest.raises(ComponentNotFound) as err:
+        _build(registry_building(builds_a_teacher), "flow_heads", "model.flow_head",
+               SimpleNamespace(name="pixels", args={}), FlowHead)
+    assert err.value.user_message() == (
+        "No 'filterkit.flow_teachers' plugin named 'opencv_diss'; did you mean 'opencv_dis'? Registered: opencv_dis, "
+        "raft\n(in model.flow_head, when plugin 'pixels' of group 'filterkit.flow_heads' was built)")
 
 
 def test_an_attribute_the_interface_declares_is_required(recipe):
@@ -140,6 +152,59 @@ def test_heads_and_predict_steps_return_what_their_interfaces_promise(model):
         two_steps(model)
     model.predict_steps[-1].forward = step
     two_steps(model)  # the filter as built runs
+
+
+def test_the_segmentation_and_depth_heads_return_what_their_interfaces_promise(model):
+    seg, depth = model.segmentation_decoder.forward, model.depth_decoder.forward
+    x = torch.rand(1, 3, H, W)
+    for broken, match in [
+        (lambda *a: torch.cat([seg(*a), seg(*a)[:, :1]], 1),
+         r"seg_head \w+ returned the logits of shape \(1, 20, \d+, \d+\), expected \(1, 19, h, w\)"),
+        (lambda *a: seg(*a)[0], r"seg_head \w+ returned the logits of shape \(19, \d+, \d+\), expected \(1, 19, h, w\)"),
+        (lambda *a: seg(*a).double(), r"seg_head \w+ returned the logits as torch.float64, expected torch.float32"),
+        (lambda *a: seg(*a).to("meta"), r"seg_head \w+ returned the logits on meta, expected its input's device, cpu"),
+    ]:
+        model.segmentation_decoder.forward = broken
+        with pytest.raises(PluginOutputError, match=match):
+            model.init(x, K())
+    model.segmentation_decoder.forward = seg
+    state = model.init(x, K())[1]
+    for broken, match in [
+        (lambda scene, strides, skips: {s: d for s, d in depth(scene, strides, skips).items() if s != 1},
+         r"depth_head \w+ returned the disparity at strides \[\], not at the requested \[1\] \(its strides: "),
+        (lambda *a: {s: d.repeat(1, 2, 1, 1) for s, d in depth(*a).items()},
+         rf"depth_head \w+ returned the disparity at stride 1 of shape \(1, 2, {H}, {W}\), expected \(1, 1, {H}, {W}\)"),
+        (lambda *a: {s: d[..., ::2, ::2] for s, d in depth(*a).items()},
+         rf"the disparity at stride 1 of shape \(1, 1, {H // 2}, {W // 2}\), expected \(1, 1, {H}, {W}\)"),
+        (lambda *a: list(depth(*a).values()), r"depth_head \w+ returned a list, expected a dict stride -> disparity"),
+    ]:
+        model.depth_decoder.forward = broken
+        with pytest.raises(PluginOutputError, match=match):
+            model.estimate_depth(state.scene, state.features, strides=(1,))
+    model.depth_decoder.forward = depth
+    assert model.estimate_depth(state.scene, state.features, strides=(1,)).depth[1].shape == (1, 1, H, W)
+
+
+def test_a_flow_head_on_the_state_grid_returns_it_there_and_results_are_their_types(model):
+    assert not model.residual_flow_decoder.reads_pixels  # the paper's decoder: the flow of the state grid
+    flow, fuse, step = model.residual_flow_decoder.forward, model.feature_fusion.forward, model.predict_steps[-1].forward
+    model.residual_flow_decoder.forward = lambda *a: flow(*a)[..., ::2, ::2]
+    with pytest.raises(PluginOutputError, match=r"flow_head \w+ returned the flow of shape \(1, 2, 2, 4\), "
+                                                r"expected \(1, 2, 4, 8\)"):
+        two_steps(model)
+    model.residual_flow_decoder.forward = lambda *a: flow(*a)[0]
+    with pytest.raises(PluginOutputError, match=r"returned the flow of shape \(2, 4, 8\), expected \(1, 2, 4, 8\)"):
+        two_steps(model)
+    model.residual_flow_decoder.forward = flow
+    model.feature_fusion.forward = lambda *a: fuse(*a).state
+    with pytest.raises(PluginOutputError, match=r"fusion \w+ returned a Tensor, expected a "
+                                                r"filterkit.filter.fuse.FusionResult"):
+        two_steps(model)
+    model.feature_fusion.forward = fuse
+    model.predict_steps[-1].forward = lambda *a: (step(*a).scene, None)
+    with pytest.raises(PluginOutputError, match=r"predict step \w+ returned a tuple, expected a "
+                                                r"filterkit.filter.predict.PredictResult"):
+        two_steps(model)
 
 
 def test_a_checkpoint_whose_plugin_is_gone_names_the_field(recipe):
