@@ -16,6 +16,7 @@ Every anchor from which all ``offsets`` fall inside the video is an item, every 
 
 from __future__ import annotations
 
+import functools
 import re
 from collections.abc import Sequence
 from pathlib import Path
@@ -101,12 +102,27 @@ def _natural_key(path: Path) -> list:
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
 
 
+def _stamp(path: Path) -> tuple[str, int, int]:
+    try:
+        stat = path.stat()
+    except OSError:
+        return str(path), -1, -1
+    return str(path), stat.st_mtime_ns, stat.st_size
+
+
 def _check_one_size(paths: list[Path]) -> None:
     """Raises :class:`DataError` naming the first of the frames ``paths`` whose stored size differs from the first's:
-    the frames of one video share one camera, whose intrinsics are in pixels of that size. Reads the headers only;
-    a file that is no image fails when it is read."""
+    the frames of one video share one camera, whose intrinsics are in pixels of that size. Reads the headers only,
+    once per process for frames unchanged since (a run builds the dataset once per stage and split); a file that is
+    no image fails when it is read."""
+    _check_sizes(tuple(_stamp(path) for path in paths))
+
+
+@functools.lru_cache(maxsize=8)
+def _check_sizes(stamps: tuple[tuple[str, int, int], ...]) -> None:
+    """:func:`_check_one_size` of the frames ``(path, mtime_ns, bytes)``: a passed check is remembered for them."""
     first = None
-    for path in paths:
+    for path in (Path(stamp[0]) for stamp in stamps):
         try:
             with Image.open(path) as image:
                 size = image.size

@@ -246,3 +246,20 @@ def test_bad_frames_name_the_file(tmp_path):
     empty.mkdir()
     with pytest.raises(DataError, match="no image files"):
         frames(empty, intrinsics=INTRINSICS)
+
+
+def test_the_frame_sizes_are_read_once_while_the_frames_stay_as_they_are(tmp_path, monkeypatch):
+    from filterkit.data import frames as frames_module
+
+    folder = make_folder(tmp_path / "video", n=4)
+    opened = []
+    real_open = frames_module.Image.open
+    monkeypatch.setattr(frames_module.Image, "open", lambda path, *a, **k: opened.append(path) or real_open(path))
+    frames(folder, intrinsics=INTRINSICS)
+    assert len(opened) == 4
+    frames(folder, offsets=(-1, 0), intrinsics=INTRINSICS)  # another stage's dataset of the same frames
+    assert len(opened) == 4
+    cv2.imwrite(str(folder / "frame_3.png"), np.zeros((H, W + 2, 3), np.uint8))  # a frame changed since
+    with pytest.raises(DataError, match="must share one size"):
+        frames(folder, intrinsics=INTRINSICS)
+    assert len(opened) == 8
