@@ -8,6 +8,7 @@ in a training step.
 from __future__ import annotations
 
 import json
+import os
 import re
 from pathlib import Path
 
@@ -218,12 +219,17 @@ def read_kitti_intrinsics(calib_path: Path, camera: int = 2) -> Tensor:
     return check_intrinsics(intrinsics_matrix(P[0, 0], P[1, 1], P[0, 2], P[1, 2]), calib_path)
 
 
+#: Captures a forked process inherited, kept referenced for its lifetime so that no destructor releases them.
+_INHERITED_CAPTURES: list[cv2.VideoCapture] = []
+
+
 class VideoFile:
     """Access to the frames of a video file through OpenCV (FFmpeg backend), fastest in order.
 
     The capture stays open between reads: a read that starts at the frame after the last one read decodes on without
     seeking (online inference reads every frame once, in order, and gets each exactly), any other start opens the
-    file again and seeks. A copy sent to a DataLoader worker process opens its own capture.
+    file again and seeks. A copy in another process (a DataLoader worker, forked or spawned) opens its own capture:
+    one inherited through a fork is set aside unreleased, as releasing the parent's FFmpeg state in the child hangs.
 
     Args:
         path: the video file (any container/codec OpenCV's FFmpeg backend decodes: mp4, avi, mkv, mov...).
@@ -242,10 +248,19 @@ class VideoFile:
         if self.num_frames <= 0:
             raise DataError(f"cannot tell the number of frames of video file (unsupported container?): {self.path}")
         self._capture: cv2.VideoCapture | None = None
+        self._owner = os.getpid()  # the process that opened the capture
         self._next = 0  # the frame the open capture decodes next
 
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_capture": None}  # a capture cannot be pickled; each process opens its own
+
+    def _forget_inherited(self) -> None:
+        """Sets aside a capture this process inherited through a fork, without releasing it: its destructor would
+        release the parent's FFmpeg state in the child, which can hang."""
+        if self._owner != os.getpid():
+            if self._capture is not None:
+                _INHERITED_CAPTURES.append(self._capture)
+            self._capture, self._owner = None, os.getpid()
 
     def _open(self) -> cv2.VideoCapture:
         capture = cv2.VideoCapture(str(self.path))
@@ -255,6 +270,7 @@ class VideoFile:
 
     def close(self) -> None:
         """Releases the open capture, if any (the next read opens it again)."""
+        self._forget_inherited()
         if self._capture is not None:
             self._capture.release()
             self._capture = None
@@ -275,7 +291,8 @@ class VideoFile:
             return self.num_frames
         except DataError:  # the stream ends before it (VideoEnded), or a seek there fails
             pass
-        self.close()
+        finally:
+            self.close()  # no capture left open in the process that builds the dataset
         capture, count = self._open(), 0
         while capture.grab():
             count += 1
@@ -297,6 +314,7 @@ class VideoFile:
             DataError: the first frame read cannot be decoded (the message names the file and the frame index).
         """
         first, last = min(indices), max(indices)
+        self._forget_inherited()
         if self._capture is None or self._next != first:
             self.close()
             self._capture = self._open()

@@ -129,8 +129,9 @@ def test_kitti_calibration_gives_the_rectified_intrinsics(tmp_path):
 
 
 def make_video(path: Path, n: int) -> Path:
-    """An MJPG video of ``n`` frames ``frame_image(0 .. n - 1)``."""
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
+    """A video of ``n`` frames ``frame_image(0 .. n - 1)``: MPEG-4 in an ``.mp4``, MJPG otherwise."""
+    codec = "mp4v" if path.suffix == ".mp4" else "MJPG"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*codec), 10, (W, H))
     for i in range(n):
         writer.write(frame_image(i))
     writer.release()
@@ -263,3 +264,17 @@ def test_the_frame_sizes_are_read_once_while_the_frames_stay_as_they_are(tmp_pat
     with pytest.raises(DataError, match="must share one size"):
         frames(folder, intrinsics=INTRINSICS)
     assert len(opened) == 8
+
+
+@pytest.mark.parametrize("suffix", [".avi", ".mp4"])
+def test_a_video_dataset_is_read_by_forked_workers(tmp_path, suffix):
+    from torch.utils.data import DataLoader
+
+    from filterkit.data.sample import collate_clips
+
+    data = frames(make_video(tmp_path / f"drive{suffix}", 8), offsets=(0, 1), intrinsics=INTRINSICS)
+    assert data.video._capture is None  # building the dataset leaves no capture open
+    expected = data[3].images  # and now the building process holds one, which a fork copies
+    loader = DataLoader(data, batch_size=1, sampler=[3], num_workers=1, multiprocessing_context="fork", timeout=60,
+                        collate_fn=collate_clips)
+    torch.testing.assert_close(next(iter(loader)).images[0], expected)
