@@ -7,8 +7,10 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
+from PIL import Image
 
 from filterkit.cli import build_parser, main
 from filterkit.errors import DataError
@@ -49,10 +51,10 @@ def test_recipe_check_and_show_a_valid_recipe(toy_plugins, tmp_path, capsys, mon
     path.write_text(TOY_RECIPE.replace("frames: [0, 1]\n    losses: {residual_flow: 1.0}\n    trainable: "
                                        "[residual_flow_decoder]", "frames: [-1, 0]\n    losses: {segmentation: 1.0}\n"
                                        "    trainable: [segmentation_decoder]"))
-    assert main(["recipe", "check", str(path)]) == 0
+    assert main(["recipe", "check", "--no-data", str(path)]) == 0  # the toy dataset is no dataset to read
     out = capsys.readouterr().out
-    assert out.strip() == (f"{path}: valid: backbone toy_backbone, predict [none (per-frame)], fusion toy_fusion; "
-                           "dataset toy_dataset; 2 stage(s): first, second")
+    assert out.strip() == (f"{path}: valid (the data not read: --no-data): backbone toy_backbone, predict [none "
+                           "(per-frame)], fusion toy_fusion; dataset toy_dataset; 2 stage(s): first, second")
     assert main(["recipe", "show", str(path)]) == 0
     assert "channels: 64" in capsys.readouterr().out  # defaults are shown
 
@@ -70,6 +72,23 @@ def test_recipe_check_runs_the_checks_training_runs_before_its_first_step(overri
     path.write_text(f"extends: {REPO / 'recipes/synthetic/per_frame.yaml'}\n{override}")
     assert main(["recipe", "check", str(path)]) == 2
     assert f"{path}{expected}" in capsys.readouterr().err
+
+
+def test_recipe_check_reads_the_data_as_training_would(tmp_path, capsys):
+    frames = tmp_path / "video"
+    frames.mkdir()
+    for i in range(5):  # too short for the 6-frame clips of stage 3
+        Image.fromarray(np.full((64, 128, 3), 20 * i, np.uint8)).save(frames / f"frame_{i}.png")
+    path = tmp_path / "recipe.yaml"
+    path.write_text(f"extends: {REPO / 'recipes/synthetic/tiny.yaml'}\n"
+                    f"data: {{dataset: {{name: frames, args: {{path: {frames}, intrinsics: [141, 141, 63.5, 31.5]}}}}}}\n"
+                    "stages:\n  - {name: geometry, frames: [-1, 0, 1]}\n"
+                    "  - {name: residual_flow, flow_teacher: {name: opencv_dis}}\n")
+    assert main(["recipe", "check", str(path)]) == 2
+    assert (f"{path}: stage 3 'ego_filter' (stages.2: frames [-5, -4, -3, -2, -1, 0], batch_size 2) on "
+            "data.train_split 'train': a clip with offsets") in capsys.readouterr().err
+    assert main(["recipe", "check", "--no-data", str(path)]) == 0
+    assert main(["recipe", "check", str(REPO / "recipes/synthetic/tiny.yaml")]) == 0
 
 
 def test_plugins_json_lists_every_group_and_broken_entries(toy_plugins):

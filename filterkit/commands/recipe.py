@@ -17,24 +17,34 @@ def summarize(recipe) -> str:
             f"dataset {recipe.data.dataset.name}; {len(recipe.stages)} stage(s): {stages}")
 
 
-def check(path: str | Path) -> int:
+def check(path: str | Path, data: bool = True) -> int:
     """Validates a recipe, builds its filter (a plugin that cannot be built with the recipe's arguments is an error
-    too), runs the checks of each stage that need no data, as training runs them before its first step (frames and
-    terms, trainable modules, BatchNorm and the batch of one process, the flow teacher built), builds the evaluation's
-    flow teacher, and prints a one-line summary; errors raise RecipeError or FilterkitError, exit 2."""
+    too), runs the checks of each stage that training runs before its first step (frames and terms, trainable
+    modules, BatchNorm and the batch of one process, the flow teacher built; with ``data``, also those that read
+    the data: each stage's training data hold a batch of its clips, its first training and validation clips read and
+    have a size the filter runs on, a teacher of ground truth finds it), builds the evaluation's flow teacher, and
+    prints a one-line summary; errors raise RecipeError or FilterkitError, exit 2."""
     import torch  # torch and the plugins: only once the recipe validates
 
     from filterkit.filter.build import build_filter
     from filterkit.registry import build
-    from filterkit.train.loop import stage_teacher
+    from filterkit.train import checkpoint
+    from filterkit.train.distributed import Distributed
+    from filterkit.train.loop import check_stages, stage_teacher
+    from filterkit.train.run import Run
     from filterkit.train.stages import fit_stage
 
     recipe = load_recipe(path)
     try:
         model = build_filter(recipe.model)
-        for index, spec in enumerate(recipe.stages):
-            fit_stage(model, spec, f"stages.{index}", spec.batch_size)
-            stage_teacher(spec, torch.device("cpu"), f"stages.{index}")
+        if data:  # what training checks before its first step
+            text = dump_recipe(recipe)
+            run = Run(recipe, text, checkpoint.recipe_hash(text), Path(recipe.output.dir), Distributed())
+            check_stages(run, model, list(range(len(recipe.stages))), lambda line: print(f"{path}: {line}"))
+        else:
+            for index, spec in enumerate(recipe.stages):
+                fit_stage(model, spec, f"stages.{index}", spec.batch_size)
+                stage_teacher(spec, torch.device("cpu"), f"stages.{index}")
         if recipe.eval.flow_teacher is not None:
             try:
                 build("flow_teachers", recipe.eval.flow_teacher.name, recipe.eval.flow_teacher.args)
@@ -44,7 +54,8 @@ def check(path: str | Path) -> int:
         raise exc.located(path) from None
     except FilterkitError as exc:
         raise FilterkitError(f"{path}: {exc.user_message()}") from exc
-    print(f"{path}: valid: {summarize(recipe)}")
+    checked = "" if data else " (the data not read: --no-data)"
+    print(f"{path}: valid{checked}: {summarize(recipe)}")
     return 0
 
 

@@ -31,6 +31,7 @@ from filterkit.data.io import (
     VideoFile,
     check_intrinsics,
     intrinsics_matrix,
+    located,
     read_camera_json,
     read_images,
     read_kitti_intrinsics,
@@ -190,7 +191,7 @@ class FramesDataset(RecordedClips):
     def _find_frames(self) -> list[Path]:
         folder = self.args.path
         if not folder.is_dir():
-            raise DataError(f"missing frames: no folder or video file at {folder}")
+            raise DataError(f"data.dataset.args.path: no folder or video file at {located(folder)}")
         # hidden files (macOS's "._frame_1.png" resource forks) are no frames
         frames = sorted((p for p in folder.iterdir()
                          if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".")), key=_natural_key)

@@ -21,6 +21,12 @@ from filterkit.data.labels import IGNORE_INDEX, NUM_CLASSES, label_ids_to_train_
 from filterkit.errors import DataError, VideoEnded
 
 
+def located(path: Path) -> str:
+    """``path`` as a message about a missing file gives it: a relative path with the working directory it is read
+    from (a recipe's paths are)."""
+    return str(path) if path.is_absolute() else f"{path} (relative to the working directory {Path.cwd()})"
+
+
 def _read_bytes(path: Path, what: str) -> bytes:
     try:
         return Path(path).read_bytes()

@@ -101,6 +101,28 @@ class StageSampler(Sampler):
             epoch, offset = epoch + 1, 0
 
 
+def check_enough_clips(dataset: Dataset, sampler: DistributedSampler, batch_size: int) -> None:
+    """Raises :class:`DataError` when a rank's share of ``dataset`` (its ``sampler``) holds fewer clips than one
+    batch of ``batch_size``."""
+    if len(sampler) < batch_size:
+        raise DataError(f"the training data has {len(dataset)} clips, {len(sampler)} per process: fewer than the "
+                        f"{batch_size} clips of one batch per process")
+
+
+def check_frame_size(clip: Clip, stride: int) -> Clip:
+    """``clip`` if its frames' height and width are multiples of the filter's ``stride``.
+
+    Raises:
+        DataError: they are not (the message gives the nearest size below that is).
+    """
+    H, W = clip.images.shape[-2:]
+    if H % stride or W % stride:
+        raise DataError(f"frames of {H}x{W} (sequence {clip.sequence!r}): the filter runs on frames whose height and "
+                        f"width are multiples of its stride {stride}; resize them, e.g. to {H - H % stride}x"
+                        f"{W - W % stride} (the `size` of the frames, synthetic and Cityscapes datasets)")
+    return clip
+
+
 def stage_batches(dataset: Dataset, sampler: DistributedSampler, batch_size: int, start_step: int,
                   num_workers: int, seed: int, pin_memory: bool = False) -> Iterator[Clip]:
     """Endless batches of one rank from step ``start_step`` on.
@@ -117,9 +139,7 @@ def stage_batches(dataset: Dataset, sampler: DistributedSampler, batch_size: int
     Raises:
         DataError: the dataset has fewer clips per rank than one batch.
     """
-    if len(sampler) < batch_size:
-        raise DataError(f"the training data has {len(dataset)} clips, {len(sampler)} per process: fewer than the "
-                        f"{batch_size} clips of one batch per process")
+    check_enough_clips(dataset, sampler, batch_size)
     loader = DataLoader(EpochItems(dataset), batch_size=batch_size, sampler=StageSampler(sampler, start_step *
                         batch_size), num_workers=num_workers, collate_fn=collate_clips, pin_memory=pin_memory,
                         generator=torch.Generator().manual_seed(seed), persistent_workers=False)

@@ -32,7 +32,7 @@ from filterkit.outputs import write_text_atomic
 from filterkit.registry import build
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
-from filterkit.train.data import build_dataset, stage_batches
+from filterkit.train.data import build_dataset, check_enough_clips, check_frame_size, stage_batches
 from filterkit.train.gradient_paths import check_gradient_paths, trace_gradient_paths
 from filterkit.train.lock_in import LockInWatch, stage_data_seed
 from filterkit.train.objectives import StageObjective
@@ -116,7 +116,7 @@ def _named_stage_data(run: Run, index: int) -> Iterator[None]:
                         f"{spec.batch_size}) on data.train_split {run.recipe.data.train_split!r}: {exc}") from exc
 
 
-def _check_validation_data(run: Run, index: int, write: Callable[[str], None]) -> None:
+def _check_validation_data(run: Run, model: nn.Module, index: int, write: Callable[[str], None]) -> None:
     """Reads the first validation clip of a stage, so that a broken file there fails before training, not after the
     stage. A split that cannot be built is no error: the stage trains without validation (:func:`_validate`), and
     ``write`` says so now, before the training."""
@@ -129,20 +129,30 @@ def _check_validation_data(run: Run, index: int, write: Callable[[str], None]) -
         return
     try:
         if len(dataset):
-            dataset[0]
+            check_frame_size(dataset[0], model.stride)
     except DataError as exc:
         raise DataError(f"stage {index + 1} {spec.name!r}: its validation data (data.val_split {data.val_split!r}, "
                         f"frames {spec.frames}): {exc}") from exc
 
 
-def _check_teacher_data(run: Run, index: int) -> None:
-    """That the first training clip of a stage whose flow teacher reads ground truth holds what the teacher needs."""
+def _check_training_data(run: Run, model: nn.Module, index: int) -> Clip:
+    """Builds a stage's training data and reads its first clip, so that data too short for the stage's clips or its
+    batch, a broken first file or frames the filter cannot run on fail before the first stage trains; returns that
+    clip."""
     spec, data = run.recipe.stages[index], run.recipe.data
+    with _named_stage_data(run, index):
+        dataset = build_dataset(data, data.train_split, spec.frames, run.recipe.seed, augment=False)
+        per_rank = dist.per_rank_batch(spec.batch_size, run.ctx, f"stages.{index}.batch_size")
+        check_enough_clips(dataset, dist.sampler(dataset, run.ctx, seed=0), per_rank)
+        return check_frame_size(dataset[0], model.stride)
+
+
+def _check_teacher_data(run: Run, index: int, first: Clip) -> None:
+    """That the first training clip of a stage whose flow teacher reads ground truth holds what the teacher needs."""
+    spec = run.recipe.stages[index]
     teacher = stage_teacher(spec, torch.device("cpu"), f"stages.{index}")
     if teacher is None or not getattr(teacher, "needs_clip", False):
         return
-    with _named_stage_data(run, index):
-        first = build_dataset(data, data.train_split, spec.frames, run.recipe.seed, augment=False)[0]
     missing = missing_ground_truth(teacher, first)
     if missing:
         raise RecipeError([RecipeIssue(None, None, f"stages.{index}.flow_teacher", missing)])
@@ -150,19 +160,22 @@ def _check_teacher_data(run: Run, index: int) -> None:
 
 def check_stages(run: Run, model: nn.Module, indices: list[int], write: Callable[[str], None]) -> None:
     """The checks of every stage of a run before the first trains, so that a later stage's mistake is not found
-    hours into the run (each stage freezes the model again when it starts): those that need no data, that the first
-    validation clip reads, and that a flow teacher which reads the clips' ground truth finds it in the first training
-    clip. ``write`` names the stages that will train without validation.
+    hours into the run (each stage freezes the model again when it starts): those that need no data, that the
+    training data hold a batch of the stage's clips, that the first training and validation clips read and have a
+    size the filter runs on, and that a flow teacher which reads the clips' ground truth finds it in the first
+    training clip. ``write`` names the stages that will train without validation.
 
     Raises:
         RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit, or its flow teacher
             needs ground truth the data do not have.
-        DataError: a stage's first validation or (for such a teacher) training clip cannot be read.
+        DataError: a stage's training data are too short for its clips or batch, or its first training or
+            validation clip cannot be read or is of a size the filter cannot run on.
     """
     for index in indices:
         _fit_stage(run, model, index)
-        _check_validation_data(run, index, write)
-        _check_teacher_data(run, index)
+        first = _check_training_data(run, model, index)
+        _check_validation_data(run, model, index, write)
+        _check_teacher_data(run, index, first)
 
 
 def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None, write, spent: Tally = Tally()

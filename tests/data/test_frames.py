@@ -234,8 +234,12 @@ def test_resize_and_augment_keep_K_with_the_frames(tmp_path):
 
 def test_bad_frames_name_the_file(tmp_path):
     folder = make_folder(tmp_path / "video", n=3)
-    with pytest.raises(DataError, match=f"missing frames: no folder or video file at {re.escape(str(tmp_path))}"):
+    with pytest.raises(DataError, match=f"data.dataset.args.path: no folder or video file at "
+                                        f"{re.escape(str(tmp_path / 'nothing'))}$"):
         frames(tmp_path / "nothing", intrinsics=INTRINSICS)
+    with pytest.raises(DataError, match=r"data.dataset.args.path: no folder or video file at \.\./nothing \(relative "
+                                        rf"to the working directory {re.escape(str(Path.cwd()))}\)"):
+        frames(Path("../nothing"), intrinsics=INTRINSICS)
     (folder / "frame_1.png").write_bytes(b"\x89PNG\r\n\x1a\n garbage")
     with pytest.raises(DataError, match=f"cannot decode image .*{re.escape(str(folder / 'frame_1.png'))}"):
         frames(folder, intrinsics=INTRINSICS)[1]

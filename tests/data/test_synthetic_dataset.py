@@ -177,5 +177,5 @@ def test_bad_arguments_say_what_was_expected():
         SyntheticDataset(SyntheticArgs(**TINY), split="train", offsets=list(range(6)))
     with pytest.raises(pydantic.ValidationError, match="extra"):
         SyntheticArgs(frames=4)
-    with pytest.raises(DataError, match="not a folder"):
+    with pytest.raises(DataError, match=r"data.dataset.args.root: no folder at /nonexistent/synthetic$"):
         SyntheticDataset(SyntheticArgs(root="/nonexistent/synthetic"), split="train", offsets=[0])

@@ -170,3 +170,36 @@ def test_a_validation_split_that_cannot_be_built_is_said_before_the_first_stage_
     assert len(seen) == 1
     assert re.match(rf"stage 1 '{recipe.stages[0].name}' will train without validation: data.val_split 'val' cannot "
                     r"be built \(.+\)$", seen[0])
+
+
+def _video_folder(root, frames, size=(64, 128)):
+    root.mkdir()
+    for i in range(frames):
+        Image.fromarray(np.full((*size, 3), 20 * i, np.uint8)).save(root / f"frame_{i}.png")
+    return {"dataset": {"name": "frames", "args": {"path": str(root), "intrinsics": [141.0, 141.0, 63.5, 31.5],
+                                                   "size": None}},
+            "train_split": "train", "val_split": "train"}
+
+
+def test_a_video_too_short_for_a_later_stage_is_found_before_the_first_stage_trains(tiny_recipe, tmp_path):
+    eight = [{"name": "residual_flow", "flow_teacher": {"name": "opencv_dis"}},  # a video has no true flow
+             {"name": "ego_filter", "frames": list(range(-7, 1))}]
+    path = tiny_recipe(data=_video_folder(tmp_path / "video", 7), stages=eight)
+    stages = load_recipe(path).stages
+    with pytest.raises(DataError, match=r"stage 3 'ego_filter' \(stages.2: frames \[-7, .*\) on data.train_split "
+                                        r"'train': a clip with offsets .* spans 8 frames, more than the 7 frames of "):
+        train(load_recipe(path), path)
+    assert not (tmp_path / "out" / stages[0].name).exists()
+    path = tiny_recipe("eight.yaml", data=_video_folder(tmp_path / "eight", 8), stages=eight)  # one clip of 8
+    with pytest.raises(DataError, match=r"stage 3 .*: the training data has 1 clips, 1 per process: fewer than the 2 "
+                                        r"clips of one batch per process"):
+        train(load_recipe(path), path)
+
+
+def test_frames_of_a_size_the_filter_cannot_run_on_are_found_before_the_first_stage_trains(tiny_recipe, tmp_path):
+    path = tiny_recipe(data=_video_folder(tmp_path / "video", 8, size=(50, 100)))
+    with pytest.raises(DataError, match=r"stage 1 .*: frames of 50x100 \(sequence .*\): the filter runs on frames "
+                                        r"whose height and width are multiples of its stride 8; resize them, e\.g\. "
+                                        r"to 48x96"):
+        train(load_recipe(path), path)
+    assert not (tmp_path / "out" / load_recipe(path).stages[0].name).exists()
