@@ -292,3 +292,11 @@ def test_command_line_builds_the_filter_of_another_recipe(evaluated, tmp_path, c
     assert models["other"]["summary"]["residual EPE (moving)"] is None  # the per-frame filter: no predict step
     with pytest.raises(FilterkitError, match="expected one per checkpoint \\(2\\), got 1"):
         main(parser.parse_args([*common, "--model-recipes", str(per_frame)]))
+
+
+def test_labels_beyond_the_models_classes_are_refused(tmp_path):
+    recipe = write_recipe(tmp_path, "five", model={"num_classes": 5})  # the scenes hold all 19 train ids
+    checkpoint = save_checkpoint(recipe, tmp_path / "five.pt")
+    with pytest.raises(DataError, match=r"the labels of .* hold class ids \[5, .*outside the \[0, 5\) of "
+                                        r"model.num_classes"):
+        evaluate(recipe, [checkpoint], out=tmp_path / "out", device="cpu", progress=False, log=lambda _: None)

@@ -11,6 +11,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from filterkit.errors import DataError
+
 IGNORE_INDEX = 255
 """Train id of pixels that are not evaluated (void classes, unlabelled frames)."""
 
@@ -60,3 +62,18 @@ def label_ids_to_train_ids(label_ids: Tensor) -> Tensor:
         tensor([  0,  13, 255,  18])
     """
     return _LABEL_ID_LUT[label_ids.long()]
+
+
+def check_class_ids(labels: Tensor, num_classes: int, sequences: object) -> Tensor:
+    """``labels`` if each is a class id in ``[0, num_classes)`` or :data:`IGNORE_INDEX`.
+
+    Raises:
+        DataError: some are not (the message names the ``sequences`` of the clips, the ids and
+            ``model.num_classes``).
+    """
+    bad = (labels != IGNORE_INDEX) & ((labels < 0) | (labels >= num_classes))
+    if bool(bad.any()):
+        ids = labels[bad].unique()[:8].tolist()
+        raise DataError(f"the labels of {sequences} hold class ids {ids}, outside the [0, {num_classes}) of "
+                        f"model.num_classes ({IGNORE_INDEX} is ignored): give model.num_classes the data's classes")
+    return labels

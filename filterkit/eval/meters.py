@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from filterkit.data.labels import check_class_ids
 from filterkit.data.sample import Clip
 from filterkit.eval.flows import SequenceFlows
 from filterkit.eval.report import per_class
@@ -116,7 +117,7 @@ class ModelMeters:
                                         decode_ego=t == panel_at)
             pred = out.logits.argmax(1)
             if bool(clip.label_mask[0, t]):
-                self.miou.update(pred, clip.labels[:, t])
+                self.miou.update(pred, check_class_ids(clip.labels[:, t], model.num_classes, clip.sequence))
             depth = self._depth(model, out, clip, t, size)
             if t > 0:
                 if flows.cur_to_prev[t] is not None:

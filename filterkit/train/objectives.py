@@ -15,6 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from filterkit.data.labels import check_class_ids
 from filterkit.data.sample import Clip
 from filterkit.losses import (
     edge_aware_smoothness,
@@ -43,7 +44,9 @@ def segmentation(r: Rollout) -> Tensor:
     Per frame (stage 1): the anchor's own segmentation. Unrolled (stage 4, eq. 10): the filter's output ``y_t`` of
     every labelled frame of the clip (:meth:`Rollout.segmentation`).
     """
-    return _labelled_ce(*r.segmentation())
+    logits, labels, labelled = r.segmentation()
+    check_class_ids(labels[labelled], logits.shape[1], r.clip.sequence)
+    return _labelled_ce(logits, labels, labelled)
 
 
 def photometric(r: Rollout, match_gain: bool = False) -> Tensor:

@@ -6,7 +6,9 @@ from dataclasses import replace
 from types import SimpleNamespace
 
 import pytest
+import torch
 
+from filterkit.data.labels import check_class_ids
 from filterkit.data.sample import check_clip, collate_clips
 from filterkit.data.synthetic.dataset import SyntheticArgs, SyntheticDataset
 from filterkit.errors import DataError, PluginLoadError
@@ -62,3 +64,14 @@ def test_a_dataset_plugin_that_cannot_be_built_is_named(monkeypatch):
     with pytest.raises(DataError, match=r"data.dataset: plugin 'acme' of group 'filterkit.datasets' cannot be built "
                                         r"for split 'val': FileNotFoundError: /data/acme/index.json"):
         train_data.build_dataset(spec, "val", [0], 0, augment=False)
+
+
+def test_class_ids_outside_the_models_classes_are_named():
+    labels = torch.tensor([[[0, 4, 255], [5, 6, 6]]])
+    assert check_class_ids(labels, 7, "seq") is labels
+    with pytest.raises(DataError, match=r"the labels of \['a', 'b'\] hold class ids \[5, 6\], outside the \[0, 5\) "
+                                        r"of model.num_classes \(255 is ignored\)"):
+        check_class_ids(labels, 5, ["a", "b"])
+    with pytest.raises(DataError, match=r"class ids \[-1\]"):
+        check_class_ids(torch.tensor([-1, 0]), 5, "seq")
+

@@ -203,3 +203,12 @@ def test_frames_of_a_size_the_filter_cannot_run_on_are_found_before_the_first_st
                                         r"to 48x96"):
         train(load_recipe(path), path)
     assert not (tmp_path / "out" / load_recipe(path).stages[0].name).exists()
+
+
+def test_labels_beyond_the_models_classes_are_refused_at_the_first_step(tiny_recipe, tmp_path):
+    path = tiny_recipe(model={"num_classes": 5})  # the synthetic scenes are labelled with all 19 train ids
+    recipe = load_recipe(path)
+    with pytest.raises(DataError, match=r"the labels of .* hold class ids \[5, .*outside the \[0, 5\) of "
+                                        r"model.num_classes \(255 is ignored\)"):
+        train(recipe, path, stage=1)
+    assert not (tmp_path / "out" / recipe.stages[0].name / "final.pt").exists()
