@@ -30,6 +30,7 @@ from filterkit.data.augment import AugmentArgs, item_generator, prepare_clip
 from filterkit.data.io import (
     VideoFile,
     check_intrinsics,
+    check_principal_point,
     intrinsics_matrix,
     located,
     read_camera_json,
@@ -111,17 +112,22 @@ def _stamp(path: Path) -> tuple[str, int, int]:
     return str(path), stat.st_mtime_ns, stat.st_size
 
 
-def _check_one_size(paths: list[Path]) -> None:
-    """Raises :class:`DataError` naming the first of the frames ``paths`` whose stored size differs from the first's:
-    the frames of one video share one camera, whose intrinsics are in pixels of that size. Reads the headers only,
-    once per process for frames unchanged since (a run builds the dataset once per stage and split); a file that is
-    no image fails when it is read."""
-    _check_sizes(tuple(_stamp(path) for path in paths))
+def _one_size(paths: list[Path]) -> tuple[int, int] | None:
+    """``(H, W)`` the frames ``paths`` share, None when no file of them is an image (it fails when read).
+
+    Reads the headers only, once per process for frames unchanged since (a run builds the dataset once per stage
+    and split).
+
+    Raises:
+        DataError: naming the first frame whose stored size differs from the first's: the frames of one video share
+            one camera, whose intrinsics are in pixels of that size.
+    """
+    return _shared_size(tuple(_stamp(path) for path in paths))
 
 
 @functools.lru_cache(maxsize=8)
-def _check_sizes(stamps: tuple[tuple[str, int, int], ...]) -> None:
-    """:func:`_check_one_size` of the frames ``(path, mtime_ns, bytes)``: a passed check is remembered for them."""
+def _shared_size(stamps: tuple[tuple[str, int, int], ...]) -> tuple[int, int] | None:
+    """:func:`_one_size` of the frames ``(path, mtime_ns, bytes)``: a passed check is remembered for them."""
     first = None
     for path in (Path(stamp[0]) for stamp in stamps):
         try:
@@ -134,6 +140,7 @@ def _check_sizes(stamps: tuple[tuple[str, int, int], ...]) -> None:
         elif size != first[1]:
             raise DataError(f"frames of one video must share one size (their intrinsics are in its pixels): {path} is "
                             f"{size[1]}x{size[0]}, {first[0]} is {first[1][1]}x{first[1][0]}")
+    return None if first is None else (first[1][1], first[1][0])
 
 
 class FramesDataset(RecordedClips):
@@ -159,7 +166,7 @@ class FramesDataset(RecordedClips):
         self.args = args
         self.video = VideoFile(args.path) if args.path.is_file() else None
         self.frame_paths = [] if self.video else self._find_frames()
-        _check_one_size(self.frame_paths)
+        self.stored_size = self.video.size if self.video else _one_size(self.frame_paths)  # (H, W) or None
         self.num_frames = self.video.count_decodable() if self.video else len(self.frame_paths)
         self.K = self._read_intrinsics()
         self.label_paths = self._find_labels()
@@ -218,16 +225,18 @@ class FramesDataset(RecordedClips):
         return found
 
     def _read_intrinsics(self) -> torch.Tensor:
+        """The intrinsics of the stored frames, their principal point checked against the frames' size."""
         args = self.args
         if args.intrinsics is not None:
-            return check_intrinsics(intrinsics_matrix(*args.intrinsics), "the frames dataset's `intrinsics` "
-                                    "(data.dataset.args.intrinsics)")
-        if args.kitti_calib is not None:
-            return read_kitti_intrinsics(args.kitti_calib, args.kitti_camera)
-        if args.camera_json is not None:
-            return read_camera_json(args.camera_json)
-        default = default_camera_json(args.path)
-        if default is None:
-            raise DataError(f"no intrinsics for {args.path}: give `intrinsics: [fx, fy, cx, cy]`, `camera_json` or "
-                            f"`kitti_calib` in the recipe, or put a camera.json at {camera_json_places(args.path)}")
-        return read_camera_json(default)
+            source = "the frames dataset's `intrinsics` (data.dataset.args.intrinsics)"
+            K = check_intrinsics(intrinsics_matrix(*args.intrinsics), source)
+        elif args.kitti_calib is not None:
+            source, K = args.kitti_calib, read_kitti_intrinsics(args.kitti_calib, args.kitti_camera)
+        else:
+            source = args.camera_json or default_camera_json(args.path)
+            if source is None:
+                raise DataError(f"no intrinsics for {args.path}: give `intrinsics: [fx, fy, cx, cy]`, `camera_json` "
+                                f"or `kitti_calib` in the recipe, or put a camera.json at "
+                                f"{camera_json_places(args.path)}")
+            K = read_camera_json(source)
+        return K if self.stored_size is None else check_principal_point(K, self.stored_size, source)

@@ -138,6 +138,21 @@ def check_intrinsics(K: Tensor, source: object) -> Tensor:
     return K
 
 
+def check_principal_point(K: Tensor, size: tuple[int, int], source: object) -> Tensor:
+    """``K`` if its principal point ``(cx, cy)`` lies within frames of ``size`` ``(H, W)``: intrinsics of another
+    size (the full-resolution camera's for downsampled frames) put it elsewhere.
+
+    Raises:
+        DataError: it does not (the message names ``source``).
+    """
+    (H, W), cx, cy = size, float(K[0, 2]), float(K[1, 2])
+    if not (0 <= cx <= W and 0 <= cy <= H):
+        raise DataError(f"the principal point ({cx:g}, {cy:g}) of the intrinsics lies outside the {H}x{W} frames: "
+                        f"they must be in pixels of the frames as stored (for frames resized from H0 x W0, scale fx "
+                        f"and cx by W / W0, fy and cy by H / H0): {source}")
+    return K
+
+
 def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float) -> Tensor:
     """The pinhole intrinsics ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` as a ``(3, 3)`` float32 tensor (pixels)."""
     return torch.tensor([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=torch.float32)
@@ -250,6 +265,7 @@ class VideoFile:
             raise DataError(f"missing video file: {self.path}")
         capture = self._open()
         self.num_frames = self.reported_frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+        self.size = (int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT)), int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)))
         capture.release()
         if self.num_frames <= 0:
             raise DataError(f"cannot tell the number of frames of video file (unsupported container?): {self.path}")

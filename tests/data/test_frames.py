@@ -122,8 +122,16 @@ def test_kitti_calibration_gives_the_rectified_intrinsics(tmp_path):
     expected = intrinsics_matrix(721.5377, 721.5377, 609.5593, 172.854)
     torch.testing.assert_close(read_kitti_intrinsics(calib), expected)
     torch.testing.assert_close(read_kitti_intrinsics(calib, camera=3), expected)
-    folder = make_folder(tmp_path / "2011_09_26_drive_0001_sync" / "image_02" / "data", n=3, name="{:010d}.png")
-    torch.testing.assert_close(frames(folder, kitti_calib=calib)[0].K, expected)
+    folder = tmp_path / "2011_09_26_drive_0001_sync" / "image_02" / "data"
+    folder.mkdir(parents=True)
+    for i in range(3):  # KITTI's frames, 375x1242
+        assert cv2.imwrite(str(folder / f"{i:010d}.png"), np.full((375, 1242, 3), 10 * i, np.uint8))
+    torch.testing.assert_close(frames(folder, kitti_calib=calib, size=None)[0].K, expected)
+    small = make_folder(tmp_path / "small", n=3)  # frames of another size than the calibration's
+    with pytest.raises(DataError, match=rf"the principal point \(609.559, 172.854\) of the intrinsics lies outside "
+                                        rf"the {H}x{W} frames: they must be in pixels of the frames as stored .*: "
+                                        rf"{re.escape(str(calib))}"):
+        frames(small, kitti_calib=calib)
     with pytest.raises(DataError, match=f"no line 'P_rect_01: <12 numbers>': {re.escape(str(calib))}"):
         read_kitti_intrinsics(calib, camera=1)
 
@@ -282,3 +290,12 @@ def test_a_video_dataset_is_read_by_forked_workers(tmp_path, suffix):
     loader = DataLoader(data, batch_size=1, sampler=[3], num_workers=1, multiprocessing_context="fork", timeout=60,
                         collate_fn=collate_clips)
     torch.testing.assert_close(next(iter(loader)).images[0], expected)
+
+
+def test_intrinsics_of_another_size_than_a_videos_frames_are_refused(tmp_path):
+    video = make_video(tmp_path / "drive.mp4", 8)
+    (tmp_path / "camera.json").write_text(json.dumps({"K": [[1000, 0, 960], [0, 1000, 540], [0, 0, 1]]}))
+    with pytest.raises(DataError, match=rf"the principal point \(960, 540\) of the intrinsics lies outside the "
+                                        rf"{H}x{W} frames: .*: {re.escape(str(tmp_path / 'camera.json'))}"):
+        frames(video)
+    assert frames(video, intrinsics=INTRINSICS).stored_size == (H, W)
