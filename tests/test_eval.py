@@ -300,3 +300,21 @@ def test_labels_beyond_the_models_classes_are_refused(tmp_path):
     with pytest.raises(DataError, match=r"the labels of .* hold class ids \[5, .*outside the \[0, 5\) of "
                                         r"model.num_classes"):
         evaluate(recipe, [checkpoint], out=tmp_path / "out", device="cpu", progress=False, log=lambda _: None)
+
+
+def test_frames_the_filter_cannot_run_on_and_clips_longer_than_the_video_name_the_cause(evaluated, tmp_path):
+    frames = tmp_path / "video"
+    frames.mkdir()
+    for i in range(6):
+        Image.fromarray(np.full((50, 100, 3), 40 * i, np.uint8)).save(frames / f"frame_{i}.png")
+    data = {"dataset": {"name": "frames", "args": {"path": str(frames), "intrinsics": [141.0, 141.0, 49.5, 24.5],
+                                                    "size": None}},
+            "train_split": "train", "val_split": "train"}
+    teacher = {"flow_teacher": {"name": "opencv_dis"}, "split": "train", "panels": 0}
+    recipe = write_recipe(tmp_path, "odd", data=data, eval={**teacher, "frames": [0, 1, 2]})
+    with pytest.raises(DataError, match=r"frames of 50x100 .*multiples of its stride 8; resize them, e.g. to 48x96"):
+        evaluate(recipe, [evaluated["filter"]], out=tmp_path / "out", device="cpu", progress=False, log=lambda _: None)
+    recipe = write_recipe(tmp_path, "long", data=data, eval={**teacher, "frames": list(range(8))})
+    with pytest.raises(DataError, match=r"the evaluation's sequences \(eval.frames \[0, 1, .*\] on split 'train'\): a "
+                                        r"clip with offsets .* spans 8 frames, more than the 6 frames"):
+        evaluate(recipe, [evaluated["filter"]], out=tmp_path / "out", device="cpu", progress=False, log=lambda _: None)

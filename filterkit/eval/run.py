@@ -34,7 +34,7 @@ from filterkit.eval.report import add_shared_class_tc, summary, write_results
 from filterkit.metrics import layout_prior
 from filterkit.outputs import output_folder, write_png_atomic
 from filterkit.recipe import load_recipe
-from filterkit.train.data import build_dataset, evenly_spaced
+from filterkit.train.data import build_dataset, check_frame_size, evenly_spaced
 from filterkit.train.distributed import pick_device
 from filterkit.viz import comparison_panel, stage_panel
 
@@ -122,7 +122,10 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
         raise FilterkitError(f"model recipes: expected one per checkpoint ({len(checkpoints)}), got {len(recipes)}")
     dev = pick_device(device or recipe.device)
     models = [load_model(c, dev, r) for c, r in zip(checkpoints, recipes)]
-    dataset = build_dataset(recipe.data, split, spec.frames, recipe.seed, augment=False)
+    try:
+        dataset = build_dataset(recipe.data, split, spec.frames, recipe.seed, augment=False)
+    except DataError as exc:
+        raise DataError(f"the evaluation's sequences (eval.frames {spec.frames} on split {split!r}): {exc}") from exc
     count = min(len(dataset), max_sequences or spec.max_sequences or len(dataset))
     if count == 0:
         raise DataError(f"split {split!r} has no sequence of the evaluation frames {spec.frames}")
@@ -132,6 +135,8 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
     meters = {name: ModelMeters(r.model.num_classes, *depth_range, tc_options)
               for name, (_, r, _) in zip(names, models)}
     first = collate_clips([dataset[0]])
+    for model, _, _ in models:
+        check_frame_size(first, model.stride)
     if first.label_mask[0].nonzero().flatten().tolist() == [0]:
         log(f"eval: the labelled frame is the first of its sequence (eval.frames {spec.frames}), where a filter has "
             "no history yet, so mIoU scores no filtering: give eval.frames offsets before the labelled one")
