@@ -127,6 +127,23 @@ def test_a_recipe_that_is_not_a_mapping_says_so(tmp_path, registry):
     assert issue.endswith(":1: a recipe is a mapping of fields (model:, data:, stages:...), got a list")
 
 
+def test_a_misspelt_stage_name_in_an_extending_recipe_is_answered_with_the_stage_meant(tmp_path, registry):
+    write(tmp_path, "base.yaml", VALID)
+    path = write(tmp_path, "child.yaml", """\
+        extends: base.yaml
+        stages:
+          - name: secnd
+            steps: 3
+        """)
+    [issue] = issues_of(path, registry)
+    assert issue == (f"{path}:3: stages.0.name: no stage 'secnd' in the recipe this one extends; did you mean "
+                     "'second'? (its stages: first, second; a new stage gives frames, losses, trainable, optimizer, "
+                     "batch_size too)")
+    full = VALID.split("stages:\n")[1].replace("name: second", "name: third")  # a new stage with all its fields
+    assert [s.name for s in load_recipe(write(tmp_path, "more.yaml", f"extends: base.yaml\nstages:\n{full}"),
+                                        registry).stages] == ["first", "second", "third"]
+
+
 def test_extends_cycle_is_an_error(tmp_path, registry):
     write(tmp_path, "a.yaml", "extends: b.yaml\n")
     write(tmp_path, "b.yaml", "extends: a.yaml\n")

@@ -18,8 +18,8 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from filterkit.errors import RecipeError, RecipeIssue
-from filterkit.recipe.schema import KINDS, recipe_model
+from filterkit.errors import RecipeError, RecipeIssue, close_matches
+from filterkit.recipe.schema import KINDS, StageSpec, recipe_model
 from filterkit.registry import Registry, default_registry
 
 Where = tuple[Path, int]
@@ -109,6 +109,11 @@ def _merge(base: Any, over: Any, key: Any = None) -> Any:
     return over
 
 
+def _missing_stage_fields(stage: dict) -> list[str]:
+    """The fields a stage must give that ``stage`` does not."""
+    return [n for n, f in StageSpec.model_fields.items() if f.is_required() and n not in stage]
+
+
 def _merge_stages(base: list, over: list) -> LocatedList:
     out = LocatedList(base, getattr(base, "where", [None] * len(base)))
     index = {s.get("name"): i for i, s in enumerate(base) if isinstance(s, dict)}
@@ -122,6 +127,13 @@ def _merge_stages(base: list, over: list) -> LocatedList:
             file, line = where or (None, None)
             raise RecipeError([RecipeIssue(file, line, f"stages.{i}.name", f"skip: no stage {name!r} in the recipe "
                                            f"this one extends (its stages: {', '.join(map(str, index))})")])
+        elif isinstance(stage, dict) and _missing_stage_fields(stage) and close_matches(str(name), map(str, index)):
+            file, line = where or (None, None)
+            meant = " or ".join(repr(m) for m in close_matches(str(name), map(str, index)))
+            raise RecipeError([RecipeIssue(file, line, f"stages.{i}.name", f"no stage {name!r} in the recipe this one "
+                                           f"extends; did you mean {meant}? (its stages: "
+                                           f"{', '.join(map(str, index))}; a new stage gives "
+                                           f"{', '.join(_missing_stage_fields(stage))} too)")])
         else:
             out.append(stage)
             out.where.append(where)
