@@ -205,8 +205,6 @@ def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | Non
         if used and not resume:  # before anything is written, so that the run's recipe.yaml stays its own
             raise CheckpointError(f"{run.stage_folder(used[0])} already holds checkpoints of stage {used[0] + 1}; "
                                   "pass --resume to continue it, or choose another --output")
-        if ctx.is_main:
-            output_folder(out, "output.dir")
         with _numerics(ctx.device):
             return _train_stages(run, recipe, indices, resume, init)
     except RecipeError as exc:  # the stage checks know the field, the caller knows the file
@@ -221,6 +219,8 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
     say = print if ctx.is_main else lambda _: None
     model = _build_model(recipe, ctx.device)
     check_stages(run, model, indices, say)
+    if ctx.is_main:  # only once the checks passed: a recipe that cannot train leaves nothing behind
+        output_folder(run.output, "output.dir")
     summaries: dict[str, Any] = {}
     in_memory: int | None = None
     payloads = _checked_starts(run, indices, resume, init, say)

@@ -47,7 +47,7 @@ def test_a_later_stages_mistake_is_found_before_the_first_stage_trains(tiny_reci
     path = tiny_recipe(stages=[{"name": stages[-1].name, "frames": [-1, 0, 1]}])
     with pytest.raises(RecipeError, match=rf"stages.{len(stages) - 1}.frames: .* run\(s\) the causal filter"):
         train(load_recipe(path), path)
-    assert not (tmp_path / "out" / stages[0].name).exists()
+    assert not (tmp_path / "out").exists()  # a recipe that cannot train leaves no output behind
 
 
 def test_a_teacher_of_ground_truth_on_data_without_it_is_found_before_the_first_stage_trains(tiny_recipe, tmp_path):
