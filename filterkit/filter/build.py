@@ -9,7 +9,7 @@ from pydantic import BaseModel
 from torch import Tensor, nn
 
 from filterkit.errors import FilterkitError, PluginLoadError
-from filterkit.filter.contracts import check_feature_info
+from filterkit.filter.contracts import PluginOutputError, check_feature_info
 from filterkit.filter.fuse import Fusion
 from filterkit.filter.interfaces import DepthHead, FlowHead, ImageEncoder, PoseHead, SegmentationHead
 from filterkit.filter.predict import PredictStep
@@ -51,13 +51,17 @@ def build_filter(spec: BaseModel, registry: Registry | None = None) -> Structure
         registry: where plugins are looked up (the default registry when None).
 
     Raises:
-        PluginLoadError: a plugin cannot be loaded or built, or does not implement its interface.
-        PluginOutputError: the backbone's ``feature_info`` is no :class:`~filterkit.filter.interfaces.FeatureInfo`.
+        PluginLoadError: a plugin cannot be loaded or built, or does not implement its interface (the backbone's
+            ``feature_info`` no :class:`~filterkit.filter.interfaces.FeatureInfo`).
         FilterkitError: a predict step needs a part the recipe does not give (e.g. ``ego`` without a depth head).
     """
     registry = registry or default_registry()
     encoder = _build(registry, "backbones", "model.backbone", spec.backbone, ImageEncoder)
-    info = check_feature_info(encoder)
+    try:
+        info = check_feature_info(encoder)
+    except PluginOutputError as exc:
+        raise PluginLoadError(f"model.backbone: plugin {spec.backbone.name!r} of group 'filterkit.backbones': "
+                              f"{exc}") from None
     optional = {
         "depth_decoder": ("depth_heads", "model.depth_head", spec.depth_head, DepthHead),
         "pose_head": ("pose_heads", "model.pose_head", spec.pose_head, PoseHead),

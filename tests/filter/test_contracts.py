@@ -69,6 +69,22 @@ def test_an_error_of_a_component_a_plugin_builds_says_where_it_was_built():
         "raft\n(in model.flow_head, when plugin 'pixels' of group 'filterkit.flow_heads' was built)")
 
 
+def test_a_backbone_without_its_feature_info_is_named_at_its_field(recipe):
+    from filterkit.registry import default_registry
+
+    class NoInfo:
+        def build(self, group, name, args, **context):
+            built = default_registry().build(group, name, args, **context)
+            if group == "backbones":
+                built.feature_info = None
+            return built
+
+    with pytest.raises(PluginLoadError, match=rf"model.backbone: plugin '{recipe.model.backbone.name}' of group "
+                                              r"'filterkit.backbones': backbone \w+ declares feature_info None, "
+                                              r"expected a filterkit.filter.FeatureInfo"):
+        build_filter(recipe.model, NoInfo())
+
+
 def test_an_attribute_the_interface_declares_is_required(recipe):
     class Monolithic(PoseHead):  # overrides forward, as PoseHead allows, and has none of the paper's three parts
         camera_channels = 8
