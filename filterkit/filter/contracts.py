@@ -12,7 +12,7 @@ from torch import Tensor, nn
 
 from filterkit.errors import FilterkitError
 from filterkit.filter.interfaces import FeatureInfo
-from filterkit.filter.state import INTERMEDIATES, Features
+from filterkit.filter.state import INTERMEDIATE_SHAPES, INTERMEDIATES, Features
 
 
 class PluginOutputError(FilterkitError, ValueError):
@@ -118,12 +118,19 @@ def check_returned(part: nn.Module, role: str, result: object, kind: type) -> No
                                 f"{kind.__module__}.{kind.__name__}")
 
 
-def check_intermediates(part: nn.Module, role: str, intermediates: dict[str, Tensor]) -> None:
-    """That a predict step or a fusion reports only ``StepOutputs`` fields (:data:`INTERMEDIATES`)."""
+def check_intermediates(part: nn.Module, role: str, intermediates: dict[str, Tensor], scene: Tensor,
+                        image_size: tuple[int, int]) -> None:
+    """That a predict step or a fusion reports only ``StepOutputs`` fields, each of the shape
+    :data:`~filterkit.filter.state.INTERMEDIATE_SHAPES` gives for its ``scene`` state and frames of ``image_size``."""
     unknown = set(intermediates) - INTERMEDIATES
     if unknown:
         raise PluginOutputError(f"{_name(part, role)} reported unknown intermediates {sorted(unknown)}; known: "
                                 f"{sorted(INTERMEDIATES)}")
+    B, C, h, w = scene.shape
+    sizes = {"B": B, "C": C, "h": h, "w": w, "H": image_size[0], "W": image_size[1]}
+    for name, value in intermediates.items():
+        shape = tuple(sizes.get(d, int(d) if d.isdigit() else d) for d in INTERMEDIATE_SHAPES[name].split())
+        _check_tensor(_name(part, role), f"the intermediate {name}", value, shape, scene)
 
 
 def check_feature_info(encoder: nn.Module) -> FeatureInfo:

@@ -126,7 +126,7 @@ def run_predict_steps(
     for step in steps:
         result = step(model, p)
         check_returned(step, "predict step", result, PredictResult)
-        check_intermediates(step, "predict step", result.intermediates)
+        check_intermediates(step, "predict step", result.intermediates, p.previous.scene, p.features.image_size)
         check_state(step, "predict step", result.scene, p.scene)
         intermediates.update(result.intermediates)
         camera = p.camera if result.camera is None else result.camera

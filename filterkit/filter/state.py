@@ -140,6 +140,11 @@ class StepOutputs:
     features: Features | None = field(default=None, repr=False)
 
 
-#: Names of the intermediates a predict step or a fusion may report (the tensor fields of :class:`StepOutputs`).
-INTERMEDIATES = frozenset(f.name for f in fields(StepOutputs)) - {"logits", "logits_propagated", "propagated_valid",
-                                                                   "logits_ego", "state", "features"}
+#: The intermediates a predict step or a fusion may report (tensor fields of :class:`StepOutputs`) and their shapes:
+#: ``B C h w`` of the scene state, ``H W`` of the frame, ``*`` any size.
+INTERMEDIATE_SHAPES = {
+    "depth": "B 1 h w", "disp": "B 1 h w", "warp_depth": "B 1 H W", "pose_vec": "B 6", "pose": "B 4 4",
+    "residual_flow": "B 2 * *", "ego_warped": "B C h w", "ego_valid": "B 1 h w", "flow_source": "B 3 H W",
+    "flow_source_valid": "B 1 H W", "object_warped": "B C h w", "object_valid": "B 1 h w", "update_gate": "B * h w",
+}
+INTERMEDIATES = frozenset(INTERMEDIATE_SHAPES)

@@ -248,7 +248,7 @@ class StructuredFilter(nn.Module):
         skips = self._filtered_skips(state, features, moves) if self.skip_memory and decode_segmentation else None
         fused = self.feature_fusion(predicted.scene, features.h)  # s_t = u * s_full + (1 - u) * h_t
         check_returned(self.feature_fusion, "fusion", fused, FusionResult)
-        check_intermediates(self.feature_fusion, "fusion", fused.intermediates)
+        check_intermediates(self.feature_fusion, "fusion", fused.intermediates, features.h, features.image_size)
         check_state(self.feature_fusion, "fusion", fused.state, features.h)
         decoded = features if skips is None else replace(features, skips=skips)
         out = StepOutputs(

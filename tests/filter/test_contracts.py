@@ -222,6 +222,16 @@ def test_a_flow_head_on_the_state_grid_returns_it_there_and_results_are_their_ty
                                                 r"filterkit.filter.predict.PredictResult"):
         two_steps(model)
 
+    def misshapen(m, p):
+        result = step(m, p)
+        return PredictResult(result.scene, result.camera, {**result.intermediates, "pose_vec": result.scene[:, :2]},
+                             result.move)
+
+    model.predict_steps[-1].forward = misshapen
+    with pytest.raises(PluginOutputError, match=r"predict step \w+ returned the intermediate pose_vec of shape "
+                                                r"\(1, 2, 4, 8\), expected \(1, 6\)"):
+        two_steps(model)
+
 
 def test_a_checkpoint_whose_plugin_is_gone_names_the_field(recipe):
     data = yaml.safe_load(dump_recipe(recipe))
