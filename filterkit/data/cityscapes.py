@@ -16,12 +16,12 @@ scaled to theirs.
 are those that have a camera file or a fine annotation (every annotated frame needs its camera file).
 
 A dataset item is a :class:`~filterkit.data.sample.Clip` of the frames ``anchor + offset`` for the offsets of the
-stage's ``frames`` (``(-tau, 0, tau)`` triplets for stage 1, ``(0, 1)`` pairs for stage 2, ``(-5, ..., 0)`` clips of
-six for stages 3 and 4; MCDS-VSS, "Model Training" and the appendix table of training stages). The anchors of
+stage's ``frames`` (``(-tau, 0, tau)`` triplets for stage 1, ``(-1, 0)`` pairs for stage 2, ``(-5, ..., 0)`` clips
+of six for stages 3 and 4; MCDS-VSS, "Model Training" and the appendix table of training stages). The anchors of
 each snippet are chosen by ``CityscapesArgs.anchors``:
 
 * ``annotated``: one item per snippet, anchored at the annotated frame (offset 0 is the annotated frame: the
-  triplet's target, the pair's first frame, the last frame of a ``(-5..0)`` clip);
+  triplet's target, the pair's second frame, the last frame of a ``(-5..0)`` clip);
 * ``containing``: every anchor whose clip contains the annotated frame and lies inside the snippet;
 * ``all``: every anchor whose clip lies inside the snippet (for self-supervised stages, which need no labels).
 """

@@ -68,6 +68,23 @@ def test_ablations_are_filter_designs(name, steps, fusion, flow_head):
     assert model.backbone.name == "deeplabv3plus" and model.backbone.args.model == "resnet18"
 
 
+@pytest.mark.parametrize("name, backbone, geometry", [
+    ("ablations/seg_only.yaml", "deeplabv3plus", False),  # "ResNet18"
+    ("ablations/per_frame.yaml", "deeplabv3plus", True),  # "ResNet18 + SSL"
+    ("ablations/seg_only_hrnet18.yaml", "hrnetv2", False),  # "HRNetV2"
+    ("ablations/per_frame_hrnet18.yaml", "hrnetv2", True),  # "HRNetV2 + SSL"
+])
+def test_the_model_ablations_are_per_frame_models_with_or_without_geometry(name, backbone, geometry):
+    recipe = _recipe(name)
+    assert recipe.model.backbone.name == backbone and recipe.model.predict == []
+    assert recipe.model.fusion.name == "replace" and recipe.model.flow_head is None
+    assert (recipe.model.depth_head is not None, recipe.model.pose_head is not None) == (geometry, geometry)
+    [stage] = recipe.stages
+    assert {t for t, w in stage.losses.items() if w > 0} == (
+        {"segmentation", "photometric", "smoothness"} if geometry else {"segmentation"})
+    build_filter(recipe.model)  # every trainable module is in the model
+
+
 def test_cityscapes_stages_follow_the_paper_table():
     for name in ("mcds_vss_r18.yaml", "mcds_vss_hrnet18.yaml"):
         recipe = _recipe(name)
