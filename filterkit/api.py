@@ -24,7 +24,7 @@ import yaml
 from pydantic import BaseModel
 from torch import Tensor, nn
 
-from filterkit.data.io import check_intrinsics, intrinsics_matrix
+from filterkit.data.io import check_intrinsics, check_principal_point, intrinsics_matrix
 from filterkit.errors import CheckpointError, DataError, FilterkitError, RecipeError
 from filterkit.filter.build import build_filter
 from filterkit.filter.state import FilterState, StepOutputs
@@ -182,6 +182,10 @@ class OnlineFilter:
                                        "give filterkit.load(..., intrinsics=(fx, fy, cx, cy)) or step(frame, K=...)")
             H, W = size  # unused by the filter's steps; any pinhole will do
             K = intrinsics_matrix(W, W, (W - 1) / 2, (H - 1) / 2)[None]
+        try:
+            check_principal_point(K[0], size, "intrinsics")
+        except DataError as exc:
+            raise OnlineInputError(str(exc)) from None
         return K.to(self.device)
 
     @torch.no_grad()
@@ -202,8 +206,9 @@ class OnlineFilter:
             frame; :class:`~filterkit.filter.state.StepOutputs`).
 
         Raises:
-            OnlineInputError: a frame or intrinsics of another form (:func:`as_frame`, :func:`camera_matrix`), a
-                frame of another size than the video's first, or a first frame the filter cannot run on; an
+            OnlineInputError: a frame or intrinsics of another form (:func:`as_frame`, :func:`camera_matrix`),
+                intrinsics whose principal point lies outside the frame (those of another frame size), a frame of
+                another size than the video's first, or a first frame the filter cannot run on; an
                 ``online.state`` set to something else than a :class:`FilterState`.
         """
         x = as_frame(frame).to(self.device)

@@ -200,6 +200,10 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
             load(workspace["filter"], intrinsics=bad, device="cpu")
         with pytest.raises(ValueError, match=match):
             online.step(frame, K=bad)
+    with pytest.raises(OnlineInputError, match=rf"the principal point \(960, 540\) of the intrinsics lies outside the "
+                                               rf"{H}x{W} frames"):  # the full-size camera's, for smaller frames
+        online.step(frame, K=(1000.0, 1000.0, 960.0, 540.0))
+    assert online.state is None
     with pytest.raises(FilterkitError, match="device: expected one of auto, cpu, cuda, got 'gpu'"):
         load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="gpu")
     # the same frame as float64 or overshooting [0, 1] by an antialiased resize's rounding, the camera as a (3, 3)
@@ -220,7 +224,7 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
         torch.testing.assert_close(out.logits, expected.logits)
     small = load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="cpu")
     with pytest.raises(ValueError, match=r"the filter does not run on frames of 8x8 \(a state grid of 1x1\)"):
-        small.step(frame[:, :8, :8])  # found at the first frame, not the second
+        small.step(frame[:, :8, :8], K=(fx, fy, 3.5, 3.5))  # found at the first frame, not the second
     with pytest.raises(FilterkitError, match=r"frames of 60x124 .*divisible by the filter's stride 8"):
         small.step(frame[:, :60, :124])
     assert small.state is None
