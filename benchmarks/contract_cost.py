@@ -14,25 +14,30 @@ from pathlib import Path
 
 import torch
 
+import filterkit.filter.contracts as contracts
 import filterkit.filter.predict as predict
 import filterkit.filter.structured as structured
 from filterkit.api import load_model
 from filterkit.arguments import parse_size, whole_number
 
-CHECKS = ("check_features", "check_pose", "check_flow", "check_state")
+#: Each check of a filter step, and which of its arguments it returns when the output passes (None: nothing).
+CHECKS = {"check_features": 1, "check_pose": 1, "check_flow": 1, "check_logits": 1, "check_disparity": 1,
+          "check_state": 2, "check_returned": None, "check_intermediates": None}
+#: The modules that call them.
+CALLERS = (structured, predict)
 
 
 def identity(name: str):
     """The check ``name`` replaced by what it returns when its output passes."""
-    if name == "check_state":
-        return lambda part, role, state, given: state
-    return lambda part, output, like: output
+    passed = CHECKS[name]
+    return lambda *args: None if passed is None else args[passed]
 
 
 def use_checks(on: bool, real: dict) -> None:
-    for name in CHECKS:
-        setattr(structured, name, real[name] if on else identity(name))
-    predict.check_state = real["check_state"] if on else identity("check_state")
+    for module in CALLERS:
+        for name in CHECKS:
+            if hasattr(module, name):
+                setattr(module, name, real[name] if on else identity(name))
 
 
 @torch.no_grad()
@@ -56,7 +61,7 @@ def main() -> None:
     (H, W), B = args.size, args.batch
     frames = torch.rand(B, 3, H, W, generator=torch.Generator().manual_seed(0))
     K = torch.tensor([[W, 0.0, (W - 1) / 2], [0.0, W, (H - 1) / 2], [0.0, 0.0, 1.0]]).expand(B, 3, 3)
-    real = {name: getattr(structured, name) for name in CHECKS}
+    real = {name: getattr(contracts, name) for name in CHECKS}
     ms_per_step(model, frames, K, 5)  # warm-up
     times = {True: [], False: []}
     for round in range(args.rounds):

@@ -6,9 +6,10 @@ training split is fetched once before the stage starts, so that rendering the sy
 in-memory cache fills during the first epoch of a real run) is not timed; ``--dataset-args`` overrides the dataset's
 arguments (by default 4 training sequences, which is enough clips for the timed steps). The DDP comparison runs one
 stage under ``torchrun --nproc_per_node 2`` (half of torch's threads per process) against one process with as many
-threads as the two together, both with the same global batch.
+threads as the two together, both with the same global batch; it needs at least 2 threads and is left out with
+fewer. Stages keep no lock-in check (too few steps for one).
 
-    PYTHONPATH=. .venv/bin/python benchmarks/train_throughput.py --recipe recipes/synthetic/mcds_vss.yaml
+    OMP_NUM_THREADS=2 PYTHONPATH=. .venv/bin/python benchmarks/train_throughput.py --recipe recipes/synthetic/mcds_vss.yaml
 """
 
 from __future__ import annotations
@@ -35,11 +36,13 @@ def size_or_keep(text: str) -> tuple[int, int] | None:
 
 
 def stage_recipe(recipe: Path, folder: Path, steps: int, dataset_args: dict) -> Path:
-    """A recipe extending ``recipe`` with ``steps`` per stage, logging every step, output in ``folder``."""
+    """A recipe extending ``recipe`` with ``steps`` per stage and no lock-in check, logging every step, output in
+    ``folder``."""
     from filterkit.recipe.load import resolve
 
     names = [s["name"] for s in resolve(recipe).get("stages", [])]
-    data: dict = {"extends": str(recipe.resolve()), "stages": [{"name": n, "steps": steps} for n in names],
+    data: dict = {"extends": str(recipe.resolve()),
+                  "stages": [{"name": n, "steps": steps, "lock_in": None} for n in names],
                   "output": {"dir": str(folder / "out"), "log_every": 1, "checkpoint_every": 10**9}}
     if dataset_args:
         data["data"] = {"dataset": {"name": _dataset_name(recipe), "args": dataset_args}}
@@ -68,7 +71,7 @@ def run_one_stage(recipe_path: Path, index: int) -> None:
     try:
         text = dump_recipe(recipe)
         run = Run(recipe, text, ckpt.recipe_hash(text), Path(recipe.output.dir), ctx)
-        clips = run.dataset(recipe.data.train_split, recipe.stages[index].frames)
+        clips = run.dataset(recipe.data.train_split, recipe.stages[index].frames, augment=True)
         for i in range(len(clips)):  # fill the dataset's cache: rendering is not training
             clips[i]
         run_stage(run, _build_model(recipe, ctx.device), index)
@@ -130,9 +133,6 @@ def main() -> None:
         recipe = load_recipe(path)
         if args.ddp_stage > len(recipe.stages):
             parser.error(f"--ddp-stage: the recipe has {len(recipe.stages)} stages, got {args.ddp_stage}")
-        per = threads // 2
-        if per < 1:
-            parser.error(f"the 1 vs 2 processes comparison needs at least 2 threads (OMP_NUM_THREADS), got {threads}")
         print(f"recipe {args.recipe.name}, dataset args {dataset_args}, {threads} threads, "
               f"{args.steps} timed steps after {args.warmup}")
         print("| stage | frames | batch | samples/s | steps/s |\n| --- | --- | --- | --- | --- |")
@@ -140,6 +140,10 @@ def main() -> None:
             sps = measure(path, i, args.warmup, 1, threads)
             print(f"| {i + 1} {spec.name} | {len(spec.frames)} | {spec.batch_size} | {sps:.2f} | "
                   f"{sps / spec.batch_size:.2f} |", flush=True)
+        per = threads // 2
+        if per < 1:
+            print(f"\nthe 1 vs 2 processes comparison is left out: it needs at least 2 threads, got {threads}")
+            return
         i = args.ddp_stage - 1
         spec = recipe.stages[i]
         one = measure(path, i, args.warmup, 1, 2 * per)

@@ -63,6 +63,26 @@ def test_size_must_fit_the_stride():
         bench(TINY, size=(8, 16), repeats=1, warmup=0, train_memory=False)
 
 
+def test_a_teacher_that_cannot_be_built_leaves_only_its_stage_unmeasured(tmp_path):
+    recipe = tmp_path / "raft.yaml"  # the residual-flow stage with a RAFT teacher whose weights are not there
+    recipe.write_text(f"extends: {TINY}\nstages:\n  - name: residual_flow\n    flow_teacher: {{name: raft, args: "
+                      "{model: raft_small, weights: no/such.pth}}\n")
+    result = bench(recipe, size=(32, 64), repeats=1, warmup=0, train_batch=2)
+    memory = result["memory"]["training"]
+    assert memory["residual_flow"]["peak_mib"] is None
+    assert memory["residual_flow"]["not_measured"].startswith("stages.1: flow_teacher.args.weights: RAFT weights file "
+                                                              "'no/such.pth' does not exist")
+    assert "not_measured" not in memory["geometry"] and result["filter"]["ms"] > 0
+    assert "residual_flow: not measured: stages.1: flow_teacher.args.weights" in format_table(result)
+
+
+def test_a_size_too_small_for_a_plugin_is_an_error_naming_it():
+    with pytest.raises(FilterkitError, match=r"--size 64x128: the filter does not run on frames of this size \(a state "
+                                             r"grid of 8x16\): .*too small for corr_levels=4"):
+        bench(REPO / "recipes/cityscapes/ablations/flow_only.yaml", size=(64, 128), repeats=1, warmup=0,
+              train_memory=False)
+
+
 def test_command_line_json(capsys):
     if not TINY.exists():
         pytest.skip("recipes/synthetic/tiny.yaml is not there yet")

@@ -37,6 +37,7 @@ from filterkit.filter.build import build_filter
 from filterkit.filter.summary import count_parameters, parameters_text
 from filterkit.recipe import load_recipe
 from filterkit.train.distributed import pick_device
+from filterkit.train.loop import stage_teacher
 
 CLIP_FRAMES = 6
 
@@ -120,7 +121,7 @@ def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[in
         if compile:
             run()  # compiles: the memory of inference, not of Dynamo and Inductor
         inference_memory = peak_memory(run, dev)  # before the allocator holds the memory of the timed runs
-    except RuntimeError as error:  # e.g. a padding wider than a state grid of one row
+    except (RuntimeError, ValueError) as error:  # a padding wider than a state grid of one row, a pyramid too deep
         raise FilterkitError(f"--size {H}x{W}: the filter does not run on frames of this size (a state grid of "
                              f"{H // model.stride}x{W // model.stride}): {error}") from None
     timer = ModuleTimer(timed_modules(model, [s.name for s in recipe.model.predict]), sync)  # the compiled ones
@@ -143,7 +144,13 @@ def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[in
         field = "--train-batch" if train_batch else None
         for index, stage in enumerate(recipe.stages):
             batch = train_batch or stage.batch_size
-            step = partial(training_step, model, stage, index, size, batch, dev, field)
+            try:
+                teacher = stage_teacher(stage, dev, f"stages.{index}")
+            except FilterkitError as error:  # e.g. the weights of a RAFT teacher not downloaded: the rest is measured
+                result["memory"]["training"][stage.name] = {"batch": batch, "peak_mib": None, "increase_mib": None,
+                                                            "not_measured": str(error)}
+                continue
+            step = partial(training_step, model, stage, index, size, batch, dev, field, teacher)
             result["memory"]["training"][stage.name] = {"batch": batch, **peak_memory(step, dev)}
     return result
 
@@ -184,6 +191,8 @@ def format_table(result: dict[str, Any]) -> str:
         peak, inc = m["peak_mib"], m["increase_mib"]
         lines.append(f"| {name} | {'n/a' if peak is None else f'{peak:.0f}'} | "
                      f"{'n/a' if inc is None else f'{inc:.0f}'} |")
+    lines += [f"\n{name}: not measured: {m['not_measured']}" for name, m in memory["training"].items()
+              if "not_measured" in m]
     return "\n".join(lines)
 
 

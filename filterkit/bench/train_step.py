@@ -8,7 +8,6 @@ from torch import nn
 
 from filterkit.data.io import intrinsics_matrix
 from filterkit.data.sample import Clip
-from filterkit.registry import build
 from filterkit.train.objectives import StageObjective
 from filterkit.train.loop import autocast
 from filterkit.train.stages import build_optimizer, check_batch_norm, freeze
@@ -32,7 +31,7 @@ def random_clip(batch: int, frames: int, size: tuple[int, int], num_classes: int
 
 
 def training_step(model: nn.Module, stage: BaseModel, index: int, size: tuple[int, int], batch: int,
-                  device: torch.device, batch_field: str | None = None) -> None:
+                  device: torch.device, batch_field: str | None = None, teacher: nn.Module | None = None) -> None:
     """Forward, backward and optimiser step of ``stage`` (the recipe's ``stages[index]``) on a random batch, in the
     training loop's precision (:func:`~filterkit.train.loop.autocast`).
 
@@ -45,6 +44,7 @@ def training_step(model: nn.Module, stage: BaseModel, index: int, size: tuple[in
         device: where to run.
         batch_field: what set ``batch``, for the message of a batch BatchNorm cannot train on (default: the
             stage's ``batch_size``).
+        teacher: the stage's flow teacher (:func:`~filterkit.train.loop.stage_teacher`); None for a stage without.
 
     Raises:
         RecipeError: one clip and a trainable module with BatchNorm.
@@ -52,9 +52,6 @@ def training_step(model: nn.Module, stage: BaseModel, index: int, size: tuple[in
     loc = f"stages.{index}"
     freezing = freeze(model, stage, loc)
     check_batch_norm(model, freezing, batch, loc, batch_field)
-    teacher = None
-    if stage.flow_teacher is not None:
-        teacher = build("flow_teachers", stage.flow_teacher.name, stage.flow_teacher.args).to(device).eval()
     objective = StageObjective(model, stage, teacher, loc)
     optimizer = build_optimizer(freezing.parameters, stage.optimizer)
     with autocast(device):
