@@ -36,6 +36,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from tc_by_class import percent
+
 import filterkit.api
 import filterkit.eval.meters
 import filterkit.eval.run
@@ -224,11 +226,6 @@ def main() -> None:
     (args.out / "oracle.json").write_text(json.dumps({"moved_skips": args.moved_skips, "models": summary}, indent=2))
 
 
-def _percent(value: float | None) -> str:
-    """A TC in percent, or – where no class qualifies (none segmented with an IoU of 0.05 by every model)."""
-    return "–" if value is None else f"{100 * value:.1f}"
-
-
 def table(models: dict) -> dict:
     """Prints the segmentation and TC of an evaluation's models; returns them by name."""
     shared, segmented = shared_class_tc(models), shared_class_tc(models, 0.05)
@@ -237,7 +234,7 @@ def table(models: dict) -> dict:
     print("|---|---:|---:|---:|---:|")
     for name, m in models.items():
         print(f"| {name} | {100 * m['segmentation']['miou']:.1f} | {100 * m['temporal_consistency']['tc']:.1f} | "
-              f"{_percent(shared[name])} | {_percent(segmented[name])} |")
+              f"{percent(shared[name])} | {percent(segmented[name])} |")  # – where no class qualifies
     return {n: {"miou": m["segmentation"]["miou"], "tc": m["temporal_consistency"]["tc"], "shared_tc": shared[n],
                 "segmented_tc": segmented[n]} for n, m in models.items()}
 

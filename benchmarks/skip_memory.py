@@ -4,7 +4,8 @@ own predict steps.
 
 For each ``--memory U`` the checkpoint's trained modules are loaded into its recipe's filter with
 ``skip_memory: U`` and evaluated beside the per-frame model, as the README's command evaluates them; the weights
-are the checkpoint's, whatever memory they were trained with. Prints the table of each memory, beside the per-frame model.
+are the checkpoint's, whatever memory they were trained with. Prints the table of each memory, beside the per-frame
+model.
 
     PYTHONPATH=. python benchmarks/skip_memory.py RECIPE STAGE1_CKPT FILTER_CKPT --out DIR [--memory U ...]
 """

@@ -9,7 +9,8 @@ stage under ``torchrun --nproc_per_node 2`` (half of torch's threads per process
 threads as the two together, both with the same global batch; it needs at least 2 threads and is left out with
 fewer. Stages keep no lock-in check (too few steps for one).
 
-    OMP_NUM_THREADS=2 PYTHONPATH=. .venv/bin/python benchmarks/train_throughput.py --recipe recipes/synthetic/mcds_vss.yaml
+    OMP_NUM_THREADS=2 PYTHONPATH=. .venv/bin/python benchmarks/train_throughput.py \
+        --recipe recipes/synthetic/mcds_vss.yaml
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ For a video file or a folder of frames, each frame is filtered once, in order (c
 ``OUT``::
 
     seg/<frame>.png          train ids (8-bit, 255 = none)        overlay/<frame>.png   Cityscapes colours on the frame
-    depth/<frame>.png        colour-mapped disparity              depth/<frame>.npy     depth, float32 (H, W), model unit
+    depth/<frame>.png        colour-mapped disparity              depth/<frame>.npy     (H, W) float32, model's unit
     residual_flow/<frame>.png  colour wheel (absent on frame 1)   update_gate/<frame>.png  channel mean of u
     stages/<frame>.png       the "effect of each stage" panel: input, ego-compensated, object-compensated, fused, gate
     panels.mp4               the stage panels as a video (mp4v)
@@ -47,8 +47,8 @@ from filterkit.viz import (
     write_ply,
 )
 
-#: The class whose pixels the point clouds leave out: the sky has no surface, and a self-supervised depth there is
-#: whatever the range's far end is in the model's unit.
+#: The class whose pixels the point clouds of a model of the Cityscapes classes leave out: the sky has no surface, and
+#: a self-supervised depth there is whatever the range's far end is in the model's unit.
 SKY = CLASS_NAMES.index("sky")
 
 
@@ -127,7 +127,7 @@ def write_frame(out: Path, name: str, image: torch.Tensor, K: torch.Tensor, step
     panel = stage_panel(image, seg_ego, seg_object, labels, gate)
     _save(out, "stages", f"{name}.png", panel)
     if point_clouds and depth is not None:
-        keep = (labels != SKY).cpu().numpy()
+        keep = (labels != SKY).cpu().numpy() if model.num_classes == len(CLASS_NAMES) else None
         for kind, colours in (("rgb", to_uint8_image(image)), ("semantic", colorize_labels(labels))):
             write_ply(_file(out, "points", f"{name}_{kind}.ply"), *point_cloud(depth, K, colours, keep=keep))
     return panel

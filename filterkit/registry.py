@@ -24,7 +24,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict
 
-from filterkit.errors import ComponentNotFound, PluginConflict, PluginLoadError
+from filterkit.errors import ComponentNotFound, PluginConflict, PluginLoadError, close_matches
 
 GROUPS = (
     "backbones",
@@ -149,10 +149,12 @@ class Registry:
         """The error for ``name``, which ``group`` does not have, with the reason where an installed plugin of that
         name is not found: third-party loading is off, or its package registers it in a misspelt group."""
         self._discover()
-        why = [f"{dist!r} registers it, but {AUTOLOAD_ENV}=1 turns third-party plugins off"
+        switch = f"{AUTOLOAD_ENV}=1" if os.environ.get(AUTOLOAD_ENV) else "autoload=False"
+        why = [f"{dist!r} registers it, but {switch} turns third-party plugins off"
                for g, n, dist in sorted(self._disabled) if (g, n) == (group, name)]
         why += [f"{e.distribution!r} registers it in the group {misspelt!r}, which filterkit does not have"
-                for misspelt, entries in self.unknown_groups().items() for e in entries if e.name == name]
+                for misspelt, entries in self.unknown_groups().items() for e in entries
+                if e.name == name and close_matches(misspelt, [GROUP_PREFIX + group])]
         return ComponentNotFound(group, name, self.names(group), "; ".join(why))
 
     def entry(self, group: str, name: str) -> PluginEntry:

@@ -80,8 +80,8 @@ def test_recipe_check_reads_the_data_as_training_would(tmp_path, capsys):
     for i in range(5):  # too short for the 6-frame clips of stage 3
         Image.fromarray(np.full((64, 128, 3), 20 * i, np.uint8)).save(frames / f"frame_{i}.png")
     path = tmp_path / "recipe.yaml"
-    path.write_text(f"extends: {REPO / 'recipes/synthetic/tiny.yaml'}\n"
-                    f"data: {{dataset: {{name: frames, args: {{path: {frames}, intrinsics: [141, 141, 63.5, 31.5]}}}}}}\n"
+    data = f"{{dataset: {{name: frames, args: {{path: {frames}, intrinsics: [141, 141, 63.5, 31.5]}}}}}}"
+    path.write_text(f"extends: {REPO / 'recipes/synthetic/tiny.yaml'}\ndata: {data}\n"
                     "stages:\n  - {name: geometry, frames: [-1, 0, 1]}\n"
                     "  - {name: residual_flow, flow_teacher: {name: opencv_dis}}\n")
     assert main(["recipe", "check", str(path)]) == 2

@@ -150,7 +150,7 @@ def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[in
                 result["memory"]["training"][stage.name] = {"batch": batch, "peak_mib": None, "increase_mib": None,
                                                             "not_measured": str(error)}
                 continue
-            step = partial(training_step, model, stage, index, size, batch, dev, field, teacher)
+            step = partial(training_step, model, stage, index, size, batch, dev, teacher, field)
             result["memory"]["training"][stage.name] = {"batch": batch, **peak_memory(step, dev)}
     return result
 

@@ -31,20 +31,20 @@ def random_clip(batch: int, frames: int, size: tuple[int, int], num_classes: int
 
 
 def training_step(model: nn.Module, stage: BaseModel, index: int, size: tuple[int, int], batch: int,
-                  device: torch.device, batch_field: str | None = None, teacher: nn.Module | None = None) -> None:
+                  device: torch.device, teacher: nn.Module | None, batch_field: str | None = None) -> None:
     """Forward, backward and optimiser step of ``stage`` (the recipe's ``stages[index]``) on a random batch, in the
     training loop's precision (:func:`~filterkit.train.loop.autocast`).
 
     Args:
         model: the filter, on ``device``.
-        stage: the stage's recipe entry (its frames, losses, trainable modules, optimiser and flow teacher).
+        stage: the stage's recipe entry (its frames, losses, trainable modules and optimiser).
         index: its position in the recipe, for messages.
         size: ``(H, W)`` of the frames.
         batch: clips per batch.
         device: where to run.
+        teacher: the stage's flow teacher (:func:`~filterkit.train.loop.stage_teacher`); None for a stage without.
         batch_field: what set ``batch``, for the message of a batch BatchNorm cannot train on (default: the
             stage's ``batch_size``).
-        teacher: the stage's flow teacher (:func:`~filterkit.train.loop.stage_teacher`); None for a stage without.
 
     Raises:
         RecipeError: one clip and a trainable module with BatchNorm.

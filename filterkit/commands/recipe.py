@@ -24,27 +24,19 @@ def check(path: str | Path, data: bool = True) -> int:
     the data: each stage's training data hold a batch of its clips, its first training and validation clips read and
     have a size the filter runs on, a teacher of ground truth finds it), builds the evaluation's flow teacher, and
     prints a one-line summary; errors raise RecipeError or FilterkitError, exit 2."""
-    import torch  # torch and the plugins: only once the recipe validates
-
-    from filterkit.filter.build import build_filter
+    from filterkit.filter.build import build_filter  # torch and the plugins: only once the recipe validates
     from filterkit.registry import build
     from filterkit.train import checkpoint
     from filterkit.train.distributed import Distributed
-    from filterkit.train.loop import check_stages, stage_teacher
+    from filterkit.train.loop import check_stages
     from filterkit.train.run import Run
-    from filterkit.train.stages import fit_stage
 
     recipe = load_recipe(path)
     try:
         model = build_filter(recipe.model)
-        if data:  # what training checks before its first step
-            text = dump_recipe(recipe)
-            run = Run(recipe, text, checkpoint.recipe_hash(text), Path(recipe.output.dir), Distributed())
-            check_stages(run, model, list(range(len(recipe.stages))), lambda line: print(f"{path}: {line}"))
-        else:
-            for index, spec in enumerate(recipe.stages):
-                fit_stage(model, spec, f"stages.{index}", spec.batch_size)
-                stage_teacher(spec, torch.device("cpu"), f"stages.{index}")
+        text = dump_recipe(recipe)
+        run = Run(recipe, text, checkpoint.recipe_hash(text), Path(recipe.output.dir), Distributed())
+        check_stages(run, model, list(range(len(recipe.stages))), lambda line: print(f"{path}: {line}"), data)
         if recipe.eval.flow_teacher is not None:
             try:
                 build("flow_teachers", recipe.eval.flow_teacher.name, recipe.eval.flow_teacher.args)

@@ -39,7 +39,7 @@ import torch
 from pydantic import Field, PositiveInt
 
 from filterkit.data.augment import AugmentArgs, item_generator, prepare_clip
-from filterkit.data.io import located, read_camera_json, read_images, read_train_ids
+from filterkit.data.io import path_text, read_camera_json, read_images, read_train_ids
 from filterkit.data.labels import IGNORE_INDEX
 from filterkit.data.recorded import RecordedClips
 from filterkit.data.sample import Clip
@@ -206,7 +206,7 @@ class CityscapesSequences(RecordedClips):
                 if match:
                     snippets.add(Snippet(match["city"], int(match["seq"]), int(match["frame"])))
         if not snippets:
-            looked = " and ".join(located(self._folder(kind) / "*" / pattern) for kind, pattern in kinds.items())
+            looked = " and ".join(path_text(self._folder(kind) / "*" / pattern) for kind, pattern in kinds.items())
             raise DataError(f"no Cityscapes snippets of split {self.split!r}: nothing matches {looked}")
         return sorted(snippets, key=lambda s: (s.city, s.seq, s.annotated))
 

@@ -32,7 +32,7 @@ from filterkit.data.io import (
     check_intrinsics,
     check_principal_point,
     intrinsics_matrix,
-    located,
+    path_text,
     read_camera_json,
     read_images,
     read_kitti_intrinsics,
@@ -198,7 +198,7 @@ class FramesDataset(RecordedClips):
     def _find_frames(self) -> list[Path]:
         folder = self.args.path
         if not folder.is_dir():
-            raise DataError(f"data.dataset.args.path: no folder or video file at {located(folder)}")
+            raise DataError(f"data.dataset.args.path: no folder or video file at {path_text(folder)}")
         # hidden files (macOS's "._frame_1.png" resource forks) are no frames
         frames = sorted((p for p in folder.iterdir()
                          if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".")), key=_natural_key)

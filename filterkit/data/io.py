@@ -21,7 +21,7 @@ from filterkit.data.labels import IGNORE_INDEX, NUM_CLASSES, label_ids_to_train_
 from filterkit.errors import DataError, VideoEnded
 
 
-def located(path: Path) -> str:
+def path_text(path: Path) -> str:
     """``path`` as a message about a missing file gives it: a relative path with the working directory it is read
     from (a recipe's paths are)."""
     return str(path) if path.is_absolute() else f"{path} (relative to the working directory {Path.cwd()})"

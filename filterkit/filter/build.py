@@ -20,12 +20,13 @@ from filterkit.registry import Registry, default_registry
 def _build(registry: Registry, group: str, where: str, component: Any, interface: type, **context: Any) -> Any:
     """Builds one component ``{name, args}`` of ``group`` and checks that it implements ``interface`` and has the
     attributes the interface declares."""
-    plugin = f"{where}: plugin {component.name!r} of group 'filterkit.{group}'"
+    named = f"plugin {component.name!r} of group 'filterkit.{group}'"
+    plugin = f"{where}: {named}"
     try:
         built = registry.build(group, component.name, component.args, **context)
     except FilterkitError as exc:  # the plugin's own, e.g. of a component it builds: it may not know its field
         if where not in str(exc):
-            exc.add_note(f"(in {where}, when {plugin[len(where) + 2:]} was built)")
+            exc.add_note(f"(in {where}, when {named} was built)")
         raise
     except Exception as exc:  # the plugin's own check of its arguments or of the features it is sized from
         raise PluginLoadError(f"{plugin} cannot be built with these arguments: {type(exc).__name__}: {exc}") from exc

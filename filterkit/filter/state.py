@@ -7,7 +7,7 @@ Shapes: ``B`` batch, ``C`` channels of the features ``h`` and of the scene state
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 from torch import Tensor
 

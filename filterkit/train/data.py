@@ -15,7 +15,7 @@ from collections.abc import Iterator
 import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
-from filterkit.data.sample import Clip, collate_clips
+from filterkit.data.sample import Clip, check_clip, collate_clips
 from filterkit.errors import DataError, FilterkitError, PluginLoadError
 from filterkit.registry import get
 
@@ -31,8 +31,9 @@ def build_dataset(data_spec, split: str, frames: list[int], seed: int, augment: 
         augment: augment the clips (training); passed to datasets that take an ``augment`` argument.
 
     Raises:
-        PluginLoadError: the plugin's constructor does not take ``(args, *, split, offsets, seed)``.
-        DataError: the dataset cannot be built (its own error, or any other the plugin raised, named).
+        PluginLoadError: the plugin's constructor does not take ``(args, *, split, offsets, seed)``, or fails with
+            an error other than a file's (a defect of the plugin, named).
+        DataError: the dataset cannot be built (its own error, or a file's that the plugin raised, named).
     """
     component = data_spec.dataset
     cls = get("datasets", component.name)
@@ -50,8 +51,10 @@ def build_dataset(data_spec, split: str, frames: list[int], seed: int, augment: 
         return cls(component.args, **kwargs)
     except FilterkitError:
         raise
-    except Exception as exc:
+    except OSError as exc:  # a file the plugin reads: missing, unreadable
         raise DataError(f"{plugin} cannot be built for split {split!r}: {type(exc).__name__}: {exc}") from exc
+    except Exception as exc:
+        raise PluginLoadError(f"{plugin} cannot be built for split {split!r}: {type(exc).__name__}: {exc}") from exc
 
 
 def evenly_spaced(length: int, count: int) -> list[int]:
@@ -110,12 +113,13 @@ def check_enough_clips(dataset: Dataset, sampler: DistributedSampler, batch_size
 
 
 def check_frame_size(clip: Clip, stride: int) -> Clip:
-    """``clip`` if its frames' height and width are multiples of the filter's ``stride``.
+    """``clip`` if it is a :class:`Clip` as documented (:func:`~filterkit.data.sample.check_clip`) whose frames'
+    height and width are multiples of the filter's ``stride``.
 
     Raises:
-        DataError: they are not (the message gives the nearest size below that is).
+        DataError: it is not (for the size, the message gives the nearest size below that is).
     """
-    H, W = clip.images.shape[-2:]
+    H, W = check_clip(clip).images.shape[-2:]
     if H % stride or W % stride:
         raise DataError(f"frames of {H}x{W} (sequence {clip.sequence!r}): the filter runs on frames whose height and "
                         f"width are multiples of its stride {stride}; resize them, e.g. to {H - H % stride}x"

@@ -158,12 +158,14 @@ def _check_teacher_data(run: Run, index: int, first: Clip) -> None:
         raise RecipeError([RecipeIssue(None, None, f"stages.{index}.flow_teacher", missing)])
 
 
-def check_stages(run: Run, model: nn.Module, indices: list[int], write: Callable[[str], None]) -> None:
+def check_stages(run: Run, model: nn.Module, indices: list[int], write: Callable[[str], None], data: bool = True
+                 ) -> None:
     """The checks of every stage of a run before the first trains, so that a later stage's mistake is not found
-    hours into the run (each stage freezes the model again when it starts): those that need no data, that the
-    training data hold a batch of the stage's clips, that the first training and validation clips read and have a
-    size the filter runs on, and that a flow teacher which reads the clips' ground truth finds it in the first
-    training clip. ``write`` names the stages that will train without validation.
+    hours into the run (each stage freezes the model again when it starts): those that need no data (the flow
+    teacher built), and with ``data`` that the training data hold a batch of the stage's clips, that the first
+    training and validation clips read and their height and width are multiples of the filter's stride, and that a
+    flow teacher which reads the clips' ground truth finds it in the first training clip. ``write`` names the
+    stages that will train without validation.
 
     Raises:
         RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit, or its flow teacher
@@ -173,6 +175,9 @@ def check_stages(run: Run, model: nn.Module, indices: list[int], write: Callable
     """
     for index in indices:
         _fit_stage(run, model, index)
+        if not data:
+            stage_teacher(run.recipe.stages[index], torch.device("cpu"), f"stages.{index}")
+            continue
         first = _check_training_data(run, model, index)
         _check_validation_data(run, model, index, write)
         _check_teacher_data(run, index, first)

@@ -176,7 +176,8 @@ def test_the_segmentation_and_depth_heads_return_what_their_interfaces_promise(m
     for broken, match in [
         (lambda *a: torch.cat([seg(*a), seg(*a)[:, :1]], 1),
          r"seg_head \w+ returned the logits of shape \(1, 20, \d+, \d+\), expected \(1, 19, h, w\)"),
-        (lambda *a: seg(*a)[0], r"seg_head \w+ returned the logits of shape \(19, \d+, \d+\), expected \(1, 19, h, w\)"),
+        (lambda *a: seg(*a)[0],
+         r"seg_head \w+ returned the logits of shape \(19, \d+, \d+\), expected \(1, 19, h, w\)"),
         (lambda *a: seg(*a).double(), r"seg_head \w+ returned the logits as torch.float64, expected torch.float32"),
         (lambda *a: seg(*a).to("meta"), r"seg_head \w+ returned the logits on meta, expected its input's device, cpu"),
     ]:
@@ -189,7 +190,8 @@ def test_the_segmentation_and_depth_heads_return_what_their_interfaces_promise(m
         (lambda scene, strides, skips: {s: d for s, d in depth(scene, strides, skips).items() if s != 1},
          r"depth_head \w+ returned the disparity at strides \[\], not at the requested \[1\] \(its strides: "),
         (lambda *a: {s: d.repeat(1, 2, 1, 1) for s, d in depth(*a).items()},
-         rf"depth_head \w+ returned the disparity at stride 1 of shape \(1, 2, {H}, {W}\), expected \(1, 1, {H}, {W}\)"),
+         rf"depth_head \w+ returned the disparity at stride 1 of shape \(1, 2, {H}, {W}\), expected "
+         rf"\(1, 1, {H}, {W}\)"),
         (lambda *a: {s: d[..., ::2, ::2] for s, d in depth(*a).items()},
          rf"the disparity at stride 1 of shape \(1, 1, {H // 2}, {W // 2}\), expected \(1, 1, {H}, {W}\)"),
         (lambda *a: list(depth(*a).values()), r"depth_head \w+ returned a list, expected a dict stride -> disparity"),
@@ -203,7 +205,8 @@ def test_the_segmentation_and_depth_heads_return_what_their_interfaces_promise(m
 
 def test_a_flow_head_on_the_state_grid_returns_it_there_and_results_are_their_types(model):
     assert not model.residual_flow_decoder.reads_pixels  # the paper's decoder: the flow of the state grid
-    flow, fuse, step = model.residual_flow_decoder.forward, model.feature_fusion.forward, model.predict_steps[-1].forward
+    flow, fuse = model.residual_flow_decoder.forward, model.feature_fusion.forward
+    step = model.predict_steps[-1].forward
     model.residual_flow_decoder.forward = lambda *a: flow(*a)[..., ::2, ::2]
     with pytest.raises(PluginOutputError, match=r"flow_head \w+ returned the flow of shape \(1, 2, 2, 4\), "
                                                 r"expected \(1, 2, 4, 8\)"):
@@ -240,3 +243,11 @@ def test_a_checkpoint_whose_plugin_is_gone_names_the_field(recipe):
                                               r"now .*\n.*ckpt.pt: model.backbone.name: unknown backbone "
                                               r"'acme_convnet'.*Registered:"):
         checkpoint_recipe({"recipe": yaml.safe_dump(data), "path": "ckpt.pt"})
+
+
+def test_every_intermediate_is_a_field_of_the_step_outputs():
+    from dataclasses import fields
+
+    from filterkit.filter.state import INTERMEDIATE_SHAPES, StepOutputs
+
+    assert set(INTERMEDIATE_SHAPES) <= {f.name for f in fields(StepOutputs)}

@@ -17,7 +17,7 @@ import pydantic
 import torch
 
 from filterkit.data.augment import AugmentArgs, augment_clip, item_generator
-from filterkit.data.io import located
+from filterkit.data.io import path_text
 from filterkit.data.sample import Clip
 from filterkit.data.synthetic.disk import read_camera, read_frames
 from filterkit.data.synthetic.nuisance import Nuisance
@@ -154,7 +154,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
             return [RenderedSequence(first + args.seed + i, args.frames_per_sequence, args.size, K, args.nuisance,
                                      args.frame_rate) for i in range(getattr(args.sequences, self.split))]
         if not args.root.is_dir():
-            raise DataError(f"data.dataset.args.root: no folder at {located(args.root)}")
+            raise DataError(f"data.dataset.args.root: no folder at {path_text(args.root)}")
         folders = [f for f in sorted(args.root.iterdir())
                    if f.is_dir() and f.name.isdigit() and first <= int(f.name) < first + SPLIT_SIZE]
         if not folders:
