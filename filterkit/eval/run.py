@@ -134,9 +134,10 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
     depth_range = spec.depth_range or (recipe.model.min_depth, recipe.model.max_depth)  # one for every row
     meters = {name: ModelMeters(r.model.num_classes, *depth_range, tc_options)
               for name, (_, r, _) in zip(names, models)}
-    first = collate_clips([dataset[0]])
+    first = dataset[0]
     for model, _, _ in models:
         check_frame_size(first, model.stride)
+    first = collate_clips([first])
     if first.label_mask[0].nonzero().flatten().tolist() == [0]:
         log(f"eval: the labelled frame is the first of its sequence (eval.frames {spec.frames}), where a filter has "
             "no history yet, so mIoU scores no filtering: give eval.frames offsets before the labelled one")
