@@ -14,7 +14,7 @@ import argparse
 from filterkit.api import load_model
 from filterkit.recipe import load_recipe
 from filterkit.train.data import build_dataset
-from filterkit.train.loop import stage_teacher
+from filterkit.train.start_checks import stage_teacher
 from filterkit.train.objectives import StageObjective
 from filterkit.train.validate import VALIDATION_BATCHES, validate_stage
 

@@ -37,7 +37,7 @@ from filterkit.filter.build import build_filter
 from filterkit.filter.summary import count_parameters, parameters_text
 from filterkit.recipe import load_recipe
 from filterkit.train.distributed import pick_device
-from filterkit.train.loop import stage_teacher
+from filterkit.train.start_checks import stage_teacher
 
 CLIP_FRAMES = 6
 

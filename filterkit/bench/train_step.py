@@ -42,7 +42,7 @@ def training_step(model: nn.Module, stage: BaseModel, index: int, size: tuple[in
         size: ``(H, W)`` of the frames.
         batch: clips per batch.
         device: where to run.
-        teacher: the stage's flow teacher (:func:`~filterkit.train.loop.stage_teacher`); None for a stage without.
+        teacher: the stage's flow teacher (:func:`~filterkit.train.start_checks.stage_teacher`); None for a stage without.
         batch_field: what set ``batch``, for the message of a batch BatchNorm cannot train on (default: the
             stage's ``batch_size``).
 

@@ -28,7 +28,7 @@ def check(path: str | Path, data: bool = True) -> int:
     from filterkit.registry import build
     from filterkit.train import checkpoint
     from filterkit.train.distributed import Distributed
-    from filterkit.train.loop import check_stages
+    from filterkit.train.start_checks import check_stages
     from filterkit.train.run import Run
 
     recipe = load_recipe(path)

@@ -30,10 +30,11 @@ from filterkit.recipe.load import dump_recipe
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
 from filterkit.train.lock_in import NotLockedIn
-from filterkit.train.loop import check_stages, run_stage
+from filterkit.train.loop import run_stage
 from filterkit.train.recipe_changes import check_recipe_changes
 from filterkit.train.run import Run, Tally
 from filterkit.train.stages import select_stages
+from filterkit.train.start_checks import check_stages
 
 
 def _with_output(recipe: Any, output: str | Path | None) -> Any:

@@ -18,7 +18,8 @@ from filterkit.recipe.load import load_recipe
 from filterkit.train import objectives
 from filterkit.train.checkpoint import save_atomic
 from filterkit.train.engine import _build_model, train
-from filterkit.train.loop import check_stages, run_stage
+from filterkit.train.loop import run_stage
+from filterkit.train.start_checks import check_stages
 
 
 def first_stage(recipe_path):

@@ -1,0 +1,128 @@
+"""The checks of a run's stages before the first step of the first, so that a later stage's mistake is not found
+hours into the run: those that need no data (frames and terms, trainable modules, the batch of one process,
+BatchNorm, the flow teacher built) and those that read the data (each stage's training data hold a batch of its
+clips, its first training and validation clips read and have a size divisible by the filter's stride, a teacher of
+ground truth finds it). ``filterkit train`` runs them before it writes anything; ``filterkit recipe check`` runs the
+same.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator
+
+import torch
+from torch import nn
+
+from filterkit.data.sample import Clip
+from filterkit.errors import DataError, FilterkitError, RecipeError, RecipeIssue
+from filterkit.filter.interfaces import missing_ground_truth
+from filterkit.registry import build
+from filterkit.train import distributed as dist
+from filterkit.train.data import build_dataset, check_enough_clips, check_frame_size
+from filterkit.train.run import Run
+from filterkit.train.stages import Freezing, fit_stage
+
+
+def stage_teacher(spec, device: torch.device, loc: str) -> nn.Module | None:
+    """The stage's flow teacher on ``device``, frozen and in eval mode; None when the stage has none.
+
+    Raises:
+        FilterkitError: the teacher cannot be built (e.g. a missing weights file), said at the stage ``loc``.
+    """
+    if spec.flow_teacher is None:
+        return None
+    try:
+        teacher = build("flow_teachers", spec.flow_teacher.name, spec.flow_teacher.args)
+    except FilterkitError as exc:
+        raise FilterkitError(f"{loc}: {exc}") from exc
+    return teacher.to(device).eval().requires_grad_(False)
+
+
+def fit_stage_to_run(run: Run, model: nn.Module, index: int) -> tuple[int, Freezing]:
+    """The checks of a stage that need no data; returns its batch per process and freezes the model for it.
+
+    Raises:
+        RecipeError: the stage's frames, loss terms, trainable modules or batch size do not fit.
+    """
+    spec, loc = run.recipe.stages[index], f"stages.{index}"
+    per_rank = dist.per_rank_batch(spec.batch_size, run.ctx, f"{loc}.batch_size")
+    return per_rank, fit_stage(model, spec, loc, per_rank)
+
+
+@contextlib.contextmanager
+def named_stage_data(run: Run, index: int) -> Iterator[None]:
+    """A :class:`DataError` of the stage's training data, said with the stage, its frames, batch and split."""
+    spec = run.recipe.stages[index]
+    try:
+        yield
+    except DataError as exc:
+        raise DataError(f"stage {index + 1} {spec.name!r} (stages.{index}: frames {spec.frames}, batch_size "
+                        f"{spec.batch_size}) on data.train_split {run.recipe.data.train_split!r}: {exc}") from exc
+
+
+def _check_validation_data(run: Run, model: nn.Module, index: int, write: Callable[[str], None]) -> None:
+    """Reads the first validation clip of a stage, so that a broken file there fails before training, not after the
+    stage. A split that cannot be built is no error: the stage trains without validation (:func:`_validate`), and
+    ``write`` says so now, before the training."""
+    spec, data = run.recipe.stages[index], run.recipe.data
+    try:
+        dataset = build_dataset(data, data.val_split, spec.frames, run.recipe.seed, augment=False)
+    except DataError as exc:
+        write(f"stage {index + 1} {spec.name!r} will train without validation: data.val_split {data.val_split!r} "
+              f"cannot be built ({exc})")
+        return
+    try:
+        if len(dataset):
+            check_frame_size(dataset[0], model.stride)
+    except DataError as exc:
+        raise DataError(f"stage {index + 1} {spec.name!r}: its validation data (data.val_split {data.val_split!r}, "
+                        f"frames {spec.frames}): {exc}") from exc
+
+
+def _check_training_data(run: Run, model: nn.Module, index: int) -> Clip:
+    """Builds a stage's training data and reads its first clip, so that data too short for the stage's clips or its
+    batch, a broken first file or frames the filter cannot run on fail before the first stage trains; returns that
+    clip."""
+    spec, data = run.recipe.stages[index], run.recipe.data
+    with named_stage_data(run, index):
+        dataset = build_dataset(data, data.train_split, spec.frames, run.recipe.seed, augment=False)
+        per_rank = dist.per_rank_batch(spec.batch_size, run.ctx, f"stages.{index}.batch_size")
+        check_enough_clips(dataset, dist.sampler(dataset, run.ctx, seed=0), per_rank)
+        return check_frame_size(dataset[0], model.stride)
+
+
+def _check_teacher_data(run: Run, index: int, first: Clip) -> None:
+    """That the first training clip of a stage whose flow teacher reads ground truth holds what the teacher needs."""
+    spec = run.recipe.stages[index]
+    teacher = stage_teacher(spec, torch.device("cpu"), f"stages.{index}")
+    if teacher is None or not getattr(teacher, "needs_clip", False):
+        return
+    missing = missing_ground_truth(teacher, first)
+    if missing:
+        raise RecipeError([RecipeIssue(None, None, f"stages.{index}.flow_teacher", missing)])
+
+
+def check_stages(run: Run, model: nn.Module, indices: list[int], write: Callable[[str], None], data: bool = True
+                 ) -> None:
+    """The checks of every stage of a run before the first trains, so that a later stage's mistake is not found
+    hours into the run (each stage freezes the model again when it starts): those that need no data (the flow
+    teacher built), and with ``data`` that the training data hold a batch of the stage's clips, that the first
+    training and validation clips read and their height and width are multiples of the filter's stride, and that a
+    flow teacher which reads the clips' ground truth finds it in the first training clip. ``write`` names the
+    stages that will train without validation.
+
+    Raises:
+        RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit, or its flow teacher
+            needs ground truth the data do not have.
+        DataError: a stage's training data are too short for its clips or batch, or its first training or
+            validation clip cannot be read or is of a size the filter cannot run on.
+    """
+    for index in indices:
+        fit_stage_to_run(run, model, index)
+        if not data:
+            stage_teacher(run.recipe.stages[index], torch.device("cpu"), f"stages.{index}")
+            continue
+        first = _check_training_data(run, model, index)
+        _check_validation_data(run, model, index, write)
+        _check_teacher_data(run, index, first)
