@@ -182,10 +182,11 @@ class OnlineFilter:
                                        "give filterkit.load(..., intrinsics=(fx, fy, cx, cy)) or step(frame, K=...)")
             H, W = size  # unused by the filter's steps; any pinhole will do
             K = intrinsics_matrix(W, W, (W - 1) / 2, (H - 1) / 2)[None]
-        try:
-            check_principal_point(K[0], size, "intrinsics")
-        except DataError as exc:
-            raise OnlineInputError(str(exc)) from None
+        elif needs_intrinsics(self.model):
+            try:
+                check_principal_point(K[0], size, "intrinsics")
+            except DataError as exc:
+                raise OnlineInputError(str(exc)) from None
         return K.to(self.device)
 
     @torch.no_grad()
@@ -207,7 +208,8 @@ class OnlineFilter:
 
         Raises:
             OnlineInputError: a frame or intrinsics of another form (:func:`as_frame`, :func:`camera_matrix`),
-                intrinsics whose principal point lies outside the frame (those of another frame size), a frame of
+                intrinsics whose principal point lies a frame away (another frame size's) for a filter that warps
+                with them, a frame of
                 another size than the video's first, or a first frame the filter cannot run on; an
                 ``online.state`` set to something else than a :class:`FilterState`.
         """

@@ -63,12 +63,12 @@ def open_frames(path: Path, intrinsics: tuple[float, float, float, float] | None
         raise DataError(f"missing input: no video file or folder of frames at {path}")
     if intrinsics is not None:
         check_intrinsics(intrinsics_matrix(*intrinsics), "--intrinsics")
+    elif not need_K:
+        intrinsics = (1.0, 1.0, 0.0, 0.0)  # a placeholder the filter never reads (nor any camera.json there)
     elif default_camera_json(path) is None:
-        if need_K:
-            raise DataError(f"no intrinsics for {path}: the filter warps with depth and ego-motion (or point clouds "
-                            f"were asked for); pass --intrinsics fx,fy,cx,cy or put a camera.json at "
-                            f"{camera_json_places(path)}")
-        intrinsics = (1.0, 1.0, 0.0, 0.0)  # a placeholder the filter never reads
+        raise DataError(f"no intrinsics for {path}: the filter warps with depth and ego-motion (or point clouds "
+                        f"were asked for); pass --intrinsics fx,fy,cx,cy or put a camera.json at "
+                        f"{camera_json_places(path)}")
     frames = FramesDataset(FramesArgs(path=path, intrinsics=intrinsics), split="infer", offsets=(0,))
     if size is None:
         height, width = frames[0].images.shape[-2:]

@@ -125,6 +125,10 @@ def test_missing_intrinsics_is_a_clear_error_only_when_needed(workspace, tmp_pat
         infer(workspace["filter"], tmp_path / "nowhere", tmp_path / "a", progress=False)
     summary = infer(workspace["per_frame"], bare, str(tmp_path / "b"), progress=False)  # no ego step: no K needed
     assert summary["frames"] == FRAMES and not (tmp_path / "b" / "residual_flow").exists()
+    (bare / "camera.json").write_text(json.dumps({"K": [[2262.5, 0, 1096.9], [0, 2265.3, 513.1], [0, 0, 1]]}))
+    with pytest.raises(DataError, match=r"the principal point \(1096.9, 513.1\) .* more than a frame away"):
+        infer(workspace["filter"], bare, tmp_path / "e", progress=False)  # the full-size camera's, used
+    assert infer(workspace["per_frame"], bare, tmp_path / "f", progress=False)["frames"] == FRAMES  # never read
     tiny = tmp_path / "tiny"
     tiny.mkdir()
     Image.fromarray(np.zeros((4, 6, 3), np.uint8)).save(tiny / "f_0.png")
@@ -200,8 +204,8 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
             load(workspace["filter"], intrinsics=bad, device="cpu")
         with pytest.raises(ValueError, match=match):
             online.step(frame, K=bad)
-    with pytest.raises(OnlineInputError, match=rf"the principal point \(960, 540\) of the intrinsics lies outside the "
-                                               rf"{H}x{W} frames"):  # the full-size camera's, for smaller frames
+    with pytest.raises(OnlineInputError, match=rf"the principal point \(960, 540\) of the intrinsics lies more than a "
+                                               rf"frame away from the {H}x{W} frames"):  # the full-size camera's
         online.step(frame, K=(1000.0, 1000.0, 960.0, 540.0))
     assert online.state is None
     with pytest.raises(FilterkitError, match="device: expected one of auto, cpu, cuda, got 'gpu'"):

@@ -121,6 +121,8 @@ def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[in
         if compile:
             run()  # compiles: the memory of inference, not of Dynamo and Inductor
         inference_memory = peak_memory(run, dev)  # before the allocator holds the memory of the timed runs
+    except FilterkitError:  # a plugin's broken contract says so itself
+        raise
     except (RuntimeError, ValueError) as error:  # a padding wider than a state grid of one row, a pyramid too deep
         raise FilterkitError(f"--size {H}x{W}: the filter does not run on frames of this size (a state grid of "
                              f"{H // model.stride}x{W // model.stride}): {error}") from None

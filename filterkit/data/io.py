@@ -139,17 +139,18 @@ def check_intrinsics(K: Tensor, source: object) -> Tensor:
 
 
 def check_principal_point(K: Tensor, size: tuple[int, int], source: object) -> Tensor:
-    """``K`` if its principal point ``(cx, cy)`` lies within frames of ``size`` ``(H, W)``: intrinsics of another
-    size (the full-resolution camera's for downsampled frames) put it elsewhere.
+    """``K`` if its principal point ``(cx, cy)`` lies within a frame's size of frames of ``size`` ``(H, W)``
+    (``-W <= cx <= 2 W``, ``-H <= cy <= 2 H``: a crop may put it outside the frame, but not that far). Intrinsics of
+    another size, the full-resolution camera's for downsampled frames, put it farther.
 
     Raises:
-        DataError: it does not (the message names ``source``).
+        DataError: they do (the message names ``source``).
     """
     (H, W), cx, cy = size, float(K[0, 2]), float(K[1, 2])
-    if not (0 <= cx <= W and 0 <= cy <= H):
-        raise DataError(f"the principal point ({cx:g}, {cy:g}) of the intrinsics lies outside the {H}x{W} frames: "
-                        f"they must be in pixels of the frames as stored (for frames resized from H0 x W0, scale fx "
-                        f"and cx by W / W0, fy and cy by H / H0): {source}")
+    if not (-W <= cx <= 2 * W and -H <= cy <= 2 * H):
+        raise DataError(f"the principal point ({cx:g}, {cy:g}) of the intrinsics lies more than a frame away from the "
+                        f"{H}x{W} frames: they must be in pixels of the frames as stored (for frames resized from "
+                        f"H0 x W0, scale fx and cx by W / W0, fy and cy by H / H0): {source}")
     return K
 
 

@@ -128,10 +128,12 @@ def test_kitti_calibration_gives_the_rectified_intrinsics(tmp_path):
         assert cv2.imwrite(str(folder / f"{i:010d}.png"), np.full((375, 1242, 3), 10 * i, np.uint8))
     torch.testing.assert_close(frames(folder, kitti_calib=calib, size=None)[0].K, expected)
     small = make_folder(tmp_path / "small", n=3)  # frames of another size than the calibration's
-    with pytest.raises(DataError, match=rf"the principal point \(609.559, 172.854\) of the intrinsics lies outside "
-                                        rf"the {H}x{W} frames: they must be in pixels of the frames as stored .*: "
-                                        rf"{re.escape(str(calib))}"):
+    with pytest.raises(DataError, match=rf"the principal point \(609.559, 172.854\) of the intrinsics lies more than "
+                                        rf"a frame away from the {H}x{W} frames: they must be in pixels of the frames "
+                                        rf"as stored .*: {re.escape(str(calib))}"):
         frames(small, kitti_calib=calib)
+    cropped = frames(small, intrinsics=(60.0, 62.0, -20.0, 14.0))  # the left edge cropped past the principal point
+    assert cropped.K[0, 2].item() == -20.0
     with pytest.raises(DataError, match=f"no line 'P_rect_01: <12 numbers>': {re.escape(str(calib))}"):
         read_kitti_intrinsics(calib, camera=1)
 
@@ -295,7 +297,8 @@ def test_a_video_dataset_is_read_by_forked_workers(tmp_path, suffix):
 def test_intrinsics_of_another_size_than_a_videos_frames_are_refused(tmp_path):
     video = make_video(tmp_path / "drive.mp4", 8)
     (tmp_path / "camera.json").write_text(json.dumps({"K": [[1000, 0, 960], [0, 1000, 540], [0, 0, 1]]}))
-    with pytest.raises(DataError, match=rf"the principal point \(960, 540\) of the intrinsics lies outside the "
-                                        rf"{H}x{W} frames: .*: {re.escape(str(tmp_path / 'camera.json'))}"):
+    with pytest.raises(DataError, match=rf"the principal point \(960, 540\) of the intrinsics lies more than a frame "
+                                        rf"away from the {H}x{W} frames: .*: "
+                                        rf"{re.escape(str(tmp_path / 'camera.json'))}"):
         frames(video)
     assert frames(video, intrinsics=INTRINSICS).stored_size == (H, W)
