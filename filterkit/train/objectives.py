@@ -45,8 +45,11 @@ def segmentation(r: Rollout) -> Tensor:
     every labelled frame of the clip (:meth:`Rollout.segmentation`).
     """
     logits, labels, labelled = r.segmentation()
-    check_class_ids(labels[labelled], logits.shape[1], r.clip.sequence)
-    return _labelled_ce(logits, labels, labelled)
+    try:
+        return _labelled_ce(logits, labels, labelled)
+    except ValueError:  # the loss checks the labels itself; only then are they read again, to name the clips
+        check_class_ids(labels[labelled], logits.shape[1], r.clip.sequence)
+        raise
 
 
 def photometric(r: Rollout, match_gain: bool = False) -> Tensor:
