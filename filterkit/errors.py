@@ -89,7 +89,7 @@ class ComponentNotFound(FilterkitError, KeyError):
         what = f"unknown {kind} {self.name!r}" if kind else f"No 'filterkit.{self.group}' plugin named {self.name!r}"
         hint = f"; did you mean {' or '.join(repr(s) for s in self.suggestions)}?" if self.suggestions else ""
         why = f" ({self.why})" if self.why else ""
-        return f"{what}{why}{hint} Registered: {', '.join(self.registered) or '(none)'}"
+        return f"{what}{why}{hint or '.'} Registered: {', '.join(self.registered) or '(none)'}"
 
     def __str__(self) -> str:  # KeyError would quote the message
         return self.describe()

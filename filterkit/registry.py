@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from importlib import metadata
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
 from filterkit.errors import ComponentNotFound, PluginConflict, PluginLoadError, close_matches
 
@@ -46,6 +46,33 @@ class PluginArgs(BaseModel):
     """Base of every plugin's ``Args`` model: unknown keys are errors."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def nested_component(group: str) -> type[PluginArgs]:
+    """The type of a plugin argument that names another component of ``group``, written ``{name, args}`` as in a
+    recipe (e.g. a flow head's classical start, a ``flow_teachers`` plugin). The name and the arguments are checked
+    when the recipe is validated, with the arguments' errors at ``args.<field>``; the plugin builds it with
+    :func:`build`."""
+
+    class NestedComponent(PluginArgs):
+        name: str
+        args: dict[str, Any] = {}
+
+        @model_validator(mode="after")
+        def _registered_with_valid_args(self) -> NestedComponent:
+            try:
+                args_model = get(group, self.name).Args
+            except (ComponentNotFound, PluginConflict, PluginLoadError) as exc:
+                raise ValueError(exc.describe() if isinstance(exc, ComponentNotFound) else str(exc)) from None
+            try:
+                args_model.model_validate(self.args)
+            except ValidationError as exc:
+                raise ValueError("; ".join(f"args.{'.'.join(map(str, e['loc']))}: {e['msg'][:1].lower()}{e['msg'][1:]}"
+                                           for e in exc.errors())) from None
+            return self
+
+    NestedComponent.__name__ = NestedComponent.__qualname__ = f"{GROUP_PREFIX}{group} component"
+    return NestedComponent
 
 
 @dataclass(frozen=True)

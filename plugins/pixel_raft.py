@@ -17,31 +17,24 @@ starts at ``Delta F = 0``, so that the untrained decoder returns the classical f
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Literal
 
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, PositiveInt, model_validator
+from pydantic import PositiveInt, model_validator
 from torch import Tensor, nn
 from torchvision.models.optical_flow.raft import RAFT, BottleneckBlock, CorrBlock, FeatureEncoder
 
 from filterkit.filter.interfaces import FeatureInfo
 from filterkit.filter.interfaces import FlowHead as FlowHeadInterface
 from filterkit.geometry import upsample_flow
-from filterkit.registry import build
+from filterkit.registry import build, nested_component
 
 from .lite_raft import RAFTArgs, refine, update_block
 
 
 STRIDES = {8: (2, 1, 2, 2), 4: (2, 1, 2, 1)}  # of the encoders' stem and stages; 8: RAFT-small's
-
-
-class InitialFlow(BaseModel):
-    """A flow teacher that needs nothing but the two frames (``filterkit.flow_teachers``), e.g. ``opencv_dis``."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    name: str
-    args: dict[str, Any] = {}
+InitialFlow = nested_component("flow_teachers")  # e.g. opencv_dis: a teacher that needs nothing but the two frames
 
 
 class PixelRAFT(RAFT, FlowHeadInterface):

@@ -104,7 +104,7 @@ def _depths(zbuf: torch.Tensor) -> torch.Tensor:
     return (zbuf >> 32).to(torch.int32).view(torch.float32) if zbuf.dtype == torch.long else zbuf
 
 
-def _fill_cracks(zbuf: torch.Tensor, tolerance: float = 0.05) -> torch.Tensor:
+def _fill_cracks(zbuf: torch.Tensor, tolerance: float = 0.05, passes: int = 3) -> torch.Tensor:
     """Fill the one-pixel cracks of a z-buffer with the nearest of their 8 neighbours.
 
     Where the camera moves towards a surface, its image is magnified and neighbouring source points land up to two
@@ -116,25 +116,34 @@ def _fill_cracks(zbuf: torch.Tensor, tolerance: float = 0.05) -> torch.Tensor:
     nearest point among its 8 neighbours, the z-buffer's own rule. On the image's outermost pixels only the pair
     along the border can find a crack (the empty ring lies beyond them).
 
+    Where a crack row crosses a crack column that is slanted (the road under forward motion, whose magnification
+    grows row by row; any rotation), the crossing pixels have no filled opposite pair until the cracks beside them
+    are filled: later passes close them (three leave no hole on a road seen 1.5 m high at 128x256, 1 m forward and
+    up to 2 degrees of yaw; one left 2% of it open). A disocclusion, which the first pass leaves as it is, the later
+    ones do too. A pass costs a tenth of the warp at 512x1024.
+
     Args:
-        zbuf: ``(B, H + 2, W + 2)`` z-buffer with an empty one-pixel ring (see :func:`_zbuffer`).
+        zbuf: ``(B, H + 2, W + 2)`` z-buffer with an empty one-pixel ring (see :func:`_zbuffer`); filled in place.
         tolerance: relative depth difference below which neighbours are on the same surface.
+        passes: how often the cracks are looked for, each pass in the z-buffer the one before it filled.
 
     Returns:
         ``(B, H, W)`` z-buffer of the image, cracks filled.
     """
-    depth = _depths(zbuf)
-    near = depth * (1 + tolerance)  # a neighbour is nearer when this is below the pixel's depth
     c = slice(1, -1)
     m = torch.maximum
-    pairs = torch.minimum(
-        torch.minimum(m(near[:, c, :-2], near[:, c, 2:]), m(near[:, :-2, c], near[:, 2:, c])),
-        m(m(near[:, :-2, :-2], near[:, 2:, 2:]), m(near[:, :-2, 2:], near[:, 2:, :-2])),
-    )
-    crack = pairs < depth[:, c, c]
-    rows = torch.minimum(torch.minimum(zbuf[..., :-2], zbuf[..., 1:-1]), zbuf[..., 2:])  # 3x3 minimum, separably
-    nearest = torch.minimum(torch.minimum(rows[:, :-2], rows[:, 1:-1]), rows[:, 2:])
-    return torch.where(crack, nearest, zbuf[:, c, c])
+    for _ in range(passes):
+        depth = _depths(zbuf)
+        near = depth * (1 + tolerance)  # a neighbour is nearer when this is below the pixel's depth
+        pairs = torch.minimum(
+            torch.minimum(m(near[:, c, :-2], near[:, c, 2:]), m(near[:, :-2, c], near[:, 2:, c])),
+            m(m(near[:, :-2, :-2], near[:, 2:, 2:]), m(near[:, :-2, 2:], near[:, 2:, :-2])),
+        )
+        crack = pairs < depth[:, c, c]
+        rows = torch.minimum(torch.minimum(zbuf[..., :-2], zbuf[..., 1:-1]), zbuf[..., 2:])  # 3x3 minimum, separably
+        nearest = torch.minimum(torch.minimum(rows[:, :-2], rows[:, 1:-1]), rows[:, 2:])
+        zbuf[:, c, c] = torch.where(crack, nearest, zbuf[:, c, c])
+    return zbuf[:, c, c]
 
 
 def forward_warp(
@@ -276,17 +285,20 @@ def backward_warp(src: torch.Tensor, flow: torch.Tensor, mode: str = "bilinear")
     with torch.autocast(flow.device.type, enabled=False):
         grid = _sampling_grid(flow)
         work = grid.dtype
-        with torch.no_grad():
-            inside = grid.abs().amax(1, keepdim=True) <= 1.0
+        with torch.no_grad():  # p + flow + 0.5, in pixels: in [0, W] x [0, H] inside the pixel area, exactly
+            shifted = flow.detach().to(work) + 0.5
+            shifted[:, 0] += torch.arange(W, dtype=work, device=flow.device)
+            shifted[:, 1] += torch.arange(H, dtype=work, device=flow.device)[:, None]
+            inside = ((shifted >= 0) & (shifted <= shifted.new_tensor([W, H]).view(1, 2, 1, 1))).all(1, keepdim=True)
         if mode == "bilinear":
             warped = F.grid_sample(
                 src.to(work), grid.permute(0, 2, 3, 1), mode="bilinear", padding_mode="border", align_corners=False
             )
             warped = (warped * inside).to(src.dtype)
         else:
-            with torch.no_grad():
-                u = grid[:, 0].add(1.0).mul_(W / 2).floor_().clamp_(0, W - 1)  # floor(x + 0.5), as the forward
-                v = grid[:, 1].add(1.0).mul_(H / 2).floor_().clamp_(0, H - 1)  # warp rounds: half a pixel goes up
+            with torch.no_grad():  # floor(p + flow + 0.5), as the forward warp rounds: half a pixel goes up
+                u = shifted[:, 0].floor().clamp_(0, W - 1)
+                v = shifted[:, 1].floor().clamp_(0, H - 1)
                 index = torch.add(u, v, alpha=W).long().view(B, 1, H * W).expand(-1, src.shape[1], -1)
             warped = src.reshape(B, src.shape[1], H * W).gather(2, index).view_as(src).masked_fill(~inside, 0)
     return (warped.squeeze(1) if labels else warped), inside.to(flow.dtype)

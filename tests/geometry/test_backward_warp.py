@@ -56,10 +56,16 @@ def test_nearest_on_features_picks_the_nearest_pixel():
     torch.testing.assert_close(warped[..., 1:], src[..., :-1])
 
 
-def test_nearest_rounds_half_a_pixel_up_as_the_forward_warp_does():
-    labels = torch.arange(4).view(1, 1, 4).expand(1, 3, 4)
-    warped, _ = backward_warp(labels, constant_flow(0.5, 0.0, H=3, W=4), mode="nearest")
-    assert warped[0, 0].tolist() == [1, 2, 3, 3]  # each label moves by one; the last samples the image's edge
+@pytest.mark.parametrize("W", [4, 12, 100, 1000])
+def test_nearest_rounds_half_a_pixel_up_as_the_forward_warp_does(W):
+    columns = torch.arange(W).view(1, 1, W).expand(1, 3, W)
+    warped, _ = backward_warp(columns, constant_flow(0.5, 0.0, H=3, W=W), mode="nearest")
+    assert warped[0, 0].tolist() == [*range(1, W), W - 1]  # each label moves by one; the last samples the edge
+    warped, _ = backward_warp(columns, constant_flow(-0.5, 0.0, H=3, W=W), mode="nearest")
+    assert torch.equal(warped, columns)  # x - 0.5 rounds up to x
+    rows = torch.arange(W).view(1, W, 1).expand(1, W, 3)
+    warped, _ = backward_warp(rows, constant_flow(0.0, 0.5, H=W, W=3), mode="nearest")
+    assert warped[0, :, 0].tolist() == [*range(1, W), W - 1]
 
 
 def test_gradcheck():

@@ -1,5 +1,7 @@
 """forward_warp: analytic scenes (identity, planes, occlusion, strides), gradients and pose recovery."""
 
+import math
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -82,6 +84,28 @@ def test_magnified_plane_has_cracks_without_crack_filling():
     _, filled = forward_warp(torch.rand(1, 1, H, W), depth, T, K)
     assert raw[inner].mean() < 0.5  # 1.6x magnification: more than half the pixels are cracks
     assert filled[inner].eq(1).all()
+
+
+@pytest.mark.parametrize("roll_deg", [1.0, 3.0, 10.0])
+def test_magnified_plane_has_no_holes_when_the_camera_also_turns(roll_deg):
+    """A rotation slants the skipped columns, so rows and columns of cracks cross where neither pair is covered."""
+    H, W = 24, 32
+    T = pose_vec_to_mat(torch.tensor([[0.0, 0.0, -1.9, 0.0, 0.0, math.radians(roll_deg)]]))
+    _, valid = forward_warp(torch.rand(1, 1, H, W), torch.full((1, 1, H, W), 5.0), T, pinhole(H, W, 24.0))
+    assert valid[..., 4:-4, 4:-4].eq(1).all()
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 0.5, 1.0, 2.0])
+def test_the_road_ahead_has_no_holes_when_the_camera_drives_towards_it(yaw_deg):
+    """A road plane 1.5 m below the camera, 1 m forward: its magnification grows row by row (up to 1.9x here)."""
+    H, W, f = 128, 256, 140.0
+    rows_below_horizon = torch.arange(H, dtype=torch.float32).view(1, 1, H, 1).expand(1, 1, H, W) - (H - 1) / 2
+    depth = (f * 1.5 / rows_below_horizon.clamp(min=2.0)).clamp(max=80.0)
+    T = pose_vec_to_mat(torch.tensor([[0.0, 0.0, -1.0, 0.0, math.radians(yaw_deg), 0.0]]))
+    _, raw = forward_warp(torch.rand(1, 3, H, W), depth, T, pinhole(H, W, f), fill_cracks=False)
+    _, valid = forward_warp(torch.rand(1, 3, H, W), depth, T, pinhole(H, W, f))
+    road = (slice(None), slice(None), slice(70, 120), slice(20, -20))  # rows whose points stay in view
+    assert raw[road].mean() < 0.9 and valid[road].eq(1).all()
 
 
 def test_small_rotation_agrees_with_rigid_flow_and_backward_warp():

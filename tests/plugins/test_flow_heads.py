@@ -6,8 +6,11 @@ from __future__ import annotations
 import pytest
 import torch
 
+from filterkit.errors import RecipeError
 from filterkit.filter.interfaces import FeatureInfo
+from filterkit.recipe import load_recipe
 from filterkit.registry import build
+from tests.filter.tiny_recipes import REPO
 
 SMALL = {"feature_channels": 8, "hidden_channels": 8, "context_channels": 8, "iterations": 3}
 
@@ -120,6 +123,22 @@ def test_pixel_raft_starts_from_its_initial_flow_and_learns_a_correction():
 def test_pixel_raft_initial_flow_needs_only_the_frames():
     with pytest.raises(ValueError, match="initial_flow 'ground_truth' reads the clip's ground truth"):
         build("flow_heads", "pixels", {"initial_flow": {"name": "ground_truth"}}, feature_info=FeatureInfo(12, 8))
+
+
+@pytest.mark.parametrize(("initial_flow", "message"), [
+    ("{name: opencv_dis, args: {patch_sise: 12}}", "initial_flow: args.patch_sise: extra inputs are not permitted"),
+    ("{name: opencv_diss}", "initial_flow: no 'filterkit.flow_teachers' plugin named 'opencv_diss'; did you mean "
+                            "'opencv_dis'?"),
+])
+def test_pixel_raft_initial_flow_is_checked_with_the_recipe_at_its_line(tmp_path, initial_flow, message):
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text(f"extends: {REPO / 'recipes/synthetic/mcds_vss.yaml'}\n"
+                      f"model:\n  flow_head:\n    name: pixels\n    args:\n      initial_flow: {initial_flow}\n")
+    with pytest.raises(RecipeError) as caught:
+        load_recipe(recipe)
+    assert str(caught.value) == f"{recipe}:6: model.flow_head.args.{message}" + (" Registered: ground_truth, "
+                                                                               "opencv_dis, raft" if "diss" in
+                                                                               initial_flow else "")
 
 
 def test_distiller_predicts_no_motion_before_training():
