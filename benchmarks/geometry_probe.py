@@ -34,10 +34,10 @@ from filterkit.metrics.depth import DepthMetrics
 from filterkit.metrics.motion import relative_poses
 from filterkit.recipe import load_recipe
 from filterkit.train.data import build_dataset
-from filterkit.train.engine import _build_model
+from filterkit.train.engine import build_model
 from filterkit.train.objectives import TERMS, StageObjective
 from filterkit.train.rollout import FULL_RES, Rollout
-from filterkit.train.stages import active_terms, build_optimizer, build_scheduler, freeze, set_modes
+from filterkit.train.stages import build_optimizer, build_scheduler, descend, freeze, set_modes, weighted_loss
 from filterkit.train.validate import validate
 
 POSE_TERMS = {"tz": 2, "ry": 4}
@@ -102,7 +102,7 @@ def main() -> None:
     recipe = load_recipe(args.recipe)
     torch.manual_seed(recipe.seed)
     spec = recipe.stages[0].model_copy(update={"steps": args.steps})  # its schedule spans the probe's steps
-    model = _build_model(recipe, torch.device("cpu"))
+    model = build_model(recipe, torch.device("cpu"))
     freezing = freeze(model, spec, "stages.0")
     objective = StageObjective(model, spec)
     train = build_dataset(recipe.data, recipe.data.train_split, spec.frames, recipe.seed, True)
@@ -113,7 +113,6 @@ def main() -> None:
     optimizer = build_optimizer(freezing.parameters, spec.optimizer)
     scheduler = build_scheduler(optimizer, spec)
     loader = DataLoader(train, batch_size=spec.batch_size, shuffle=True, collate_fn=collate_clips, drop_last=True)
-    weights = active_terms(spec)
     print("| step | s | depth abs-rel | delta<1.25 | mIoU | tz corr | tz std | tz gt std | ry corr | ry std "
           "| ry gt std | scale | at D_min |")
     print("|" + "---:|" * 13)
@@ -124,12 +123,7 @@ def main() -> None:
         for clip in loader:
             set_modes(model, spec)  # validation leaves the model in eval mode
             terms = objective(clip)
-            loss = sum(weights[k] * v for k, v in terms.items())
-            optimizer.zero_grad()
-            loss.backward()
-            if spec.grad_clip is not None:
-                torch.nn.utils.clip_grad_norm_(freezing.parameters, spec.grad_clip)
-            optimizer.step()
+            descend(weighted_loss(spec, terms), optimizer, freezing.parameters, spec.grad_clip)
             scheduler.step()
             step += 1
             if step % args.every == 0 or step == args.steps:

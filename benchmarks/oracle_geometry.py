@@ -51,7 +51,7 @@ from filterkit.filter.build import build_filter
 from filterkit.filter.fuse import Fusion, FusionResult
 from filterkit.filter.predict import Prediction, PredictResult, PredictStep
 from filterkit.filter.structured import StructuredFilter, running_statistics_kept
-from filterkit.geometry import backward_warp, forward_warp, scale_intrinsics, upsample_flow
+from filterkit.geometry import backward_warp, forward_warp, resize_flow, scale_intrinsics
 from filterkit.metrics import relative_poses
 from filterkit.recipe import load_recipe
 from filterkit.train.engine import train
@@ -75,7 +75,7 @@ class Truth:
     def backward(cls, teacher: torch.nn.Module, t: int, size: torch.Size) -> Tensor:
         """The teacher's flow at frame ``t``'s pixels into frame ``t-1``, resized to ``size``."""
         flow = teacher(cls.clip.images[:, t - 1], cls.clip.images[:, t], clip=cls.clip, pair=(t - 1, t))
-        return upsample_flow(flow, tuple(size))
+        return resize_flow(flow, tuple(size))
 
 
 class TrueEgo(PredictStep):
@@ -131,7 +131,7 @@ class FixedGate(Fusion):
 
 
 def build_oracle_model(recipe, device: torch.device) -> StructuredFilter:
-    """``filterkit.train.engine._build_model`` with :func:`oracle_filter`."""
+    """``filterkit.train.engine.build_model`` with :func:`oracle_filter`."""
     torch.manual_seed(recipe.seed)
     return oracle_filter(recipe.model).to(device)
 
@@ -183,7 +183,7 @@ def true_geometry(moved_skips: bool, gate: float | None = None):
     evaluates them with the constant update gate ``gate``)."""
     rollout, meters = filterkit.train.rollout.Rollout, filterkit.eval.meters.ModelMeters
     patches = [(filterkit.api, "build_filter", oracle_filter),
-               (filterkit.train.engine, "_build_model", build_oracle_model),
+               (filterkit.train.engine, "build_model", build_oracle_model),
                (rollout, "__init__", remembering_clip(rollout.__init__)),
                (meters, "run_sequence", remembering_clip(meters.run_sequence))]
     if moved_skips:

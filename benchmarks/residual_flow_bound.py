@@ -1,7 +1,7 @@
 """How well a flow field on a coarse grid can represent the residual flow at all.
 
 The residual flow decoder predicts its flow on a grid (the state's, or its own) and the filter upsamples it
-bilinearly to the image (``filterkit.geometry.upsample_flow``), so its end-point error on moving pixels is bounded
+bilinearly to the image (``filterkit.geometry.resize_flow``), so its end-point error on moving pixels is bounded
 below by what the grid can express. Prints the EPE on moving pixels (``filterkit.metrics.motion.FlowEPE``) of zero
 flow (the reference of the main table) and of the target itself average-pooled to each stride and upsampled back:
 one field that grid can hold, so a decoder at that stride can do at least as well. If the pooled target at the
@@ -37,7 +37,7 @@ from torch.utils.data import DataLoader, Subset
 from filterkit.api import load_model
 from filterkit.data.sample import collate_clips
 from filterkit.eval.flows import ground_truth_teachers, sequence_flows
-from filterkit.geometry import flow_into_warped, forward_warp, rigid_flow, upsample_flow
+from filterkit.geometry import flow_into_warped, forward_warp, resize_flow, rigid_flow
 from filterkit.metrics.motion import FlowEPE
 from filterkit.recipe import load_recipe
 from filterkit.registry import build
@@ -80,7 +80,7 @@ def ego_misalignment(model, recipe, frames_too: bool, split: str, sequences: int
             if out.pose is None:
                 raise SystemExit("--checkpoint: its filter has no ego step, so no ego warp leaves a misalignment")
             target, valid = flow_into_warped(flows.gt_flow[t], rigid_flow(depth, out.pose, clip.K))
-            residual = None if out.residual_flow is None else upsample_flow(out.residual_flow, target.shape[-2:])
+            residual = None if out.residual_flow is None else resize_flow(out.residual_flow, target.shape[-2:])
             frames = None
             if frames_too:
                 frames = forward_warp(clip.images[:, t - 1], depth, out.pose, clip.K)[0], clip.images[:, t]
@@ -137,7 +137,7 @@ def main() -> None:
                 ours.update(residual, target, inside, valid)
         for s in args.strides:
             coarse = F.avg_pool2d(target, s) / s  # in pixels of the stride-s grid
-            meters[f"target pooled to stride {s}"].update(upsample_flow(coarse, target.shape[-2:]), target, mask,
+            meters[f"target pooled to stride {s}"].update(resize_flow(coarse, target.shape[-2:]), target, mask,
                                                           valid)
     print(f"target: {what}; {count} frame pairs of the {split} split, "
           f"{100 * float(torch.stack(moving).mean()):.1f}% of their pixels moving")

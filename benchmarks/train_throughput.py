@@ -63,7 +63,7 @@ def run_one_stage(recipe_path: Path, index: int) -> None:
     from filterkit.recipe.load import dump_recipe, load_recipe
     from filterkit.train import checkpoint as ckpt
     from filterkit.train import distributed as dist
-    from filterkit.train.engine import _build_model
+    from filterkit.train.engine import build_model
     from filterkit.train.loop import run_stage
     from filterkit.train.run import Run
 
@@ -75,7 +75,7 @@ def run_one_stage(recipe_path: Path, index: int) -> None:
         clips = run.dataset(recipe.data.train_split, recipe.stages[index].frames, augment=True)
         for i in range(len(clips)):  # fill the dataset's cache: rendering is not training
             clips[i]
-        run_stage(run, _build_model(recipe, ctx.device), index)
+        run_stage(run, build_model(recipe, ctx.device), index)
     finally:
         dist.teardown(ctx)
 

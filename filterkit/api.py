@@ -24,7 +24,7 @@ import yaml
 from pydantic import BaseModel
 from torch import Tensor, nn
 
-from filterkit.data.io import check_intrinsics, check_principal_point, intrinsics_matrix
+from filterkit.data.calibration import check_intrinsics, check_principal_point, intrinsics_matrix
 from filterkit.errors import CheckpointError, DataError, FilterkitError, RecipeError
 from filterkit.filter.build import build_filter
 from filterkit.filter.state import FilterState, StepOutputs
@@ -133,7 +133,7 @@ def camera_matrix(K: Intrinsics) -> Tensor:
 
     Raises:
         OnlineInputError: neither (four numbers may be a sequence, an array or a tensor), or not a pinhole camera
-            (:func:`~filterkit.data.io.check_intrinsics`).
+            (:func:`~filterkit.data.calibration.check_intrinsics`).
     """
     values = torch.as_tensor(K, dtype=torch.float32).cpu() if isinstance(K, np.ndarray | Tensor) else None
     if values is not None and values.numel() == 9:

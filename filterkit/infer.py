@@ -29,11 +29,11 @@ from tqdm import tqdm
 
 from filterkit.api import OnlineFilter, load_model, needs_intrinsics
 from filterkit.data.frames import FramesArgs, FramesDataset, camera_json_places, default_camera_json
-from filterkit.data.io import check_intrinsics, intrinsics_matrix
+from filterkit.data.calibration import check_intrinsics, intrinsics_matrix
 from filterkit.data.labels import CLASS_NAMES
 from filterkit.errors import CheckpointError, DataError, VideoEnded
 from filterkit.filter.state import StepOutputs
-from filterkit.geometry import upsample_flow
+from filterkit.geometry import resize_flow
 from filterkit.outputs import output_folder
 from filterkit.viz import (
     colorize_depth,
@@ -117,7 +117,7 @@ def write_frame(out: Path, name: str, image: torch.Tensor, K: torch.Tensor, step
         np.save(_file(out, "depth", f"{name}.npy"), depth[0].float().cpu().numpy())
         _save(out, "depth", f"{name}.png", colorize_depth(depth))
     if step.residual_flow is not None:
-        _save(out, "residual_flow", f"{name}.png", colorize_flow(upsample_flow(step.residual_flow, size)[0]))
+        _save(out, "residual_flow", f"{name}.png", colorize_flow(resize_flow(step.residual_flow, size)[0]))
     gate = None if step.update_gate is None else step.update_gate[0]
     if gate is not None:
         _save(out, "update_gate", f"{name}.png", colorize_gate(F.interpolate(gate[None], size=size)[0]))

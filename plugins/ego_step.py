@@ -19,8 +19,7 @@ from pydantic import Field
 from torch import Tensor
 
 from filterkit.filter.predict import Prediction, PredictResult, PredictStep
-from filterkit.geometry import forward_warp, scale_intrinsics
-from filterkit.losses import disp_to_depth
+from filterkit.geometry import disp_to_depth, forward_warp, scale_intrinsics
 from filterkit.registry import PluginArgs
 
 if TYPE_CHECKING:

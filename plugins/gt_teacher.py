@@ -24,7 +24,7 @@ from torch import Tensor
 from filterkit.data.sample import Clip
 from filterkit.errors import DataError
 from filterkit.filter.interfaces import FlowTeacher
-from filterkit.geometry import backward_warp, flow_into_warped, upsample_flow
+from filterkit.geometry import backward_warp, flow_into_warped, resize_flow
 from filterkit.registry import PluginArgs
 
 
@@ -91,7 +91,7 @@ class GroundTruthFlow(FlowTeacher):
         else:
             raise DataError(f"flow teacher ground_truth needs consecutive frames, got frame-id gaps {sorted(gap)} "
                             f"between clip frames {i} and {j}")
-        out = upsample_flow(out, tuple(target.shape[-2:]))
+        out = resize_flow(out, tuple(target.shape[-2:]))
         if source_warp is not None and self.kind == "flow":
             out = flow_into_warped(out, source_warp)[0]
         return out

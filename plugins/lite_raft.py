@@ -29,7 +29,7 @@ from torchvision.models.optical_flow.raft import (
 
 from filterkit.filter.interfaces import FeatureInfo
 from filterkit.filter.interfaces import FlowHead as FlowHeadInterface
-from filterkit.geometry import upsample_flow
+from filterkit.geometry import resize_flow
 from filterkit.registry import PluginArgs
 
 
@@ -91,7 +91,7 @@ class LiteRAFT(RAFT, FlowHeadInterface):
         fmap1, fmap2 = self.feature_encoder(x).chunk(2, dim=1)
         flow = refine(self, fmap1, fmap2, self.context_encoder(x), self.iterations, "lite_raft")
         if self.pool > 1:
-            flow = upsample_flow(flow, tuple(target.shape[-2:]))  # the state grid, also when it is odd
+            flow = resize_flow(flow, tuple(target.shape[-2:]))  # the state grid, also when it is odd
         return flow
 
 

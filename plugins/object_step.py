@@ -15,8 +15,9 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor
 
+from filterkit.filter.contracts import PluginOutputError
 from filterkit.filter.predict import Prediction, PredictResult, PredictStep
-from filterkit.geometry import backward_warp, upsample_flow
+from filterkit.geometry import backward_warp, resize_flow
 from filterkit.registry import PluginArgs
 
 if TYPE_CHECKING:
@@ -41,8 +42,8 @@ class ObjectCompensation(PredictStep):
     def forward(self, model: StructuredFilter, p: Prediction) -> PredictResult:
         if model.residual_flow_decoder.reads_pixels:  # present: `requires`
             if p.previous.features.image is None or p.features.image is None:
-                raise ValueError("a flow head that reads pixels needs the frames (Features.image, set by "
-                                 "StructuredFilter.encode)")
+                raise PluginOutputError("model.flow_head reads pixels and needs the frames (Features.image, set by "
+                                        "StructuredFilter.encode)")
             # frames are measurements: the decoder learns from L_Flow alone, and no gradient reaches the depth and
             # pose that moved x^_t through it (the teacher's x^_t is detached alike)
             with torch.no_grad():
@@ -54,7 +55,7 @@ class ObjectCompensation(PredictStep):
         flow = model.estimate_residual_flow(source, target)
 
         def move(x: Tensor) -> tuple[Tensor, Tensor]:
-            return backward_warp(x, upsample_flow(flow, tuple(x.shape[-2:])))
+            return backward_warp(x, resize_flow(flow, tuple(x.shape[-2:])))
 
         s_full, valid = move(p.scene)
         return PredictResult(s_full, None, {"residual_flow": flow, "object_warped": s_full, "object_valid": valid,

@@ -27,7 +27,7 @@ from torchvision.models.optical_flow.raft import RAFT, BottleneckBlock, CorrBloc
 
 from filterkit.filter.interfaces import FeatureInfo
 from filterkit.filter.interfaces import FlowHead as FlowHeadInterface
-from filterkit.geometry import upsample_flow
+from filterkit.geometry import resize_flow
 from filterkit.registry import build, nested_component
 
 from .lite_raft import RAFTArgs, refine, update_block
@@ -101,5 +101,5 @@ class PixelRAFT(RAFT, FlowHeadInterface):
         target, source = 2 * target - 1, 2 * source - 1  # RAFT's input range
         fmap1, fmap2 = self.feature_encoder(torch.cat([target, source])).chunk(2, dim=0)
         if start is not None:  # the encoder's grid rounds up where the frame is no multiple of the stride
-            start = upsample_flow(start, tuple(fmap1.shape[-2:]))
+            start = resize_flow(start, tuple(fmap1.shape[-2:]))
         return refine(self, fmap1, fmap2, self.context_encoder(target), self.iterations, "pixels", start)

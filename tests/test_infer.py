@@ -16,7 +16,7 @@ from tiny_checkpoints import PER_FRAME, one_thread, save_checkpoint, write_recip
 from filterkit.api import OnlineInputError, load
 from filterkit.arguments import add_infer_arguments, parse_intrinsics, parse_size
 from filterkit.data.synthetic.dataset import SyntheticArgs, SyntheticDataset
-from filterkit.data.io import VideoFile
+from filterkit.data.video import VideoFile
 from filterkit.errors import DataError, FilterkitError, VideoEnded
 from filterkit.infer import SKY, infer, main
 from filterkit.viz.panels import MIN_TILE_WIDTH, TITLE_HEIGHT

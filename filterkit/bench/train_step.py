@@ -6,11 +6,11 @@ import torch
 from pydantic import BaseModel
 from torch import nn
 
-from filterkit.data.io import intrinsics_matrix
+from filterkit.data.calibration import intrinsics_matrix
 from filterkit.data.sample import Clip
 from filterkit.train.objectives import StageObjective
 from filterkit.train.loop import autocast
-from filterkit.train.stages import build_optimizer, check_batch_norm, freeze
+from filterkit.train.stages import build_optimizer, check_batch_norm, descend, freeze, weighted_loss
 
 
 def random_clip(batch: int, frames: int, size: tuple[int, int], num_classes: int, device: torch.device) -> Clip:
@@ -42,7 +42,8 @@ def training_step(model: nn.Module, stage: BaseModel, index: int, size: tuple[in
         size: ``(H, W)`` of the frames.
         batch: clips per batch.
         device: where to run.
-        teacher: the stage's flow teacher (:func:`~filterkit.train.start_checks.stage_teacher`); None for a stage without.
+        teacher: the stage's flow teacher (:func:`~filterkit.train.start_checks.stage_teacher`); None for a stage
+            without.
         batch_field: what set ``batch``, for the message of a batch BatchNorm cannot train on (default: the
             stage's ``batch_size``).
 
@@ -56,7 +57,4 @@ def training_step(model: nn.Module, stage: BaseModel, index: int, size: tuple[in
     optimizer = build_optimizer(freezing.parameters, stage.optimizer)
     with autocast(device):
         losses = objective(random_clip(batch, len(stage.frames), size, model.num_classes, device))
-    total = sum(stage.losses[name] * value.float() for name, value in losses.items())
-    total.backward()
-    optimizer.step()
-    optimizer.zero_grad(set_to_none=True)
+    descend(weighted_loss(stage, losses), optimizer, freezing.parameters, stage.grad_clip)

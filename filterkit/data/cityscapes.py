@@ -39,7 +39,8 @@ import torch
 from pydantic import Field, PositiveInt
 
 from filterkit.data.augment import AugmentArgs, item_generator, prepare_clip
-from filterkit.data.io import path_text, read_camera_json, read_images, read_train_ids
+from filterkit.data.calibration import read_camera_json
+from filterkit.data.io import path_text, read_images, read_train_ids
 from filterkit.data.labels import IGNORE_INDEX
 from filterkit.data.recorded import RecordedClips
 from filterkit.data.sample import Clip

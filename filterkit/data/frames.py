@@ -3,8 +3,8 @@
 This is what ``filterkit infer`` and self-supervised fine-tuning on one's own footage read. The frames are a folder
 of images (``.png``, ``.jpg``, ... in natural order: ``frame_2`` before ``frame_10``) or any video file OpenCV
 decodes. The intrinsics, in pixels of the frames as stored, come from the recipe (``intrinsics: [fx, fy, cx, cy]``),
-from a camera JSON file (Cityscapes' or filterkit's layout, :func:`~filterkit.data.io.read_camera_json`), from a
-KITTI ``calib_cam_to_cam.txt`` (:func:`~filterkit.data.io.read_kitti_intrinsics`), or by default from a
+from a camera JSON file (Cityscapes' or filterkit's layout, :func:`~filterkit.data.calibration.read_camera_json`),
+from a KITTI ``calib_cam_to_cam.txt`` (:func:`~filterkit.data.calibration.read_kitti_intrinsics`), or by default from a
 ``camera.json`` inside the frames folder or the folder above it (the layout ``filterkit synth`` writes:
 ``<sequence>/rgb/`` beside ``<sequence>/camera.json``), or beside a video file. Labels are optional: a folder of
 8-bit PNGs named like the frames (``labels/<frame stem>.png``; for a video ``labels/<frame index:06d>.png``); frames
@@ -27,17 +27,15 @@ from PIL import Image
 from pydantic import Field, PositiveInt, model_validator
 
 from filterkit.data.augment import AugmentArgs, item_generator, prepare_clip
-from filterkit.data.io import (
-    VideoFile,
+from filterkit.data.calibration import (
     check_intrinsics,
     check_principal_point,
     intrinsics_matrix,
-    path_text,
     read_camera_json,
-    read_images,
     read_kitti_intrinsics,
-    read_train_ids,
 )
+from filterkit.data.io import path_text, read_images, read_train_ids
+from filterkit.data.video import VideoFile
 from filterkit.data.labels import IGNORE_INDEX
 from filterkit.data.recorded import RecordedClips
 from filterkit.data.sample import Clip

@@ -30,7 +30,7 @@ from filterkit.data.sample import Clip
 from filterkit.eval.flows import SequenceFlows
 from filterkit.eval.report import per_class
 from filterkit.filter.state import Features, StepOutputs
-from filterkit.geometry import flow_into_warped, rigid_flow, upsample_flow
+from filterkit.geometry import flow_into_warped, resize_flow, rigid_flow
 from filterkit.metrics import (
     DepthMetrics,
     FlowEPE,
@@ -153,7 +153,7 @@ class ModelMeters:
         if out.residual_flow is None or flows.gt_flow[t] is None:
             return
         target, moving = flows.gt_flow[t], flows.gt_moving[t].cpu()
-        pred = upsample_flow(out.residual_flow.float(), tuple(target.shape[-2:])).cpu()
+        pred = resize_flow(out.residual_flow.float(), tuple(target.shape[-2:])).cpu()
         self.flow_kind = "residual_flow" if out.ego_warped is not None else "optical_flow"
         displacement = torch.zeros_like(target)  # flow-only: the flow from x_{t-1} itself
         if out.ego_warped is not None:

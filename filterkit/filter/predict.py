@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor, nn
 
-from filterkit.filter.contracts import check_intermediates, check_returned, check_state
+from filterkit.filter.contracts import PluginOutputError, check_intermediates, check_returned, check_state
 from filterkit.filter.state import Features, FilterState
 
 if TYPE_CHECKING:
@@ -81,12 +81,12 @@ def apply_moves(moves: Sequence[Move | None], x: Tensor) -> tuple[Tensor, Tensor
     travel with the residual flow that follows it).
 
     Raises:
-        ValueError: a move is None (its step cannot move maps other than the state).
+        PluginOutputError: a move is None (its step cannot move maps other than the state).
     """
     coverage = torch.ones_like(x[:, :1])
     for i, move in enumerate(moves):
         if move is None:
-            raise ValueError(f"model.predict[{i}] cannot move maps other than the state (its PredictResult.move is "
+            raise PluginOutputError(f"model.predict.{i} cannot move maps other than the state (its PredictResult.move is "
                              "None), so no later step can read a map of frame t-1 moved by it")
         moved, covered = move(torch.cat([x, coverage], 1))
         x, coverage = moved[:, :-1], moved[:, -1:] * covered

@@ -44,9 +44,8 @@ from filterkit.filter.fuse import Fusion, FusionResult
 from filterkit.filter.interfaces import DepthHead, FlowHead, ImageEncoder, PoseHead, SegmentationHead
 from filterkit.filter.predict import Move, Prediction, PredictStep, apply_moves, run_predict_steps
 from filterkit.filter.state import Depth, EgoMotion, Features, FilterState, StepOutputs
-from filterkit.geometry import pose_vec_to_mat, scale_intrinsics
+from filterkit.geometry import disp_to_depth, pose_vec_to_mat, scale_intrinsics
 from filterkit.geometry.shapes import check_shape
-from filterkit.losses import disp_to_depth
 
 @contextmanager
 def running_statistics_kept(module: nn.Module):

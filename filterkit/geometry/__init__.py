@@ -11,6 +11,7 @@ from filterkit.geometry.camera import (
     project,
     scale_intrinsics,
 )
+from filterkit.geometry.depth import disp_to_depth
 from filterkit.geometry.pose import (
     compose,
     euler_to_rotation,
@@ -20,13 +21,14 @@ from filterkit.geometry.pose import (
     rotation_to_euler,
     vehicle_pose_vec,
 )
-from filterkit.geometry.warp import backward_warp, flow_into_warped, forward_warp, rigid_flow, upsample_flow
+from filterkit.geometry.warp import backward_warp, flow_into_warped, forward_warp, resize_flow, rigid_flow
 
 __all__ = [
     "backproject",
     "backward_warp",
     "compose",
     "crop_intrinsics",
+    "disp_to_depth",
     "euler_to_rotation",
     "flip_intrinsics",
     "flow_into_warped",
@@ -36,9 +38,9 @@ __all__ = [
     "pose_mat_to_vec",
     "pose_vec_to_mat",
     "project",
+    "resize_flow",
     "rigid_flow",
     "rotation_to_euler",
     "scale_intrinsics",
-    "upsample_flow",
     "vehicle_pose_vec",
 ]

@@ -3,8 +3,10 @@
 A pose ``T_a_to_b`` of shape ``(B, 4, 4)`` maps a point's coordinates in camera ``a`` to camera ``b``:
 ``X_b = R X_a + t`` (``docs/geometry.md``). The ego-motion decoder of MCDS-VSS predicts it as a 6-vector
 ``[tx, ty, tz, rx, ry, rz]`` (metres, radians; paper, section "Scene Geometry and Ego-Motion"), whose rotation is
-``R = Rz(rz) @ Ry(ry) @ Rx(rx)``, kornia's ``quaternion_from_euler`` convention (roll ``rx``, pitch ``ry``,
-yaw ``rz``, turning about the fixed camera axes x, then y, then z).
+``R = Rz(rz) @ Ry(ry) @ Rx(rx)``, kornia's ``quaternion_from_euler`` convention (turning about the fixed camera
+axes x, then y, then z). kornia calls ``rx, ry, rz`` roll, pitch and yaw, the names of a body whose z axis points
+up; in the OpenCV camera frame (x right, y down, z forward) of a forward-looking camera ``rx`` is its pitch, ``ry``
+its yaw (a turn of the car) and ``rz`` its roll.
 """
 
 from __future__ import annotations
@@ -56,8 +58,8 @@ def rotation_to_euler(R: torch.Tensor) -> torch.Tensor:
         ``(B, 3)`` angles in radians.
     """
     check_shape("R", R, "B 3 3")
-    roll, pitch, yaw = euler_from_quaternion(*rotation_matrix_to_quaternion(R).unbind(-1))
-    return torch.stack((roll, pitch, yaw), dim=-1)
+    rx, ry, rz = euler_from_quaternion(*rotation_matrix_to_quaternion(R).unbind(-1))
+    return torch.stack((rx, ry, rz), dim=-1)
 
 
 def pose_vec_to_mat(vec: torch.Tensor) -> torch.Tensor:

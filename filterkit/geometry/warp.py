@@ -1,7 +1,7 @@
 """Warps: the forward rendering of the ego-motion compensation, the backward warp of the object-motion
 compensation, and the rigid flow of a static scene.
 
-``forward_warp`` is the paper's ``F_fwd`` (eq. ``warp``; Lee et al. 2021): source pixels are lifted with their depth,
+``forward_warp`` is the paper's ``F_fwd`` (eq. 1; Lee et al. 2021): source pixels are lifted with their depth,
 moved by the camera motion and splatted into the target view, nearer points hiding farther ones. It is built as
 "z-buffer splat of depth, then backward sampling" (``docs/geometry.md`` explains the choice):
 
@@ -157,7 +157,7 @@ def forward_warp(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Render ``src`` as the target camera sees it, given the source depth and the camera motion (forward warp).
 
-    Implements ``F_fwd(I_{t-1}, D_{t-1}, T_{t-1 -> t}, K)`` of the paper (eq. ``warp``) for images and for feature
+    Implements ``F_fwd(I_{t-1}, D_{t-1}, T_{t-1 -> t}, K)`` of the paper (eq. 1) for images and for feature
     maps of any channel count and stride (with ``K`` scaled to that stride, :func:`scale_intrinsics`).
     Occlusions are resolved by a hard z-buffer: where several source points land on one target pixel, the nearest
     wins. Pixels nothing lands on (disocclusions, the image border) are holes: ``valid = 0`` and ``warped = 0``.
@@ -366,8 +366,11 @@ def flow_into_warped(flow: torch.Tensor, displacement: torch.Tensor) -> tuple[to
     return into, came_from_source * lands_in_image.to(came_from_source.dtype)
 
 
-def upsample_flow(flow: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+def resize_flow(flow: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """Resizes a flow field bilinearly and rescales its vectors to pixels of the new grid.
+
+    Up or down: a smaller grid samples the flow bilinearly at its cells' centres, without averaging over them (as
+    ``F.interpolate`` does without ``antialias``), so detail finer than the new grid aliases.
 
     Args:
         flow: ``(B, 2, h, w)`` flow ``(dx, dy)`` in pixels of the ``h x w`` grid.

@@ -10,11 +10,10 @@ from filterkit.losses.photometric import (
     ssim,
 )
 from filterkit.losses.segmentation import segmentation_loss
-from filterkit.losses.smoothness import disp_to_depth, edge_aware_smoothness
+from filterkit.losses.smoothness import edge_aware_smoothness
 from filterkit.losses.temporal import temporal_consistency_loss
 
 __all__ = [
-    "disp_to_depth",
     "edge_aware_smoothness",
     "flow_distillation_loss",
     "masked_mean",

@@ -1,4 +1,4 @@
-"""Distillation of object motion: the residual flow decoder learns to match RAFT (paper eq. ``flow loss``).
+"""Distillation of object motion: the residual flow decoder learns to match RAFT (paper eq. 5).
 
 ``L_Flow = || F_pred - F_RAFT ||_1``, averaged over the valid pixels (the paper's), or motion-balanced: the mean over
 the pixels whose teacher flow exceeds a threshold plus the mean over the others, so that moving objects, a small

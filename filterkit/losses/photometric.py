@@ -1,4 +1,4 @@
-"""Photometric loss of the self-supervised depth and ego-motion learning (paper eq. ``geom loss``).
+"""Photometric loss of the self-supervised depth and ego-motion learning (paper eq. 3, in eq. 2).
 
 ``L_Photo = alpha / 2 (1 - SSIM(I_ego, I_t)) + (1 - alpha) |I_ego - I_t|_1``, with monodepth2's SSIM, auto-masking
 and per-pixel minimum over source frames (Godard et al. 2019, ``layers.py`` and ``trainer.py`` of monodepth2).
@@ -66,7 +66,7 @@ def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
 def photometric_error(pred: torch.Tensor, target: torch.Tensor, alpha: float = 0.85) -> torch.Tensor:
     """Per-pixel photometric error ``alpha / 2 (1 - SSIM) + (1 - alpha) |pred - target|``, mean over channels.
 
-    The paper's ``L_Photo`` (eq. ``geom loss``) before averaging over pixels.
+    The paper's ``L_Photo`` (eq. 3) before averaging over pixels.
 
     Args:
         pred: ``(B, C, H, W)`` synthesised image (e.g. the ego-warped frame).

@@ -1,4 +1,4 @@
-"""Temporal consistency regulariser of the last training stage (the paper's ``L_TC``, eq. ``tc loss``).
+"""Temporal consistency regulariser of the last training stage (the paper's ``L_TC``, eq. 10).
 
 ``L_TC(S_filter, S_pred)`` pulls the segmentation decoded from the propagated scene state (the filter's
 prediction of frame ``t`` from the past) and the segmentation predicted at ``t`` towards each other. We measure the

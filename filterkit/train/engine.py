@@ -43,7 +43,8 @@ def _with_output(recipe: Any, output: str | Path | None) -> Any:
     return recipe.model_copy(update={"output": recipe.output.model_copy(update={"dir": Path(output)})})
 
 
-def _build_model(recipe: Any, device: torch.device) -> nn.Module:
+def build_model(recipe: Any, device: torch.device) -> nn.Module:
+    """The recipe's filter on ``device``, its first weights drawn from the recipe's ``seed``."""
     from filterkit.filter.build import build_filter
 
     torch.manual_seed(recipe.seed)
@@ -101,7 +102,7 @@ def _run_until_locked_in(run: Run, model: nn.Module, index: int, payload: dict |
                 ckpt.prune_step_checkpoints(run.stage_folder(index), 0)
             payload, spent = None, Tally(0, failed.wall_s, attempt)
             if index == 0:
-                model.load_state_dict(_build_model(run.recipe, run.ctx.device).state_dict())
+                model.load_state_dict(build_model(run.recipe, run.ctx.device).state_dict())
             _first_weights(run, model, index, None, init)
 
 
@@ -218,7 +219,7 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
     """The loop of :func:`train` over the selected stages (its arguments and return value)."""
     ctx = run.ctx
     say = print if ctx.is_main else lambda _: None
-    model = _build_model(recipe, ctx.device)
+    model = build_model(recipe, ctx.device)
     check_stages(run, model, indices, say)
     if ctx.is_main:  # only once the checks passed: a recipe that cannot train leaves nothing behind
         output_folder(run.output, "output.dir")

@@ -41,7 +41,9 @@ from filterkit.train.stages import (
     active_terms,
     build_optimizer,
     build_scheduler,
+    descend,
     set_modes,
+    weighted_loss,
 )
 from filterkit.train.start_checks import fit_stage_to_run, named_stage_data, stage_teacher
 from filterkit.train.validate import validate_stage
@@ -161,18 +163,14 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
         clip = clip.to(ctx.device, non_blocking=True)
         with autocast(ctx.device):
             terms = stage.trainer(clip)
-        loss = sum(w * terms[k].float() for k, w in weights.items())
+        loss = weighted_loss(spec, terms)
         if dist.any_rank(not bool(torch.isfinite(loss)), ctx):
             if spec.on_nonfinite == "stop":
                 raise _nonfinite(stage, step + 1, terms, ctx)
             skipped += 1
             progress.write(f"step {step + 1}: non-finite loss, skipped ({skipped} so far)")
         else:
-            stage.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if spec.grad_clip is not None:
-                torch.nn.utils.clip_grad_norm_(stage.freezing.parameters, spec.grad_clip)
-            stage.optimizer.step()
+            descend(loss, stage.optimizer, stage.freezing.parameters, spec.grad_clip)
             meter.update(terms)
             watch.update(step + 1, terms)
         lr = stage.optimizer.param_groups[0]["lr"]  # this step's, before the schedule moves on
@@ -269,6 +267,8 @@ def _summary_line(summary: dict[str, Any], spec) -> str:
     loss = summary["loss"]
     terms = ", ".join(f"{k} {v:.4g}" for k, v in loss.items() if k in active_terms(spec))
     validation = ", ".join(f"{k} {v:.4g}" for k, v in summary["validation"].items()) or "none"
+    resumed = f", {summary['wall_s']:.1f} s with the runs before" if summary["start_step"] else ""
     return (f"stage {summary['index']} {spec.name!r}: {summary['steps'] - summary['start_step']} steps in "
-            f"{summary['wall_s']:.1f} s ({summary['samples_per_s']:.1f} samples/s), skipped {summary['skipped']}; "
+            f"{summary['run_wall_s']:.1f} s ({summary['samples_per_s']:.1f} samples/s{resumed}), skipped "
+            f"{summary['skipped']}; "
             f"loss {loss.get('loss', float('nan')):.4g} ({terms}); validation: {validation}")

@@ -29,7 +29,7 @@ from filterkit.data.sample import Clip
 from filterkit.errors import RecipeError, RecipeIssue
 from filterkit.filter.interfaces import teacher_flow
 from filterkit.filter.state import Depth, Features, StepOutputs
-from filterkit.geometry import backward_warp, forward_warp, invert_pose, rigid_flow, upsample_flow
+from filterkit.geometry import backward_warp, forward_warp, invert_pose, resize_flow, rigid_flow
 
 FULL_RES = 1  # stride of the full-resolution depth the image warps use
 
@@ -248,7 +248,7 @@ class Rollout:
     def residual_flow(self, t: int, term: str) -> Tensor:
         """``(B, 2, H, W)`` the filter's residual flow of step ``t``, resized to the image and in its pixels."""
         flow = self.require(self.outputs[t].residual_flow, "the residual flow (StepOutputs.residual_flow)", term)
-        return upsample_flow(flow.float(), self.size)
+        return resize_flow(flow.float(), self.size)
 
     def segmentation(self) -> tuple[Tensor, Tensor, Tensor]:
         """``(logits (N, K, H, W), labels (N, H, W), labelled (N,))`` of the segmentation ``L_Segm`` trains: the

@@ -35,8 +35,8 @@ class Run:
         recipe_hash: its SHA-256.
         output: the output folder.
         ctx: this process.
-        datasets: the datasets of the current stage's frames, by ``(split, frames)``: consecutive stages with the
-            same frames (and their validations) share one, and with it the clips it has cached.
+        datasets: the datasets of the current stage's frames, by ``(split, frames, augment)``: consecutive stages
+            with the same frames (and their validations) share one, and with it the clips it has cached.
     """
 
     recipe: Any

@@ -158,6 +158,22 @@ def active_terms(spec: StageSpec) -> dict[str, float]:
     return {term: weight for term, weight in spec.losses.items() if weight != 0}
 
 
+def weighted_loss(spec: StageSpec, terms: dict[str, torch.Tensor]) -> torch.Tensor:
+    """The stage's loss: its terms (``StageObjective``'s) weighted as the recipe weights them, summed in float32."""
+    return sum(weight * terms[term].float() for term, weight in active_terms(spec).items())
+
+
+def descend(loss: torch.Tensor, optimizer: torch.optim.Optimizer, parameters: Sequence[nn.Parameter],
+            grad_clip: float | None) -> None:
+    """One optimiser step on ``loss``: the gradients from zero, their norm over ``parameters`` clipped to
+    ``grad_clip`` (the stage's; None: not clipped)."""
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if grad_clip is not None:
+        torch.nn.utils.clip_grad_norm_(parameters, grad_clip)
+    optimizer.step()
+
+
 #: Terms computed on the unrolled filter, which needs a causal clip ending at the anchor.
 UNROLLED_TERMS = ("residual_flow", "ego_photometric", "temporal_consistency")
 #: Terms of the view synthesis, which need a source frame besides the anchor.

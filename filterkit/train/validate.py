@@ -17,7 +17,6 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from filterkit.data.sample import Clip, collate_clips
-from filterkit.errors import ComponentNotFound
 from filterkit.eval.flows import GROUND_TRUTH, has_flow_ground_truth, moving_pixels
 from filterkit.filter.interfaces import teacher_flow
 from filterkit.losses import photometric_error
@@ -48,15 +47,6 @@ class _Mean:
 def _depth(r: Rollout, meter: DepthMetrics) -> None:
     if r.clip.depth is not None:
         meter.update(r.frame_depth(r.anchor).depth[FULL_RES].float(), r.clip.depth[:, r.anchor])
-
-
-def _true_flow_teacher() -> nn.Module | None:
-    """The ``ground_truth`` teacher of the whole flow, which carries the moving pixels to the frame they are scored
-    at; None where none is registered (every pixel then counts as static)."""
-    try:
-        return build("flow_teachers", GROUND_TRUTH, {"kind": "flow"}).eval()
-    except ComponentNotFound:
-        return None
 
 
 def _residual_flow(r: Rollout, ours: FlowEPE, zero: FlowEPE, true_flow: nn.Module | None) -> None:
@@ -108,7 +98,8 @@ def validate(objective: StageObjective, batches: Iterable[Clip], device: torch.d
     ours, zero, poses = FlowEPE(), FlowEPE(), RelativePoseError()
     warped_error, identity_error = _Mean(), _Mean()
     miou = MeanIoU(num_classes=model.num_classes)
-    true_flow = _true_flow_teacher() if "residual_flow" in terms else None
+    # the whole true flow carries the moving pixels to the frame they are scored at
+    true_flow = build("flow_teachers", GROUND_TRUTH, {"kind": "flow"}).eval() if "residual_flow" in terms else None
     model.eval()
     for clip in batches:
         r = objective.rollout(clip.to(device), losses=False)

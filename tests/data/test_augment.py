@@ -17,7 +17,7 @@ from filterkit.data.augment import (
     prepare_clip,
     resize_clip,
 )
-from filterkit.data.io import intrinsics_matrix
+from filterkit.data.calibration import intrinsics_matrix
 from filterkit.data.sample import Clip
 from filterkit.errors import DataError
 from filterkit.geometry import euler_to_rotation

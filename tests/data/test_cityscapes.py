@@ -13,7 +13,7 @@ import torch
 
 from filterkit.data.augment import AugmentArgs
 from filterkit.data.cityscapes import CityscapesArgs, CityscapesSequences
-from filterkit.data.io import intrinsics_matrix
+from filterkit.data.calibration import intrinsics_matrix
 from filterkit.data.labels import CLASS_NAMES, LABEL_ID_TO_TRAIN_ID, PALETTE, label_ids_to_train_ids
 from filterkit.data.sample import collate_clips
 from filterkit.errors import DataError

@@ -14,7 +14,9 @@ import pytest
 import torch
 
 from filterkit.data.frames import FramesArgs, FramesDataset
-from filterkit.data.io import VideoFile, intrinsics_matrix, read_camera_json, read_image, read_kitti_intrinsics
+from filterkit.data.calibration import intrinsics_matrix, read_camera_json, read_kitti_intrinsics
+from filterkit.data.io import read_image
+from filterkit.data.video import VideoFile
 from filterkit.errors import DataError, VideoEnded
 
 H, W = 32, 64

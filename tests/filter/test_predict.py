@@ -67,7 +67,7 @@ def test_each_step_can_move_any_map_as_the_steps_before_it_moved_the_state():
     assert torch.equal(moved, torch.roll(image, -2, dims=-1))
     # the first move's uncovered last column, moved along by the second, and the second's own
     assert coverage[0, 0, 0].tolist() == [1.0] * 6 + [0.0] * 2
-    with pytest.raises(ValueError, match=r"model.predict\[0\] cannot move maps other than the state \(its Predict"):
+    with pytest.raises(ValueError, match=r"model.predict.0 cannot move maps other than the state \(its Predict"):
         run_predict_steps([AddOne("keep"), Shift()], None, prediction())[0].moved(image)
 
 

@@ -9,7 +9,7 @@ from tiny_recipes import REPO, tiny_recipe
 from filterkit.errors import RecipeError
 from filterkit.filter.build import build_filter
 from filterkit.filter.state import INTERMEDIATES
-from filterkit.geometry import backward_warp, upsample_flow
+from filterkit.geometry import backward_warp, resize_flow
 from filterkit.recipe import load_recipe
 
 R18 = REPO / "recipes/cityscapes/mcds_vss_r18.yaml"
@@ -86,7 +86,7 @@ def test_the_propagated_states_coverage_moves_the_ego_warps_along_the_residual_f
     x = frames()
     _, state = model.init(x[:, 0], intrinsics())
     out, _ = model.step(x[:, 1], intrinsics(), state)
-    flow = upsample_flow(out.residual_flow, tuple(out.ego_valid.shape[-2:]))
+    flow = resize_flow(out.residual_flow, tuple(out.ego_valid.shape[-2:]))
     assert flow[:, 0].min() > 1.5 and out.ego_valid[..., 0].max() == 0 and out.ego_valid[..., -1].min() == 1
     torch.testing.assert_close(out.propagated_valid, backward_warp(out.ego_valid, flow)[0] * out.object_valid)
     # columns 3-4 hold the points the ego warp put at 5-6, which the ego warp's own coverage there would miss

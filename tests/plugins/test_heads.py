@@ -7,7 +7,7 @@ import torch
 
 from filterkit.filter.interfaces import FeatureInfo
 from filterkit.filter.state import Features
-from filterkit.losses import disp_to_depth
+from filterkit.geometry import disp_to_depth
 from filterkit.registry import build
 
 INFO = FeatureInfo(channels=16, stride=8, skip_channels=(6,), skip_strides=(4,))

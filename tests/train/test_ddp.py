@@ -77,9 +77,9 @@ def test_two_gloo_processes_match_one(tiny_recipe, tmp_path):
 
 def build_start(recipe_path) -> dict:
     """The weights both runs start from."""
-    from filterkit.train.engine import _build_model
+    from filterkit.train.engine import build_model
 
-    return _build_model(load_recipe(recipe_path), torch.device("cpu")).state_dict()
+    return build_model(load_recipe(recipe_path), torch.device("cpu")).state_dict()
 
 
 # Stage 1 with a loss that is not finite on rank 1 from the first step on.

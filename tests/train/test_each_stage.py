@@ -16,7 +16,7 @@ from filterkit.recipe.load import load_recipe
 from filterkit.registry import build
 from filterkit.train import checkpoint as ckpt
 from filterkit.train.data import build_dataset
-from filterkit.train.engine import _build_model
+from filterkit.train.engine import build_model
 from filterkit.train.loop import run_stage
 from filterkit.train.objectives import StageObjective
 from filterkit.train.validate import validate
@@ -28,7 +28,7 @@ def test_stage_trains_its_modules_only(tiny_recipe, module_of, make_run, index):
     if index >= len(recipe.stages):
         pytest.skip(f"the tiny recipe has {len(recipe.stages)} stages")
     spec = recipe.stages[index]
-    model = _build_model(recipe, torch.device("cpu"))
+    model = build_model(recipe, torch.device("cpu"))
     before = {k: v.clone() for k, v in model.state_dict().items()}
     summary = run_stage(make_run(recipe), model, index)
 
@@ -57,7 +57,7 @@ def test_a_flow_only_filter_distils_the_whole_flow_from_the_previous_frame(tiny_
         steps=2, model={"predict": [{"name": "flow"}]},
         stages=[{"name": "residual_flow", "flow_teacher": {"name": "ground_truth", "args": {"kind": "flow"}}},
                 {"name": "ego_filter", "skip": True}]))
-    model = _build_model(recipe, torch.device("cpu"))
+    model = build_model(recipe, torch.device("cpu"))
     spec = recipe.stages[1]
     clip = collate_clips([build_dataset(recipe.data, "train", spec.frames, 0, True)[0]])
     with torch.no_grad():
@@ -75,7 +75,7 @@ def test_the_teacher_compares_the_frame_the_flow_decoder_compared(tiny_recipe):
     (here without crack filling), not one the rollout warps again its own way."""
     recipe = load_recipe(tiny_recipe(steps=2, model={"predict": [
         {"name": "ego", "args": {"depth_stride": 1, "fill_cracks": False}}, {"name": "object"}]}))
-    model, spec = _build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
+    model, spec = build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
     clip = collate_clips([build_dataset(recipe.data, "train", spec.frames, 0, False)[0]])
     with torch.no_grad():
         r = StageObjective(model, spec).rollout(clip)
@@ -91,7 +91,7 @@ def test_the_rollout_warps_with_the_depth_the_ego_step_moved_the_frame_with(tiny
     ``D(s_{t-1})`` of ``L_Ego`` and of the teacher's displacement is that depth, not another decoding."""
     recipe = load_recipe(tiny_recipe(steps=2, model={"predict": [
         {"name": "ego", "args": {"depth_stride": None, "fill_cracks": False}}, {"name": "object"}]}))
-    model, spec = _build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
+    model, spec = build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
     clip = collate_clips([build_dataset(recipe.data, "train", spec.frames, 0, False)[0]])
     with torch.no_grad():
         r = StageObjective(model, spec).rollout(clip)
@@ -108,7 +108,7 @@ def test_the_rollout_warps_with_the_depth_the_ego_step_moved_the_frame_with(tiny
 def test_validation_decodes_only_what_it_measures(tiny_recipe):
     """Stage 4's validation scores the filter's segmentation; the propagated one only ``L_TC`` reads."""
     recipe = load_recipe(tiny_recipe(steps=2))
-    model, spec = _build_model(recipe, torch.device("cpu")), recipe.stages[3]
+    model, spec = build_model(recipe, torch.device("cpu")), recipe.stages[3]
     clip = collate_clips([build_dataset(recipe.data, "val", spec.frames, 0, False)[0]])
     decoded = []
     model.segmentation_decoder.register_forward_hook(lambda *a: decoded.append(1))
@@ -122,7 +122,7 @@ def test_the_ground_truth_teacher_aligns_the_ego_warped_frame_with_the_current_o
     # the untrained pose head with six free numbers moves the frame sideways too, so that its misalignment is
     # everywhere and well above the forward warp's rounding
     recipe = load_recipe(tiny_recipe(steps=2, model={"pose_head": {"args": {"motion": "free"}}}))
-    model, spec = _build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
+    model, spec = build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
     clip = collate_clips([build_dataset(recipe.data, "train", spec.frames, 0, False)[i] for i in range(2)])
     error = {}
     for kind in ("flow", "residual_flow"):
@@ -146,7 +146,7 @@ def test_a_flow_head_that_reads_pixels_compares_the_ego_warped_frame_with_the_cu
                                        "hidden_channels": 8, "context_channels": 8, "corr_levels": 2,
                                        "iterations": 2}}
     recipe = load_recipe(tiny_recipe(steps=2, model={"flow_head": head}))
-    model, spec = _build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
+    model, spec = build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
     clip = collate_clips([build_dataset(recipe.data, "train", spec.frames, 0, False)[0]])
     seen = []
     hook = model.residual_flow_decoder.register_forward_hook(lambda module, inputs, output: seen.append(inputs))
@@ -167,7 +167,7 @@ def test_the_ego_filter_stage_decodes_each_state_once_and_no_segmentation(tiny_r
     """Stage 3's ``L_Ego`` warps with the full-resolution depth the ego step decoded (no second decoding) and,
     reading no segmentation, runs no segmentation decoder; its value is that of decoding everything."""
     recipe = load_recipe(tiny_recipe(steps=2))
-    model, spec = _build_model(recipe, torch.device("cpu")).eval(), recipe.stages[2]
+    model, spec = build_model(recipe, torch.device("cpu")).eval(), recipe.stages[2]
     assert set(spec.losses) == {"ego_photometric"} and model.predict_steps[0].depth_stride == 1
     clip = collate_clips([build_dataset(recipe.data, "train", spec.frames, 0, False)[i] for i in range(2)])
     calls = {"depth_decoder": 0, "segmentation_decoder": 0}
@@ -192,7 +192,7 @@ def test_the_ego_filter_stage_decodes_each_state_once_and_no_segmentation(tiny_r
 def test_the_residual_flow_term_follows_the_stages_flow_loss(tiny_recipe):
     stages = [{"name": "residual_flow", "flow_loss": {"moving_threshold": 0.5}}]
     recipe = load_recipe(tiny_recipe(steps=2, stages=stages))
-    model, balanced = _build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
+    model, balanced = build_model(recipe, torch.device("cpu")).eval(), recipe.stages[1]
     plain = balanced.model_copy(update={"flow_loss": balanced.flow_loss.model_copy(update={"moving_threshold": None})})
     clip = collate_clips([build_dataset(recipe.data, "train", balanced.frames, 0, True)[i] for i in range(2)])
     teacher = build("flow_teachers", balanced.flow_teacher.name, balanced.flow_teacher.args)
@@ -210,7 +210,7 @@ def test_the_residual_flow_term_follows_the_stages_flow_loss(tiny_recipe):
 def test_the_photometric_term_follows_the_stages_photometric_loss(tiny_recipe):
     stages = [{"name": "geometry", "photometric_loss": {"match_gain": True}}]
     recipe = load_recipe(tiny_recipe(steps=2, stages=stages))
-    model, matched = _build_model(recipe, torch.device("cpu")).eval(), recipe.stages[0]
+    model, matched = build_model(recipe, torch.device("cpu")).eval(), recipe.stages[0]
     plain = matched.model_copy(update={"photometric_loss": matched.photometric_loss.model_copy(
         update={"match_gain": False})})
     clip = collate_clips([build_dataset(recipe.data, "train", matched.frames, 0, True)[i] for i in range(2)])

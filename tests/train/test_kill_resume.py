@@ -78,6 +78,10 @@ def test_sigkill_then_resume_is_bitwise_equal(tiny_recipe, tmp_path):
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert "skipping damaged checkpoint" in resumed.stdout and "step_0000004.pt" in resumed.stdout
     assert f"resuming stage 1 '{stage}' at step 2" in resumed.stdout
+    summary = json.loads((killed / stage / "summary.json").read_text())
+    assert summary["start_step"] == 2 and summary["wall_s"] > summary["run_wall_s"] > 0
+    assert (f"4 steps in {summary['run_wall_s']:.1f} s ({summary['samples_per_s']:.1f} samples/s, "
+            f"{summary['wall_s']:.1f} s with the runs before)") in resumed.stdout
     assert_bitwise(final_state(killed, stage), final_state(reference, stage))
     def logged(output):
         return [{k: v for k, v in json.loads(x).items() if k not in ("samples_per_s", "time")}

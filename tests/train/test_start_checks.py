@@ -17,7 +17,7 @@ from filterkit.errors import DataError, FilterkitError, RecipeError
 from filterkit.recipe.load import load_recipe
 from filterkit.train import objectives
 from filterkit.train.checkpoint import save_atomic
-from filterkit.train.engine import _build_model, train
+from filterkit.train.engine import build_model, train
 from filterkit.train.loop import run_stage
 from filterkit.train.start_checks import check_stages
 
@@ -99,7 +99,7 @@ def test_a_term_the_model_cannot_compute_is_an_error_at_start(tiny_recipe, make_
     with pytest.raises(RecipeError, match=rf"stages.{index}.losses.temporal_consistency: needs the propagated "
                                           r"segmentation \(StepOutputs.logits_propagated\), which this filter does "
                                           r"not compute \(see model.predict\)"):
-        run_stage(make_run(per_frame), _build_model(per_frame, torch.device("cpu")), index)
+        run_stage(make_run(per_frame), build_model(per_frame, torch.device("cpu")), index)
 
 
 def test_nonfinite_loss_stops_with_step_stage_and_terms(tiny_recipe, monkeypatch):
@@ -167,7 +167,7 @@ def test_a_validation_split_that_cannot_be_built_is_said_before_the_first_stage_
     path = tiny_recipe(data={"dataset": {"name": "synthetic", "args": {"root": str(root), "size": [64, 128]}}})
     recipe = load_recipe(path)
     seen = []
-    check_stages(make_run(recipe), _build_model(recipe, torch.device("cpu")), [0], seen.append)
+    check_stages(make_run(recipe), build_model(recipe, torch.device("cpu")), [0], seen.append)
     assert len(seen) == 1
     assert re.match(rf"stage 1 '{recipe.stages[0].name}' will train without validation: data.val_split 'val' cannot "
                     r"be built \(.+\)$", seen[0])

@@ -10,7 +10,8 @@ import cv2
 import numpy as np
 import torch
 
-from filterkit.data.io import check_intrinsics, decode_image, read_json
+from filterkit.data.calibration import check_intrinsics
+from filterkit.data.io import decode_image, read_json
 from filterkit.data.synthetic.sequence import Frames
 from filterkit.errors import DataError
 
