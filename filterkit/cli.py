@@ -34,7 +34,7 @@ def _plugins(args: argparse.Namespace) -> int:
 def _recipe_check(args: argparse.Namespace) -> int:
     from filterkit.commands.recipe import check
 
-    return check(args.recipe, data=not args.no_data)
+    return check(args.recipe, data=not args.no_data, all_data=args.all_data)
 
 
 def _recipe_show(args: argparse.Namespace) -> int:
@@ -106,8 +106,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = _parser(recipe_sub, "check", "Validate a recipe: exit 0 with a summary, or exit 2 with every error located.",
                 "filterkit recipe check recipes/synthetic/mcds_vss.yaml", _recipe_check)
     p.add_argument("recipe")
-    p.add_argument("--no-data", action="store_true",
-                   help="skip the checks that read the data (where the data are elsewhere)")
+    data = p.add_mutually_exclusive_group()
+    data.add_argument("--no-data", action="store_true",
+                      help="skip the checks that read the data (where the data are elsewhere)")
+    data.add_argument("--all-data", action="store_true",
+                      help="also read every clip of every split the stages read, and list each that cannot be used "
+                           "(a new download; training reads only the first clip of each before it starts)")
     p = _parser(recipe_sub, "show", "Print the fully resolved recipe (after extends, with defaults) as YAML.",
                 "filterkit recipe show recipes/synthetic/convgru.yaml", _recipe_show)
     p.add_argument("recipe")

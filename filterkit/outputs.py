@@ -1,4 +1,5 @@
-"""The output folders and files of the commands: folders made before any work starts, files written atomically.
+"""The output folders and files of the commands: folders made before any work starts, held by one writer at a time,
+files written atomically.
 
 A file is written to a temporary file ``.<name>.<pid>.tmp`` in the same folder, flushed and ``fsync``-ed, then
 renamed over the target with ``os.replace`` (atomic on POSIX), and the folder is ``fsync``-ed: a kill at any moment
@@ -9,9 +10,11 @@ are deleted at the next write into their folder.
 from __future__ import annotations
 
 import os
+import socket
 import sys
 import time
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
 from typing import BinaryIO
 
@@ -23,6 +26,8 @@ from filterkit.errors import FilterkitError
 #: A temporary file untouched for this long is stale even if a process of its writer's ID is alive: the ID may be
 #: another process's now (a restarted machine or container), and a writer at work touches its file continuously.
 STALE_AFTER_S = 3600.0
+#: The file in a training output folder whose lock its writer holds.
+LOCK_NAME = ".writer.lock"
 
 
 def output_folder(path: str | Path, what: str) -> Path:
@@ -43,6 +48,36 @@ def output_folder(path: str | Path, what: str) -> Path:
     except OSError as exc:
         raise FilterkitError(f"{what} {path}: cannot be created ({exc.strerror})") from None
     return path
+
+
+def hold_folder(folder: Path) -> AbstractContextManager:
+    """Takes the folder's writer lock, an exclusive ``flock`` on ``folder/.writer.lock``, for as long as the returned
+    file stays open: a second run that would train into the same folder (a resume started while a killed launcher's
+    workers still run, the same command in two shells) is refused instead of writing checkpoints beside the first.
+    The operating system releases the lock when its process ends in any way, SIGKILL included, so a killed run
+    leaves no stale lock. Where the platform has no ``flock`` (not POSIX) nothing is held.
+
+    Raises:
+        FilterkitError: another process holds the lock (the message names it, as it wrote itself into the file).
+    """
+    try:
+        import fcntl
+    except ImportError:
+        return nullcontext()
+    handle = open(folder / LOCK_NAME, "a+")  # noqa: SIM115 (held open while the run writes)
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "a process"
+        handle.close()
+        raise FilterkitError(f"{folder} is being written by another run ({holder}): stop it first (under torchrun "
+                             "its worker processes too, which a killed launcher leaves running) or choose another "
+                             "--output") from None
+    handle.truncate(0)
+    handle.write(f"process {os.getpid()} on {socket.gethostname()}\n")
+    handle.flush()
+    return handle
 
 
 def _fsync_dir(folder: Path) -> None:

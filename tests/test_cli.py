@@ -170,3 +170,27 @@ def test_an_error_raised_in_a_dataloader_worker_is_reported_without_its_tracebac
     wrapped = DataError(f"stage 1 'geometry': {error.value}")
     assert wrapped.user_message() == "stage 1 'geometry': label image of size (1024, 2048) for a frame of size " \
                                      "(128, 256): y.png"
+
+
+def test_recipe_check_with_all_data_lists_every_clip_that_cannot_be_read(tmp_path, capsys):
+    frames = tmp_path / "video"
+    frames.mkdir()
+    for i in range(12):
+        Image.fromarray(np.full((64, 128, 3), 20 * i, np.uint8)).save(frames / f"frame_{i}.png")
+    (frames / "frame_9.png").write_bytes(b"not a png")  # in the clips of frame 9 only, none of them the first
+    path = tmp_path / "recipe.yaml"
+    data = f"{{dataset: {{name: frames, args: {{path: {frames}, intrinsics: [141, 141, 63.5, 31.5]}}}}}}"
+    path.write_text(f"extends: {REPO / 'recipes/synthetic/tiny.yaml'}\ndata: {data}\n"
+                    "stages:\n  - {name: residual_flow, flow_teacher: {name: opencv_dis}}\n")
+    assert main(["recipe", "check", str(path)]) == 0  # the first clips read
+    capsys.readouterr()
+    assert main(["recipe", "check", "--all-data", str(path)]) == 2
+    out, err = capsys.readouterr()
+    problems = [line for line in err.splitlines() if line.startswith("data.")]
+    # frames [-2, 0, 2]: of the anchors 2..9, 7 and 9 read frame 9; [-1, 0]: anchors 9 and 10; [-5, ..., 0]: 9, 10
+    # and 11; the frames dataset's validation split is the same folder
+    assert f"error: {path}: 14 clip(s) cannot be used:\n" in err and len(problems) == 14
+    assert all(p.endswith(f"cannot decode image (corrupt or not an image): {frames / 'frame_9.png'}") for p in problems)
+    assert [p.split(": ", 1)[0] for p in problems[:2]] == ["data.train_split 'train', frames [-2, 0, 2], clip 5",
+                                                            "data.train_split 'train', frames [-2, 0, 2], clip 7"]
+    assert f"{path}: data.train_split 'train', frames [-1, 0]: 11 clips read, 2 with a problem" in out

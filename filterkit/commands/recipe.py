@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from filterkit.errors import FilterkitError, RecipeError
+from filterkit.errors import DataError, FilterkitError, RecipeError
 from filterkit.recipe import dump_recipe, load_recipe
 
 
@@ -17,16 +17,19 @@ def summarize(recipe) -> str:
             f"dataset {recipe.data.dataset.name}; {len(recipe.stages)} stage(s): {stages}")
 
 
-def check(path: str | Path, data: bool = True) -> int:
+def check(path: str | Path, data: bool = True, all_data: bool = False) -> int:
     """Validates a recipe, builds its filter (a plugin that cannot be built with the recipe's arguments is an error
     too), runs the checks of each stage that training runs before its first step (frames and terms, trainable
     modules, BatchNorm and the batch of one process, the flow teacher built; with ``data``, also those that read
     the data: each stage's training data hold a batch of its clips, its first training and validation clips read and
     have a size the filter runs on, a teacher of ground truth finds it), builds the evaluation's flow teacher, and
-    prints a one-line summary; errors raise RecipeError or FilterkitError, exit 2."""
+    prints a one-line summary; errors raise RecipeError or FilterkitError, exit 2. With ``all_data`` it then reads
+    every clip of each split and frames the stages read (:mod:`filterkit.train.data_scan`) and exits 2 with every
+    clip that cannot be read listed."""
     from filterkit.filter.build import build_filter  # torch and the plugins: only once the recipe validates
     from filterkit.registry import build
     from filterkit.train import checkpoint
+    from filterkit.train.data_scan import read_every_clip
     from filterkit.train.distributed import Distributed
     from filterkit.train.start_checks import check_stages
     from filterkit.train.run import Run
@@ -46,7 +49,10 @@ def check(path: str | Path, data: bool = True) -> int:
         raise exc.located(path) from None
     except FilterkitError as exc:
         raise FilterkitError(f"{path}: {exc.user_message()}") from exc
-    checked = "" if data else " (the data not read: --no-data)"
+    problems = read_every_clip(recipe, model.stride, lambda line: print(f"{path}: {line}")) if all_data else []
+    if problems:
+        raise DataError("\n".join([f"{path}: {len(problems)} clip(s) cannot be used:", *problems]))
+    checked = " (every clip read)" if all_data else "" if data else " (the data not read: --no-data)"
     print(f"{path}: valid{checked}: {summarize(recipe)}")
     return 0
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 from filterkit.errors import CheckpointError, FilterkitError, RecipeError
-from filterkit.outputs import output_folder, write_text_atomic
+from filterkit.outputs import hold_folder, output_folder, write_text_atomic
 from filterkit.recipe.load import dump_recipe
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
@@ -219,10 +219,21 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
     """The loop of :func:`train` over the selected stages (its arguments and return value)."""
     ctx = run.ctx
     say = print if ctx.is_main else lambda _: None
-    model = build_model(recipe, ctx.device)
-    check_stages(run, model, indices, say)
-    if ctx.is_main:  # only once the checks passed: a recipe that cannot train leaves nothing behind
-        output_folder(run.output, "output.dir")
+    with ExitStack() as held:
+        existed = ctx.is_main and run.output.is_dir()
+        if existed:  # before the checks, which a run writing into the folder need not wait for
+            held.enter_context(hold_folder(run.output))
+        model = build_model(recipe, ctx.device)
+        check_stages(run, model, indices, say)
+        if ctx.is_main and not existed:  # only once the checks passed: a recipe that cannot train leaves nothing
+            held.enter_context(hold_folder(output_folder(run.output, "output.dir")))
+        return _train_checked_stages(run, model, recipe, indices, resume, init, say)
+
+
+def _train_checked_stages(run: Run, model: nn.Module, recipe: Any, indices: list[int], resume: bool,
+                          init: str | Path | None, say) -> dict[str, Any]:
+    """:func:`_train_stages` once the stages are checked and the output folder is held."""
+    ctx = run.ctx
     summaries: dict[str, Any] = {}
     in_memory: int | None = None
     payloads = _checked_starts(run, indices, resume, init, say)

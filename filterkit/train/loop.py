@@ -99,7 +99,8 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     if resume_from is not None:
         start = restore_stage(model, optimizer, scheduler, resume_from, run, index)
         tally = Tally.of(resume_from)
-        write(f"resuming stage {index + 1} {spec.name!r} at step {start} from {resume_from['path']}")
+        if start < spec.steps:  # else trained to its end: the engine said it validates it
+            write(f"resuming stage {index + 1} {spec.name!r} at step {start} from {resume_from['path']}")
     else:
         seed_stage(recipe.seed, index, ctx.rank, tally.attempt)
 
@@ -202,13 +203,19 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
     return {"wall_s": wall, "total_wall_s": stage.tally.wall_s + wall, "skipped": skipped, "loss": last}
 
 
-def _validate(run: Run, objective: StageObjective, spec, write) -> dict[str, float]:
+def _validate(run: Run, index: int, objective: StageObjective, spec, write) -> dict[str, float]:
     try:
         data = run.dataset(run.recipe.data.val_split, spec.frames, augment=False)
     except DataError as exc:
         write(f"no validation: {exc}")
         return {}
-    return validate_stage(objective, data, spec.batch_size, run.ctx.device)
+    try:
+        return validate_stage(objective, data, spec.batch_size, run.ctx.device)
+    except FilterkitError as exc:
+        exc.add_note(f"in the validation at the end of stage {index + 1} {spec.name!r}, whose final.pt is written: "
+                     "with the file fixed or removed, --resume validates it and goes on (`filterkit recipe check "
+                     "--all-data` reads every clip of every split the stages read)")
+        raise
 
 
 def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None = None, spent: Tally = Tally()
@@ -253,7 +260,7 @@ def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None =
                    "checkpoint": str(folder / ckpt.FINAL_NAME),
                    "validation": {}, "machine": environment()}
         if ctx.is_main:
-            summary["validation"] = _validate(run, stage.objective, spec, write)
+            summary["validation"] = _validate(run, index, stage.objective, spec, write)
             write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2))
             write(_summary_line(summary, spec))
     finally:

@@ -10,9 +10,12 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
 import torch
 
+from filterkit.errors import FilterkitError
 from filterkit.recipe.load import load_recipe
+from filterkit.train import engine
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -144,3 +147,54 @@ def test_a_run_killed_between_final_and_summary_writes_them_when_resumed(tiny_re
     last = json.loads((killed / "metrics.jsonl").read_text().splitlines()[-1])
     assert last["step"] == 2 and summary["loss"]["loss"] == last["loss"]  # the last line the stage logged
     assert sorted(p.name for p in (killed / stage).iterdir()) == ["final.pt", "summary.json"]
+
+
+def test_a_second_run_into_a_folder_that_a_run_is_writing_is_refused_and_a_killed_writer_holds_nothing(
+        tiny_recipe, tmp_path):
+    recipe_path = tiny_recipe(steps=1)
+    out = tmp_path / "out"
+    out.mkdir()
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from pathlib import Path; "
+                               "from filterkit.outputs import hold_folder; lock = hold_folder(Path(sys.argv[1])); "
+                               "print('held', flush=True); time.sleep(600)", str(out)],
+                              env={**os.environ, "PYTHONPATH": REPO}, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline() == "held\n"
+        with pytest.raises(FilterkitError) as refused:
+            engine.train(load_recipe(recipe_path), recipe_path)
+        assert str(refused.value).startswith(f"{out} is being written by another run (process {holder.pid} on ")
+        assert not (out / "recipe.yaml").exists()  # refused before anything is written
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+    assert engine.train(load_recipe(recipe_path), recipe_path)["output"] == str(out)  # the kill freed the lock
+
+
+def test_a_validation_that_fails_names_its_stage_and_resume_validates_it_once_the_file_is_fixed(
+        tiny_recipe, tmp_path, monkeypatch, capsys):
+    from filterkit.errors import DataError
+    from filterkit.train import loop
+
+    recipe_path = tiny_recipe(steps=1)
+    real = loop.validate_stage
+
+    def broken_file(*args, **kwargs):
+        raise DataError("cannot decode image (corrupt or not an image): val/0007.png")
+
+    monkeypatch.setattr(loop, "validate_stage", broken_file)
+    with pytest.raises(DataError) as failed:
+        engine.train(load_recipe(recipe_path), recipe_path, stage=1)
+    stage = load_recipe(recipe_path).stages[0].name
+    assert failed.value.user_message() == (
+        "cannot decode image (corrupt or not an image): val/0007.png\n"
+        f"in the validation at the end of stage 1 {stage!r}, whose final.pt is written: with the file fixed or "
+        "removed, --resume validates it and goes on (`filterkit recipe check --all-data` reads every clip of every "
+        "split the stages read)")
+    folder = tmp_path / "out" / stage
+    assert sorted(p.name for p in folder.iterdir()) == ["final.pt"]
+    monkeypatch.setattr(loop, "validate_stage", real)
+    capsys.readouterr()
+    engine.train(load_recipe(recipe_path), recipe_path, stage=1, resume=True)
+    out = capsys.readouterr().out
+    assert "finished in an earlier run that stopped before its summary; validating it" in out
+    assert "resuming stage" not in out and (folder / "summary.json").exists()
