@@ -69,7 +69,8 @@ def open_frames(path: Path, intrinsics: tuple[float, float, float, float] | None
         raise DataError(f"no intrinsics for {path}: the filter warps with depth and ego-motion (or point clouds "
                         f"were asked for); pass --intrinsics fx,fy,cx,cy or put a camera.json at "
                         f"{camera_json_places(path)}")
-    frames = FramesDataset(FramesArgs(path=path, intrinsics=intrinsics), split="infer", offsets=(0,))
+    frames = FramesDataset(FramesArgs(path=path, intrinsics=intrinsics), split="infer", offsets=(0,),
+                           intrinsics_from="--intrinsics")
     if size is None:
         height, width = frames[0].images.shape[-2:]
         if min(height, width) < stride:
@@ -166,6 +167,10 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
         raise CheckpointError(f"{checkpoint}: its filter has no depth decoder, so there is no depth to lift into the "
                               "point clouds asked for")
     frames = open_frames(Path(input), intrinsics, size, model.stride, needs_intrinsics(model) or point_clouds)
+    trained = getattr(recipe.data.dataset.args, "size", None)  # the datasets' frame size, where they resize
+    if size is None and trained is not None and tuple(trained) != tuple(frames.args.size):
+        print(f"infer: the frames run at their size as stored, {frames.args.size[0]}x{frames.args.size[1]}; the filter "
+              f"trained at {trained[0]}x{trained[1]} (--size {trained[0]}x{trained[1]} runs them at that size)")
     if frames.video is not None and frames.video.num_frames < frames.video.reported_frames:
         print(f"infer: {input} holds {frames.video.num_frames} frames that decode, its container reports "
               f"{frames.video.reported_frames}; all {frames.video.num_frames} are filtered")

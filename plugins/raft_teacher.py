@@ -51,8 +51,14 @@ class RAFTFlow(FlowTeacher):
                                   f"download {args.model}'s weights once from {published.url} and give their path")
         self.net = build(weights=None)
         try:
-            self.net.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
-        except (RuntimeError, ValueError, TypeError, AttributeError, OSError, EOFError, pickle.UnpicklingError) as exc:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except (RuntimeError, ValueError, OSError, EOFError, pickle.UnpicklingError):
+            raise CheckpointError(f"flow_teacher.args.weights: {str(path)!r} is not a {args.model} state dict: it "
+                                  f"cannot be read as a torch file of tensors ({path.stat().st_size} bytes: cut "
+                                  f"short or of another kind); download it again from {published.url}") from None
+        try:
+            self.net.load_state_dict(state)
+        except (RuntimeError, TypeError, AttributeError) as exc:
             raise CheckpointError(f"flow_teacher.args.weights: {str(path)!r} is not a {args.model} state dict: "
                                   f"{exc}") from exc
         self.net.requires_grad_(False)

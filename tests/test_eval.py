@@ -20,6 +20,7 @@ from filterkit.arguments import add_eval_arguments
 from filterkit.data.sample import collate_clips
 from filterkit.errors import DataError, FilterkitError, RecipeError
 from filterkit.eval import SUMMARY_COLUMNS, evaluate, model_names
+from filterkit.eval.run import _file_part
 from filterkit.eval.report import add_shared_class_tc, shared_class_tc, shared_classes
 from filterkit.eval.flows import SequenceFlows, moving_pixels, tc_teacher
 from filterkit.eval.meters import ModelMeters
@@ -267,7 +268,14 @@ def test_model_names_from_run_folders(tmp_path):
     paths = [tmp_path / "mcds_vss" / "temporal" / "final.pt", tmp_path / "per_frame" / "geometry" / "final.pt",
              tmp_path / "step_0000100.pt"]
     assert model_names(paths) == ["mcds_vss", "per_frame", "step_0000100"]
-    assert model_names([paths[0], paths[0]]) == ["mcds_vss (1)", "mcds_vss (2)"]
+    assert model_names([paths[0], paths[0]]) == ["mcds_vss-temporal (1)", "mcds_vss-temporal (2)"]
+    stage_1 = tmp_path / "mcds_vss" / "geometry" / "final.pt"  # two stages of one run
+    assert model_names([paths[0], stage_1, paths[2]]) == ["mcds_vss-temporal", "mcds_vss-geometry", "step_0000100"]
+
+
+def test_panel_files_are_named_with_what_a_file_name_holds(tmp_path):
+    assert [_file_part(n) for n in ("MCDS-VSS", "mcds_vss-temporal (1)", "run/of 2", "()")] == [
+        "MCDS-VSS", "mcds_vss-temporal_1", "run_of_2", "model"]
 
 
 def test_command_line(evaluated, tmp_path, capsys):

@@ -90,6 +90,20 @@ def test_infer_reads_a_video_file_and_resizes(workspace, tmp_path):
     assert sorted(p.name for p in (out / "seg").iterdir()) == ["000000.png", "000001.png", "000002.png"]
 
 
+def test_frames_of_another_size_than_the_filter_trained_at_are_run_as_stored_with_a_note(workspace, tmp_path,
+                                                                                          capsys):
+    large = tmp_path / "large"
+    large.mkdir()
+    for i, image in enumerate(workspace["images"]):
+        rgb = (image.permute(1, 2, 0) * 255).round().byte().numpy()
+        Image.fromarray(cv2.resize(rgb, (2 * W, 2 * H))).save(large / f"f_{i}.png")
+    assert infer(workspace["per_frame"], large, tmp_path / "a", progress=False)["size"] == [2 * H, 2 * W]
+    assert (f"infer: the frames run at their size as stored, {2 * H}x{2 * W}; the filter trained at {H}x{W} (--size "
+            f"{H}x{W} runs them at that size)") in capsys.readouterr().out
+    assert infer(workspace["per_frame"], large, tmp_path / "b", size=(H, W), progress=False)["size"] == [H, W]
+    assert "infer: the frames run" not in capsys.readouterr().out
+
+
 def test_a_video_shorter_than_its_container_reports_is_filtered_to_its_end(workspace, tmp_path, monkeypatch, capsys):
     video_path = tmp_path / "drive.avi"
     writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
@@ -137,6 +151,10 @@ def test_missing_intrinsics_is_a_clear_error_only_when_needed(workspace, tmp_pat
     with pytest.raises(DataError, match=r"fx, fy > 0 .*: --intrinsics"):
         infer(workspace["filter"], workspace["frames"], tmp_path / "d", progress=False,
               intrinsics=(-60.0, 60.0, 31.5, 15.5))
+    with pytest.raises(DataError, match=r"the principal point \(1096.9, 513.1\) .* more than a frame away .*: "
+                                        r"--intrinsics$"):  # the flag given, not a recipe field
+        infer(workspace["filter"], workspace["frames"], tmp_path / "d", progress=False,
+              intrinsics=(2262.5, 2265.3, 1096.9, 513.1))
 
 
 @pytest.mark.filterwarnings("ignore:.*no stage up to:UserWarning")  # the tiny checkpoints are of stage 1

@@ -39,7 +39,7 @@ def check(path: str | Path, data: bool = True, all_data: bool = False) -> int:
         model = build_filter(recipe.model)
         text = dump_recipe(recipe)
         run = Run(recipe, text, checkpoint.recipe_hash(text), Path(recipe.output.dir), Distributed())
-        check_stages(run, model, list(range(len(recipe.stages))), lambda line: print(f"{path}: {line}"), data)
+        check_stages(run, model, list(range(len(recipe.stages))), data)
         if recipe.eval.flow_teacher is not None:
             try:
                 build("flow_teachers", recipe.eval.flow_teacher.name, recipe.eval.flow_teacher.args)

@@ -208,8 +208,21 @@ class CityscapesSequences(RecordedClips):
                     snippets.add(Snippet(match["city"], int(match["seq"]), int(match["frame"])))
         if not snippets:
             looked = " and ".join(path_text(self._folder(kind) / "*" / pattern) for kind, pattern in kinds.items())
-            raise DataError(f"no Cityscapes snippets of split {self.split!r}: nothing matches {looked}")
+            raise DataError(f"no Cityscapes snippets of split {self.split!r}: nothing matches {looked}"
+                            f"{self._root_hint(['leftImg8bit_sequence', *kinds])}")
         return sorted(snippets, key=lambda s: (s.city, s.seq, s.annotated))
+
+    def _root_hint(self, kinds: list[str]) -> str:
+        """Why nothing was found, where the root is not the folder of the unzipped packages."""
+        root = self.args.root
+        if not root.is_dir():
+            return f" (data.dataset.args.root: no folder at {path_text(root)})"
+        missing = [kind for kind in kinds if not (root / kind).is_dir()]
+        if missing:
+            return (f" (data.dataset.args.root {root} holds no {', '.join(f'{k}/' for k in missing)}: the root is the "
+                    "folder the packages leftImg8bit_sequence_trainvaltest, camera_trainvaltest and "
+                    "gtFine_trainvaltest are unzipped into, which holds their folders side by side)")
+        return ""
 
     def _anchors(self, snippet: Snippet) -> list[int]:
         frames = snippet.frames

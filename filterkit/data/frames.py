@@ -150,6 +150,7 @@ class FramesDataset(RecordedClips):
         offsets: frame offsets of a clip relative to its anchor, e.g. ``(0,)`` or ``(-1, 0, 1)``.
         seed: seed of the augmentation (see :meth:`set_epoch`).
         augment: apply ``args.augmentation`` (training) or only the hood crop and resize.
+        intrinsics_from: where ``args.intrinsics`` came from, for messages (``filterkit infer``: its flag).
 
     Raises:
         DataError: the frames, the intrinsics or the labels folder cannot be found or read, or the video is
@@ -159,9 +160,10 @@ class FramesDataset(RecordedClips):
     Args = FramesArgs
 
     def __init__(self, args: FramesArgs, *, split: str, offsets: Sequence[int], seed: int = 0,
-                 augment: bool = False):
+                 augment: bool = False, intrinsics_from: str = "the frames dataset's `intrinsics` "
+                                                               "(data.dataset.args.intrinsics)"):
         super().__init__(split=split, offsets=offsets, seed=seed, augment=augment)
-        self.args = args
+        self.args, self.intrinsics_from = args, intrinsics_from
         self.video = VideoFile(args.path) if args.path.is_file() else None
         self.frame_paths = [] if self.video else self._find_frames()
         self.stored_size = self.video.size if self.video else _one_size(self.frame_paths)  # (H, W) or None
@@ -226,7 +228,7 @@ class FramesDataset(RecordedClips):
         """The intrinsics of the stored frames, their principal point checked against the frames' size."""
         args = self.args
         if args.intrinsics is not None:
-            source = "the frames dataset's `intrinsics` (data.dataset.args.intrinsics)"
+            source = self.intrinsics_from
             K = check_intrinsics(intrinsics_matrix(*args.intrinsics), source)
         elif args.kitti_calib is not None:
             source, K = args.kitti_calib, read_kitti_intrinsics(args.kitti_calib, args.kitti_camera)

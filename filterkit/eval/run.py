@@ -10,6 +10,7 @@ ablations, MCDS-VSS) are compared on exactly the same sequences, flows and refer
 from __future__ import annotations
 
 import argparse
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -43,9 +44,20 @@ LAYOUT_PRIOR_FRAMES = 64
 
 
 def model_names(checkpoints: list[Path]) -> list[str]:
-    """A short unique name per checkpoint: the run folder of ``<run>/<stage>/final.pt``, else the file's stem."""
-    names = [p.parent.parent.name if p.name == "final.pt" and p.parent.parent.name else p.stem for p in checkpoints]
+    """A short unique name per checkpoint: the run folder of ``<run>/<stage>/final.pt``, else the file's stem; where
+    two stages of one run are compared, ``<run>-<stage>``; where still two agree, numbered."""
+    def run(p: Path) -> str:
+        return p.parent.parent.name if p.name == "final.pt" and p.parent.parent.name else p.stem
+
+    names = [run(p) for p in checkpoints]
+    names = [f"{n}-{p.parent.name}" if names.count(n) > 1 and p.name == "final.pt" else n
+             for n, p in zip(names, checkpoints)]
     return [f"{n} ({i + 1})" if names.count(n) > 1 else n for i, n in enumerate(names)]
+
+
+def _file_part(name: str) -> str:
+    """``name`` as part of a file name: letters, digits, ``.``, ``-`` and ``_``; anything else ``_``."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_") or "model"
 
 
 def training_layout_prior(recipe: BaseModel, frames: int = LAYOUT_PRIOR_FRAMES) -> torch.Tensor | None:
@@ -64,15 +76,16 @@ def _write_panels(out: Path, name: str, panels: dict[str, PanelFrame]) -> None:
     """The stage panel of every model, and each filter beside the first per-frame (memoryless) model."""
     folder = out / "panels"
     folder.mkdir(parents=True, exist_ok=True)
+    name = _file_part(name)
     for label, p in panels.items():
-        write_png_atomic(folder / f"{name}_{label}_stages.png",
+        write_png_atomic(folder / f"{name}_{_file_part(label)}_stages.png",
                          stage_panel(p.image, p.seg_ego, p.seg_object, p.labels, p.update_gate))
     per_frame = next((label for label, p in panels.items() if p.memoryless), None)
     for label, p in panels.items():
         if per_frame is not None and label != per_frame:
             panel = comparison_panel(p.image, panels[per_frame].labels, p.labels, p.depth, p.residual_flow,
                                      p.update_gate, filter_name=label)
-            write_png_atomic(folder / f"{name}_{label}_vs_{per_frame}.png", panel)
+            write_png_atomic(folder / f"{name}_{_file_part(label)}_vs_{_file_part(per_frame)}.png", panel)
 
 
 def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: str | None = None,

@@ -301,7 +301,8 @@ def recipe_model(registry: Registry | None = None, named: frozenset[tuple[str, s
         __base__=Strict,
         dataset=(c["datasets"], ...),
         train_split=(str, "train"),
-        val_split=(str, "val"),
+        val_split=(str | None, Field("val", description="the split each stage is validated on at its end; None: "
+                                                        "no validation")),
         num_workers=(int, Field(0, ge=0)),
     )
     stage = create_model("Stage", __base__=StageSpec, flow_teacher=(c["flow_teachers"] | None, None))

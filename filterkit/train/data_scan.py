@@ -37,19 +37,17 @@ class _Problems(Dataset):
 def read_every_clip(recipe, stride: int, write: Callable[[str], None]) -> list[str]:
     """Reads every clip of the training and validation splits with the frames of each stage (each pair of split and
     frames once, in the recipe's ``data.num_workers`` processes) and returns the problems found, each with its
-    split, frames and clip; ``write`` gets a line per pair read. A validation split that cannot be built is passed
-    over, as training passes over it (the start checks say so)."""
+    split, frames and clip; ``write`` gets a line per pair read."""
     data, problems, seen = recipe.data, [], set()
     for spec in recipe.stages:
         for field, split in (("train_split", data.train_split), ("val_split", data.val_split)):
-            if (split, tuple(spec.frames)) in seen:
+            if split is None or (split, tuple(spec.frames)) in seen:
                 continue
             seen.add((split, tuple(spec.frames)))
             try:
                 dataset = build_dataset(data, split, spec.frames, recipe.seed, augment=False)
             except DataError as exc:
-                if field == "train_split":
-                    problems.append(f"data.{field} {split!r}, frames {spec.frames}: {exc.user_message()}")
+                problems.append(f"data.{field} {split!r}, frames {spec.frames}: {exc.user_message()}")
                 continue
             loader = DataLoader(_Problems(dataset, stride), batch_size=None, num_workers=data.num_workers)
             found = [(i, p) for i, p in enumerate(tqdm(loader, desc=f"{split} {spec.frames}", leave=False)) if p]

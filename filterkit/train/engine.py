@@ -32,7 +32,7 @@ from filterkit.train import distributed as dist
 from filterkit.train.lock_in import NotLockedIn
 from filterkit.train.loop import run_stage
 from filterkit.train.recipe_changes import check_recipe_changes
-from filterkit.train.run import Run, Tally
+from filterkit.train.run import Run, Tally, check_steps_left
 from filterkit.train.stages import select_stages
 from filterkit.train.start_checks import check_stages
 
@@ -125,6 +125,7 @@ def _checked_starts(run: Run, indices: list[int], resume: bool, init: str | Path
             check_recipe_changes(ckpt.read_checkpoint(previous)["recipe"], run.recipe_yaml, names, first - 1, True,
                                  str(previous))
         if payload is not None:
+            check_steps_left(run, index, payload)
             changes = check_recipe_changes(payload["recipe"], run.recipe_yaml, names, index, payload["complete"],
                                            payload["path"])
             if changes:
@@ -224,7 +225,7 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
         if existed:  # before the checks, which a run writing into the folder need not wait for
             held.enter_context(hold_folder(run.output))
         model = build_model(recipe, ctx.device)
-        check_stages(run, model, indices, say)
+        check_stages(run, model, indices)
         if ctx.is_main and not existed:  # only once the checks passed: a recipe that cannot train leaves nothing
             held.enter_context(hold_folder(output_folder(run.output, "output.dir")))
         return _train_checked_stages(run, model, recipe, indices, resume, init, say)

@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from filterkit.data.sample import Clip
 from filterkit.environment import environment
-from filterkit.errors import DataError, FilterkitError
+from filterkit.errors import FilterkitError
 from filterkit.outputs import write_text_atomic
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
@@ -203,13 +203,11 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
     return {"wall_s": wall, "total_wall_s": stage.tally.wall_s + wall, "skipped": skipped, "loss": last}
 
 
-def _validate(run: Run, index: int, objective: StageObjective, spec, write) -> dict[str, float]:
-    try:
-        data = run.dataset(run.recipe.data.val_split, spec.frames, augment=False)
-    except DataError as exc:
-        write(f"no validation: {exc}")
+def _validate(run: Run, index: int, objective: StageObjective, spec) -> dict[str, float]:
+    if run.recipe.data.val_split is None:
         return {}
     try:
+        data = run.dataset(run.recipe.data.val_split, spec.frames, augment=False)
         return validate_stage(objective, data, spec.batch_size, run.ctx.device)
     except FilterkitError as exc:
         exc.add_note(f"in the validation at the end of stage {index + 1} {spec.name!r}, whose final.pt is written: "
@@ -257,10 +255,12 @@ def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None =
                    "wall_s": stats["total_wall_s"], "run_wall_s": wall,
                    "samples_per_s": steps * spec.batch_size / wall if wall > 0 else float("nan"),
                    "skipped": stats["skipped"], "attempts": stage.tally.attempt + 1, "loss": stats["loss"],
-                   "checkpoint": str(folder / ckpt.FINAL_NAME),
-                   "validation": {}, "machine": environment()}
+                   "checkpoint": str(folder / ckpt.FINAL_NAME), "validation": {},
+                   "processes": {"world_size": ctx.world_size,
+                                 "backend": torch.distributed.get_backend() if ctx.active else None},
+                   "machine": environment()}
         if ctx.is_main:
-            summary["validation"] = _validate(run, index, stage.objective, spec, write)
+            summary["validation"] = _validate(run, index, stage.objective, spec)
             write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2))
             write(_summary_line(summary, spec))
     finally:

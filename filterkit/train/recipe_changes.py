@@ -1,8 +1,8 @@
 """What a resumed run may change of the recipe its checkpoints were trained with.
 
 A checkpoint stores the resolved recipe that wrote it. Resuming compares it with the recipe as it is now, field by
-field: where the output goes, the device, the DataLoader's workers, the evaluation and a stage's ``goal`` do not touch
-the weights, and a stage not yet finished may change its own fields (a lower learning rate for its remaining steps,
+field: where the output goes, the device, the DataLoader's workers, the validation split, the evaluation and a stage's
+``goal`` do not touch the weights, and a stage not yet finished may change its own fields (a lower learning rate for its remaining steps,
 more steps) but what its optimiser's state is made of (``trainable``, ``optimizer.name``). Every other change, the
 seed, the model, the data, the stages that have trained and their order, would make the weights those of another
 recipe, so it is refused, each changed field at its line. A path is a value like any other: a dataset or weights file
@@ -21,7 +21,7 @@ from filterkit.errors import RecipeError, RecipeIssue
 from filterkit.recipe.load import dump_recipe, validate_recipe
 
 #: Fields of a recipe that leave the trained weights as they are.
-FREE_FIELDS = ("output", "device", "eval", "data.num_workers")
+FREE_FIELDS = ("output", "device", "eval", "data.num_workers", "data.val_split")
 #: Fields of a stage that say what it is for, not what it trains.
 FREE_STAGE_FIELDS = ("goal",)
 #: Fields of the stage being resumed that its optimiser's state depends on.

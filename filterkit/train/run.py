@@ -118,23 +118,29 @@ def save_stage(run: Run, model: nn.Module, index: int, step: int, tally: Tally, 
     ckpt.prune_step_checkpoints(folder, 0 if complete else KEEP_STEP_CHECKPOINTS)
 
 
+def check_steps_left(run: Run, index: int, payload: dict) -> None:
+    """That the recipe gives stage ``index`` at least the steps its checkpoint ``payload`` has trained.
+
+    Raises:
+        RecipeError: it gives fewer.
+    """
+    steps = run.recipe.stages[index].steps  # the stage the checkpoint's folder holds, wherever the recipe puts it now
+    if int(payload["step"]) > steps:
+        raise RecipeError([RecipeIssue(None, None, f"stages.{index}.steps",
+                                       f"is {steps}, but {payload['path']} is at step {payload['step']}: give at least "
+                                       f"{payload['step']} steps to resume it, or train the stage in a new output")])
+
+
 def restore_stage(model: nn.Module, optimizer, scheduler, payload: dict, run: Run, index: int) -> int:
     """Loads a step checkpoint of stage ``index`` (of the recipe as it is now) into the model, optimiser and
     scheduler; returns its step.
 
     The optimiser's state (Adam's moments) and the schedule's position come from the checkpoint; its
     hyper-parameters (learning rate, weight decay, betas) and the schedule's base rate from the recipe as it is now,
-    which for the recipe that wrote the checkpoint are the same.
-
-    Raises:
-        RecipeError: the recipe now gives the stage fewer steps than the checkpoint has trained.
+    which for the recipe that wrote the checkpoint are the same. The recipe's steps are checked against it before
+    (:func:`check_steps_left`).
     """
     ckpt.check_compatible(model, payload)
-    steps = run.recipe.stages[index].steps  # the stage the checkpoint's folder holds, wherever the recipe puts it now
-    if int(payload["step"]) > steps:
-        raise RecipeError([RecipeIssue(None, None, f"stages.{index}.steps",
-                                       f"is {steps}, but {payload['path']} is at step {payload['step']}: give at least "
-                                       f"{payload['step']} steps to resume it, or train the stage in a new output")])
     model.load_state_dict(payload["model"])
     recipe_groups = [{k: v for k, v in group.items() if k != "params"} for group in optimizer.param_groups]
     base_lrs = list(scheduler.base_lrs)

@@ -9,7 +9,7 @@ same.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import torch
 from torch import nn
@@ -61,23 +61,19 @@ def named_stage_data(run: Run, index: int) -> Iterator[None]:
                         f"{spec.batch_size}) on data.train_split {run.recipe.data.train_split!r}: {exc}") from exc
 
 
-def _check_validation_data(run: Run, model: nn.Module, index: int, write: Callable[[str], None]) -> None:
-    """Reads the first validation clip of a stage, so that a broken file there fails before training, not after the
-    stage. A split that cannot be built is no error: the stage trains without validation (:func:`_validate`), and
-    ``write`` says so now, before the training."""
+def _check_validation_data(run: Run, model: nn.Module, index: int) -> None:
+    """Builds a stage's validation data and reads its first clip, so that a misspelt split or a broken file there
+    fails before training, not after the stage (``data.val_split: null`` trains without validation)."""
     spec, data = run.recipe.stages[index], run.recipe.data
-    try:
-        dataset = build_dataset(data, data.val_split, spec.frames, run.recipe.seed, augment=False)
-    except DataError as exc:
-        write(f"stage {index + 1} {spec.name!r} will train without validation: data.val_split {data.val_split!r} "
-              f"cannot be built ({exc})")
+    if data.val_split is None:
         return
     try:
+        dataset = build_dataset(data, data.val_split, spec.frames, run.recipe.seed, augment=False)
         if len(dataset):
             check_frame_size(dataset[0], model.stride)
     except DataError as exc:
         raise DataError(f"stage {index + 1} {spec.name!r}: its validation data (data.val_split {data.val_split!r}, "
-                        f"frames {spec.frames}): {exc}") from exc
+                        f"frames {spec.frames}): {exc}; data.val_split: null trains without validation") from exc
 
 
 def _check_training_data(run: Run, model: nn.Module, index: int) -> Clip:
@@ -103,20 +99,18 @@ def _check_teacher_data(run: Run, index: int, first: Clip) -> None:
         raise RecipeError([RecipeIssue(None, None, f"stages.{index}.flow_teacher", missing)])
 
 
-def check_stages(run: Run, model: nn.Module, indices: list[int], write: Callable[[str], None], data: bool = True
-                 ) -> None:
+def check_stages(run: Run, model: nn.Module, indices: list[int], data: bool = True) -> None:
     """The checks of every stage of a run before the first trains, so that a later stage's mistake is not found
     hours into the run (each stage freezes the model again when it starts): those that need no data (the flow
     teacher built), and with ``data`` that the training data hold a batch of the stage's clips, that the first
     training and validation clips read and their height and width are multiples of the filter's stride, and that a
-    flow teacher which reads the clips' ground truth finds it in the first training clip. ``write`` names the
-    stages that will train without validation.
+    flow teacher which reads the clips' ground truth finds it in the first training clip.
 
     Raises:
         RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit, or its flow teacher
             needs ground truth the data do not have.
-        DataError: a stage's training data are too short for its clips or batch, or its first training or
-            validation clip cannot be read or is of a size the filter cannot run on.
+        DataError: a stage's training data are too short for its clips or batch, its validation split cannot be
+            built, or its first training or validation clip cannot be read or is of a size the filter cannot run on.
     """
     for index in indices:
         fit_stage_to_run(run, model, index)
@@ -124,5 +118,5 @@ def check_stages(run: Run, model: nn.Module, indices: list[int], write: Callable
             stage_teacher(run.recipe.stages[index], torch.device("cpu"), f"stages.{index}")
             continue
         first = _check_training_data(run, model, index)
-        _check_validation_data(run, model, index, write)
+        _check_validation_data(run, model, index)
         _check_teacher_data(run, index, first)

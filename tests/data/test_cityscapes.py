@@ -240,3 +240,14 @@ def test_corrupt_png_names_the_path(tmp_path):
 def test_empty_split_names_what_was_looked_for(tree):
     with pytest.raises(DataError, match="no Cityscapes snippets of split 'val'.*camera/val"):
         dataset(tree, (0,), split="val")
+
+
+def test_a_root_that_is_not_the_unzipped_packages_folder_says_so(tree, tmp_path):
+    with pytest.raises(DataError, match=rf"camera/val/\*/\*_camera.json and .*\*_gtFine_label\*Ids.png$"):
+        dataset(tree, (0,), split="val")  # the right root, a split not there: nothing more to say
+    with pytest.raises(DataError, match=rf"\(data.dataset.args.root: no folder at {tmp_path / 'nowhere'}\)$"):
+        dataset(tmp_path / "nowhere", (0,))
+    with pytest.raises(DataError, match=rf"\(data.dataset.args.root {tree / 'leftImg8bit_sequence'} holds no "
+                                        r"leftImg8bit_sequence/, camera/, gtFine/: the root is the folder the "
+                                        "packages leftImg8bit_sequence_trainvaltest"):
+        dataset(tree / "leftImg8bit_sequence", (0,))  # a level too deep

@@ -130,7 +130,11 @@ def test_raft_loads_a_local_file_and_stays_frozen(tmp_path):
     flow = teacher(torch.rand(1, 3, 130, 126), torch.rand(1, 3, 130, 126))  # padded to a multiple of 8 inside
     assert flow.shape == (1, 2, 130, 126) and torch.isfinite(flow).all()
     torch.save([1, 2], tmp_path / "list.pth")
-    for content in (b"not a state dict", b"", (tmp_path / "list.pth").read_bytes()):  # garbage, empty, no dict
+    for content in (b"not a state dict", b""):  # garbage, empty
         (tmp_path / "bad.pth").write_bytes(content)
-        with pytest.raises(CheckpointError, match="is not a raft_small state dict"):
+        with pytest.raises(CheckpointError, match=r"is not a raft_small state dict: it cannot be read as a torch file "
+                                                  rf"of tensors \({len(content)} bytes: cut short or of another kind\); "
+                                                  r"download it again from https://"):
             build("flow_teachers", "raft", {"model": "raft_small", "weights": tmp_path / "bad.pth"})
+    with pytest.raises(CheckpointError, match="is not a raft_small state dict: .*state_dict"):  # a list, no dict
+        build("flow_teachers", "raft", {"model": "raft_small", "weights": tmp_path / "list.pth"})

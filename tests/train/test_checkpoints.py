@@ -16,7 +16,7 @@ import torch
 from filterkit.errors import CheckpointError, RecipeError
 from filterkit.recipe.schema import StageSpec
 from filterkit.train import checkpoint as ckpt
-from filterkit.train.run import restore_stage
+from filterkit.train.run import check_steps_left, restore_stage
 from filterkit.train.stages import build_optimizer, build_scheduler
 
 
@@ -189,4 +189,5 @@ def test_a_resumed_stage_keeps_adams_moments_and_takes_the_recipes_rates(two_mod
     two_steps = changed.model_copy(update={"steps": 2})  # the recipe now ends the stage before the checkpoint
     shorter = SimpleNamespace(recipe_hash="cd" * 32, recipe=SimpleNamespace(stages=[two_steps]))
     with pytest.raises(RecipeError, match=r"stages.0.steps: is 2, but step_3.pt is at step 3: give at least 3 steps"):
-        restore_stage(model, resumed, build_scheduler(resumed, changed), saved, shorter, 0)
+        check_steps_left(shorter, 0, saved)
+    check_steps_left(run, 0, saved)

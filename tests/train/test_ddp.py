@@ -3,6 +3,7 @@ with the same global batch."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -73,6 +74,9 @@ def test_two_gloo_processes_match_one(tiny_recipe, tmp_path):
         torch.testing.assert_close(two[key], value, rtol=1e-3, atol=1e-5)
         moved += not torch.equal(value, start[key])
     assert moved >= 4  # both modules trained (weights and biases)
+    summary = json.loads((out / name / "summary.json").read_text())
+    assert summary["processes"] == {"world_size": 2, "backend": "gloo"}
+    assert json.loads((single / name / "summary.json").read_text())["processes"] == {"world_size": 1, "backend": None}
 
 
 def build_start(recipe_path) -> dict:

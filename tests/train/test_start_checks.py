@@ -160,17 +160,20 @@ def test_a_weighted_term_that_stays_zero_is_reported_when_its_stage_ends(tiny_re
     assert "losses.photometric" not in out
 
 
-def test_a_validation_split_that_cannot_be_built_is_said_before_the_first_stage_trains(tiny_recipe, tmp_path,
-                                                                                       make_run):
+def test_a_validation_split_that_cannot_be_built_is_an_error_before_the_first_stage_trains(tiny_recipe, tmp_path,
+                                                                                           make_run, capsys):
     root = tmp_path / "scenes"
     write_dataset(root, sequences=1, frames=8, size=(64, 128), seed=0)  # training sequences only
-    path = tiny_recipe(data={"dataset": {"name": "synthetic", "args": {"root": str(root), "size": [64, 128]}}})
-    recipe = load_recipe(path)
-    seen = []
-    check_stages(make_run(recipe), build_model(recipe, torch.device("cpu")), [0], seen.append)
-    assert len(seen) == 1
-    assert re.match(rf"stage 1 '{recipe.stages[0].name}' will train without validation: data.val_split 'val' cannot "
-                    r"be built \(.+\)$", seen[0])
+    data = {"dataset": {"name": "synthetic", "args": {"root": str(root), "size": [64, 128]}}}
+    recipe = load_recipe(tiny_recipe(data=data))
+    with pytest.raises(DataError) as refused:
+        check_stages(make_run(recipe), build_model(recipe, torch.device("cpu")), [0])
+    assert re.match(rf"stage 1 '{recipe.stages[0].name}': its validation data \(data.val_split 'val', frames "
+                    r"\[.+\]\): .+; data.val_split: null trains without validation$", str(refused.value))
+    path = tiny_recipe(data={**data, "val_split": None}, steps=1)
+    stage = load_recipe(path).stages[0].name
+    train(load_recipe(path), path, stage=1)
+    assert json.loads((tmp_path / "out" / stage / "summary.json").read_text())["validation"] == {}
 
 
 def _video_folder(root, frames, size=(64, 128)):
