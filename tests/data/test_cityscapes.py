@@ -243,7 +243,7 @@ def test_empty_split_names_what_was_looked_for(tree):
 
 
 def test_a_root_that_is_not_the_unzipped_packages_folder_says_so(tree, tmp_path):
-    with pytest.raises(DataError, match=rf"camera/val/\*/\*_camera.json and .*\*_gtFine_label\*Ids.png$"):
+    with pytest.raises(DataError, match=r"camera/val/\*/\*_camera.json and .*\*_gtFine_label\*Ids.png$"):
         dataset(tree, (0,), split="val")  # the right root, a split not there: nothing more to say
     with pytest.raises(DataError, match=rf"\(data.dataset.args.root: no folder at {tmp_path / 'nowhere'}\)$"):
         dataset(tmp_path / "nowhere", (0,))

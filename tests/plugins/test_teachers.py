@@ -132,9 +132,9 @@ def test_raft_loads_a_local_file_and_stays_frozen(tmp_path):
     torch.save([1, 2], tmp_path / "list.pth")
     for content in (b"not a state dict", b""):  # garbage, empty
         (tmp_path / "bad.pth").write_bytes(content)
-        with pytest.raises(CheckpointError, match=r"is not a raft_small state dict: it cannot be read as a torch file "
-                                                  rf"of tensors \({len(content)} bytes: cut short or of another kind\); "
-                                                  r"download it again from https://"):
+        with pytest.raises(CheckpointError, match=r"is not a raft_small state dict: it cannot be read as a torch "
+                                                  rf"file of tensors \({len(content)} bytes: cut short or of another "
+                                                  r"kind\); download it again from https://"):
             build("flow_teachers", "raft", {"model": "raft_small", "weights": tmp_path / "bad.pth"})
     with pytest.raises(CheckpointError, match="is not a raft_small state dict: .*state_dict"):  # a list, no dict
         build("flow_teachers", "raft", {"model": "raft_small", "weights": tmp_path / "list.pth"})
