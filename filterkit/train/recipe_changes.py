@@ -3,10 +3,10 @@
 A checkpoint stores the resolved recipe that wrote it. Resuming compares it with the recipe as it is now, field by
 field: where the output goes, the device, the DataLoader's workers, the validation split, the evaluation and a stage's
 ``goal`` do not touch the weights, and a stage not yet finished may change its own fields (a lower learning rate for
-its remaining steps, more steps) but what its optimiser's state is made of (``trainable``, ``optimizer.name``). Every other change, the
-seed, the model, the data, the stages that have trained and their order, would make the weights those of another
-recipe, so it is refused, each changed field at its line. A path is a value like any other: a dataset or weights file
-moved elsewhere is a change (give the recipe the old path, e.g. through a symbolic link).
+its remaining steps, more steps) but what its optimiser's state is made of (``trainable``, ``optimizer.name``). Every
+other change, the seed, the model, the data, the stages that have trained and their order, would make the weights
+those of another recipe, so it is refused, each changed field at its line. A path is a value like any other: a
+dataset or weights file moved elsewhere is a change (give the recipe the old path, e.g. through a symbolic link).
 """
 
 from __future__ import annotations
