@@ -283,20 +283,22 @@ def backward_warp(src: torch.Tensor, flow: torch.Tensor, mode: str = "bilinear")
         )
 
     with torch.autocast(flow.device.type, enabled=False):
-        grid = _sampling_grid(flow)
-        work = grid.dtype
-        with torch.no_grad():  # p + flow + 0.5, in pixels: in [0, W] x [0, H] inside the pixel area, exactly
-            shifted = flow.detach().to(work) + 0.5
-            shifted[:, 0] += torch.arange(W, dtype=work, device=flow.device)
-            shifted[:, 1] += torch.arange(H, dtype=work, device=flow.device)[:, None]
-            inside = ((shifted >= 0) & (shifted <= shifted.new_tensor([W, H]).view(1, 2, 1, 1))).all(1, keepdim=True)
-        if mode == "bilinear":
+        if mode == "bilinear":  # valid where grid_sample's own coordinates lie in the pixel area
+            grid = _sampling_grid(flow)
+            with torch.no_grad():
+                inside = grid.abs().amax(1, keepdim=True) <= 1.0
             warped = F.grid_sample(
-                src.to(work), grid.permute(0, 2, 3, 1), mode="bilinear", padding_mode="border", align_corners=False
+                src.to(grid.dtype), grid.permute(0, 2, 3, 1), mode="bilinear", padding_mode="border",
+                align_corners=False,
             )
             warped = (warped * inside).to(src.dtype)
-        else:
-            with torch.no_grad():  # floor(p + flow + 0.5), as the forward warp rounds: half a pixel goes up
+        else:  # the nearest pixel floor(p + flow + 0.5), in pixels so that half a pixel goes up exactly, as the
+            with torch.no_grad():  # forward warp rounds; inside where p + flow + 0.5 lies in [0, W] x [0, H]
+                work = torch.promote_types(flow.dtype, torch.float32)
+                shifted = flow.to(work) + 0.5
+                shifted[:, 0] += torch.arange(W, dtype=work, device=flow.device)
+                shifted[:, 1] += torch.arange(H, dtype=work, device=flow.device)[:, None]
+                inside = ((shifted >= 0) & (shifted <= shifted.new_tensor([W, H]).view(1, 2, 1, 1))).all(1, True)
                 u = shifted[:, 0].floor().clamp_(0, W - 1)
                 v = shifted[:, 1].floor().clamp_(0, H - 1)
                 index = torch.add(u, v, alpha=W).long().view(B, 1, H * W).expand(-1, src.shape[1], -1)
