@@ -194,3 +194,16 @@ def test_recipe_check_with_all_data_lists_every_clip_that_cannot_be_read(tmp_pat
     assert [p.split(": ", 1)[0] for p in problems[:2]] == ["data.train_split 'train', frames [-2, 0, 2], clip 5",
                                                             "data.train_split 'train', frames [-2, 0, 2], clip 7"]
     assert f"{path}: data.train_split 'train', frames [-1, 0]: 11 clips read, 2 with a problem" in out
+
+
+def test_recipe_check_says_the_mistakes_of_every_stage_at_once(tmp_path, capsys):
+    path = tmp_path / "recipe.yaml"
+    path.write_text(f"extends: {REPO / 'recipes/synthetic/tiny.yaml'}\n"
+                    "stages:\n  - {name: geometry, batch_size: 1}\n"
+                    "  - name: residual_flow\n"
+                    "    flow_teacher: {name: raft, args: {model: raft_small, weights: no/such.pth}}\n")
+    assert main(["recipe", "check", "--no-data", str(path)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[0].startswith(f"error: {path}:3: stages.0.batch_size: gives 1 clip per process")
+    assert err[1].startswith(f"{path}:4: stages.1: flow_teacher.args.weights: RAFT weights file 'no/such.pth' does "
+                             "not exist")

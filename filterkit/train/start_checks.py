@@ -106,17 +106,37 @@ def check_stages(run: Run, model: nn.Module, indices: list[int], data: bool = Tr
     training and validation clips read and their height and width are multiples of the filter's stride, and that a
     flow teacher which reads the clips' ground truth finds it in the first training clip.
 
+    Every stage is checked; where one fails, the later ones are checked all the same, so that each mistake is said
+    at once.
+
     Raises:
         RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit, or its flow teacher
-            needs ground truth the data do not have.
+            needs ground truth the data do not have; also every error of several stages together, each at its
+            stage (``stages.N``) where it has no field of its own.
         DataError: a stage's training data are too short for its clips or batch, its validation split cannot be
             built, or its first training or validation clip cannot be read or is of a size the filter cannot run on.
+        FilterkitError: a stage's flow teacher cannot be built.
     """
+    errors: list[tuple[int, FilterkitError]] = []
     for index in indices:
-        fit_stage_to_run(run, model, index)
-        if not data:
-            stage_teacher(run.recipe.stages[index], torch.device("cpu"), f"stages.{index}")
-            continue
-        first = _check_training_data(run, model, index)
-        _check_validation_data(run, model, index)
-        _check_teacher_data(run, index, first)
+        try:
+            _check_stage(run, model, index, data)
+        except FilterkitError as exc:
+            errors.append((index, exc))
+    if len(errors) == 1:
+        raise errors[0][1]
+    if errors:
+        raise RecipeError([issue for index, exc in errors for issue in (
+            exc.issues if isinstance(exc, RecipeError) else [RecipeIssue(
+                None, None, f"stages.{index}", exc.user_message().removeprefix(f"stages.{index}: "))])])
+
+
+def _check_stage(run: Run, model: nn.Module, index: int, data: bool) -> None:
+    """The checks of :func:`check_stages` of one stage."""
+    fit_stage_to_run(run, model, index)
+    if not data:
+        stage_teacher(run.recipe.stages[index], torch.device("cpu"), f"stages.{index}")
+        return
+    first = _check_training_data(run, model, index)
+    _check_validation_data(run, model, index)
+    _check_teacher_data(run, index, first)
