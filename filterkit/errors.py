@@ -67,7 +67,10 @@ class RecipeError(FilterkitError):
             file, line = value_location(path, issue.loc) if issue.loc else (None, None)
             return replace(issue, file=file or Path(path), line=line)
 
-        return RecipeError([locate(i) for i in self.issues])
+        located = RecipeError([locate(i) for i in self.issues])
+        for note in getattr(self, "__notes__", ()):  # where it was raised, e.g. in a stage's validation
+            located.add_note(note)
+        return located
 
 
 def close_matches(name: str, choices: Iterable[str]) -> list[str]:

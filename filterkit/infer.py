@@ -168,9 +168,11 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
                               "point clouds asked for")
     frames = open_frames(Path(input), intrinsics, size, model.stride, needs_intrinsics(model) or point_clouds)
     trained = getattr(recipe.data.dataset.args, "size", None)  # the datasets' frame size, where they resize
-    if size is None and trained is not None and tuple(trained) != tuple(frames.args.size):
-        print(f"infer: the frames run at their size as stored, {frames.args.size[0]}x{frames.args.size[1]}; the filter "
-              f"trained at {trained[0]}x{trained[1]} (--size {trained[0]}x{trained[1]} runs them at that size)")
+    trained = tuple(trained) if isinstance(trained, tuple | list) and len(trained) == 2 else None
+    if size is None and trained is not None and trained != tuple(frames.args.size):
+        print(f"infer: the frames run at {frames.args.size[0]}x{frames.args.size[1]}, their size as stored (to a "
+              f"multiple of the stride); the filter trained at {trained[0]}x{trained[1]} (--size "
+              f"{trained[0]}x{trained[1]} runs them at that size)")
     if frames.video is not None and frames.video.num_frames < frames.video.reported_frames:
         print(f"infer: {input} holds {frames.video.num_frames} frames that decode, its container reports "
               f"{frames.video.reported_frames}; all {frames.video.num_frames} are filtered")

@@ -51,29 +51,40 @@ def output_folder(path: str | Path, what: str) -> Path:
 
 
 def hold_folder(folder: Path) -> AbstractContextManager:
-    """Takes the folder's writer lock, an exclusive ``flock`` on ``folder/.writer.lock``, for as long as the returned
-    file stays open: a second run that would train into the same folder (a resume started while a killed launcher's
-    workers still run, the same command in two shells) is refused instead of writing checkpoints beside the first.
-    The operating system releases the lock when its process ends in any way, SIGKILL included, so a killed run
-    leaves no stale lock. Where the platform has no ``flock`` (not POSIX) nothing is held.
+    """Takes the folder's writer lock, an exclusive POSIX record lock (``lockf``) on ``folder/.writer.lock``, for as
+    long as the returned file stays open: a second run that would train into the same folder (a resume started while
+    a killed launcher's workers still run, the same command in two shells) is refused instead of writing checkpoints
+    beside the first. The operating system releases the lock when its process ends in any way, SIGKILL included, and
+    a record lock is not inherited by the processes it forks (DataLoader workers), so a killed run leaves no lock
+    held. Where the platform (not POSIX) or the file system cannot lock, nothing is held and the run goes on.
 
     Raises:
-        FilterkitError: another process holds the lock (the message names it, as it wrote itself into the file).
+        FilterkitError: another process holds the lock (the message names it, as it wrote itself into the file), or
+            the lock file cannot be opened.
     """
     try:
         import fcntl
     except ImportError:
         return nullcontext()
-    handle = open(folder / LOCK_NAME, "a+")  # noqa: SIM115 (held open while the run writes)
+    path = folder / LOCK_NAME
     try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
+        handle = open(path, "a+")  # held open while the run writes: the lock lasts as long as the file
+    except OSError as exc:
+        raise FilterkitError(f"cannot open the output folder's lock file {path}: {exc}") from None
+    try:
+        fcntl.lockf(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except (BlockingIOError, PermissionError):  # EAGAIN or EACCES: held by another process
         handle.seek(0)
         holder = handle.read().strip() or "a process"
         handle.close()
         raise FilterkitError(f"{folder} is being written by another run ({holder}): stop it first (under torchrun "
                              "its worker processes too, which a killed launcher leaves running) or choose another "
                              "--output") from None
+    except OSError as exc:  # ENOLCK, ENOSYS, EOPNOTSUPP: a file system without locks
+        handle.close()
+        print(f"note: {folder} cannot be locked ({exc}), so nothing keeps a second run from writing into it",
+              file=sys.stderr)
+        return nullcontext()
     handle.truncate(0)
     handle.write(f"process {os.getpid()} on {socket.gethostname()}\n")
     handle.flush()

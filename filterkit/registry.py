@@ -19,6 +19,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from functools import cache
 from importlib import metadata
 from typing import Any
 
@@ -48,6 +49,7 @@ class PluginArgs(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+@cache
 def nested_component(group: str) -> type[PluginArgs]:
     """The type of a plugin argument that names another component of ``group``, written ``{name, args}`` as in a
     recipe (e.g. a flow head's classical start, a ``flow_teachers`` plugin). The name and the arguments are checked
@@ -71,7 +73,9 @@ def nested_component(group: str) -> type[PluginArgs]:
                                            for e in exc.errors())) from None
             return self
 
-    NestedComponent.__name__ = NestedComponent.__qualname__ = f"{GROUP_PREFIX}{group} component"
+    name = f"_Nested_{group}"  # a global of this module, so that its instances pickle (DataLoader workers)
+    NestedComponent.__name__ = NestedComponent.__qualname__ = name
+    globals()[name] = NestedComponent
     return NestedComponent
 
 

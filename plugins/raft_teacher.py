@@ -52,6 +52,8 @@ class RAFTFlow(FlowTeacher):
         self.net = build(weights=None)
         try:
             state = torch.load(path, map_location="cpu", weights_only=True)
+        except PermissionError as exc:
+            raise CheckpointError(f"flow_teacher.args.weights: {str(path)!r} cannot be read: {exc}") from None
         except (RuntimeError, ValueError, OSError, EOFError, pickle.UnpicklingError):
             raise CheckpointError(f"flow_teacher.args.weights: {str(path)!r} is not a {args.model} state dict: it "
                                   f"cannot be read as a torch file of tensors ({path.stat().st_size} bytes: cut "

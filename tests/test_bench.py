@@ -91,5 +91,9 @@ def test_command_line_json(capsys):
     args = parser.parse_args([str(TINY), "--size", "32x64", "--json", "--repeats", "1", "--warmup", "0",
                               "--no-train-memory", "--threads", "1"])
     assert main(args) == 0
-    result = json.loads(capsys.readouterr().out)
+    out, err = capsys.readouterr()
+    result = json.loads(out)  # the progress goes to stderr
     assert result["size"] == [32, 64] and result["threads"] == 1 and result["memory"]["training"] == {}
+    assert err.splitlines() == ["bench: 32x64, 6-frame clips, 0 warm-up and 1 timed runs of each measure",
+                                "bench: timing each module", "bench: timing the filter",
+                                "bench: timing the per-frame model"]

@@ -98,8 +98,8 @@ def test_frames_of_another_size_than_the_filter_trained_at_are_run_as_stored_wit
         rgb = (image.permute(1, 2, 0) * 255).round().byte().numpy()
         Image.fromarray(cv2.resize(rgb, (2 * W, 2 * H))).save(large / f"f_{i}.png")
     assert infer(workspace["per_frame"], large, tmp_path / "a", progress=False)["size"] == [2 * H, 2 * W]
-    assert (f"infer: the frames run at their size as stored, {2 * H}x{2 * W}; the filter trained at {H}x{W} (--size "
-            f"{H}x{W} runs them at that size)") in capsys.readouterr().out
+    assert (f"infer: the frames run at {2 * H}x{2 * W}, their size as stored (to a multiple of the stride); the filter "
+            f"trained at {H}x{W} (--size {H}x{W} runs them at that size)") in capsys.readouterr().out
     assert infer(workspace["per_frame"], large, tmp_path / "b", size=(H, W), progress=False)["size"] == [H, W]
     assert "infer: the frames run" not in capsys.readouterr().out
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -111,14 +112,19 @@ def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[in
     clip = torch.rand(1, CLIP_FRAMES, 3, H, W, device=dev)
     K = random_clip(1, 1, size, 1, dev).K
 
+    def phase(text: str) -> None:  # on stderr: the table or the JSON on stdout stays as it is
+        print(f"bench: {text}", file=sys.stderr, flush=True)
+
     def run() -> None:
         run_filter(model, clip, K)
 
     def baseline() -> None:
         run_per_frame(model, clip)
 
+    phase(f"{H}x{W}, {CLIP_FRAMES}-frame clips, {warmup} warm-up and {repeats} timed runs of each measure")
     try:
         if compile:
+            phase("compiling")
             run()  # compiles: the memory of inference, not of Dynamo and Inductor
         inference_memory = peak_memory(run, dev)  # before the allocator holds the memory of the timed runs
     except FilterkitError:  # a plugin's broken contract says so itself
@@ -127,8 +133,11 @@ def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[in
         raise FilterkitError(f"--size {H}x{W}: the filter does not run on frames of this size (a state grid of "
                              f"{H // model.stride}x{W // model.stride}): {error}") from None
     timer = ModuleTimer(timed_modules(model, [s.name for s in recipe.model.predict]), sync)  # the compiled ones
+    phase("timing each module")
     module_ms, outside_ms = module_ms_per_frame(timer, run, CLIP_FRAMES, repeats=repeats, warmup=warmup)
+    phase("timing the filter")
     filter_ms = median_ms_per_frame(run, CLIP_FRAMES, sync, repeats=repeats, warmup=warmup)
+    phase("timing the per-frame model")
     per_frame_ms = median_ms_per_frame(baseline, CLIP_FRAMES, sync, repeats=repeats, warmup=warmup)
     order = [n for n in ROW_ORDER if n in params] + [n for n in params if n not in ROW_ORDER]
     per_frame_params = params["image_encoder"] + params["segmentation_decoder"]
@@ -152,6 +161,7 @@ def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[in
                 result["memory"]["training"][stage.name] = {"batch": batch, "peak_mib": None, "increase_mib": None,
                                                             "not_measured": str(error)}
                 continue
+            phase(f"the training memory of stage {index + 1} {stage.name!r}, batch {batch}")
             step = partial(training_step, model, stage, index, size, batch, dev, teacher, field)
             result["memory"]["training"][stage.name] = {"batch": batch, **peak_memory(step, dev)}
     return result

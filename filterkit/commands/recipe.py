@@ -45,11 +45,11 @@ def check(path: str | Path, data: bool = True, all_data: bool = False) -> int:
                 build("flow_teachers", recipe.eval.flow_teacher.name, recipe.eval.flow_teacher.args)
             except FilterkitError as exc:
                 raise FilterkitError(f"eval: {exc}") from exc
+        problems = read_every_clip(recipe, model.stride, lambda line: print(f"{path}: {line}")) if all_data else []
     except RecipeError as exc:
         raise exc.located(path) from None
     except FilterkitError as exc:
         raise FilterkitError(f"{path}: {exc.user_message()}") from exc
-    problems = read_every_clip(recipe, model.stride, lambda line: print(f"{path}: {line}")) if all_data else []
     if problems:
         raise DataError("\n".join([f"{path}: {len(problems)} clip(s) cannot be used:", *problems]))
     checked = " (every clip read)" if all_data else "" if data else " (the data not read: --no-data)"

@@ -128,8 +128,9 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
     out = output_folder(out if out is not None else Path(recipe.output.dir) / "eval", "--out")
     checkpoints = [Path(c) for c in checkpoints]
     names = names or model_names(checkpoints)
-    if len(names) != len(checkpoints) or len(set(names)) != len(names):
-        raise FilterkitError(f"--names: expected {len(checkpoints)} distinct names, one per checkpoint, got {names}")
+    if len(names) != len(checkpoints) or len({_file_part(n) for n in names}) != len(names):
+        raise FilterkitError(f"--names: expected {len(checkpoints)} distinct names, one per checkpoint, that stay "
+                             f"distinct in file names (letters, digits, '.', '-', '_'), got {names}")
     recipes = recipes or [None] * len(checkpoints)
     if len(recipes) != len(checkpoints):
         raise FilterkitError(f"model recipes: expected one per checkpoint ({len(checkpoints)}), got {len(recipes)}")

@@ -204,10 +204,6 @@ def train(recipe: Any, recipe_path: str | Path | None, *, stage: int | str | Non
     try:
         run = Run(recipe, recipe_yaml, ckpt.recipe_hash(recipe_yaml), out, ctx)
         indices = select_stages(recipe.stages, stage)
-        used = [i for i in indices if _has_checkpoints(run.stage_folder(i))]
-        if used and not resume:  # before anything is written, so that the run's recipe.yaml stays its own
-            raise CheckpointError(f"{run.stage_folder(used[0])} already holds checkpoints of stage {used[0] + 1}; "
-                                  "pass --resume to continue it, or choose another --output")
         with _numerics(ctx.device):
             return _train_stages(run, recipe, indices, resume, init)
     except RecipeError as exc:  # the stage checks know the field, the caller knows the file
@@ -224,6 +220,10 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
         existed = ctx.is_main and run.output.is_dir()
         if existed:  # before the checks, which a run writing into the folder need not wait for
             held.enter_context(hold_folder(run.output))
+        used = [i for i in indices if _has_checkpoints(run.stage_folder(i))]
+        if used and not resume:  # before anything is written, so that the run's recipe.yaml stays its own
+            raise CheckpointError(f"{run.stage_folder(used[0])} already holds checkpoints of stage {used[0] + 1}; "
+                                  "pass --resume to continue it, or choose another --output")
         model = build_model(recipe, ctx.device)
         check_stages(run, model, indices)
         if ctx.is_main and not existed:  # only once the checks passed: a recipe that cannot train leaves nothing

@@ -3,13 +3,15 @@ pyramid limit."""
 
 from __future__ import annotations
 
+import pickle
+
 import pytest
 import torch
 
 from filterkit.errors import RecipeError
 from filterkit.filter.interfaces import FeatureInfo
 from filterkit.recipe import load_recipe
-from filterkit.registry import build
+from filterkit.registry import build, get
 from tests.filter.tiny_recipes import REPO
 
 SMALL = {"feature_channels": 8, "hidden_channels": 8, "context_channels": 8, "iterations": 3}
@@ -118,6 +120,12 @@ def test_pixel_raft_starts_from_its_initial_flow_and_learns_a_correction():
     assert zero_start.initial_flow is None and zero_start.update_block.flow_head.conv2.weight.abs().sum() > 0
     odd = (source[..., :62, :94], target[..., :62, :94])  # not multiples of the stride 4: the grid rounds up
     assert raft(*odd).shape == (1, 2, 16, 24)
+
+
+def test_a_nested_component_pickles_as_the_arguments_of_a_plugin_in_a_spawned_worker_would():
+    args = get("flow_heads", "pixels").Args.model_validate({"initial_flow": {"name": "opencv_dis",
+                                                                             "args": {"finest_scale": 0}}})
+    assert pickle.loads(pickle.dumps(args)) == args
 
 
 def test_pixel_raft_initial_flow_needs_only_the_frames():
