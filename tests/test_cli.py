@@ -119,7 +119,8 @@ def test_user_errors_exit_2_with_a_message_before_any_work(tmp_path, capsys):
     cases = [
         (["train", tiny, "--output", str(a_file)], f"output.dir {a_file}: exists and is not a folder"),
         (["eval", tiny, "--checkpoint", str(tmp_path / "none.pt"), "--names", "a", "b", "--out", str(tmp_path / "e")],
-         "--names: expected 1 distinct names, one per checkpoint, got ['a', 'b']"),
+         "--names: expected 1 distinct names, one per checkpoint, that stay distinct in file names (letters, digits, "
+         "'.', '-', '_'), got ['a', 'b']"),
         (["eval", tiny, "--checkpoint", "none.pt", "--out", str(a_file / "eval")], "exists and is not a folder"),
         (["synth", "--out", str(tmp_path / "s"), "--frames", "1"], "--frames: expected at least 2 frames"),
     ]
@@ -205,5 +206,5 @@ def test_recipe_check_says_the_mistakes_of_every_stage_at_once(tmp_path, capsys)
     assert main(["recipe", "check", "--no-data", str(path)]) == 2
     err = capsys.readouterr().err.splitlines()
     assert err[0].startswith(f"error: {path}:3: stages.0.batch_size: gives 1 clip per process")
-    assert err[1].startswith(f"{path}:4: stages.1: flow_teacher.args.weights: RAFT weights file 'no/such.pth' does "
+    assert err[1].startswith(f"{path}: stages.1: flow_teacher.args.weights: RAFT weights file 'no/such.pth' does "
                              "not exist")

@@ -88,10 +88,8 @@ def _check_training_data(run: Run, model: nn.Module, index: int) -> Clip:
         return check_frame_size(dataset[0], model.stride)
 
 
-def _check_teacher_data(run: Run, index: int, first: Clip) -> None:
+def _check_teacher_data(run: Run, index: int, teacher: nn.Module | None, first: Clip) -> None:
     """That the first training clip of a stage whose flow teacher reads ground truth holds what the teacher needs."""
-    spec = run.recipe.stages[index]
-    teacher = stage_teacher(spec, torch.device("cpu"), f"stages.{index}")
     if teacher is None or not getattr(teacher, "needs_clip", False):
         return
     missing = missing_ground_truth(teacher, first)
@@ -101,42 +99,35 @@ def _check_teacher_data(run: Run, index: int, first: Clip) -> None:
 
 def check_stages(run: Run, model: nn.Module, indices: list[int], data: bool = True) -> None:
     """The checks of every stage of a run before the first trains, so that a later stage's mistake is not found
-    hours into the run (each stage freezes the model again when it starts): those that need no data (the flow
-    teacher built), and with ``data`` that the training data hold a batch of the stage's clips, that the first
-    training and validation clips read and their height and width are multiples of the filter's stride, and that a
-    flow teacher which reads the clips' ground truth finds it in the first training clip.
-
-    Every stage is checked; where one fails, the later ones are checked all the same, so that each mistake is said
-    at once.
+    hours into the run (each stage freezes the model again when it starts): those that need no data (frames and
+    terms, trainable modules, batch size and BatchNorm, the flow teacher built), for every stage, their mistakes said
+    together; then, with ``data``, stage by stage, that the training data hold a batch of the stage's clips, that the
+    first training and validation clips read and their height and width are multiples of the filter's stride, and
+    that a flow teacher which reads the clips' ground truth finds it in the first training clip (the stages share
+    their files, so the first stage whose data fail says what the later ones would).
 
     Raises:
         RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit, or its flow teacher
-            needs ground truth the data do not have; also every error of several stages together, each at its
-            stage (``stages.N``) where it has no field of its own.
+            needs ground truth the data do not have; also the mistakes of several stages that need no data
+            together, a teacher that cannot be built with its message (which names its stage).
         DataError: a stage's training data are too short for its clips or batch, its validation split cannot be
             built, or its first training or validation clip cannot be read or is of a size the filter cannot run on.
         FilterkitError: a stage's flow teacher cannot be built.
     """
-    errors: list[tuple[int, FilterkitError]] = []
+    errors: list[FilterkitError] = []
+    teachers: dict[int, nn.Module | None] = {}
     for index in indices:
         try:
-            _check_stage(run, model, index, data)
+            fit_stage_to_run(run, model, index)
+            teachers[index] = stage_teacher(run.recipe.stages[index], torch.device("cpu"), f"stages.{index}")
         except FilterkitError as exc:
-            errors.append((index, exc))
+            errors.append(exc)
     if len(errors) == 1:
-        raise errors[0][1]
+        raise errors[0]
     if errors:
-        raise RecipeError([issue for index, exc in errors for issue in (
-            exc.issues if isinstance(exc, RecipeError) else [RecipeIssue(
-                None, None, f"stages.{index}", exc.user_message().removeprefix(f"stages.{index}: "))])])
-
-
-def _check_stage(run: Run, model: nn.Module, index: int, data: bool) -> None:
-    """The checks of :func:`check_stages` of one stage."""
-    fit_stage_to_run(run, model, index)
-    if not data:
-        stage_teacher(run.recipe.stages[index], torch.device("cpu"), f"stages.{index}")
-        return
-    first = _check_training_data(run, model, index)
-    _check_validation_data(run, model, index)
-    _check_teacher_data(run, index, first)
+        raise RecipeError([issue for exc in errors for issue in (
+            exc.issues if isinstance(exc, RecipeError) else [RecipeIssue(None, None, "", exc.user_message())])])
+    for index in indices if data else ():
+        first = _check_training_data(run, model, index)
+        _check_validation_data(run, model, index)
+        _check_teacher_data(run, index, teachers[index], first)
