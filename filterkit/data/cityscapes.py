@@ -261,6 +261,26 @@ class CityscapesSequences(RecordedClips):
             if not self.camera_path(snippet).is_file():
                 raise DataError(f"missing camera file of snippet {snippet.name}: {self.camera_path(snippet)}")
             self._check_labels(snippet)
+        self._check_every_frame_has_its_snippet()
+
+    def _check_every_frame_has_its_snippet(self) -> None:
+        """A snippet is found by its camera file (or its annotation): frames on disk that no snippet found holds
+        are a snippet whose files are missing, which would otherwise be left out of the split without a word."""
+        covered: dict[tuple[str, int], list[range]] = {}
+        for snippet in self.snippets:
+            covered.setdefault((snippet.city, snippet.seq), []).append(snippet.frames)
+        folder = self._folder("leftImg8bit_sequence")
+        for city in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith((".", "__"))):
+            for name in sorted(os.listdir(city)):
+                match = _STEM.match(name)
+                if name.startswith(".") or not match or not name.endswith("_leftImg8bit.png"):
+                    continue
+                frame, recording = int(match["frame"]), (match["city"], int(match["seq"]))
+                if not any(frame in frames for frames in covered.get(recording, [])):
+                    looked = "its camera file" if self.args.labels == "none" else "its camera file or its annotation"
+                    raise DataError(f"frame {city / name} belongs to no snippet of split {self.split!r}: {looked} "
+                                    f"is missing ({self._folder('camera', match['city'])}/"
+                                    f"{match['city']}_{match['seq']}_<annotated frame>_camera.json)")
 
     def _check_labels(self, snippet: Snippet) -> None:
         if self.args.labels == "none":

@@ -205,6 +205,22 @@ def test_missing_camera_file_names_the_path(tmp_path):
         dataset(root, (0, 1))
 
 
+@pytest.mark.parametrize("labels", ["none", "trainIds"])
+def test_frames_of_a_snippet_whose_camera_file_is_missing_are_not_left_out_silently(tmp_path, labels):
+    root = make_tree(tmp_path, labels=labels, snippets=SNIPPETS[:2])
+    city, seq, annotated = SNIPPETS[1]
+    (root / f"camera/train/{city}/{city}_{seq:06d}_{annotated:06d}_camera.json").unlink()
+    if labels != "none":  # with its annotation, the snippet is found and its camera file named
+        for label in (root / f"gtFine/train/{city}").glob(f"{city}_{seq:06d}_{annotated:06d}_*"):
+            label.unlink()
+    first = root / f"leftImg8bit_sequence/train/{city}/{city}_{seq:06d}_{annotated - 19:06d}_leftImg8bit.png"
+    looked = "its camera file" if labels == "none" else "its camera file or its annotation"
+    with pytest.raises(DataError, match=rf"^frame {re.escape(str(first))} belongs to no snippet of split 'train': "
+                                        rf"{looked} is missing \(.*/camera/train/{city}/{city}_{seq:06d}_"
+                                        r"<annotated frame>_camera.json\)$"):
+        dataset(root, (0,), labels=labels)
+
+
 def test_missing_frame_names_the_path(tmp_path):
     root = make_tree(tmp_path, snippets=SNIPPETS[:1])
     frame = root / "leftImg8bit_sequence/train/aachen/aachen_000000_000018_leftImg8bit.png"
