@@ -27,6 +27,7 @@ from torch import Tensor, nn
 from filterkit.data.calibration import check_intrinsics, check_principal_point, intrinsics_matrix
 from filterkit.errors import CheckpointError, DataError, FilterkitError, RecipeError
 from filterkit.filter.build import build_filter
+from filterkit.filter.frame_size import frame_size_problem
 from filterkit.filter.state import FilterState, StepOutputs
 from filterkit.recipe.load import load_recipe, validate_recipe
 from filterkit.train.checkpoint import check_compatible, load_trained_modules, read_checkpoint, trained_modules
@@ -239,12 +240,15 @@ class OnlineFilter:
 
     def _first(self, x: Tensor, K: Tensor) -> tuple[StepOutputs, FilterState]:
         """``init`` on the video's first frame, and one step on it that checks the filter runs on its size."""
+        problem = frame_size_problem(tuple(x.shape[-2:]), self.model.stride)
+        if problem:
+            raise OnlineInputError(f"frame of {problem}")
         try:
             out, state = self.model.init(x, K)
             self.model.step(x, K, state, decode_propagated=False)
         except FilterkitError:
             raise
-        except Exception as error:  # the stride, or a plugin's own: a padding wider than the grid, an empty level...
+        except Exception as error:  # a plugin's own limit: a padding wider than the grid, an empty level...
             (H, W), stride = x.shape[-2:], self.model.stride
             raise OnlineInputError(f"frame: the filter does not run on frames of {H}x{W} (a state grid of "
                                    f"{H // stride}x{W // stride}): {type(error).__name__}: {error}") from error

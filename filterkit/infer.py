@@ -32,6 +32,7 @@ from filterkit.data.frames import FramesArgs, FramesDataset, camera_json_places,
 from filterkit.data.calibration import check_intrinsics, intrinsics_matrix
 from filterkit.data.labels import CLASS_NAMES
 from filterkit.errors import CheckpointError, DataError, VideoEnded
+from filterkit.filter.frame_size import frame_size_problem
 from filterkit.filter.state import StepOutputs
 from filterkit.geometry import resize_flow
 from filterkit.outputs import output_folder
@@ -76,9 +77,9 @@ def open_frames(path: Path, intrinsics: tuple[float, float, float, float] | None
         if min(height, width) < stride:
             raise DataError(f"{path}: frames of {height}x{width} are smaller than the filter's stride {stride}")
         size = (height // stride * stride, width // stride * stride)
-    if size[0] % stride or size[1] % stride or min(size) < stride:
-        raise DataError(f"--size {size[0]}x{size[1]}: height and width must be positive multiples of the filter's "
-                        f"stride {stride}")
+    problem = frame_size_problem(size, stride)
+    if problem:
+        raise DataError(f"--size {problem}")
     frames.args = frames.args.model_copy(update={"size": size})  # read at each item; the video stays open
     return frames
 

@@ -56,7 +56,8 @@ def test_modules_that_do_not_run_at_inference_have_no_time_and_the_json_is_stric
 def test_size_must_fit_the_stride():
     if not TINY.exists():
         pytest.skip("recipes/synthetic/tiny.yaml is not there yet")
-    with pytest.raises(FilterkitError, match="multiples of the filter's stride 8"):
+    with pytest.raises(FilterkitError, match=r"^--size 60x128: the filter runs on frames whose height and width are "
+                                             r"positive multiples of its stride 8, e.g. 56x128$"):
         bench(TINY, size=(60, 128), repeats=1, warmup=0, train_memory=False)
     with pytest.raises(FilterkitError, match=r"--size 8x16: the filter does not run on frames of this size \(a state "
                                              r"grid of 1x2\): .*[Pp]adding"):

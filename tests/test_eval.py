@@ -320,7 +320,8 @@ def test_frames_the_filter_cannot_run_on_and_clips_longer_than_the_video_name_th
             "train_split": "train", "val_split": "train"}
     teacher = {"flow_teacher": {"name": "opencv_dis"}, "split": "train", "panels": 0}
     recipe = write_recipe(tmp_path, "odd", data=data, eval={**teacher, "frames": [0, 1, 2]})
-    with pytest.raises(DataError, match=r"frames of 50x100 .*multiples of its stride 8; resize them, e.g. to 48x96"):
+    with pytest.raises(DataError, match=r"frames of 50x100: .*multiples of its stride 8, e.g. 48x96 \(sequence .*\): "
+                                        r"resize them"):
         evaluate(recipe, [evaluated["filter"]], out=tmp_path / "out", device="cpu", progress=False, log=lambda _: None)
     recipe = write_recipe(tmp_path, "long", data=data, eval={**teacher, "frames": list(range(8))})
     with pytest.raises(DataError, match=r"the evaluation's sequences \(eval.frames \[0, 1, .*\] on split 'train'\): a "

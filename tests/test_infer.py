@@ -247,7 +247,8 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
     small = load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="cpu")
     with pytest.raises(ValueError, match=r"the filter does not run on frames of 8x8 \(a state grid of 1x1\)"):
         small.step(frame[:, :8, :8], K=(fx, fy, 3.5, 3.5))  # found at the first frame, not the second
-    with pytest.raises(FilterkitError, match=r"frames of 60x124 .*divisible by the filter's stride 8"):
+    with pytest.raises(FilterkitError, match=r"^frame of 60x124: the filter runs on frames whose height and width are "
+                                             r"positive multiples of its stride 8, e.g. 56x120$"):
         small.step(frame[:, :60, :124])
     assert small.state is None
 

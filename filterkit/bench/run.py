@@ -35,6 +35,7 @@ from filterkit.bench.train_step import random_clip, training_step
 from filterkit.environment import cpu_name
 from filterkit.errors import FilterkitError
 from filterkit.filter.build import build_filter
+from filterkit.filter.frame_size import frame_size_problem
 from filterkit.filter.summary import count_parameters, parameters_text
 from filterkit.recipe import load_recipe
 from filterkit.train.distributed import pick_device
@@ -101,9 +102,9 @@ def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[in
     dev = pick_device(device)
     model = build_filter(recipe.model).to(dev).eval()
     H, W = size
-    if H % model.stride or W % model.stride:
-        raise FilterkitError(f"--size {H}x{W}: height and width must be multiples of the filter's stride "
-                             f"{model.stride}")
+    problem = frame_size_problem((H, W), model.stride)
+    if problem:
+        raise FilterkitError(f"--size {problem}")
     timed = timed_modules(model, [s.name for s in recipe.model.predict])
     params = {name: count_parameters(m) for name, m in timed.items()}
     if compile:

@@ -40,6 +40,7 @@ from filterkit.filter.contracts import (
     check_returned,
     check_state,
 )
+from filterkit.filter.frame_size import frame_size_problem
 from filterkit.filter.fuse import Fusion, FusionResult
 from filterkit.filter.interfaces import DepthHead, FlowHead, ImageEncoder, PoseHead, SegmentationHead
 from filterkit.filter.predict import Move, Prediction, PredictStep, apply_moves, run_predict_steps
@@ -158,9 +159,9 @@ class StructuredFilter(nn.Module):
             images: ``(B, 3, H, W)`` RGB in ``[0, 1]``, ``H`` and ``W`` divisible by :attr:`stride`.
         """
         _, _, H, W = check_shape("images", images, "B 3 H W")
-        if H % self.stride or W % self.stride:
-            raise ValueError(f"images: height and width must be divisible by the filter's stride {self.stride}, "
-                             f"got {H}x{W}")
+        problem = frame_size_problem((H, W), self.stride)
+        if problem:
+            raise ValueError(f"images of {problem}")
         features = check_features(self.image_encoder, self.image_encoder(images), images)
         return replace(features, image_size=(H, W), image=images)
 

@@ -17,6 +17,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
 from filterkit.data.sample import Clip, check_clip, collate_clips
 from filterkit.errors import DataError, FilterkitError, PluginLoadError
+from filterkit.filter.frame_size import frame_size_problem
 from filterkit.registry import get
 
 
@@ -119,11 +120,10 @@ def check_frame_size(clip: Clip, stride: int) -> Clip:
     Raises:
         DataError: it is not (for the size, the message gives the nearest size below that is).
     """
-    H, W = check_clip(clip).images.shape[-2:]
-    if H % stride or W % stride:
-        raise DataError(f"frames of {H}x{W} (sequence {clip.sequence!r}): the filter runs on frames whose height and "
-                        f"width are multiples of its stride {stride}; resize them, e.g. to {H - H % stride}x"
-                        f"{W - W % stride} (the `size` of the frames, synthetic and Cityscapes datasets)")
+    problem = frame_size_problem(tuple(check_clip(clip).images.shape[-2:]), stride)
+    if problem:
+        raise DataError(f"frames of {problem} (sequence {clip.sequence!r}): resize them (the `size` of the frames, "
+                        "synthetic and Cityscapes datasets)")
     return clip
 
 

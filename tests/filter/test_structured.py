@@ -217,7 +217,8 @@ def test_gradients_reach_exactly_the_trainable_modules_of_each_stage(recipe):
 
 
 def test_bad_frames_are_reported(model):
-    with pytest.raises(ValueError, match="divisible by the filter's stride 8"):
+    with pytest.raises(ValueError, match=r"^images of 28x64: the filter runs on frames whose height and width are "
+                                         r"positive multiples of its stride 8, e.g. 24x64$"):
         model.encode(torch.rand(1, 3, 28, 64))
     with pytest.raises(ValueError, match=r"images: expected shape \(B, T, 3, H, W\)"):
         model(torch.rand(1, 3, H, W), intrinsics(1))

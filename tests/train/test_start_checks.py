@@ -202,9 +202,9 @@ def test_a_video_too_short_for_a_later_stage_is_found_before_the_first_stage_tra
 
 def test_frames_of_a_size_the_filter_cannot_run_on_are_found_before_the_first_stage_trains(tiny_recipe, tmp_path):
     path = tiny_recipe(data=_video_folder(tmp_path / "video", 8, size=(50, 100)))
-    with pytest.raises(DataError, match=r"stage 1 .*: frames of 50x100 \(sequence .*\): the filter runs on frames "
-                                        r"whose height and width are multiples of its stride 8; resize them, e\.g\. "
-                                        r"to 48x96"):
+    with pytest.raises(DataError, match=r"stage 1 .*: frames of 50x100: the filter runs on frames whose height and "
+                                        r"width are positive multiples of its stride 8, e\.g\. 48x96 \(sequence .*\): "
+                                        r"resize them"):
         train(load_recipe(path), path)
     assert not (tmp_path / "out" / load_recipe(path).stages[0].name).exists()
 
