@@ -261,17 +261,18 @@ class CityscapesSequences(RecordedClips):
             if not self.camera_path(snippet).is_file():
                 raise DataError(f"missing camera file of snippet {snippet.name}: {self.camera_path(snippet)}")
             self._check_labels(snippet)
-        self._check_every_frame_has_its_snippet()
+        self._check_every_frame_has_its_snippet(on_disk)
 
-    def _check_every_frame_has_its_snippet(self) -> None:
+    def _check_every_frame_has_its_snippet(self, on_disk: dict[str, set[str]]) -> None:
         """A snippet is found by its camera file (or its annotation): frames on disk that no snippet found holds
-        are a snippet whose files are missing, which would otherwise be left out of the split without a word."""
+        are a snippet whose files are missing, which would otherwise be left out of the split without a word.
+        ``on_disk``: the file names of the cities already listed."""
         covered: dict[tuple[str, int], list[range]] = {}
         for snippet in self.snippets:
             covered.setdefault((snippet.city, snippet.seq), []).append(snippet.frames)
         folder = self._folder("leftImg8bit_sequence")
         for city in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith((".", "__"))):
-            for name in sorted(os.listdir(city)):
+            for name in sorted(on_disk[city.name] if city.name in on_disk else os.listdir(city)):
                 match = _STEM.match(name)
                 if name.startswith(".") or not match or not name.endswith("_leftImg8bit.png"):
                     continue
