@@ -4,7 +4,7 @@ Example::
 
     import filterkit
     f = filterkit.load("runs/synthetic/mcds_vss/temporal/final.pt", intrinsics=(fx, fy, cx, cy))
-    for frame in frames:                      # (3, H, W) float in [0, 1], or (H, W, 3) uint8 RGB
+    for frame in frames:                      # torch (3, H, W) float in [0, 1], or numpy (H, W, 3) uint8 RGB
         out = f.step(frame)                   # filterkit.filter.state.StepOutputs
         labels = out.logits.argmax(1)         # (1, H, W) train ids
         depth = out.depth                     # (1, 1, h, w) D_{t-1}, the depth the step warped with, at the state
@@ -65,15 +65,17 @@ def load_model(checkpoint: str | Path, device: str | torch.device = "auto", reci
 
     Args:
         checkpoint: a checkpoint written by ``filterkit train``.
-        device: ``auto`` | ``cpu`` | ``cuda`` or a torch device.
+        device: ``auto`` or a torch device (:func:`online_device`).
         recipe: build this recipe's filter instead and load the modules the checkpoint has trained into it
             (the per-frame model from the full model's stage-1 checkpoint).
 
     Returns:
-        ``(model, recipe, checkpoint)``: the filter on ``device``, its recipe, the checkpoint's metadata.
+        ``(model, recipe, checkpoint)``: the filter on ``device``, in eval mode and with no parameter requiring a
+        gradient, its recipe, the checkpoint's metadata.
 
     Raises:
         CheckpointError: the file is not a loadable filterkit checkpoint.
+        FilterkitError: ``device`` is not one (:func:`online_device`).
     """
     payload = read_checkpoint(Path(checkpoint))
     payload["path"] = str(checkpoint)
@@ -85,8 +87,27 @@ def load_model(checkpoint: str | Path, device: str | torch.device = "auto", reci
     else:
         model = build_filter(recipe.model)
         load_trained_modules(model, checkpoint)
-    device = pick_device(device) if isinstance(device, str) else device
-    return model.to(device).eval(), recipe, payload
+    return model.to(online_device(device)).eval().requires_grad_(False), recipe, payload
+
+
+def online_device(device: str | torch.device) -> torch.device:
+    """The device of a loaded filter: ``auto`` (a GPU where there is one), or a torch device (``cpu``, ``cuda``,
+    ``cuda:1``).
+
+    Raises:
+        FilterkitError: not a device, or a GPU this machine does not have.
+    """
+    if device == "auto":
+        return pick_device("auto")
+    try:
+        device = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise FilterkitError(f"device: expected auto, cpu, cuda or a torch device such as 'cuda:1', got {device!r}") \
+            from None
+    if device.type == "cuda" and (device.index or 0) >= torch.cuda.device_count():
+        raise FilterkitError(f"device: {str(device)!r}, but this machine shows {torch.cuda.device_count()} CUDA "
+                             "device(s)")
+    return device
 
 
 def needs_intrinsics(model: nn.Module) -> bool:
@@ -102,21 +123,22 @@ def as_frame(frame: Tensor | np.ndarray) -> Tensor:
     """A frame as a ``(1, 3, H, W)`` float32 tensor in ``[0, 1]``.
 
     Args:
-        frame: ``(3, H, W)`` or ``(1, 3, H, W)`` float tensor in ``[0, 1]`` (any float dtype), or an ``(H, W, 3)``
-            uint8 RGB array.
+        frame: ``(3, H, W)`` or ``(1, 3, H, W)`` torch float tensor in ``[0, 1]`` (any float dtype), or an
+            ``(H, W, 3)`` numpy uint8 RGB array (any strides).
 
     Raises:
         OnlineInputError: anything else, a value outside ``[0, 1]`` (a frame in ``[0, 255]``; by more than
             :data:`RANGE_TOLERANCE`, the overshoot of an antialiased resize, which is clamped) or not finite.
     """
     if isinstance(frame, np.ndarray):
-        if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+        if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8 or 0 in frame.shape:
             raise OnlineInputError(f"frame: expected an (H, W, 3) uint8 RGB array, got {frame.shape} {frame.dtype}")
-        return torch.tensor(frame).permute(2, 0, 1)[None].float() / 255.0  # a copy: the array may be read-only
+        # a copy: the array may be read-only, or a view with negative strides (frame[..., ::-1], BGR to RGB)
+        return torch.from_numpy(np.ascontiguousarray(frame)).permute(2, 0, 1)[None].float() / 255.0
     if not isinstance(frame, Tensor):
         raise OnlineInputError(f"frame: expected a torch tensor or a numpy array, got {type(frame).__name__}")
     if frame.shape[-3:-2] != (3,) or frame.dim() not in (3, 4) or frame.shape[:-3] not in ((), (1,)) \
-            or not frame.is_floating_point():
+            or not frame.is_floating_point() or frame.numel() == 0:
         raise OnlineInputError(f"frame: expected a float (3, H, W) or (1, 3, H, W) tensor, got {tuple(frame.shape)} "
                                f"{frame.dtype}")
     frame = frame.reshape(1, *frame.shape[-3:]).float()
@@ -141,7 +163,8 @@ def camera_matrix(K: Intrinsics) -> Tensor:
         matrix = values.reshape(3, 3)
     elif values is not None and values.shape == (4,):
         matrix = intrinsics_matrix(*values.tolist())
-    elif isinstance(K, tuple | list) and len(K) == 4 and all(isinstance(v, numbers.Real) for v in K):
+    elif isinstance(K, tuple | list) and len(K) == 4 and all(isinstance(v, numbers.Real) and not isinstance(v, bool)
+                                                              for v in K):
         matrix = intrinsics_matrix(*map(float, K))
     else:
         got = f"shape {tuple(values.shape)}" if values is not None else repr(K)
@@ -188,6 +211,11 @@ class OnlineFilter:
                 check_principal_point(K[0], size, "intrinsics")
             except DataError as exc:
                 raise OnlineInputError(str(exc)) from None
+            (H, W), cx, cy = size, float(K[0, 0, 2]), float(K[0, 1, 2])
+            if self.state is None and not (0 <= cx <= W and 0 <= cy <= H):
+                warnings.warn(f"intrinsics: the principal point ({cx:g}, {cy:g}) lies outside the {H}x{W} frame: are "
+                              "they those of another frame size? (in pixels of the frames given, scaled with them)",
+                              stacklevel=3)
         return K.to(self.device)
 
     @torch.no_grad()
@@ -198,8 +226,8 @@ class OnlineFilter:
         frame size the filter cannot run on fails there, not at the second frame.
 
         Args:
-            frame: ``(3, H, W)`` float in ``[0, 1]`` or ``(H, W, 3)`` uint8 RGB; ``H`` and ``W`` divisible by the
-                filter's stride, and the size of the video's first frame.
+            frame: torch ``(3, H, W)`` float in ``[0, 1]`` or numpy ``(H, W, 3)`` uint8 RGB; ``H`` and ``W``
+                divisible by the filter's stride, and the size of the video's first frame.
             K: intrinsics of this frame (``(fx, fy, cx, cy)`` or ``(3, 3)``), overriding those given at load time.
 
         Returns:
@@ -263,7 +291,7 @@ def load(checkpoint: str | Path, *, intrinsics: Intrinsics | None = None, device
         checkpoint: a checkpoint written by ``filterkit train`` (its recipe is stored in it).
         intrinsics: ``(fx, fy, cx, cy)`` or a ``(3, 3)`` matrix in pixels of the frames to come; needed by
             filters that warp with depth and ego-motion unless each :meth:`OnlineFilter.step` gets ``K``.
-        device: ``auto`` | ``cpu`` | ``cuda``.
+        device: ``auto`` (a GPU where there is one) or a torch device: ``cpu``, ``cuda``, ``cuda:1``.
         decode_stages: decode each predict step's state too (see :class:`OnlineFilter`).
         recipe: build this recipe's filter (a path or a loaded recipe) and give it the modules the checkpoint has
             trained, e.g. ``recipes/synthetic/per_frame.yaml`` for the per-frame model of a stage-1 checkpoint;
@@ -275,7 +303,7 @@ def load(checkpoint: str | Path, *, intrinsics: Intrinsics | None = None, device
     Raises:
         CheckpointError: the checkpoint cannot be loaded.
         FilterkitError: ``intrinsics`` are not a pinhole camera's four numbers or ``(3, 3)`` matrix, or ``device``
-            is none of ``auto``, ``cpu``, ``cuda``.
+            is not a device of this machine.
 
     Warns:
         UserWarning: the filter has modules that no stage up to the checkpoint's trained (a stage-1 checkpoint

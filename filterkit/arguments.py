@@ -10,7 +10,7 @@ import argparse
 import math
 from pathlib import Path
 
-#: what a recipe's ``device``, the ``device`` of ``filterkit.load`` and the commands' ``--device`` may say
+#: what a recipe's ``device`` and the commands' ``--device`` may say (``filterkit.load`` also takes a torch device)
 DEVICES = ("auto", "cpu", "cuda")
 
 

@@ -31,7 +31,7 @@ from filterkit.api import OnlineFilter, load_model, needs_intrinsics
 from filterkit.data.frames import FramesArgs, FramesDataset, camera_json_places, default_camera_json
 from filterkit.data.calibration import check_intrinsics, intrinsics_matrix
 from filterkit.data.labels import CLASS_NAMES
-from filterkit.errors import CheckpointError, DataError, VideoEnded
+from filterkit.errors import CheckpointError, DataError, FilterkitError, VideoEnded
 from filterkit.filter.frame_size import frame_size_problem
 from filterkit.filter.state import StepOutputs
 from filterkit.geometry import resize_flow
@@ -51,6 +51,9 @@ from filterkit.viz import (
 #: The class whose pixels the point clouds of a model of the Cityscapes classes leave out: the sky has no surface, and
 #: a self-supervised depth there is whatever the range's far end is in the model's unit.
 SKY = CLASS_NAMES.index("sky")
+
+#: What infer writes under ``OUT`` (module doc): an earlier run's would mix with the next's.
+OUTPUTS = ("seg", "overlay", "depth", "residual_flow", "update_gate", "stages", "points", "panels.mp4")
 
 
 def open_frames(path: Path, intrinsics: tuple[float, float, float, float] | None, size: tuple[int, int] | None,
@@ -149,7 +152,7 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
         point_clouds: also write an RGB and a semantic point cloud per frame.
         size: ``(H, W)`` the frames are resized to (intrinsics follow); default: the stored size floored to a
             multiple of the filter's stride.
-        device: ``auto`` | ``cpu`` | ``cuda``.
+        device: ``auto`` or a torch device (:func:`filterkit.api.online_device`).
         fps: frame rate of ``panels.mp4``.
         progress: show a progress bar.
 
@@ -157,12 +160,18 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
         ``{"frames": n, "size": [H, W], "out": str, "video": str}``.
 
     Raises:
-        DataError: the input cannot be read, or the filter needs intrinsics and none are given. A video that ends
-            before the frame count its container reports (or breaks off later) is filtered up to its last frame
-            that decodes, with a note.
+        DataError: the input cannot be read, or the filter needs intrinsics and none are given; a frame of a folder
+            that cannot be read stops the run there, and the error says how many frames were written. A video that
+            ends before the frame count its container reports (or breaks off later) is filtered up to its last
+            frame that decodes, with a note.
         CheckpointError: the checkpoint cannot be loaded, or point clouds are asked of a filter without a depth
             decoder.
+        FilterkitError: ``out`` holds an earlier run's outputs (:data:`OUTPUTS`).
     """
+    earlier = [name for name in OUTPUTS if (Path(out) / name).exists()]
+    if earlier:
+        raise FilterkitError(f"--out {out}: holds the outputs of an earlier infer ({', '.join(earlier)}), which this "
+                             "run's would mix with; give another folder or remove them")
     model, recipe, _ = load_model(checkpoint, device)
     if point_clouds and model.depth_decoder is None:
         raise CheckpointError(f"{checkpoint}: its filter has no depth decoder, so there is no depth to lift into the "
@@ -190,6 +199,11 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
                     raise
                 tqdm.write(f"infer: {error}; it ends after {index} frames, all of them filtered")
                 break
+            except DataError as error:
+                if index == 0:
+                    raise
+                raise DataError(f"{error}\n(the {index} frames before it are filtered and written to {out}, "
+                                f"{video_path.name} up to them)") from error
             image, K = clip.images[0], clip.K
             size = [int(n) for n in image.shape[-2:]]
             step = online.step(image, K=K)

@@ -133,18 +133,18 @@ def refine(raft: RAFT, fmap1: Tensor, fmap2: Tensor, context: Tensor, iterations
         raise ValueError(f"flow_head {name}: a {h}x{w} grid is too small for corr_levels={raft.corr_block.num_levels} "
                          f"(each level halves it and the coarsest needs >= 2 px per side, so >= {side} px); use fewer "
                          "corr_levels or larger frames")
-    raft.corr_block.build_pyramid(fmap1, fmap2)  # kept on the block by torchvision: freed below
-    try:
-        hidden_size = raft.update_block.hidden_state_size
-        hidden, context = context.split([hidden_size, context.shape[1] - hidden_size], dim=1)
-        hidden, context = torch.tanh(hidden), F.relu(context)
-        coords0 = make_coords_grid(B, h, w, device=fmap1.device)  # float32: pixel positions, also under autocast
-        coords1 = coords0 if start is None else coords0 + start.detach().float()
-        for _ in range(iterations):
-            coords1 = coords1.detach()  # as RAFT: no gradient through the lookup coordinates
-            corr = raft.corr_block.index_pyramid(centroids_coords=coords1)
-            hidden, delta = raft.update_block(hidden, context, corr, coords1 - coords0)
-            coords1 = coords1 + delta.float()  # F^{k+1} = F^k + Delta F^k
-        return coords1 - coords0
-    finally:
-        raft.corr_block.corr_pyramid = None  # the pyramid of every pair of frames held on: GiBs at Cityscapes size
+    # a block of this call's own (it holds no weights): the pyramid kept on the shared block would be another
+    # thread's, and held on after the call (GiBs at Cityscapes size)
+    corr_block = CorrBlock(num_levels=raft.corr_block.num_levels, radius=raft.corr_block.radius)
+    corr_block.build_pyramid(fmap1, fmap2)
+    hidden_size = raft.update_block.hidden_state_size
+    hidden, context = context.split([hidden_size, context.shape[1] - hidden_size], dim=1)
+    hidden, context = torch.tanh(hidden), F.relu(context)
+    coords0 = make_coords_grid(B, h, w, device=fmap1.device)  # float32: pixel positions, also under autocast
+    coords1 = coords0 if start is None else coords0 + start.detach().float()
+    for _ in range(iterations):
+        coords1 = coords1.detach()  # as RAFT: no gradient through the lookup coordinates
+        corr = corr_block.index_pyramid(centroids_coords=coords1)
+        hidden, delta = raft.update_block(hidden, context, corr, coords1 - coords0)
+        coords1 = coords1 + delta.float()  # F^{k+1} = F^k + Delta F^k
+    return coords1 - coords0

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import threading
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
@@ -13,7 +15,7 @@ import torch
 from PIL import Image
 from tiny_checkpoints import PER_FRAME, one_thread, save_checkpoint, write_recipe
 
-from filterkit.api import OnlineInputError, load
+from filterkit.api import OnlineFilter, OnlineInputError, load
 from filterkit.arguments import add_infer_arguments, parse_intrinsics, parse_size
 from filterkit.data.synthetic.dataset import SyntheticArgs, SyntheticDataset
 from filterkit.data.video import VideoFile
@@ -128,6 +130,24 @@ def test_a_video_shorter_than_its_container_reports_is_filtered_to_its_end(works
         VideoFile(video_path).read([FRAMES + 1])
 
 
+def test_a_broken_frame_stops_infer_there_and_an_earlier_runs_outputs_are_not_mixed_in(workspace, tmp_path):
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i, image in enumerate(workspace["images"]):
+        Image.fromarray((image.permute(1, 2, 0) * 255).round().byte().numpy()).save(frames / f"f_{i}.png")
+    (frames / "f_1.png").write_bytes((frames / "f_1.png").read_bytes()[:40])  # truncated
+    out = tmp_path / "out"
+    with pytest.raises(DataError, match=rf"f_1.png.*\n\(the 1 frames before it are filtered and written to {out}, "
+                                        r"panels.mp4 up to them\)") as error:
+        infer(workspace["per_frame"], frames, out, progress=False)
+    assert [p.name for p in (out / "seg").iterdir()] == ["f_0.png"]
+    assert "frames before it" not in str(error.value.__cause__)
+    with pytest.raises(FilterkitError, match=rf"--out {out}: holds the outputs of an earlier infer \(seg, overlay, "
+                                             r"depth, stages, panels.mp4\), which this run's would mix with"):
+        infer(workspace["per_frame"], workspace["frames"], out, progress=False)
+    assert [p.name for p in (out / "seg").iterdir()] == ["f_0.png"]
+
+
 def test_missing_intrinsics_is_a_clear_error_only_when_needed(workspace, tmp_path):
     bare = tmp_path / "bare"
     bare.mkdir()
@@ -226,8 +246,21 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
                                                rf"frame away from the {H}x{W} frames"):  # the full-size camera's
         online.step(frame, K=(1000.0, 1000.0, 960.0, 540.0))
     assert online.state is None
-    with pytest.raises(FilterkitError, match="device: expected one of auto, cpu, cuda, got 'gpu'"):
+    for bad, match in [((True, True, True, True), "expected \\(fx, fy, cx, cy\\)"),
+                       ([[fx, 0, cx], [3.0, fy, cy], [0, 0, 1]], "upper triangular")]:
+        with pytest.raises(OnlineInputError, match=match):
+            online.step(frame, K=np.array(bad) if isinstance(bad[0], list) else bad)
+    with pytest.raises(OnlineInputError, match=r"frame: expected an \(H, W, 3\) uint8 RGB array, got \(0, 0, 3\)"):
+        online.step(np.zeros((0, 0, 3), np.uint8))
+    with pytest.raises(OnlineInputError, match=r"frame: expected a float \(3, H, W\) .* got \(3, 0, 0\)"):
+        online.step(torch.zeros(3, 0, 0))
+    assert online.state is None
+    with pytest.raises(FilterkitError, match="device: expected auto, cpu, cuda or a torch device such as 'cuda:1', "
+                                             "got 'gpu'"):
         load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="gpu")
+    with pytest.raises(FilterkitError, match=rf"device: 'cuda:{torch.cuda.device_count()}', but this machine shows "
+                                             rf"{torch.cuda.device_count()} CUDA device\(s\)"):
+        load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device=f"cuda:{torch.cuda.device_count()}")
     # the same frame as float64 or overshooting [0, 1] by an antialiased resize's rounding, the camera as a (3, 3)
     # matrix or as four numpy numbers: the same outputs
     matrix = workspace["K"].double().numpy()
@@ -244,6 +277,16 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
         expected, out = reference.step(first), online.step(given, K=camera)
         expected, out = reference.step(workspace["images"][1]), online.step(workspace["images"][1], K=camera)
         torch.testing.assert_close(out.logits, expected.logits)
+    # an (H, W, 3) uint8 view with negative strides, as frame[..., ::-1] turns OpenCV's BGR into RGB
+    bgr = np.ascontiguousarray((frame.permute(1, 2, 0) * 255).round().byte().numpy()[..., ::-1])
+    online.reset(), reference.reset()
+    torch.testing.assert_close(online.step(bgr[..., ::-1]).logits, reference.step(bgr[..., ::-1].copy()).logits,
+                               rtol=0, atol=0)
+    online.reset()
+    with pytest.warns(UserWarning, match=rf"the principal point \({2 * cx:g}, {2 * cy:g}\) lies outside the {H}x{W} "
+                                         r"frame: are they those of another frame size\?"):
+        online.step(frame, K=(2 * fx, 2 * fy, 2 * cx, 2 * cy))  # the camera of frames twice the size
+    assert not any(p.requires_grad for p in online.model.parameters())  # a step outside no_grad builds no graph
     small = load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="cpu")
     with pytest.raises(ValueError, match=r"the filter does not run on frames of 8x8 \(a state grid of 1x1\)"):
         small.step(frame[:, :8, :8], K=(fx, fy, 3.5, 3.5))  # found at the first frame, not the second
@@ -251,6 +294,27 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
                                              r"positive multiples of its stride 8, e.g. 56x120$"):
         small.step(frame[:, :60, :124])
     assert small.state is None
+
+
+@pytest.mark.filterwarnings("ignore:.*no stage up to:UserWarning")  # the tiny checkpoints are of stage 1
+def test_online_filters_of_one_model_run_in_threads(workspace):
+    """Everything a video's filtering keeps is its ``OnlineFilter``'s state, not the model's modules: two threads
+    filtering with one loaded model give what one filter gives alone, to the bit."""
+    loaded = load(workspace["filter"], intrinsics=workspace["K"], device="cpu")
+    images, steps, start = workspace["images"], 12, threading.Barrier(2)
+
+    def filtered(wait: bool) -> list[torch.Tensor]:
+        online = OnlineFilter(loaded.model, loaded.recipe, workspace["K"])
+        if wait:
+            start.wait()
+        return [online.step(images[t % FRAMES]).logits for t in range(steps)]
+
+    alone = filtered(False)
+    with ThreadPoolExecutor(2) as pool:
+        runs = [run.result() for run in [pool.submit(filtered, True) for _ in range(2)]]
+    for logits in runs:
+        for t in range(steps):
+            torch.testing.assert_close(logits[t], alone[t], rtol=0, atol=0)
 
 
 def test_an_earlier_stages_checkpoint_warns_of_the_modules_it_did_not_train(workspace):

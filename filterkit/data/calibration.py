@@ -17,15 +17,16 @@ from filterkit.errors import DataError
 
 
 def check_intrinsics(K: Tensor, source: object) -> Tensor:
-    """``K`` if it is a pinhole camera matrix: finite, ``fx, fy > 0``, last row ``[0, 0, 1]``.
+    """``K`` if it is a pinhole camera matrix: finite, upper triangular, ``fx, fy > 0``, last row ``[0, 0, 1]``
+    (a skew ``K[0, 1]`` is allowed: the warps use the whole matrix).
 
     Raises:
         DataError: it is not (the message names ``source``, the file or field it came from).
     """
     finite = bool(torch.isfinite(K).all())
-    if not finite or K[0, 0] <= 0 or K[1, 1] <= 0 or K[2].tolist() != [0.0, 0.0, 1.0]:
-        raise DataError(f"intrinsics must be finite with fx, fy > 0 and a last row [0, 0, 1], got {K.tolist()}: "
-                        f"{source}")
+    if not finite or K[0, 0] <= 0 or K[1, 1] <= 0 or K[1, 0] != 0 or K[2].tolist() != [0.0, 0.0, 1.0]:
+        raise DataError(f"intrinsics must be finite and upper triangular with fx, fy > 0 and a last row [0, 0, 1], "
+                        f"got {K.tolist()}: {source}")
     return K
 
 

@@ -37,7 +37,8 @@ class Depth:
 
     Attributes:
         disp: stride -> ``(B, 1, H/stride, W/stride)`` sigmoid disparity ``sigma`` in ``[0, 1]``.
-        depth: the same strides -> depth in metres, ``disp_to_depth(sigma, D_min, D_max)``.
+        depth: the same strides -> depth ``disp_to_depth(sigma, D_min, D_max)``, in the model's unit (metres
+            where the training fixed the scale; a self-supervised model's is its own, docs/online.md "Scale").
     """
 
     disp: dict[int, Tensor]
@@ -49,7 +50,7 @@ class EgoMotion:
     """The camera motion between two frames and the camera state after it (paper, "Ego-Motion Filter").
 
     Attributes:
-        vec: ``(B, 6)`` ``[tx, ty, tz, rx, ry, rz]`` of ``T_{t-1 -> t}`` (metres, radians).
+        vec: ``(B, 6)`` ``[tx, ty, tz, rx, ry, rz]`` of ``T_{t-1 -> t}`` (the depth's unit, radians).
         T: ``(B, 4, 4)`` ``T_{t-1 -> t}``, mapping points of camera ``t-1`` to camera ``t``.
         camera: ``(B, C_c, h, w)`` camera state ``c_t``.
     """

@@ -228,7 +228,7 @@ def test_a_jpeg_frame_is_read_as_stored_whatever_its_exif_orientation(tmp_path):
 @pytest.mark.parametrize("K", [(0.0, 62.0, 30.0, 14.0), (60.0, float("nan"), 30.0, 14.0)])
 def test_intrinsics_that_are_no_camera_name_their_source(tmp_path, K):
     folder = make_folder(tmp_path / "video", n=2)
-    with pytest.raises(DataError, match=r"intrinsics must be finite with fx, fy > 0 .*data.dataset.args.intrinsics"):
+    with pytest.raises(DataError, match=r"intrinsics must be finite and upper triangular with fx, fy > 0 .*data.dataset.args.intrinsics"):
         frames(folder, intrinsics=K)
     (folder / "camera.json").write_text(json.dumps({"intrinsic": dict(zip(("fx", "fy", "u0", "v0"), K))}))
     with pytest.raises(DataError, match=rf"intrinsics must be finite .*: {re.escape(str(folder / 'camera.json'))}"):
