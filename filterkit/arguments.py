@@ -114,4 +114,5 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--warmup", type=whole_number(0), default=2, help="untimed clips first")
     parser.add_argument("--threads", type=whole_number(1), help="CPU threads (default: torch's)")
     parser.add_argument("--train-batch", type=whole_number(1), help="clips per training step (default: each stage's)")
-    parser.add_argument("--no-train-memory", action="store_true", help="skip the training steps' memory")
+    parser.add_argument("--no-training", action="store_true", help="skip the training step of each stage (its memory "
+                        "and time)")

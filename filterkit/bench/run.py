@@ -58,7 +58,7 @@ def _compile(model: torch.nn.Module) -> None:
 
 
 def bench(recipe: BaseModel | str | Path, *, device: str = "cpu", size: tuple[int, int] = (256, 512),
-          repeats: int = 5, warmup: int = 2, compile: bool = False, train_memory: bool = True,
+          repeats: int = 5, warmup: int = 2, compile: bool = False, training: bool = True,
           train_batch: int | None = None, threads: int | None = None, seed: int = 0) -> dict[str, Any]:
     """Measures a recipe's filter.
 
@@ -69,7 +69,9 @@ def bench(recipe: BaseModel | str | Path, *, device: str = "cpu", size: tuple[in
         repeats: timed clips per figure (the median is reported).
         warmup: untimed clips before timing (more are needed with ``compile``).
         compile: time the paper modules compiled with ``torch.compile``.
-        train_memory: also measure the peak memory of one training step of each stage.
+        training: also measure one training step of each stage on a random batch: its peak memory (the first
+            step, which also warms up) and its wall time (the median of ``repeats`` more, drawing the batch
+            included).
         train_batch: clips per training step; default each stage's ``batch_size``.
         threads: intra-op CPU threads during the run (``torch.set_num_threads``); default as set.
         seed: seed of the random weights and inputs.
@@ -78,8 +80,9 @@ def bench(recipe: BaseModel | str | Path, *, device: str = "cpu", size: tuple[in
         A JSON-ready dict: ``modules`` (name -> ``{"params", "ms", "fps"}`` in table order, modules the filter
         lacks left out, ``ms`` and ``fps`` None for one that does not run at inference), ``filter`` and
         ``per_frame`` (``{"params", "ms", "fps"}``), ``ratio`` (filter ms / per-frame ms), ``unattributed_ms`` (the
-        time of the hooked run outside the timed modules, e.g. the intrinsics scaling), ``memory`` (``inference``
-        and ``training`` per stage), and the set-up (``device``, ``size``...).
+        time of the hooked run outside the timed modules, e.g. the intrinsics scaling), ``memory`` (``inference``),
+        ``training`` (stage name -> ``{"batch", "ms", "peak_mib", "increase_mib"}``, or with ``not_measured`` the
+        reason and None for the figures), and the set-up (``device``, ``size``...).
 
     Raises:
         FilterkitError: the size is not a multiple of the filter's stride.
@@ -91,13 +94,13 @@ def bench(recipe: BaseModel | str | Path, *, device: str = "cpu", size: tuple[in
         torch.set_num_threads(threads)
     try:
         return _bench(recipe, source, device=device, size=size, repeats=repeats, warmup=warmup, compile=compile,
-                      train_memory=train_memory, train_batch=train_batch, seed=seed)
+                      training=training, train_batch=train_batch, seed=seed)
     finally:
         torch.set_num_threads(previous_threads)
 
 
 def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[int, int], repeats: int, warmup: int,
-           compile: bool, train_memory: bool, train_batch: int | None, seed: int) -> dict[str, Any]:
+           compile: bool, training: bool, train_batch: int | None, seed: int) -> dict[str, Any]:
     torch.manual_seed(seed)
     dev = pick_device(device)
     model = build_filter(recipe.model).to(dev).eval()
@@ -150,21 +153,24 @@ def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[in
         "per_frame": {"params": per_frame_params, "ms": per_frame_ms, "fps": _fps(per_frame_ms)},
         "ratio": filter_ms / per_frame_ms,
         "unattributed_ms": outside_ms,
-        "memory": {"inference": inference_memory, "training": {}},
+        "memory": {"inference": inference_memory},
+        "training": {},
     }
-    if train_memory:
+    if training:
         field = "--train-batch" if train_batch else None
         for index, stage in enumerate(recipe.stages):
             batch = train_batch or stage.batch_size
             try:
                 teacher = stage_teacher(stage, dev, f"stages.{index}")
             except FilterkitError as error:  # e.g. the weights of a RAFT teacher not downloaded: the rest is measured
-                result["memory"]["training"][stage.name] = {"batch": batch, "peak_mib": None, "increase_mib": None,
-                                                            "not_measured": str(error)}
+                result["training"][stage.name] = {"batch": batch, "ms": None, "peak_mib": None, "increase_mib": None,
+                                                  "not_measured": str(error)}
                 continue
-            phase(f"the training memory of stage {index + 1} {stage.name!r}, batch {batch}")
+            phase(f"the training step of stage {index + 1} {stage.name!r}, batch {batch}: memory, then time")
             step = partial(training_step, model, stage, index, size, batch, dev, teacher, field)
-            result["memory"]["training"][stage.name] = {"batch": batch, **peak_memory(step, dev)}
+            memory = peak_memory(step, dev)
+            ms = median_ms_per_frame(step, 1, sync, repeats=repeats, warmup=0)
+            result["training"][stage.name] = {"batch": batch, "ms": ms, **memory}
     return result
 
 
@@ -196,15 +202,18 @@ def format_table(result: dict[str, Any]) -> str:
               f"| per-frame (encoder + decoder) | {parameters_text(p['params'])} | {p['ms']:.2f} | {p['fps']:.1f} |",
               "", f"filter / per-frame: {result['ratio']:.2f}x" + ("; – : not run at inference" if any(
                   row["ms"] is None for row in result["modules"].values()) else ""), ""]
-    memory = result["memory"]
-    rows = [("inference (one clip)", memory["inference"])] + [
-        (f"training step: {name} (batch {m['batch']})", m) for name, m in memory["training"].items()]
-    lines += ["| peak memory | MiB | increase MiB |", "| --- | ---: | ---: |"]
-    for name, m in rows:
-        peak, inc = m["peak_mib"], m["increase_mib"]
-        lines.append(f"| {name} | {'n/a' if peak is None else f'{peak:.0f}'} | "
-                     f"{'n/a' if inc is None else f'{inc:.0f}'} |")
-    lines += [f"\n{name}: not measured: {m['not_measured']}" for name, m in memory["training"].items()
+    inference = result["memory"]["inference"]
+    lines += ["| peak memory | MiB | increase MiB |", "| --- | ---: | ---: |",
+              f"| inference (one clip) | {_number(inference['peak_mib'], 0)} | "
+              f"{_number(inference['increase_mib'], 0)} |"]
+    if result["training"]:
+        lines += ["", "| training step | batch | s / step | peak MiB | increase MiB |",
+                  "| --- | ---: | ---: | ---: | ---: |"]
+        for name, m in result["training"].items():
+            seconds = None if m["ms"] is None else m["ms"] / 1000.0
+            lines.append(f"| {name} | {m['batch']} | {_number(seconds, 3)} | {_number(m['peak_mib'], 0)} | "
+                         f"{_number(m['increase_mib'], 0)} |")
+    lines += [f"\n{name}: not measured: {m['not_measured']}" for name, m in result["training"].items()
               if "not_measured" in m]
     return "\n".join(lines)
 
@@ -212,7 +221,7 @@ def format_table(result: dict[str, Any]) -> str:
 def main(args: argparse.Namespace) -> int:
     """``filterkit bench``: prints the tables (or JSON)."""
     result = bench(args.recipe, device=args.device, size=args.size, repeats=args.repeats, warmup=args.warmup,
-                   compile=args.compile, train_memory=not args.no_train_memory, train_batch=args.train_batch,
+                   compile=args.compile, training=not args.no_training, train_batch=args.train_batch,
                    threads=args.threads)
     print(json.dumps(result, indent=2, allow_nan=False) if args.json else format_table(result))
     return 0

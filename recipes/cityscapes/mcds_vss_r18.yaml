@@ -4,7 +4,9 @@
 # Training: paper table "training stages and hyper-parameters" (lr, batch, images per sequence) with
 # lambda_D = 2, lambda_Reg = 1e-5 (photometric 2, smoothness 2 * 1e-5), lambda_TC = 1.
 # Not in the paper, our choices: Adam, constant learning rates, the stage-1 frame spacing (1 frame) and the number
-# of steps (estimated from the reported training times: 40 h, 18 h, 8 h, 12 h on two A100).
+# of steps (estimated, unmeasured, from the reported training times: 40 h, 18 h, 8 h, 12 h on two A100), and the
+# backbone's random initialisation unless model.backbone.args.weights names a local ImageNet weights file, from
+# which the paper starts (docs/training.md, "The Cityscapes recipes and the paper's table").
 seed: 0
 device: auto
 
