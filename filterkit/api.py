@@ -25,6 +25,7 @@ from pydantic import BaseModel
 from torch import Tensor, nn
 
 from filterkit.data.calibration import check_intrinsics, check_principal_point, intrinsics_matrix
+from filterkit.data.sample import IMAGE_RANGE_TOLERANCE
 from filterkit.errors import CheckpointError, DataError, FilterkitError, RecipeError
 from filterkit.filter.build import build_filter
 from filterkit.filter.frame_size import frame_size_problem
@@ -115,8 +116,6 @@ def needs_intrinsics(model: nn.Module) -> bool:
     return any("depth_decoder" in step.requires or "pose_head" in step.requires for step in model.predict_steps)
 
 
-#: how far outside [0, 1] a frame's values may lie (an antialiased resize overshoots by a few float32 steps)
-RANGE_TOLERANCE = 1e-3
 
 
 def as_frame(frame: Tensor | np.ndarray) -> Tensor:
@@ -128,7 +127,7 @@ def as_frame(frame: Tensor | np.ndarray) -> Tensor:
 
     Raises:
         OnlineInputError: anything else, a value outside ``[0, 1]`` (a frame in ``[0, 255]``; by more than
-            :data:`RANGE_TOLERANCE`, the overshoot of an antialiased resize, which is clamped) or not finite.
+            :data:`~filterkit.data.sample.IMAGE_RANGE_TOLERANCE`, the overshoot of an antialiased resize, which is clamped) or not finite.
     """
     if isinstance(frame, np.ndarray):
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8 or 0 in frame.shape:
@@ -143,7 +142,8 @@ def as_frame(frame: Tensor | np.ndarray) -> Tensor:
                                f"{frame.dtype}")
     frame = frame.reshape(1, *frame.shape[-3:]).float()
     low, high = frame.aminmax()  # NaN where a value is NaN
-    if not bool((low >= -RANGE_TOLERANCE) & (high <= 1 + RANGE_TOLERANCE)):  # one read of the device per frame
+    # one read of the device per frame
+    if not bool((low >= -IMAGE_RANGE_TOLERANCE) & (high <= 1 + IMAGE_RANGE_TOLERANCE)):
         if not (low.isfinite() and high.isfinite()):
             raise OnlineInputError("frame: holds values that are not finite (NaN or infinite)")
         raise OnlineInputError(f"frame: expected values in [0, 1], got [{low.item():.7g}, {high.item():.7g}] (a frame "

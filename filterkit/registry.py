@@ -16,7 +16,9 @@ Setting ``FILTERKIT_DISABLE_PLUGIN_AUTOLOAD=1`` keeps only filterkit's own plugi
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from functools import cache
@@ -101,7 +103,8 @@ class PluginEntry:
 
 def _distribution_name(ep: metadata.EntryPoint) -> str:
     dist = getattr(ep, "dist", None)
-    return dist.metadata["Name"] if dist is not None else "<unknown distribution>"
+    name = dist.metadata["Name"] if dist is not None else None  # None too where its METADATA has no Name
+    return name if name else "<unknown distribution>"
 
 
 class Registry:
@@ -216,7 +219,8 @@ class Registry:
             raise PluginLoadError(self._errors[key])
         if key not in self._loaded:
             try:
-                self._loaded[key] = _validated(entry, self._eps[entry].load())
+                with contextlib.redirect_stdout(sys.stderr):  # what a plugin prints when imported: not in a --json
+                    self._loaded[key] = _validated(entry, self._eps[entry].load())
             except (Exception, SystemExit) as exc:  # a broken plugin is a reported row, never a crash of the others
                 reason = exc.args[0] if isinstance(exc, PluginLoadError) else f"{type(exc).__name__}: {exc}"
                 self._errors[key] = f"cannot load plugin {entry.describe()}: {reason}"

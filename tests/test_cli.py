@@ -86,7 +86,7 @@ def test_recipe_check_reads_the_data_as_training_would(tmp_path, capsys):
                     "  - {name: residual_flow, flow_teacher: {name: opencv_dis}}\n")
     assert main(["recipe", "check", str(path)]) == 2
     assert (f"{path}: stage 3 'ego_filter' (stages.2: frames [-5, -4, -3, -2, -1, 0], batch_size 2) on "
-            "data.train_split 'train': a clip with offsets") in capsys.readouterr().err
+            "data.train_split 'train' of data.dataset 'frames': a clip with offsets") in capsys.readouterr().err
     assert main(["recipe", "check", "--no-data", str(path)]) == 0
     assert main(["recipe", "check", str(REPO / "recipes/synthetic/tiny.yaml")]) == 0
 

@@ -65,6 +65,25 @@ def test_a_plugin_that_exits_at_import_is_a_load_error_not_the_end(acme):
         Registry().get("backbones", "quits")
 
 
+def test_what_a_plugin_prints_when_imported_goes_to_stderr(tmp_path, on_sys_path, capsys):
+    write_distribution(tmp_path, "chatty-plugins", {"filterkit.backbones": {"chatty": "chatty_components:Widget"}},
+                       {"chatty_components": "print('chatty: loaded')\n" + COMPONENTS})
+    on_sys_path(tmp_path)
+    assert Registry().get("backbones", "chatty").__name__ == "Widget"
+    out, err = capsys.readouterr()
+    assert out == "" and err == "chatty: loaded\n"  # `filterkit plugins --json` stays JSON
+
+
+def test_a_distribution_without_a_name_is_named_unknown(tmp_path, on_sys_path):
+    write_distribution(tmp_path, "nameless", {"filterkit.backbones": {"nameless_widget": "acme_components:Widget"}})
+    (tmp_path / "nameless-0.1.dist-info" / "METADATA").write_text("Metadata-Version: 2.1\nVersion: 0.1\n")
+    on_sys_path(tmp_path)
+    registry = Registry(autoload=False)
+    assert registry.not_found("backbones", "nameless_widget").args[0].startswith("No 'filterkit.backbones' plugin")
+    assert "'<unknown distribution>' registers it, but autoload=False" in str(
+        registry.not_found("backbones", "nameless_widget"))
+
+
 def test_a_recipe_imports_only_the_plugins_it_names(acme, toy_plugins, tmp_path, monkeypatch):
     for module in ("acme_components", "acme_quits"):  # imported by the tests before
         monkeypatch.delitem(sys.modules, module, raising=False)

@@ -26,8 +26,7 @@ def check(path: str | Path, data: bool = True, all_data: bool = False) -> int:
     prints a one-line summary; errors raise RecipeError or FilterkitError, exit 2. With ``all_data`` it then reads
     every clip of each split and frames the stages read (:mod:`filterkit.train.data_scan`) and exits 2 with every
     clip that cannot be read listed."""
-    from filterkit.filter.build import build_filter  # torch and the plugins: only once the recipe validates
-    from filterkit.registry import build
+    from filterkit.filter.build import build_filter, build_teacher  # torch and the plugins: once the recipe validates
     from filterkit.train import checkpoint
     from filterkit.train.data_scan import read_every_clip
     from filterkit.train.distributed import Distributed
@@ -42,8 +41,10 @@ def check(path: str | Path, data: bool = True, all_data: bool = False) -> int:
         check_stages(run, model, list(range(len(recipe.stages))), data)
         if recipe.eval.flow_teacher is not None:
             try:
-                build("flow_teachers", recipe.eval.flow_teacher.name, recipe.eval.flow_teacher.args)
+                build_teacher(recipe.eval.flow_teacher, "eval.flow_teacher")
             except FilterkitError as exc:
+                if str(exc).startswith("eval"):
+                    raise
                 raise FilterkitError(f"eval: {exc}") from exc
         problems = read_every_clip(recipe, model.stride, lambda line: print(f"{path}: {line}")) if all_data else []
     except RecipeError as exc:

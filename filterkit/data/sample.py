@@ -90,9 +90,14 @@ CLIP_FIELDS = {
 }
 
 
+#: how far outside [0, 1] an image's values may lie (an antialiased resize overshoots by a few float32 steps)
+IMAGE_RANGE_TOLERANCE = 1e-3
+
+
 def check_clip(clip: object) -> Clip:
     """``clip`` if it is a :class:`Clip` whose tensors have the shapes and dtypes its docstring gives, for its
-    ``T`` frames of ``H x W``: what a dataset plugin returns, checked before it is batched.
+    ``T`` frames of ``H x W``, and whose images lie in ``[0, 1]`` (within :data:`IMAGE_RANGE_TOLERANCE`): what a
+    dataset plugin returns, checked before it is batched.
 
     Raises:
         DataError: the item is no ``Clip``, or a field is not what :class:`Clip` documents (the message names it).
@@ -113,6 +118,10 @@ def check_clip(clip: object) -> Clip:
         if tuple(value.shape) != shape or value.dtype not in dtypes:
             raise DataError(f"Clip.{name} of sequence {clip.sequence!r} is a {value.dtype} tensor of shape "
                             f"{tuple(value.shape)}, expected {expected}")
+    low, high = (float(v) for v in clip.images.aminmax()) if clip.images.numel() else (0.0, 0.0)
+    if not (-IMAGE_RANGE_TOLERANCE <= low and high <= 1 + IMAGE_RANGE_TOLERANCE):  # NaN fails too
+        raise DataError(f"Clip.images of sequence {clip.sequence!r} hold values in [{low:.7g}, {high:.7g}], expected "
+                        "finite values in [0, 1] (images in [0, 255] are divided by 255)")
     return clip
 
 

@@ -21,7 +21,9 @@ from torch import Tensor, nn
 
 from filterkit.data.sample import Clip
 from filterkit.errors import DataError, RecipeError, RecipeIssue
-from filterkit.filter.interfaces import missing_ground_truth, teacher_flow
+from filterkit.filter.build import build_teacher
+from filterkit.filter.contracts import teacher_flow
+from filterkit.filter.interfaces import missing_ground_truth
 from filterkit.geometry import backward_warp
 from filterkit.registry import build
 
@@ -65,12 +67,13 @@ def tc_teacher(spec: BaseModel | None, clip: Clip) -> tuple[nn.Module, str]:
     """
     if spec is None:
         name, args = (GROUND_TRUTH, {"kind": "flow"}) if has_flow_ground_truth(clip) else (FALLBACK, {})
+        teacher = build("flow_teachers", name, args).eval()
     else:
-        name, args = spec.name, spec.args
-        if name == GROUND_TRUTH and getattr(args, "kind", "flow") != "flow":
+        name = spec.name
+        if name == GROUND_TRUTH and getattr(spec.args, "kind", "flow") != "flow":
             raise RecipeError([RecipeIssue(None, None, "eval.flow_teacher.args.kind",
                                            "temporal consistency needs the whole optical flow: set kind: flow")])
-    teacher = build("flow_teachers", name, args).eval()
+        teacher = build_teacher(spec, "eval.flow_teacher")
     missing = missing_ground_truth(teacher, clip)
     if missing:
         raise RecipeError([RecipeIssue(None, None, "eval.flow_teacher", missing)])

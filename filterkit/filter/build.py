@@ -11,7 +11,7 @@ from torch import Tensor, nn
 from filterkit.errors import FilterkitError, PluginLoadError
 from filterkit.filter.contracts import PluginOutputError, check_feature_info
 from filterkit.filter.fuse import Fusion
-from filterkit.filter.interfaces import DepthHead, FlowHead, ImageEncoder, PoseHead, SegmentationHead
+from filterkit.filter.interfaces import DepthHead, FlowHead, FlowTeacher, ImageEncoder, PoseHead, SegmentationHead
 from filterkit.filter.predict import PredictStep
 from filterkit.filter.structured import StructuredFilter
 from filterkit.registry import Registry, default_registry
@@ -84,6 +84,19 @@ def build_filter(spec: BaseModel, registry: Registry | None = None) -> Structure
         **parts,
     )
     return channels_last(model)
+
+
+def build_teacher(component: Any, where: str, registry: Registry | None = None) -> FlowTeacher:
+    """A recipe's flow teacher ``{name, args}`` at the field ``where`` (``stages.N.flow_teacher``,
+    ``eval.flow_teacher``), checked to be a :class:`~filterkit.filter.interfaces.FlowTeacher`, in eval mode with no
+    parameter requiring a gradient (a teacher is never trained).
+
+    Raises:
+        PluginLoadError: the plugin cannot be loaded or built, or is no ``FlowTeacher``.
+        FilterkitError: the plugin's own error (e.g. a missing weights file), with a note of ``where``.
+    """
+    teacher = _build(registry or default_registry(), "flow_teachers", where, component, FlowTeacher)
+    return teacher.eval().requires_grad_(False)
 
 
 def _contiguous_input(conv: nn.Conv2d, inputs: tuple[Tensor, ...]) -> tuple[Tensor, ...]:

@@ -7,6 +7,8 @@ input's device, and its dtype the input's, float32, or autocast's where it is on
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import Tensor, nn
 
@@ -52,6 +54,9 @@ def check_features(encoder: nn.Module, features: object, images: Tensor) -> Feat
         raise PluginOutputError(f"{part} returned a {type(features).__name__}, expected filterkit.filter.Features")
     B, _, H, W = images.shape
     _check_tensor(part, "h", features.h, (B, info.channels, H // info.stride, W // info.stride), images)
+    if not isinstance(features.skips, tuple | list):
+        raise PluginOutputError(f"{part} returned skips as a {type(features.skips).__name__}, expected a tuple or "
+                                "list of tensors (one per skip of its feature_info)")
     if len(features.skips) != len(info.skip_channels):
         raise PluginOutputError(f"{part} returned {len(features.skips)} skip(s), its feature_info declares "
                                 f"{len(info.skip_channels)}")
@@ -134,9 +139,31 @@ def check_intermediates(part: nn.Module, role: str, intermediates: dict[str, Ten
 
 
 def check_feature_info(encoder: nn.Module) -> FeatureInfo:
-    """``encoder.feature_info`` if it is a :class:`FeatureInfo` with one stride per skip."""
+    """``encoder.feature_info`` if it is a :class:`FeatureInfo` of positive whole numbers with one stride per skip."""
     info = getattr(encoder, "feature_info", None)
-    if not isinstance(info, FeatureInfo) or len(info.skip_channels) != len(info.skip_strides):
+    if not isinstance(info, FeatureInfo) or not isinstance(info.skip_channels, tuple | list) \
+            or not isinstance(info.skip_strides, tuple | list) or len(info.skip_channels) != len(info.skip_strides):
         raise PluginOutputError(f"{_name(encoder, 'backbone')} declares feature_info {info!r}, expected a "
                                 "filterkit.filter.FeatureInfo with one stride per skip channel count")
+    numbers = [info.channels, info.stride, *info.skip_channels, *info.skip_strides]
+    if not all(isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in numbers):
+        raise PluginOutputError(f"{_name(encoder, 'backbone')} declares feature_info {info!r}, expected positive "
+                                "whole numbers of channels and strides")
     return info
+
+
+@torch.no_grad()
+def teacher_flow(teacher: nn.Module, source: Tensor, target: Tensor, clip: Any, pair: tuple[int, int],
+                 source_warp: Tensor | None = None) -> Tensor:
+    """A flow teacher's ``(B, 2, H, W)`` float32 flow from ``source`` to ``target``, frames ``pair`` of ``clip``
+    (``source`` moved by the ego warp's displacement ``source_warp`` where not None), given the clip's ground truth
+    where the teacher reads it (:attr:`~filterkit.filter.interfaces.FlowTeacher.needs_clip`).
+
+    Raises:
+        PluginOutputError: the teacher returned something else than a flow at the frames' pixels.
+    """
+    extra = {"clip": clip, "pair": pair, "source_warp": source_warp} if getattr(teacher, "needs_clip", False) else {}
+    flow = teacher(source, target, **extra)
+    B, _, H, W = source.shape
+    _check_tensor(_name(teacher, "flow_teacher"), "the flow", flow, (B, 2, H, W), source)
+    return flow.float()

@@ -18,7 +18,6 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, Literal
 
-import torch
 from torch import Tensor, nn
 
 from filterkit.filter.state import Features
@@ -232,13 +231,3 @@ def missing_ground_truth(teacher: nn.Module, clip: Any) -> str | None:
     :class:`FlowTeacher` needs nothing of the clip)."""
     check = getattr(teacher, "missing_ground_truth", None)
     return None if check is None else check(clip)
-
-
-@torch.no_grad()
-def teacher_flow(teacher: nn.Module, source: Tensor, target: Tensor, clip: Any, pair: tuple[int, int],
-                 source_warp: Tensor | None = None) -> Tensor:
-    """A flow teacher's ``(B, 2, H, W)`` float32 flow from ``source`` to ``target``, frames ``pair`` of ``clip``
-    (``source`` moved by the ego warp's displacement ``source_warp`` where not None), given the clip's ground truth
-    where the teacher reads it (:attr:`FlowTeacher.needs_clip`)."""
-    extra = {"clip": clip, "pair": pair, "source_warp": source_warp} if getattr(teacher, "needs_clip", False) else {}
-    return teacher(source, target, **extra).float()

@@ -49,13 +49,19 @@ def build_dataset(data_spec, split: str, frames: list[int], seed: int, augment: 
         raise PluginLoadError(f"{plugin}: its constructor must take (args, *, split, offsets, seed[, augment]) "
                               f"(docs/plugins.md): {exc}") from None
     try:
-        return cls(component.args, **kwargs)
+        dataset = cls(component.args, **kwargs)
     except FilterkitError:
         raise
     except OSError as exc:  # a file the plugin reads: missing, unreadable
         raise DataError(f"{plugin} cannot be built for split {split!r}: {type(exc).__name__}: {exc}") from exc
     except Exception as exc:
         raise PluginLoadError(f"{plugin} cannot be built for split {split!r}: {type(exc).__name__}: {exc}") from exc
+    try:
+        len(dataset)
+    except TypeError as exc:  # no __len__, or one that returns no whole number: the samplers need it
+        raise PluginLoadError(f"{plugin} built a {type(dataset).__name__} without a length ({exc}): a dataset is a "
+                              "map-style torch Dataset with __len__ and __getitem__ (docs/plugins.md)") from None
+    return dataset
 
 
 def evenly_spaced(length: int, count: int) -> list[int]:
@@ -81,7 +87,10 @@ class EpochItems(Dataset):
         epoch, index = item
         if hasattr(self.dataset, "set_epoch"):
             self.dataset.set_epoch(epoch)
-        return self.dataset[index]
+        try:
+            return self.dataset[index]
+        except DataError as exc:
+            raise DataError(f"clip {index}: {exc}") from exc
 
 
 class StageSampler(Sampler):

@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from filterkit.data.sample import Clip
-from filterkit.errors import RecipeError, RecipeIssue
+from filterkit.errors import FilterkitError, RecipeError, RecipeIssue
 
 
 def first_clips(clip: Clip, n: int = 1) -> Clip:
@@ -76,6 +76,29 @@ def trace_gradient_paths(objective: nn.Module, model: nn.Module, clip: Clip) -> 
             m.train(training)
     unused = tuple(names[id(p)] for p in model.parameters() if p.requires_grad and id(p) not in hit)
     return GradientPaths(reached, unused)
+
+
+def checked_gradient_paths(objective: nn.Module, model: nn.Module, clip: Clip, trainable: tuple[str, ...],
+                           loc: str) -> GradientPaths:
+    """:func:`trace_gradient_paths` on ``clip``, then :func:`check_gradient_paths`: the stage's objective runs on its
+    data (the filter's parts return what their interfaces promise) and every loss term trains something.
+
+    Raises:
+        RecipeError: a term reaches no trainable module.
+        FilterkitError: the objective does not run on the clip (a plugin's own limit on the frame size: a padding
+            wider than the state grid, a flow too small for its teacher), said at the stage with the frame size.
+    """
+    try:
+        paths = trace_gradient_paths(objective, model, clip)
+    except FilterkitError:
+        raise
+    except Exception as error:  # torch's, OpenCV's or a plugin's own error on frames this small
+        (H, W), stride = clip.images.shape[-2:], model.stride
+        raise FilterkitError(f"{loc}: the stage does not run on its clips of {H}x{W} frames (a state grid of "
+                             f"{H // stride}x{W // stride}; their size is the dataset's, data.dataset.args.size): "
+                             f"{type(error).__name__}: {error}") from error
+    check_gradient_paths(paths, trainable, loc)
+    return paths
 
 
 def check_gradient_paths(paths: GradientPaths, trainable: tuple[str, ...], loc: str) -> None:

@@ -31,7 +31,7 @@ from filterkit.outputs import write_text_atomic
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
 from filterkit.train.data import stage_batches
-from filterkit.train.gradient_paths import check_gradient_paths, trace_gradient_paths
+from filterkit.train.gradient_paths import checked_gradient_paths
 from filterkit.train.lock_in import LockInWatch, stage_data_seed
 from filterkit.train.objectives import StageObjective
 from filterkit.train.progress import StageProgress, TermMeter, last_logged
@@ -110,8 +110,7 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
         batches = stage_batches(dataset, dist.sampler(dataset, ctx, seed=data_seed), per_rank, start,
                                 recipe.data.num_workers, data_seed, pin_memory=ctx.device.type == "cuda")
     first = next(batches)
-    paths = trace_gradient_paths(objective, model, first.to(ctx.device))
-    check_gradient_paths(paths, freezing.trainable, loc)
+    paths = checked_gradient_paths(objective, model, first.to(ctx.device), freezing.trainable, loc)
     if paths.unused:
         write(f"note: {len(paths.unused)} trainable parameter(s) get no gradient in this stage, e.g. "
               f"{paths.unused[0]}")
@@ -249,7 +248,8 @@ def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None =
     progress = StageProgress(run.output, index + 1, len(run.recipe.stages), spec.name, spec.steps, stage.start, ctx,
                              run.recipe.output.tensorboard)
     try:
-        stats = train_steps(run, model, stage, progress)
+        with named_stage_data(run, index):  # a clip that a step's batch finds broken
+            stats = train_steps(run, model, stage, progress)
         wall, steps = stats["wall_s"], spec.steps - stage.start
         summary = {"stage": spec.name, "index": index + 1, "steps": spec.steps, "start_step": stage.start,
                    "wall_s": stats["total_wall_s"], "run_wall_s": wall,

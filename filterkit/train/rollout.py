@@ -27,7 +27,7 @@ from torch import Tensor, nn
 
 from filterkit.data.sample import Clip
 from filterkit.errors import RecipeError, RecipeIssue
-from filterkit.filter.interfaces import teacher_flow
+from filterkit.filter.contracts import teacher_flow
 from filterkit.filter.state import Depth, Features, StepOutputs
 from filterkit.geometry import backward_warp, forward_warp, invert_pose, resize_flow, rigid_flow
 

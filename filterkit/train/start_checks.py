@@ -2,7 +2,8 @@
 hours into the run: those that need no data (frames and terms, trainable modules, the batch of one process,
 BatchNorm, the flow teacher built) and those that read the data (each stage's training data hold a batch of its
 clips, its first training and validation clips read and have a size divisible by the filter's stride, a teacher of
-ground truth finds it). ``filterkit train`` runs them before it writes anything; ``filterkit recipe check`` runs the
+ground truth finds it, and the stage's objective runs on the first clip with every loss term reaching a module the
+stage trains). ``filterkit train`` runs them before it writes anything; ``filterkit recipe check`` runs the
 same.
 """
 
@@ -14,12 +15,14 @@ from collections.abc import Iterator
 import torch
 from torch import nn
 
-from filterkit.data.sample import Clip
+from filterkit.data.sample import Clip, collate_clips
 from filterkit.errors import DataError, FilterkitError, RecipeError, RecipeIssue
+from filterkit.filter.build import build_teacher
 from filterkit.filter.interfaces import missing_ground_truth
-from filterkit.registry import build
 from filterkit.train import distributed as dist
 from filterkit.train.data import build_dataset, check_enough_clips, check_frame_size
+from filterkit.train.gradient_paths import checked_gradient_paths
+from filterkit.train.objectives import StageObjective
 from filterkit.train.run import Run
 from filterkit.train.stages import Freezing, fit_stage
 
@@ -33,10 +36,12 @@ def stage_teacher(spec, device: torch.device, loc: str) -> nn.Module | None:
     if spec.flow_teacher is None:
         return None
     try:
-        teacher = build("flow_teachers", spec.flow_teacher.name, spec.flow_teacher.args)
+        teacher = build_teacher(spec.flow_teacher, f"{loc}.flow_teacher")
     except FilterkitError as exc:
+        if str(exc).startswith(loc):
+            raise
         raise FilterkitError(f"{loc}: {exc}") from exc
-    return teacher.to(device).eval().requires_grad_(False)
+    return teacher.to(device)
 
 
 def fit_stage_to_run(run: Run, model: nn.Module, index: int) -> tuple[int, Freezing]:
@@ -58,7 +63,8 @@ def named_stage_data(run: Run, index: int) -> Iterator[None]:
         yield
     except DataError as exc:
         raise DataError(f"stage {index + 1} {spec.name!r} (stages.{index}: frames {spec.frames}, batch_size "
-                        f"{spec.batch_size}) on data.train_split {run.recipe.data.train_split!r}: {exc}") from exc
+                        f"{spec.batch_size}) on data.train_split {run.recipe.data.train_split!r} of data.dataset "
+                        f"{run.recipe.data.dataset.name!r}: {exc}") from exc
 
 
 def _check_validation_data(run: Run, model: nn.Module, index: int) -> None:
@@ -97,22 +103,36 @@ def _check_teacher_data(run: Run, index: int, teacher: nn.Module | None, first: 
         raise RecipeError([RecipeIssue(None, None, f"stages.{index}.flow_teacher", missing)])
 
 
+def _check_objective(run: Run, model: nn.Module, index: int, teacher: nn.Module | None, first: Clip) -> None:
+    """The stage's objective on its first training clip, as the stage runs it at its start: the filter runs on the
+    data's frames, its parts return what their interfaces promise, and every loss term reaches a module the stage
+    trains (:func:`~filterkit.train.gradient_paths.checked_gradient_paths`)."""
+    spec, loc = run.recipe.stages[index], f"stages.{index}"
+    _, freezing = fit_stage_to_run(run, model, index)
+    device = next(model.parameters()).device
+    objective = StageObjective(model, spec, None if teacher is None else teacher.to(device), loc)
+    checked_gradient_paths(objective, model, collate_clips([first]).to(device), freezing.trainable, loc)
+
+
 def check_stages(run: Run, model: nn.Module, indices: list[int], data: bool = True) -> None:
     """The checks of every stage of a run before the first trains, so that a later stage's mistake is not found
     hours into the run (each stage freezes the model again when it starts): those that need no data (frames and
     terms, trainable modules, batch size and BatchNorm, the flow teacher built), for every stage, their mistakes said
     together; then, with ``data``, stage by stage, that the training data hold a batch of the stage's clips, that the
-    first training and validation clips read and their height and width are multiples of the filter's stride, and
-    that a flow teacher which reads the clips' ground truth finds it in the first training clip (the stages share
-    their files, so the first stage whose data fail says what the later ones would).
+    first training and validation clips read and their height and width are multiples of the filter's stride,
+    that a flow teacher which reads the clips' ground truth finds it in the first training clip, and that the
+    stage's objective runs on that clip with every loss term reaching a module the stage trains (one forward and
+    backward pass of one clip per stage; the stages share their files, so the first stage whose data fail says what
+    the later ones would).
 
     Raises:
-        RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit, or its flow teacher
-            needs ground truth the data do not have; also the mistakes of several stages that need no data
+        RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit, its flow teacher
+            needs ground truth the data do not have, or a loss term reaches only frozen modules; also the mistakes of several stages that need no data
             together, a teacher that cannot be built with its message (which names its stage).
         DataError: a stage's training data are too short for its clips or batch, its validation split cannot be
             built, or its first training or validation clip cannot be read or is of a size the filter cannot run on.
-        FilterkitError: a stage's flow teacher cannot be built.
+        FilterkitError: a stage's flow teacher cannot be built, or its objective does not run on its clips (a
+            plugin's limit on the frame size, a part that breaks its interface).
     """
     errors: list[FilterkitError] = []
     teachers: dict[int, nn.Module | None] = {}
@@ -131,3 +151,4 @@ def check_stages(run: Run, model: nn.Module, indices: list[int], data: bool = Tr
         first = _check_training_data(run, model, index)
         _check_validation_data(run, model, index)
         _check_teacher_data(run, index, teachers[index], first)
+        _check_objective(run, model, index, teachers[index], first)

@@ -18,7 +18,7 @@ from torch.utils.data import DataLoader, Dataset, Subset
 
 from filterkit.data.sample import Clip, collate_clips
 from filterkit.eval.flows import GROUND_TRUTH, has_flow_ground_truth, moving_pixels
-from filterkit.filter.interfaces import teacher_flow
+from filterkit.filter.contracts import teacher_flow
 from filterkit.losses import photometric_error
 from filterkit.metrics.depth import DepthMetrics
 from filterkit.metrics.miou import MeanIoU

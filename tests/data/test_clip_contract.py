@@ -35,12 +35,20 @@ def test_a_clip_as_documented_passes_and_each_broken_field_is_named(clip):
         (replace(clip, K=clip.K[:2]), r"Clip.K .* of shape \(2, 3\), expected .* \(3, 3\)"),
         (replace(clip, moving=clip.moving.float()), r"Clip.moving .* torch.float32 .* expected a torch.bool"),
         (replace(clip, poses=clip.poses.tolist()), r"Clip.poses of sequence '1000000' is a list, expected"),
+        (replace(clip, images=clip.images * 255), r"Clip.images of sequence '1000000' hold values in \[\d+(\.\d+)?, "
+                                                  r"2\d\d(\.\d+)?\], expected finite values in \[0, 1\] \(images "
+                                                  r"in \[0, 255\] are divided by 255\)"),
+        (replace(clip, images=clip.images.clone().index_fill_(2, torch.tensor([3]), float("nan"))),
+         r"Clip.images .* hold values in \[nan, nan\], expected finite values"),
+        (replace(clip, images=clip.images.clone().index_fill_(3, torch.tensor([0]), -0.002)),
+         r"Clip.images .* hold values in \[-0.002"),
     ]
     for broken, match in cases:
         with pytest.raises(DataError, match=match):
             check_clip(broken)
         with pytest.raises(DataError, match=match):  # what a DataLoader batches
             collate_clips([clip, broken])
+    assert check_clip(replace(clip, images=(clip.images + 9e-4).clamp(max=1.0009)))  # a resize's overshoot
     with pytest.raises(DataError, match=r"a dataset item is a tuple, expected a filterkit.data.Clip"):
         collate_clips([(clip.images, clip.K)])
 
@@ -60,6 +68,18 @@ def test_a_dataset_plugin_that_cannot_be_built_is_named(monkeypatch):
                                               r"constructor must take \(args, \*, split, offsets, seed\[, augment\]\) "
                                               r"\(docs/plugins.md\): got an unexpected keyword argument 'seed'"):
         train_data.build_dataset(spec, "train", [0], 0, augment=True)
+    class Endless(torch.utils.data.IterableDataset):  # a stream: no length to sample from
+        def __init__(self, args, *, split, offsets, seed=0):
+            super().__init__()
+
+        def __iter__(self):
+            yield from ()
+
+    monkeypatch.setattr(train_data, "get", lambda group, name: Endless)
+    with pytest.raises(PluginLoadError, match=r"data.dataset: plugin 'acme' of group 'filterkit.datasets' built an? "
+                                              r"Endless without a length \(.*\): a dataset is a map-style torch "
+                                              r"Dataset with __len__ and __getitem__"):
+        train_data.build_dataset(spec, "train", [0], 0, augment=True)
     monkeypatch.setattr(train_data, "get", lambda group, name: Missing)
     with pytest.raises(DataError, match=r"data.dataset: plugin 'acme' of group 'filterkit.datasets' cannot be built "
                                         r"for split 'val': FileNotFoundError: /data/acme/index.json"):
@@ -75,3 +95,15 @@ def test_class_ids_outside_the_models_classes_are_named():
     with pytest.raises(DataError, match=r"class ids \[-1\]"):
         check_class_ids(torch.tensor([-1, 0]), 5, "seq")
 
+
+
+def test_a_clip_that_cannot_be_read_is_named_by_its_index():
+    class Broken(torch.utils.data.Dataset):
+        def __len__(self):
+            return 4
+
+        def __getitem__(self, index):
+            raise DataError(f"cannot decode image /data/acme/{index}.png")
+
+    with pytest.raises(DataError, match=r"^clip 3: cannot decode image /data/acme/3.png$"):
+        train_data.EpochItems(Broken())[(0, 3)]

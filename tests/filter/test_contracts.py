@@ -13,9 +13,9 @@ from tiny_recipes import REPO, tiny_recipe
 
 from filterkit.api import checkpoint_recipe
 from filterkit.errors import CheckpointError, ComponentNotFound, FilterkitError, PluginLoadError
-from filterkit.filter.build import _build, build_filter
-from filterkit.filter.contracts import PluginOutputError
-from filterkit.filter.interfaces import FlowHead, ImageEncoder, PoseHead
+from filterkit.filter.build import _build, build_filter, build_teacher
+from filterkit.filter.contracts import PluginOutputError, teacher_flow
+from filterkit.filter.interfaces import FeatureInfo, FlowHead, FlowTeacher, ImageEncoder, PoseHead
 from filterkit.filter.predict import PredictResult
 from filterkit.recipe import dump_recipe
 
@@ -120,6 +120,7 @@ def test_a_predict_step_that_requires_no_part_of_a_filter_says_so(recipe, model)
     ("skips", r"backbone \w+ returned 0 skip\(s\), its feature_info declares 1"),
     ("dtype", r"backbone \w+ returned h as torch.float64, expected torch.float32"),
     ("type", r"backbone \w+ returned a Tensor, expected filterkit.filter.Features"),
+    ("bare", r"backbone \w+ returned skips as a Tensor, expected a tuple or list of tensors"),
 ])
 def test_an_encoder_returns_what_its_feature_info_declares(model, broken, match):
     encode = model.image_encoder.forward
@@ -129,7 +130,8 @@ def test_an_encoder_returns_what_its_feature_info_declares(model, broken, match)
         return {"stride": lambda: replace(features, h=features.h.repeat_interleave(2, -1).repeat_interleave(2, -2)),
                 "skips": lambda: replace(features, skips=()),
                 "dtype": lambda: replace(features, h=features.h.double()),
-                "type": lambda: features.h}[broken]()
+                "type": lambda: features.h,
+                "bare": lambda: replace(features, skips=features.skips[0])}[broken]()
 
     model.image_encoder.forward = encoder
     with pytest.raises(PluginOutputError, match=match):
@@ -251,3 +253,52 @@ def test_every_intermediate_is_a_field_of_the_step_outputs():
     from filterkit.filter.state import INTERMEDIATE_SHAPES, StepOutputs
 
     assert set(INTERMEDIATE_SHAPES) <= {f.name for f in fields(StepOutputs)}
+
+
+@pytest.mark.parametrize("info, match", [
+    (FeatureInfo(channels=16, stride=0), "expected positive whole numbers of channels and strides"),
+    (FeatureInfo(channels="16", stride=8), "expected positive whole numbers of channels and strides"),
+    (FeatureInfo(channels=16, stride=8, skip_channels=8, skip_strides=4), "with one stride per skip channel count"),
+])
+def test_a_feature_info_of_no_sizes_is_the_backbones_error(recipe, info, match):
+    from filterkit.registry import default_registry
+
+    class Declares:
+        def build(self, group, name, args, **context):
+            built = default_registry().build(group, name, args, **context)
+            if group == "backbones":
+                built.feature_info = info
+            return built
+
+    with pytest.raises(PluginLoadError, match=rf"^model.backbone: plugin '{recipe.model.backbone.name}' .* {match}"):
+        build_filter(recipe.model, Declares())
+
+
+class HalfTeacher(FlowTeacher):
+    """A teacher that answers at half the frames' size."""
+
+    def __init__(self, args, **context):
+        super().__init__()
+
+    def forward(self, source, target, **clip_info):
+        return torch.zeros(source.shape[0], 2, source.shape[2] // 2, source.shape[3] // 2)
+
+
+def test_a_flow_teacher_is_built_as_one_and_returns_a_flow_at_the_frames_pixels():
+    where = "stages.1.flow_teacher"
+    with pytest.raises(PluginLoadError, match=rf"^{where}: plugin 'acme' of group 'filterkit.flow_teachers' built a "
+                                              r"SimpleNamespace, which is not a filterkit.filter.interfaces.FlowTeacher"):
+        build_teacher(SimpleNamespace(name="acme", args={}), where, registry_building(lambda args: SimpleNamespace()))
+
+    def refuses(args):
+        raise KeyError("scale")
+
+    with pytest.raises(PluginLoadError, match=rf"^{where}: plugin 'acme' .* cannot be built with these arguments: "
+                                              r"KeyError: 'scale'"):
+        build_teacher(SimpleNamespace(name="acme", args={}), where, registry_building(refuses))
+    teacher = build_teacher(SimpleNamespace(name="half", args={}), where, registry_building(HalfTeacher))
+    assert not teacher.training
+    frames = torch.rand(2, 3, H, W)
+    with pytest.raises(PluginOutputError, match=rf"^flow_teacher HalfTeacher returned the flow of shape \(2, 2, "
+                                                rf"{H // 2}, {W // 2}\), expected \(2, 2, {H}, {W}\)$"):
+        teacher_flow(teacher, frames, frames, None, (0, 1))

@@ -43,6 +43,28 @@ def test_freezing_what_a_term_needs_is_an_error_at_start(tiny_recipe, tmp_path):
 
 
 
+def test_a_later_stage_that_would_train_nothing_is_found_before_the_first_stage_trains(tiny_recipe, tmp_path):
+    path = tiny_recipe(stages=[{"name": "ego_filter", "trainable": ["segmentation_decoder"]}])
+    with pytest.raises(RecipeError, match=r"\.yaml:\d+: stages\.2\.losses\.ego_photometric: reaches only frozen "
+                                          r"modules \(\w+"):
+        train(load_recipe(path), path)
+    assert not (tmp_path / "out").exists()
+    from filterkit.commands.recipe import check  # the same, without training
+
+    with pytest.raises(RecipeError, match=r"stages\.2\.losses\.ego_photometric: reaches only frozen modules"):
+        check(path)
+
+
+def test_frames_too_small_for_a_plugin_are_an_error_naming_the_size_before_training(tiny_recipe, tmp_path):
+    path = tiny_recipe(data={"dataset": {"name": "synthetic", "args": {
+        "size": [8, 8], "sequences": {"train": 2, "val": 1, "test": 0}, "frames_per_sequence": 12}}})
+    with pytest.raises(FilterkitError, match=r"^stages\.0: the stage does not run on its clips of 8x8 frames \(a "
+                                             r"state grid of 1x1; their size is the dataset's, "
+                                             r"data.dataset.args.size\): RuntimeError: "):
+        train(load_recipe(path), path)
+    assert not (tmp_path / "out").exists()
+
+
 def test_a_later_stages_mistake_is_found_before_the_first_stage_trains(tiny_recipe, tmp_path):
     stages = load_recipe(tiny_recipe("base.yaml")).stages
     path = tiny_recipe(stages=[{"name": stages[-1].name, "frames": [-1, 0, 1]}])
@@ -85,11 +107,13 @@ def test_a_clip_longer_than_the_sequences_names_the_stage(tiny_recipe):
     first = first_stage(tiny_recipe("base.yaml"))
     path = tiny_recipe(stages=[{"name": first.name, "frames": [-60, 0]}])
     with pytest.raises(DataError, match=rf"stage 1 '{first.name}' \(stages.0: frames \[-60, 0\], batch_size \d+\) "
-                                        r"on data.train_split 'train': offsets \[-60, 0\] span more frames than"):
+                                        r"on data.train_split 'train' of data.dataset 'synthetic': offsets \[-60, 0\] "
+                                        r"span more frames than"):
         train(load_recipe(path), path, stage=1)
     later = tiny_recipe("later.yaml", stages=[{"name": "residual_flow", "frames": [-60, 0]}])  # its teacher's check
     with pytest.raises(DataError, match=r"stage 2 'residual_flow' \(stages.1: frames \[-60, 0\], batch_size \d+\) "
-                                        r"on data.train_split 'train': offsets \[-60, 0\] span more frames than"):
+                                        r"on data.train_split 'train' of data.dataset 'synthetic': offsets \[-60, 0\] "
+                                        r"span more frames than"):
         train(load_recipe(later), later)
 
 
@@ -121,7 +145,9 @@ def test_nonfinite_loss_skipped_and_counted(tiny_recipe, monkeypatch):
     def nan_on_second_step(r):
         calls.append(1)
         value = real(r)
-        return value * math.nan if len(calls) == 3 else value  # call 1 is the start check, call 3 is step 2
+        # calls 1 and 2 trace the gradient paths (the checks before the first stage, the stage's start), call 4 is
+        # step 2
+        return value * math.nan if len(calls) == 4 else value
 
     monkeypatch.setitem(objectives.TERMS, "segmentation", nan_on_second_step)
     result = train(load_recipe(path), path, stage=1)
@@ -191,7 +217,8 @@ def test_a_video_too_short_for_a_later_stage_is_found_before_the_first_stage_tra
     path = tiny_recipe(data=_video_folder(tmp_path / "video", 7), stages=eight)
     stages = load_recipe(path).stages
     with pytest.raises(DataError, match=r"stage 3 'ego_filter' \(stages.2: frames \[-7, .*\) on data.train_split "
-                                        r"'train': a clip with offsets .* spans 8 frames, more than the 7 frames of "):
+                                        r"'train' of data.dataset 'frames': a clip with offsets .* spans 8 frames, "
+                                        r"more than the 7 frames of "):
         train(load_recipe(path), path)
     assert not (tmp_path / "out" / stages[0].name).exists()
     path = tiny_recipe("eight.yaml", data=_video_folder(tmp_path / "eight", 8), stages=eight)  # one clip of 8
