@@ -111,6 +111,13 @@ def online_device(device: str | torch.device) -> torch.device:
     return device
 
 
+def untrained_modules(model: nn.Module, checkpoint: dict) -> list[str]:
+    """The paper modules with parameters that no stage up to ``checkpoint``'s trained (a stage-1 checkpoint's
+    update gate and residual flow decoder, as initialised), sorted."""
+    learnable = {name for name, module in model.paper_modules().items() if any(True for _ in module.parameters())}
+    return sorted(learnable - set(trained_modules(checkpoint)))
+
+
 def needs_intrinsics(model: nn.Module) -> bool:
     """Whether a filter's predict steps use the camera intrinsics (those that warp with depth and ego-motion)."""
     return any("depth_decoder" in step.requires or "pose_head" in step.requires for step in model.predict_steps)
@@ -127,7 +134,8 @@ def as_frame(frame: Tensor | np.ndarray) -> Tensor:
 
     Raises:
         OnlineInputError: anything else, a value outside ``[0, 1]`` (a frame in ``[0, 255]``; by more than
-            :data:`~filterkit.data.sample.IMAGE_RANGE_TOLERANCE`, the overshoot of an antialiased resize, which is clamped) or not finite.
+            :data:`~filterkit.data.sample.IMAGE_RANGE_TOLERANCE`, the overshoot of an antialiased resize, which is
+            clamped) or not finite.
     """
     if isinstance(frame, np.ndarray):
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8 or 0 in frame.shape:
@@ -312,8 +320,7 @@ def load(checkpoint: str | Path, *, intrinsics: Intrinsics | None = None, device
     K = None if intrinsics is None else camera_matrix(intrinsics)
     recipe = load_recipe(recipe) if isinstance(recipe, str | Path) else recipe
     model, recipe, payload = load_model(checkpoint, device, recipe)
-    learnable = {name for name, module in model.paper_modules().items() if any(True for _ in module.parameters())}
-    untrained = sorted(learnable - set(trained_modules(payload)))
+    untrained = untrained_modules(model, payload)
     if untrained:
         warnings.warn(f"{checkpoint}: no stage up to {payload['stage']!r} trained the filter's {', '.join(untrained)}; "
                       "give load(..., recipe=) the recipe of the model it is (e.g. the per-frame one)", stacklevel=2)

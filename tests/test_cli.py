@@ -195,6 +195,14 @@ def test_recipe_check_with_all_data_lists_every_clip_that_cannot_be_read(tmp_pat
     assert [p.split(": ", 1)[0] for p in problems[:2]] == ["data.train_split 'train', frames [-2, 0, 2], clip 5",
                                                             "data.train_split 'train', frames [-2, 0, 2], clip 7"]
     assert f"{path}: data.train_split 'train', frames [-1, 0]: 11 clips read, 2 with a problem" in out
+    (frames / "frame_0.png").write_bytes(b"")  # in the first clips too: the checks before training stop there
+    assert main(["recipe", "check", str(path)]) == 2
+    assert capsys.readouterr().err.count("cannot decode image") == 1
+    assert main(["recipe", "check", "--all-data", str(path)]) == 2
+    err = capsys.readouterr().err
+    problems = [line for line in err.splitlines() if line.startswith("data.")]
+    assert len([p for p in problems if p.endswith("frame_0.png")]) > 0 and len(problems) > 14
+    assert f"{path}: and the checks before training stopped at: stage 1 " in err
 
 
 def test_recipe_check_says_the_mistakes_of_every_stage_at_once(tmp_path, capsys):

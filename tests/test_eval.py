@@ -197,6 +197,11 @@ def test_labels_on_the_first_frame_only_are_noted(evaluated, tmp_path):
     evaluate(recipe, [evaluated["filter"]], out=tmp_path / "out", device="cpu", progress=False, log=notes.append)
     assert any("the labelled frame is the first of its sequence (eval.frames [0, 1, 2, 3])" in n for n in notes)
     assert not any("first of its sequence" in n for n in evaluated_notes(evaluated, tmp_path))
+    # the tiny checkpoints are of no stage's training: their update gate and residual flow decoder are said to be
+    # as initialised, since each is loaded with its own recipe
+    assert (f"eval: {evaluated['filter']}: no stage up to 'random' trained the filter's feature_fusion, "
+            "residual_flow_decoder, which are evaluated as initialised (--model-recipes gives the recipe of the model "
+            "it is, e.g. the per-frame one)") in notes
 
 
 def test_tc_on_the_sequences_a_list_names(evaluated, tmp_path):

@@ -73,6 +73,22 @@ def test_yaml_syntax_error_has_a_line(tmp_path, registry):
     assert issue.startswith(f"{path}:3: invalid YAML")
 
 
+def test_a_key_given_twice_a_file_not_utf8_and_a_missing_parent_are_located(tmp_path, registry):
+    path = write(tmp_path, "twice.yaml", "seed: 1\nstages:\n  - {name: a, steps: 1, steps: 2}\nseed: 2\n")
+    [issue] = issues_of(path, registry)  # the first found; YAML itself would keep the last of each silently
+    assert issue == f"{path}:3: stages.0.steps: is given twice in one mapping (first at line 3)"
+    path = write(tmp_path, "twice2.yaml", "seed: 1\nseed: 2\n")
+    assert issues_of(path, registry) == [f"{path}:2: seed: is given twice in one mapping (first at line 1)"]
+    path = tmp_path / "latin1.yaml"
+    path.write_bytes("seed: 1  # caf\u00e9\n".encode("latin-1"))
+    [issue] = issues_of(path, registry)
+    assert issue.startswith(f"{path}: not a recipe: byte 14 is not UTF-8 text")
+    path = write(tmp_path, "child.yaml", "seed: 3\nextends: nothere.yaml\n")
+    assert issues_of(path, registry) == [f"{path}:2: extends: 'nothere.yaml': no recipe file at "
+                                         f"{tmp_path / 'nothere.yaml'} (relative to the folder of the recipe that "
+                                         "extends it)"]
+
+
 def test_broken_plugin_named_in_a_recipe_says_why(tmp_path, registry):
     path = write(tmp_path, "r.yaml", VALID.replace("name: toy_fusion", "name: broken_fusion"))
     [issue] = issues_of(path, registry)

@@ -38,7 +38,13 @@ def check(path: str | Path, data: bool = True, all_data: bool = False) -> int:
         model = build_filter(recipe.model)
         text = dump_recipe(recipe)
         run = Run(recipe, text, checkpoint.recipe_hash(text), Path(recipe.output.dir), Distributed())
-        check_stages(run, model, list(range(len(recipe.stages))), data)
+        stopped = None  # with all_data, a broken clip found by the checks: every clip is read and listed
+        try:
+            check_stages(run, model, list(range(len(recipe.stages))), data)
+        except DataError as exc:
+            if not all_data:
+                raise
+            stopped = exc
         if recipe.eval.flow_teacher is not None:
             try:
                 build_teacher(recipe.eval.flow_teacher, "eval.flow_teacher")
@@ -52,7 +58,10 @@ def check(path: str | Path, data: bool = True, all_data: bool = False) -> int:
     except FilterkitError as exc:
         raise FilterkitError(f"{path}: {exc.user_message()}") from exc
     if problems:
-        raise DataError("\n".join([f"{path}: {len(problems)} clip(s) cannot be used:", *problems]))
+        also = [] if stopped is None else [f"{path}: and the checks before training stopped at: {stopped}"]
+        raise DataError("\n".join([f"{path}: {len(problems)} clip(s) cannot be used:", *problems, *also]))
+    if stopped is not None:
+        raise DataError(f"{path}: {stopped}") from stopped
     checked = " (every clip read)" if all_data else "" if data else " (the data not read: --no-data)"
     print(f"{path}: valid{checked}: {summarize(recipe)}")
     return 0

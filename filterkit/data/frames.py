@@ -204,6 +204,13 @@ class FramesDataset(RecordedClips):
                          if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".")), key=_natural_key)
         if not frames:
             raise DataError(f"no image files ({', '.join(IMAGE_SUFFIXES)}) in the frames folder {folder}")
+        stems: dict[str, list[str]] = {}
+        for frame in frames:
+            stems.setdefault(frame.stem, []).append(frame.name)
+        twice = [names for names in stems.values() if len(names) > 1]
+        if twice:  # one frame in two formats would be filtered twice, and its label and outputs are named by stem
+            raise DataError(f"the frames folder {folder} holds {len(twice)} frame name(s) in more than one file, e.g. "
+                            f"{' and '.join(twice[0])}: keep one file per frame")
         return frames
 
     def frame_stem(self, frame: int) -> str:

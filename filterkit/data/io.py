@@ -46,7 +46,8 @@ def decode_image(path: Path, what: str, flags: int) -> np.ndarray:
 
 
 def read_image(path: Path) -> Tensor:
-    """Reads an 8-bit image file (PNG, JPEG, ...) as RGB.
+    """Reads an image file (PNG, JPEG, ...) as 8-bit RGB, as ``cv2.IMREAD_COLOR`` does: a grey image in all three
+    channels, an alpha channel dropped, 16 bits scaled to 8.
 
     Args:
         path: image file.

@@ -103,7 +103,7 @@ def check_clip(clip: object) -> Clip:
         DataError: the item is no ``Clip``, or a field is not what :class:`Clip` documents (the message names it).
     """
     if not isinstance(clip, Clip):
-        raise DataError(f"a dataset item is a {type(clip).__name__}, expected a filterkit.data.Clip")
+        raise DataError(f"a dataset item is a {type(clip).__name__}, expected a filterkit.data.sample.Clip")
     T, _, H, W = clip.images.shape if isinstance(clip.images, Tensor) and clip.images.dim() == 4 else (0, 0, 0, 0)
     sizes = {"T": T, "H": H, "W": W}
     for name, (pattern, dtypes) in CLIP_FIELDS.items():

@@ -19,7 +19,7 @@ import torch
 from pydantic import BaseModel
 from tqdm import tqdm
 
-from filterkit.api import load_model
+from filterkit.api import load_model, untrained_modules
 from filterkit.data.sample import collate_clips
 from filterkit.environment import environment
 from filterkit.errors import ComponentNotFound, DataError, FilterkitError, RecipeError
@@ -136,6 +136,12 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
         raise FilterkitError(f"model recipes: expected one per checkpoint ({len(checkpoints)}), got {len(recipes)}")
     dev = pick_device(device or recipe.device)
     models = [load_model(c, dev, r) for c, r in zip(checkpoints, recipes)]
+    for checkpoint, own, (model, _, payload) in zip(checkpoints, recipes, models):
+        untrained = untrained_modules(model, payload) if own is None else []
+        if untrained:
+            log(f"eval: {checkpoint}: no stage up to {payload['stage']!r} trained the filter's "
+                f"{', '.join(untrained)}, which are evaluated as initialised (--model-recipes gives the recipe of "
+                "the model it is, e.g. the per-frame one)")
     try:
         dataset = build_dataset(recipe.data, split, spec.frames, recipe.seed, augment=False)
     except DataError as exc:

@@ -54,17 +54,21 @@ class LocatedList(list):
         self.where: list[Where] = list(where or [])
 
 
-def _locate(node: yaml.Node, data: Any, loader: yaml.SafeLoader, path: Path) -> Any:
+def _locate(node: yaml.Node, data: Any, loader: yaml.SafeLoader, path: Path, loc: str = "") -> Any:
     if isinstance(node, yaml.MappingNode) and isinstance(data, dict):
         out = LocatedDict()
         for key_node, value_node in node.value:
             key = loader.construct_object(key_node, deep=True)
+            field = f"{loc}.{key}" if loc else str(key)
+            if key in out:  # YAML keeps the last silently: a second stages: block would drop the first
+                raise RecipeError([RecipeIssue(path, key_node.start_mark.line + 1, field,
+                                               f"is given twice in one mapping (first at line {out.where[key][1]})")])
             if key in data:
-                out[key] = _locate(value_node, data[key], loader, path)
+                out[key] = _locate(value_node, data[key], loader, path, field)
                 out.where[key] = (path, key_node.start_mark.line + 1)
         return out
     if isinstance(node, yaml.SequenceNode) and isinstance(data, list):
-        items = [_locate(n, d, loader, path) for n, d in zip(node.value, data)]
+        items = [_locate(n, d, loader, path, f"{loc}.{i}") for i, (n, d) in enumerate(zip(node.value, data))]
         return LocatedList(items, [(path, n.start_mark.line + 1) for n in node.value])
     return data
 
@@ -79,6 +83,9 @@ def read_yaml(path: Path) -> Any:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise RecipeError([RecipeIssue(path, None, "", f"cannot read recipe: {exc.strerror or exc}")]) from exc
+    except UnicodeDecodeError as exc:
+        raise RecipeError([RecipeIssue(path, None, "", f"not a recipe: byte {exc.start} is not UTF-8 text "
+                                                       f"({exc.reason}); a recipe is a YAML text file")]) from None
     loader = yaml.SafeLoader(text)
     try:
         node = loader.get_single_node()
@@ -159,6 +166,10 @@ def resolve(path: str | Path, _seen: tuple[Path, ...] = ()) -> LocatedDict:
     if not isinstance(parent, str):
         raise RecipeError([RecipeIssue(path, data.where.get("extends", (path, None))[1], "extends",
                                        "expected the path of another recipe file")])
+    if not (path.parent / parent).is_file():
+        raise RecipeError([RecipeIssue(path, data.where.get("extends", (path, None))[1], "extends",
+                                       f"{parent!r}: no recipe file at {path.parent / parent} (relative to the "
+                                       "folder of the recipe that extends it)")])
     return _merge(resolve(path.parent / parent, (*_seen, path)), data)
 
 

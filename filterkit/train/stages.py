@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from filterkit.errors import RecipeError, RecipeIssue
+from filterkit.errors import FilterkitError, RecipeError, RecipeIssue, close_matches
 from filterkit.recipe.schema import OptimizerSpec, StageSpec
 from filterkit.train.rollout import is_causal
 
@@ -28,7 +28,8 @@ def select_stages(stages: Sequence[StageSpec], which: int | str | None) -> list[
         which: None for all, a 1-based index (``2`` or ``"2"``) or a stage name.
 
     Raises:
-        RecipeError: the recipe has no stages, or ``which`` names none of them.
+        RecipeError: the recipe has no stages.
+        FilterkitError: ``which`` names none of them (said as ``--stage``, with the name meant).
     """
     if not stages:
         raise RecipeError([RecipeIssue(None, None, "stages", "the recipe has no training stages")])
@@ -42,7 +43,9 @@ def select_stages(stages: Sequence[StageSpec], which: int | str | None) -> list[
     elif which in names:
         return [names.index(which)]
     listed = ", ".join(f"{i + 1} ({n})" for i, n in enumerate(names))
-    raise RecipeError([RecipeIssue(None, None, "stages", f"no stage {which!r}; the recipe has {listed}")])
+    meant = close_matches(str(which), names)
+    hint = f" (did you mean {meant[0]!r}?)" if meant else ""
+    raise FilterkitError(f"--stage {which!r}: the recipe has no such stage{hint}; its stages: {listed}")
 
 
 @dataclass(frozen=True)

@@ -127,8 +127,9 @@ def check_stages(run: Run, model: nn.Module, indices: list[int], data: bool = Tr
 
     Raises:
         RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit, its flow teacher
-            needs ground truth the data do not have, or a loss term reaches only frozen modules; also the mistakes of several stages that need no data
-            together, a teacher that cannot be built with its message (which names its stage).
+            needs ground truth the data do not have, or a loss term reaches only frozen modules; also the mistakes
+            of several stages that need no data together, a teacher that cannot be built with its message (which
+            names its stage).
         DataError: a stage's training data are too short for its clips or batch, its validation split cannot be
             built, or its first training or validation clip cannot be read or is of a size the filter cannot run on.
         FilterkitError: a stage's flow teacher cannot be built, or its objective does not run on its clips (a

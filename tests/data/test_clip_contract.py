@@ -49,7 +49,7 @@ def test_a_clip_as_documented_passes_and_each_broken_field_is_named(clip):
         with pytest.raises(DataError, match=match):  # what a DataLoader batches
             collate_clips([clip, broken])
     assert check_clip(replace(clip, images=(clip.images + 9e-4).clamp(max=1.0009)))  # a resize's overshoot
-    with pytest.raises(DataError, match=r"a dataset item is a tuple, expected a filterkit.data.Clip"):
+    with pytest.raises(DataError, match=r"a dataset item is a tuple, expected a filterkit.data.sample.Clip"):
         collate_clips([(clip.images, clip.K)])
 
 

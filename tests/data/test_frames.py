@@ -79,6 +79,14 @@ def test_folder_frames_in_natural_order_with_recipe_intrinsics(tmp_path):
     assert clip.images.shape == (3, 3, H, W)
 
 
+def test_a_frame_in_two_files_is_an_error(tmp_path):
+    folder = make_folder(tmp_path / "video", n=3)
+    assert cv2.imwrite(str(folder / "frame_1.jpg"), frame_image(1))  # the same frame exported twice
+    with pytest.raises(DataError, match=rf"the frames folder {folder} holds 1 frame name\(s\) in more than one "
+                                        r"file, e.g. frame_1.jpg and frame_1.png: keep one file per frame"):
+        frames(folder, intrinsics=INTRINSICS)
+
+
 def test_anchor_stride_gives_non_overlapping_clips(tmp_path):
     data = frames(make_folder(tmp_path / "video"), offsets=(0, 1, 2), intrinsics=INTRINSICS, anchor_stride=3)
     assert [data[i].frame_ids.tolist() for i in range(len(data))] == [[0, 1, 2], [3, 4, 5], [6, 7, 8], [9, 10, 11]]
@@ -228,7 +236,8 @@ def test_a_jpeg_frame_is_read_as_stored_whatever_its_exif_orientation(tmp_path):
 @pytest.mark.parametrize("K", [(0.0, 62.0, 30.0, 14.0), (60.0, float("nan"), 30.0, 14.0)])
 def test_intrinsics_that_are_no_camera_name_their_source(tmp_path, K):
     folder = make_folder(tmp_path / "video", n=2)
-    with pytest.raises(DataError, match=r"intrinsics must be finite and upper triangular with fx, fy > 0 .*data.dataset.args.intrinsics"):
+    with pytest.raises(DataError, match=r"intrinsics must be finite and upper triangular with fx, fy > 0 "
+                                        r".*data.dataset.args.intrinsics"):
         frames(folder, intrinsics=K)
     (folder / "camera.json").write_text(json.dumps({"intrinsic": dict(zip(("fx", "fy", "u0", "v0"), K))}))
     with pytest.raises(DataError, match=rf"intrinsics must be finite .*: {re.escape(str(folder / 'camera.json'))}"):

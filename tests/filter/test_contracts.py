@@ -287,7 +287,8 @@ class HalfTeacher(FlowTeacher):
 def test_a_flow_teacher_is_built_as_one_and_returns_a_flow_at_the_frames_pixels():
     where = "stages.1.flow_teacher"
     with pytest.raises(PluginLoadError, match=rf"^{where}: plugin 'acme' of group 'filterkit.flow_teachers' built a "
-                                              r"SimpleNamespace, which is not a filterkit.filter.interfaces.FlowTeacher"):
+                                              r"SimpleNamespace, which is not a "
+                                              r"filterkit.filter.interfaces.FlowTeacher"):
         build_teacher(SimpleNamespace(name="acme", args={}), where, registry_building(lambda args: SimpleNamespace()))
 
     def refuses(args):

@@ -8,7 +8,7 @@ import pytest
 import torch
 from pydantic import ValidationError
 
-from filterkit.errors import RecipeError
+from filterkit.errors import FilterkitError, RecipeError
 from filterkit.recipe.schema import StageSpec
 from filterkit.train.objectives import StageObjective
 from filterkit.train.stages import (
@@ -34,10 +34,17 @@ def test_select_stages_by_index_and_name():
     assert select_stages(stages, 2) == [1]
     assert select_stages(stages, "3") == [2]
     assert select_stages(stages, "b") == [1]
-    with pytest.raises(RecipeError, match=r"no stage 4; the recipe has 1 \(a\), 2 \(b\), 3 \(c\)"):
+    with pytest.raises(FilterkitError, match=r"^--stage 4: the recipe has no such stage; its stages: 1 \(a\), 2 "
+                                             r"\(b\), 3 \(c\)$"):
         select_stages(stages, 4)
-    with pytest.raises(RecipeError, match="no stage 'd'"):
+    with pytest.raises(FilterkitError, match=r"^--stage 'd': the recipe has no such stage; its"):
         select_stages(stages, "d")
+    named = [spec(name="geometry"), spec(name="ego_filter")]
+    with pytest.raises(FilterkitError, match=r"^--stage 'egofilter': the recipe has no such stage \(did you mean "
+                                             r"'ego_filter'\?\); its stages: 1 \(geometry\), 2 \(ego_filter\)$"):
+        select_stages(named, "egofilter")
+    with pytest.raises(RecipeError, match="the recipe has no training stages"):
+        select_stages([], None)
 
 
 def test_freeze_sets_flags_modes_and_optimiser_params(two_module_filter):
