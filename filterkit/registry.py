@@ -229,9 +229,22 @@ class Registry:
 
     def build(self, group: str, name: str, args: BaseModel | dict | None = None, **context: Any) -> Any:
         """Builds the plugin ``name`` of ``group`` from its arguments (its ``Args``, or a mapping validated into
-        them) and the pipeline context (keyword arguments of its constructor)."""
+        them) and the pipeline context (keyword arguments of its constructor).
+
+        Raises:
+            PluginLoadError: the plugin cannot be loaded, or the mapping does not validate into its ``Args`` (each
+                field's problem named).
+        """
         cls = self.get(group, name)
-        return cls(args if isinstance(args, cls.Args) else cls.Args.model_validate(args or {}), **context)
+        if not isinstance(args, cls.Args):
+            try:
+                args = cls.Args.model_validate(args or {})
+            except ValidationError as exc:
+                problems = "; ".join(f"{'.'.join(map(str, e['loc'])) or '(arguments)'}: {e['msg']}"
+                                     for e in exc.errors())
+                raise PluginLoadError(f"plugin {name!r} of group '{GROUP_PREFIX}{group}': its arguments do not "
+                                      f"validate: {problems}") from None
+        return cls(args, **context)
 
     def load_error(self, group: str, name: str) -> str | None:
         """Tries to load a plugin; returns the error text, or None when it loads."""

@@ -120,7 +120,8 @@ def toy_plugins(tmp_path, on_sys_path) -> Path:
     root = write_distribution(tmp_path / "toy_dist", "toy-plugins", {
         "filterkit.backbones": {"toy_backbone": "toy_components:Backbone", "resnet18": "toy_components:Backbone"},
         "filterkit.seg_heads": {"toy_head": "toy_components:Head"},
-        "filterkit.fusions": {"toy_fusion": "toy_components:Fusion", "broken_fusion": "toy_nowhere:Fusion"},
+        "filterkit.fusions": {"toy_fusion": "toy_components:Fusion", "broken_fusion": "toy_nowhere:Fusion",
+                              "misfiled_head": "toy_components:Head"},  # a segmentation head in the wrong group
         "filterkit.datasets": {"toy_dataset": "toy_components:Dataset"},
     }, {"toy_components": TOY_COMPONENTS})
     return on_sys_path(root)

@@ -89,6 +89,12 @@ def test_recipe_check_reads_the_data_as_training_would(tmp_path, capsys):
             "data.train_split 'train' of data.dataset 'frames': a clip with offsets") in capsys.readouterr().err
     assert main(["recipe", "check", "--no-data", str(path)]) == 0
     assert main(["recipe", "check", str(REPO / "recipes/synthetic/tiny.yaml")]) == 0
+    for i in range(5, 7):  # long enough for every stage, not for the tiny recipe's 8 evaluation frames
+        Image.fromarray(np.full((64, 128, 3), 20 * i, np.uint8)).save(frames / f"frame_{i}.png")
+    capsys.readouterr()
+    assert main(["recipe", "check", str(path)]) == 2
+    assert "the evaluation's sequences (eval.frames [0, 1, 2, 3, 4, 5, 6, 7] on split 'val'): " in \
+        capsys.readouterr().err
 
 
 def test_plugins_json_lists_every_group_and_broken_entries(toy_plugins):
@@ -100,6 +106,8 @@ def test_plugins_json_lists_every_group_and_broken_entries(toy_plugins):
     rows = {r["name"]: r for r in table["groups"]["filterkit.fusions"]}
     assert rows["toy_fusion"]["status"] == "ok" and rows["toy_fusion"]["distribution"] == "toy-plugins"
     assert rows["broken_fusion"]["status"] == "broken" and "ModuleNotFoundError" in rows["broken_fusion"]["error"]
+    assert rows["misfiled_head"]["status"] == "broken" and rows["misfiled_head"]["error"] == (
+        "toy_components.Head is not a filterkit.filter.fuse.Fusion, the interface of the group 'filterkit.fusions'")
     assert result.returncode == 1  # a broken plugin is worth a non-zero status, not a crash
 
 

@@ -162,3 +162,7 @@ def test_build_validates_args_and_passes_context(acme, monkeypatch):
     monkeypatch.setattr(registry_module, "_default", Registry())
     widget = build("backbones", "widget", {"depth": 5}, in_channels=3)
     assert widget.args.depth == 5 and widget.context == {"in_channels": 3}
+    with pytest.raises(PluginLoadError, match=r"^plugin 'widget' of group 'filterkit.backbones': its arguments do not "
+                                              r"validate: depth: Input should be a valid integer.*; shape: Extra "
+                                              r"inputs are not permitted$"):
+        build("backbones", "widget", {"depth": "deep", "shape": 2})  # as a plugin builds a component of its own

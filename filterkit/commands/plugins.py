@@ -9,13 +9,41 @@ import json
 from filterkit.registry import GROUP_PREFIX, GROUPS, Registry, default_registry
 
 
+def interfaces() -> dict[str, type]:
+    """The interface each group's plugins implement (docs/plugins.md); a dataset is any map-style dataset."""
+    from filterkit.filter.fuse import Fusion  # torch: only when the plugins are loaded
+    from filterkit.filter.interfaces import (
+        DepthHead,
+        FlowHead,
+        FlowTeacher,
+        ImageEncoder,
+        PoseHead,
+        SegmentationHead,
+    )
+    from filterkit.filter.predict import PredictStep
+
+    return {"backbones": ImageEncoder, "seg_heads": SegmentationHead, "depth_heads": DepthHead,
+            "pose_heads": PoseHead, "flow_heads": FlowHead, "predict_steps": PredictStep, "fusions": Fusion,
+            "flow_teachers": FlowTeacher}
+
+
+def load_error(registry: Registry, group: str, name: str, interface: type | None) -> str | None:
+    """Why a plugin cannot be used: it does not load, or its class does not implement its group's interface."""
+    error = registry.load_error(group, name)
+    if error is None and interface is not None and not issubclass(cls := registry.get(group, name), interface):
+        error = (f"{cls.__module__}.{cls.__name__} is not a {interface.__module__}.{interface.__name__}, the "
+                 f"interface of the group '{GROUP_PREFIX}{group}'")
+    return error
+
+
 def plugin_table(registry: Registry, load: bool = True) -> dict:
-    """Every group (also an empty one) with its entries; with ``load``, each plugin is imported to report breakage."""
-    groups = {}
+    """Every group (also an empty one) with its entries; with ``load``, each plugin is imported to report breakage
+    (an import that fails, or a class that does not implement its group's interface)."""
+    groups, implemented = {}, interfaces() if load else {}
     for group in GROUPS:
         rows = []
         for entry in registry.entries(group):
-            error = registry.load_error(group, entry.name) if load else None
+            error = load_error(registry, group, entry.name, implemented.get(group)) if load else None
             rows.append({
                 "name": entry.name,
                 "distribution": entry.distribution,

@@ -22,10 +22,12 @@ def check(path: str | Path, data: bool = True, all_data: bool = False) -> int:
     too), runs the checks of each stage that training runs before its first step (frames and terms, trainable
     modules, BatchNorm and the batch of one process, the flow teacher built; with ``data``, also those that read
     the data: each stage's training data hold a batch of its clips, its first training and validation clips read and
-    have a size the filter runs on, a teacher of ground truth finds it), builds the evaluation's flow teacher, and
-    prints a one-line summary; errors raise RecipeError or FilterkitError, exit 2. With ``all_data`` it then reads
-    every clip of each split and frames the stages read (:mod:`filterkit.train.data_scan`) and exits 2 with every
-    clip that cannot be read listed."""
+    have a size the filter runs on, a teacher of ground truth finds it, each stage's objective runs on its first
+    clip), builds the evaluation's flow teacher and (with ``data``) its sequences, and prints a one-line summary;
+    errors raise RecipeError or FilterkitError, exit 2. With ``all_data`` it then reads every clip of each split and
+    frames the stages read (:mod:`filterkit.train.data_scan`) and exits 2 with every clip that cannot be read
+    listed."""
+    from filterkit.eval.run import evaluation_sequences
     from filterkit.filter.build import build_filter, build_teacher  # torch and the plugins: once the recipe validates
     from filterkit.train import checkpoint
     from filterkit.train.data_scan import read_every_clip
@@ -52,6 +54,8 @@ def check(path: str | Path, data: bool = True, all_data: bool = False) -> int:
                 if str(exc).startswith("eval"):
                     raise
                 raise FilterkitError(f"eval: {exc}") from exc
+        if data:
+            evaluation_sequences(recipe)
         problems = read_every_clip(recipe, model.stride, lambda line: print(f"{path}: {line}")) if all_data else []
     except RecipeError as exc:
         raise exc.located(path) from None

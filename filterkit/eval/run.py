@@ -17,6 +17,7 @@ from typing import Any
 
 import torch
 from pydantic import BaseModel
+from torch.utils.data import Dataset
 from tqdm import tqdm
 
 from filterkit.api import load_model, untrained_modules
@@ -88,6 +89,23 @@ def _write_panels(out: Path, name: str, panels: dict[str, PanelFrame]) -> None:
             write_png_atomic(folder / f"{name}_{_file_part(label)}_vs_{_file_part(per_frame)}.png", panel)
 
 
+def evaluation_sequences(recipe: BaseModel, split: str | None = None) -> Dataset:
+    """The evaluation's sequences: ``eval.frames`` on ``split`` (default ``eval.split``), at least one.
+
+    Raises:
+        DataError: the split cannot be built or holds no sequence of the evaluation frames (a video shorter than
+            ``eval.frames``).
+    """
+    frames, split = recipe.eval.frames, split or recipe.eval.split
+    try:
+        dataset = build_dataset(recipe.data, split, frames, recipe.seed, augment=False)
+    except DataError as exc:
+        raise DataError(f"the evaluation's sequences (eval.frames {frames} on split {split!r}): {exc}") from exc
+    if len(dataset) == 0:
+        raise DataError(f"split {split!r} has no sequence of the evaluation frames {frames}")
+    return dataset
+
+
 def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: str | None = None,
              out: Path | None = None, names: list[str] | None = None, device: str | None = None,
              max_sequences: int | None = None, layout_frames: int = LAYOUT_PRIOR_FRAMES, progress: bool = True,
@@ -142,13 +160,8 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
             log(f"eval: {checkpoint}: no stage up to {payload['stage']!r} trained the filter's "
                 f"{', '.join(untrained)}, which are evaluated as initialised (--model-recipes gives the recipe of "
                 "the model it is, e.g. the per-frame one)")
-    try:
-        dataset = build_dataset(recipe.data, split, spec.frames, recipe.seed, augment=False)
-    except DataError as exc:
-        raise DataError(f"the evaluation's sequences (eval.frames {spec.frames} on split {split!r}): {exc}") from exc
+    dataset = evaluation_sequences(recipe, split)
     count = min(len(dataset), max_sequences or spec.max_sequences or len(dataset))
-    if count == 0:
-        raise DataError(f"split {split!r} has no sequence of the evaluation frames {spec.frames}")
     tc_options = {"occlusion_mask": spec.tc_occlusion_mask, "etc_compatible": spec.etc_compatible}
     tc_names = tc_sequence_names(spec.tc_sequences) if spec.tc_sequences is not None else None
     depth_range = spec.depth_range or (recipe.model.min_depth, recipe.model.max_depth)  # one for every row

@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from filterkit.data.sample import Clip
 from filterkit.environment import environment
-from filterkit.errors import FilterkitError
+from filterkit.errors import DataError, FilterkitError
 from filterkit.outputs import write_text_atomic
 from filterkit.train import checkpoint as ckpt
 from filterkit.train import distributed as dist
@@ -248,8 +248,13 @@ def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None =
     progress = StageProgress(run.output, index + 1, len(run.recipe.stages), spec.name, spec.steps, stage.start, ctx,
                              run.recipe.output.tensorboard)
     try:
-        with named_stage_data(run, index):  # a clip that a step's batch finds broken
-            stats = train_steps(run, model, stage, progress)
+        try:
+            with named_stage_data(run, index):  # a clip that a step's batch finds broken
+                stats = train_steps(run, model, stage, progress)
+        except DataError as exc:
+            raise DataError(f"{exc}\n(`filterkit train RECIPE --resume` goes on from the stage's last checkpoint in "
+                            f"{folder} once the file is fixed; `filterkit recipe check --all-data RECIPE` lists every "
+                            "clip that cannot be used)") from exc
         wall, steps = stats["wall_s"], spec.steps - stage.start
         summary = {"stage": spec.name, "index": index + 1, "steps": spec.steps, "start_step": stage.start,
                    "wall_s": stats["total_wall_s"], "run_wall_s": wall,

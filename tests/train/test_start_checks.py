@@ -243,3 +243,17 @@ def test_labels_beyond_the_models_classes_are_refused_at_the_first_step(tiny_rec
                                         r"model.num_classes \(255 is ignored\)"):
         train(recipe, path, stage=1)
     assert not (tmp_path / "out" / recipe.stages[0].name / "final.pt").exists()
+
+
+def test_a_clip_broken_beyond_the_first_is_an_error_at_its_step_that_says_how_to_go_on(tiny_recipe, tmp_path):
+    data = _video_folder(tmp_path / "video", 12)
+    (tmp_path / "video" / "frame_9.png").write_bytes(b"not a png")  # in no stage's first clip
+    path = tiny_recipe(data=data, steps=12, stages=[{"name": "residual_flow", "flow_teacher": {"name": "opencv_dis"}}])
+    stage = first_stage(path)
+    with pytest.raises(DataError) as error:  # 12 steps of 2 clips read every clip of the 8 anchors
+        train(load_recipe(path), path, stage=1)
+    text = str(error.value)
+    assert re.match(rf"stage 1 '{stage.name}' \(stages.0: frames .*\) on data.train_split 'train' of data.dataset "
+                    rf"'frames': clip \d+: cannot decode image \(corrupt or not an image\): .*frame_9.png\n\(`filterkit "
+                    r"train RECIPE --resume` goes on from the stage's last checkpoint in .* once the file is fixed; "
+                    r"`filterkit recipe check --all-data RECIPE` lists every clip that cannot be used\)$", text), text
