@@ -50,15 +50,18 @@ def main() -> None:
     for fmt in args.memory_formats:
         torch.manual_seed(recipe.seed)
         models[fmt] = build_filter(recipe.model).to(memory_format=MEMORY_FORMATS[fmt])
-    for size, batch, view, fmt in settings:  # warm-up
-        training_step(models[fmt], stages[view], 0, size, batch, cpu, None, batch_field="--batches")
+    steps = {(size, batch, view, fmt): training_step(models[fmt], stages[view], 0, size, batch, cpu, None,
+                                                     batch_field="--batches")
+             for size, batch, view, fmt in settings}
+    for step in steps.values():  # warm-up
+        step()
     seconds: dict = {setting: [] for setting in settings}
     for _ in range(args.rounds):
-        for size, batch, view, fmt in settings:
+        for setting in settings:
             start = time.perf_counter()
             for _ in range(STEPS_PER_ROUND):
-                training_step(models[fmt], stages[view], 0, size, batch, cpu, None, batch_field="--batches")
-            seconds[(size, batch, view, fmt)].append((time.perf_counter() - start) / STEPS_PER_ROUND)
+                steps[setting]()
+            seconds[setting].append((time.perf_counter() - start) / STEPS_PER_ROUND)
     stage = recipe.stages[0]
     print(f"{args.recipe.name} stage 1 ({stage.name}, {len(stage.frames)} frames), {torch.get_num_threads()} "
           f"threads, median of {args.rounds} rounds of {STEPS_PER_ROUND} steps\n")

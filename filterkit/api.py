@@ -92,19 +92,21 @@ def load_model(checkpoint: str | Path, device: str | torch.device = "auto", reci
 
 
 def online_device(device: str | torch.device) -> torch.device:
-    """The device of a loaded filter: ``auto`` (a GPU where there is one), or a torch device (``cpu``, ``cuda``,
-    ``cuda:1``).
+    """The device of a loaded filter: ``auto`` (a GPU where there is one), or a CPU or CUDA torch device (``cpu``,
+    ``cuda``, ``cuda:1``).
 
     Raises:
-        FilterkitError: not a device, or a GPU this machine does not have.
+        FilterkitError: not a CPU or CUDA device, or a GPU this machine does not have.
     """
     if device == "auto":
         return pick_device("auto")
+    given = device
     try:
         device = torch.device(device)
     except (RuntimeError, TypeError):
-        raise FilterkitError(f"device: expected auto, cpu, cuda or a torch device such as 'cuda:1', got {device!r}") \
-            from None
+        device = None
+    if device is None or device.type not in ("cpu", "cuda"):  # the filter's geometry and teachers: CPU or CUDA
+        raise FilterkitError(f"device: expected auto, cpu, cuda or a CUDA device such as 'cuda:1', got {given!r}")
     if device.type == "cuda" and (device.index or 0) >= torch.cuda.device_count():
         raise FilterkitError(f"device: {str(device)!r}, but this machine shows {torch.cuda.device_count()} CUDA "
                              "device(s)")
@@ -121,8 +123,6 @@ def untrained_modules(model: nn.Module, checkpoint: dict) -> list[str]:
 def needs_intrinsics(model: nn.Module) -> bool:
     """Whether a filter's predict steps use the camera intrinsics (those that warp with depth and ego-motion)."""
     return any("depth_decoder" in step.requires or "pose_head" in step.requires for step in model.predict_steps)
-
-
 
 
 def as_frame(frame: Tensor | np.ndarray) -> Tensor:
@@ -220,10 +220,10 @@ class OnlineFilter:
             except DataError as exc:
                 raise OnlineInputError(str(exc)) from None
             (H, W), cx, cy = size, float(K[0, 0, 2]), float(K[0, 1, 2])
-            if self.state is None and not (0 <= cx <= W and 0 <= cy <= H):
-                warnings.warn(f"intrinsics: the principal point ({cx:g}, {cy:g}) lies outside the {H}x{W} frame: are "
-                              "they those of another frame size? (in pixels of the frames given, scaled with them)",
-                              stacklevel=3)
+            if self.state is None and (abs(cx - (W - 1) / 2) > W / 4 or abs(cy - (H - 1) / 2) > H / 4):
+                warnings.warn(f"intrinsics: the principal point ({cx:g}, {cy:g}) lies more than a quarter of the "
+                              f"{H}x{W} frame from its centre: are they those of another frame size? (in pixels of "
+                              "the frames given, scaled with them)", stacklevel=4)  # the caller of step()
         return K.to(self.device)
 
     @torch.no_grad()

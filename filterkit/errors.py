@@ -102,6 +102,11 @@ class PluginLoadError(FilterkitError):
     """A registered plugin could not be imported or does not satisfy the plugin contract."""
 
 
+class PluginArgsError(PluginLoadError, ValueError):
+    """Arguments given to a plugin's ``Args`` outside a recipe (a component a plugin builds itself) do not validate
+    (a ``ValueError`` too, as pydantic's ``ValidationError`` is)."""
+
+
 class PluginConflict(FilterkitError):
     """Two distributions register the same name in the same entry-point group."""
 

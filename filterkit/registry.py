@@ -16,9 +16,7 @@ Setting ``FILTERKIT_DISABLE_PLUGIN_AUTOLOAD=1`` keeps only filterkit's own plugi
 
 from __future__ import annotations
 
-import contextlib
 import os
-import sys
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from functools import cache
@@ -27,7 +25,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
-from filterkit.errors import ComponentNotFound, PluginConflict, PluginLoadError, close_matches
+from filterkit.errors import ComponentNotFound, PluginArgsError, PluginConflict, PluginLoadError, close_matches
 
 GROUPS = (
     "backbones",
@@ -219,8 +217,7 @@ class Registry:
             raise PluginLoadError(self._errors[key])
         if key not in self._loaded:
             try:
-                with contextlib.redirect_stdout(sys.stderr):  # what a plugin prints when imported: not in a --json
-                    self._loaded[key] = _validated(entry, self._eps[entry].load())
+                self._loaded[key] = _validated(entry, self._eps[entry].load())
             except (Exception, SystemExit) as exc:  # a broken plugin is a reported row, never a crash of the others
                 reason = exc.args[0] if isinstance(exc, PluginLoadError) else f"{type(exc).__name__}: {exc}"
                 self._errors[key] = f"cannot load plugin {entry.describe()}: {reason}"
@@ -232,8 +229,8 @@ class Registry:
         them) and the pipeline context (keyword arguments of its constructor).
 
         Raises:
-            PluginLoadError: the plugin cannot be loaded, or the mapping does not validate into its ``Args`` (each
-                field's problem named).
+            PluginLoadError: the plugin cannot be loaded.
+            PluginArgsError: the mapping does not validate into its ``Args`` (each field's problem named).
         """
         cls = self.get(group, name)
         if not isinstance(args, cls.Args):
@@ -242,7 +239,7 @@ class Registry:
             except ValidationError as exc:
                 problems = "; ".join(f"{'.'.join(map(str, e['loc'])) or '(arguments)'}: {e['msg']}"
                                      for e in exc.errors())
-                raise PluginLoadError(f"plugin {name!r} of group '{GROUP_PREFIX}{group}': its arguments do not "
+                raise PluginArgsError(f"plugin {name!r} of group '{GROUP_PREFIX}{group}': its arguments do not "
                                       f"validate: {problems}") from None
         return cls(args, **context)
 

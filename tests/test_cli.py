@@ -92,9 +92,9 @@ def test_recipe_check_reads_the_data_as_training_would(tmp_path, capsys):
     for i in range(5, 7):  # long enough for every stage, not for the tiny recipe's 8 evaluation frames
         Image.fromarray(np.full((64, 128, 3), 20 * i, np.uint8)).save(frames / f"frame_{i}.png")
     capsys.readouterr()
-    assert main(["recipe", "check", str(path)]) == 2
-    assert "the evaluation's sequences (eval.frames [0, 1, 2, 3, 4, 5, 6, 7] on split 'val'): " in \
-        capsys.readouterr().err
+    assert main(["recipe", "check", str(path)]) == 0  # it trains; what its evaluation would say is a note
+    assert (f"{path}: note: `filterkit eval` of this recipe would fail: the evaluation's sequences (eval.frames [0, "
+            "1, 2, 3, 4, 5, 6, 7] on split 'val'): ") in capsys.readouterr().out
 
 
 def test_plugins_json_lists_every_group_and_broken_entries(toy_plugins):

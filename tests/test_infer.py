@@ -178,6 +178,7 @@ def test_missing_intrinsics_is_a_clear_error_only_when_needed(workspace, tmp_pat
 
 
 @pytest.mark.filterwarnings("ignore:.*no stage up to:UserWarning")  # the tiny checkpoints are of stage 1
+@pytest.mark.filterwarnings("ignore:intrinsics. the principal point:UserWarning")  # half frames, the whole's camera
 def test_load_api_steps_frame_by_frame(workspace):
     online = load(workspace["filter"], intrinsics=workspace["K"], device="cpu")
     first = online.step(workspace["images"][0])
@@ -203,6 +204,7 @@ def test_load_api_steps_frame_by_frame(workspace):
 
 
 @pytest.mark.filterwarnings("ignore:.*no stage up to:UserWarning")  # the tiny checkpoints are of stage 1
+@pytest.mark.filterwarnings("ignore:intrinsics. the principal point:UserWarning")  # half frames, the whole's camera
 def test_a_state_set_from_another_online_filter_continues_its_video(workspace):
     """Everything the filter remembers is ``online.state``: another filter given it goes on as the first would."""
     images = workspace["images"]
@@ -255,9 +257,10 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
     with pytest.raises(OnlineInputError, match=r"frame: expected a float \(3, H, W\) .* got \(3, 0, 0\)"):
         online.step(torch.zeros(3, 0, 0))
     assert online.state is None
-    with pytest.raises(FilterkitError, match="device: expected auto, cpu, cuda or a torch device such as 'cuda:1', "
-                                             "got 'gpu'"):
-        load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="gpu")
+    for device in ("gpu", "mps", "meta"):
+        with pytest.raises(FilterkitError, match=f"device: expected auto, cpu, cuda or a CUDA device such as "
+                                                 f"'cuda:1', got '{device}'"):
+            load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device=device)
     with pytest.raises(FilterkitError, match=rf"device: 'cuda:{torch.cuda.device_count()}', but this machine shows "
                                              rf"{torch.cuda.device_count()} CUDA device\(s\)"):
         load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device=f"cuda:{torch.cuda.device_count()}")
@@ -283,9 +286,13 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
     torch.testing.assert_close(online.step(bgr[..., ::-1]).logits, reference.step(bgr[..., ::-1].copy()).logits,
                                rtol=0, atol=0)
     online.reset()
-    with pytest.warns(UserWarning, match=rf"the principal point \({2 * cx:g}, {2 * cy:g}\) lies outside the {H}x{W} "
-                                         r"frame: are they those of another frame size\?"):
-        online.step(frame, K=(2 * fx, 2 * fy, 2 * cx, 2 * cy))  # the camera of frames twice the size
+    for twice in ((2 * fx, 2 * fy, 2 * cx, 2 * cy), (2 * fx, 2 * fy, W - 0.5, H - 0.5)):  # of frames twice the size
+        online.reset()
+        with pytest.warns(UserWarning, match=rf"the principal point \({twice[2]:g}, {twice[3]:g}\) lies more than a "
+                                             rf"quarter of the {H}x{W} frame from its centre: are they those of "
+                                             r"another frame size\?") as warned:
+            online.step(frame, K=twice)
+        assert warned[0].filename == __file__  # said at the caller's line
     assert not any(p.requires_grad for p in online.model.parameters())  # a step outside no_grad builds no graph
     small = load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="cpu")
     with pytest.raises(ValueError, match=r"the filter does not run on frames of 8x8 \(a state grid of 1x1\)"):

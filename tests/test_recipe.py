@@ -79,6 +79,13 @@ def test_a_key_given_twice_a_file_not_utf8_and_a_missing_parent_are_located(tmp_
     assert issue == f"{path}:3: stages.0.steps: is given twice in one mapping (first at line 3)"
     path = write(tmp_path, "twice2.yaml", "seed: 1\nseed: 2\n")
     assert issues_of(path, registry) == [f"{path}:2: seed: is given twice in one mapping (first at line 1)"]
+    from filterkit.recipe.load import read_yaml  # a key that overrides a merged mapping's is no duplicate
+
+    merged = write(tmp_path, "merged.yaml", "opt: &opt {name: adam, lr: 1.0e-4}\nstages:\n"
+                                            "  - {name: a, optimizer: {<<: *opt, lr: 2.0e-4}}\n"
+                                            "  - {<<: [{steps: 2}, {steps: 3}], name: b, steps: 4}\n")
+    stages = read_yaml(merged)["stages"]
+    assert stages[0]["optimizer"] == {"name": "adam", "lr": 2.0e-4} and stages[1] == {"steps": 4, "name": "b"}
     path = tmp_path / "latin1.yaml"
     path.write_bytes("seed: 1  # caf\u00e9\n".encode("latin-1"))
     [issue] = issues_of(path, registry)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 
 import pytest
@@ -65,13 +66,13 @@ def test_a_plugin_that_exits_at_import_is_a_load_error_not_the_end(acme):
         Registry().get("backbones", "quits")
 
 
-def test_what_a_plugin_prints_when_imported_goes_to_stderr(tmp_path, on_sys_path, capsys):
+def test_what_a_plugin_prints_when_imported_goes_to_stderr_under_json(tmp_path, on_sys_path, capsys):
     write_distribution(tmp_path, "chatty-plugins", {"filterkit.backbones": {"chatty": "chatty_components:Widget"}},
                        {"chatty_components": "print('chatty: loaded')\n" + COMPONENTS})
     on_sys_path(tmp_path)
-    assert Registry().get("backbones", "chatty").__name__ == "Widget"
+    run_plugins(as_json=True, registry=Registry())
     out, err = capsys.readouterr()
-    assert out == "" and err == "chatty: loaded\n"  # `filterkit plugins --json` stays JSON
+    assert json.loads(out)["groups"]["filterkit.backbones"] and "chatty: loaded\n" in err
 
 
 def test_a_distribution_without_a_name_is_named_unknown(tmp_path, on_sys_path):

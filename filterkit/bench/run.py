@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -167,7 +166,7 @@ def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[in
                                                   "not_measured": str(error)}
                 continue
             phase(f"the training step of stage {index + 1} {stage.name!r}, batch {batch}: memory, then time")
-            step = partial(training_step, model, stage, index, size, batch, dev, teacher, field)
+            step = training_step(model, stage, index, size, batch, dev, teacher, field)
             memory = peak_memory(step, dev)
             ms = median_ms_per_frame(step, 1, sync, repeats=repeats, warmup=0)
             result["training"][stage.name] = {"batch": batch, "ms": ms, **memory}

@@ -1,6 +1,8 @@
-"""One training step of a stage on a random batch, for its peak memory (``filterkit bench``)."""
+"""One training step of a stage on a random batch, for its peak memory and its time (``filterkit bench``)."""
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import torch
 from pydantic import BaseModel
@@ -31,9 +33,12 @@ def random_clip(batch: int, frames: int, size: tuple[int, int], num_classes: int
 
 
 def training_step(model: nn.Module, stage: BaseModel, index: int, size: tuple[int, int], batch: int,
-                  device: torch.device, teacher: nn.Module | None, batch_field: str | None = None) -> None:
-    """Forward, backward and optimiser step of ``stage`` (the recipe's ``stages[index]``) on a random batch, in the
-    training loop's precision (:func:`~filterkit.train.loop.autocast`).
+                  device: torch.device, teacher: nn.Module | None, batch_field: str | None = None
+                  ) -> Callable[[], None]:
+    """The forward, backward and optimiser step of ``stage`` (the recipe's ``stages[index]``) on a random batch, in
+    the training loop's precision (:func:`~filterkit.train.loop.autocast`), ready to run: the model frozen for the
+    stage, the batch drawn on ``device`` and the optimiser built once, so that a timed call costs what a training
+    step does.
 
     Args:
         model: the filter, on ``device``.
@@ -47,6 +52,9 @@ def training_step(model: nn.Module, stage: BaseModel, index: int, size: tuple[in
         batch_field: what set ``batch``, for the message of a batch BatchNorm cannot train on (default: the
             stage's ``batch_size``).
 
+    Returns:
+        The step, to be called once or more (each a step of the same batch).
+
     Raises:
         RecipeError: one clip and a trainable module with BatchNorm.
     """
@@ -55,6 +63,11 @@ def training_step(model: nn.Module, stage: BaseModel, index: int, size: tuple[in
     check_batch_norm(model, freezing, batch, loc, batch_field)
     objective = StageObjective(model, stage, teacher, loc)
     optimizer = build_optimizer(freezing.parameters, stage.optimizer)
-    with autocast(device):
-        losses = objective(random_clip(batch, len(stage.frames), size, model.num_classes, device))
-    descend(weighted_loss(stage, losses), optimizer, freezing.parameters, stage.grad_clip)
+    clip = random_clip(batch, len(stage.frames), size, model.num_classes, device)
+
+    def step() -> None:
+        with autocast(device):
+            losses = objective(clip)
+        descend(weighted_loss(stage, losses), optimizer, freezing.parameters, stage.grad_clip)
+
+    return step

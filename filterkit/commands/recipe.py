@@ -23,7 +23,8 @@ def check(path: str | Path, data: bool = True, all_data: bool = False) -> int:
     modules, BatchNorm and the batch of one process, the flow teacher built; with ``data``, also those that read
     the data: each stage's training data hold a batch of its clips, its first training and validation clips read and
     have a size the filter runs on, a teacher of ground truth finds it, each stage's objective runs on its first
-    clip), builds the evaluation's flow teacher and (with ``data``) its sequences, and prints a one-line summary;
+    clip), builds the evaluation's flow teacher and (with ``data``) its sequences (a note where there are none),
+    and prints a one-line summary;
     errors raise RecipeError or FilterkitError, exit 2. With ``all_data`` it then reads every clip of each split and
     frames the stages read (:mod:`filterkit.train.data_scan`) and exits 2 with every clip that cannot be read
     listed."""
@@ -55,7 +56,10 @@ def check(path: str | Path, data: bool = True, all_data: bool = False) -> int:
                     raise
                 raise FilterkitError(f"eval: {exc}") from exc
         if data:
-            evaluation_sequences(recipe)
+            try:
+                evaluation_sequences(recipe)
+            except DataError as exc:  # a recipe may train without ever being evaluated
+                print(f"{path}: note: `filterkit eval` of this recipe would fail: {exc.user_message()}")
         problems = read_every_clip(recipe, model.stride, lambda line: print(f"{path}: {line}")) if all_data else []
     except RecipeError as exc:
         raise exc.located(path) from None

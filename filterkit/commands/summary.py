@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import sys
 from pathlib import Path
 
 from filterkit.recipe import load_recipe
@@ -10,11 +12,13 @@ from filterkit.recipe import load_recipe
 
 def run_summary(path: str | Path, as_json: bool = False, paper: str | None = None) -> int:
     """Builds the recipe's model without data and prints its parameter count per paper module, beside the paper's
-    (``paper``: a key of ``PAPER_PARAMETERS``) when asked."""
+    (``paper``: a key of ``PAPER_PARAMETERS``) when asked. With ``as_json`` what the plugins print while they are
+    imported and built goes to stderr, so that stdout is the JSON alone."""
     from filterkit.filter.build import build_filter
     from filterkit.filter.summary import PAPER_PARAMETERS, format_parameters, module_parameters
 
-    counts = module_parameters(build_filter(load_recipe(path).model))
+    with contextlib.redirect_stdout(sys.stderr) if as_json else contextlib.nullcontext():
+        counts = module_parameters(build_filter(load_recipe(path).model))
     reference = PAPER_PARAMETERS[paper] if paper else None
     if as_json:
         print(json.dumps({"ours": counts, "paper": reference} if reference else counts))

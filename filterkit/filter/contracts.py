@@ -7,6 +7,7 @@ input's device, and its dtype the input's, float32, or autocast's where it is on
 
 from __future__ import annotations
 
+import operator
 from typing import Any
 
 import torch
@@ -21,8 +22,15 @@ class PluginOutputError(FilterkitError, ValueError):
     """A filter part returned something its interface does not allow."""
 
 
+#: the recipe field that names the plugin of each role (a flow teacher's is its stage's or the evaluation's, a
+#: predict step's one of model.predict's)
+FIELDS = {"backbone": "model.backbone", "seg_head": "model.seg_head", "depth_head": "model.depth_head",
+          "pose_head": "model.pose_head", "flow_head": "model.flow_head", "fusion": "model.fusion"}
+
+
 def _name(part: nn.Module, role: str) -> str:
-    return f"{role} {type(part).__name__}"
+    field = FIELDS.get(role)
+    return f"{field + ': ' if field else ''}{role} {type(part).__name__}"
 
 
 def _shape_text(shape: tuple[int | str, ...]) -> str:
@@ -138,17 +146,25 @@ def check_intermediates(part: nn.Module, role: str, intermediates: dict[str, Ten
         _check_tensor(_name(part, role), f"the intermediate {name}", value, shape, scene)
 
 
+def _positive_whole(n: object) -> bool:
+    """Whether ``n`` is a whole number above 0 (a Python, numpy or 0-d torch integer; not a bool or a float)."""
+    try:
+        return not isinstance(n, bool) and operator.index(n) > 0
+    except TypeError:
+        return False
+
+
 def check_feature_info(encoder: nn.Module) -> FeatureInfo:
     """``encoder.feature_info`` if it is a :class:`FeatureInfo` of positive whole numbers with one stride per skip."""
     info = getattr(encoder, "feature_info", None)
     if not isinstance(info, FeatureInfo) or not isinstance(info.skip_channels, tuple | list) \
             or not isinstance(info.skip_strides, tuple | list) or len(info.skip_channels) != len(info.skip_strides):
-        raise PluginOutputError(f"{_name(encoder, 'backbone')} declares feature_info {info!r}, expected a "
+        raise PluginOutputError(f"backbone {type(encoder).__name__} declares feature_info {info!r}, expected a "
                                 "filterkit.filter.FeatureInfo with one stride per skip channel count")
     numbers = [info.channels, info.stride, *info.skip_channels, *info.skip_strides]
-    if not all(isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in numbers):
-        raise PluginOutputError(f"{_name(encoder, 'backbone')} declares feature_info {info!r}, expected positive "
-                                "whole numbers of channels and strides")
+    if not all(_positive_whole(n) for n in numbers):
+        raise PluginOutputError(f"backbone {type(encoder).__name__} declares feature_info {info!r}, expected "
+                                "positive whole numbers of channels and strides")
     return info
 
 

@@ -54,23 +54,47 @@ class LocatedList(list):
         self.where: list[Where] = list(where or [])
 
 
-def _locate(node: yaml.Node, data: Any, loader: yaml.SafeLoader, path: Path, loc: str = "") -> Any:
+def _locate(node: yaml.Node, data: Any, loader: yaml.SafeLoader, path: Path) -> Any:
     if isinstance(node, yaml.MappingNode) and isinstance(data, dict):
         out = LocatedDict()
         for key_node, value_node in node.value:
             key = loader.construct_object(key_node, deep=True)
-            field = f"{loc}.{key}" if loc else str(key)
-            if key in out:  # YAML keeps the last silently: a second stages: block would drop the first
-                raise RecipeError([RecipeIssue(path, key_node.start_mark.line + 1, field,
-                                               f"is given twice in one mapping (first at line {out.where[key][1]})")])
             if key in data:
-                out[key] = _locate(value_node, data[key], loader, path, field)
+                out[key] = _locate(value_node, data[key], loader, path)
                 out.where[key] = (path, key_node.start_mark.line + 1)
         return out
     if isinstance(node, yaml.SequenceNode) and isinstance(data, list):
-        items = [_locate(n, d, loader, path, f"{loc}.{i}") for i, (n, d) in enumerate(zip(node.value, data))]
+        items = [_locate(n, d, loader, path) for n, d in zip(node.value, data)]
         return LocatedList(items, [(path, n.start_mark.line + 1) for n in node.value])
     return data
+
+
+MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
+def _check_unique_keys(node: yaml.Node, path: Path, loc: str = "", seen: set[int] | None = None) -> None:
+    """That no mapping of the YAML tree gives a key twice, which YAML resolves silently to the last (a second
+    ``stages:`` would drop the first). Merge keys (``<<: *anchor``), whose keys a mapping may override, are no
+    duplicates; read before the tree is constructed, which rewrites the merges in place."""
+    seen = set() if seen is None else seen
+    if id(node) in seen:  # an alias: its node was read where it is anchored
+        return
+    seen.add(id(node))
+    if isinstance(node, yaml.MappingNode):
+        lines: dict[Any, int] = {}
+        for key_node, value_node in node.value:
+            if key_node.tag == MERGE_TAG:
+                continue
+            key = key_node.value if isinstance(key_node, yaml.ScalarNode) else id(key_node)
+            field = f"{loc}.{key}" if loc else str(key)
+            if key in lines:
+                raise RecipeError([RecipeIssue(path, key_node.start_mark.line + 1, field,
+                                               f"is given twice in one mapping (first at line {lines[key]})")])
+            lines[key] = key_node.start_mark.line + 1
+            _check_unique_keys(value_node, path, field, seen)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _check_unique_keys(item, path, f"{loc}.{i}", seen)
 
 
 def read_yaml(path: Path) -> Any:
@@ -89,6 +113,8 @@ def read_yaml(path: Path) -> Any:
     loader = yaml.SafeLoader(text)
     try:
         node = loader.get_single_node()
+        if node is not None:
+            _check_unique_keys(node, path)
         data = loader.construct_document(node) if node is not None else None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)

@@ -78,6 +78,11 @@ def trace_gradient_paths(objective: nn.Module, model: nn.Module, clip: Clip) -> 
     return GradientPaths(reached, unused)
 
 
+#: state grids with fewer cells on a side than this are small enough for a plugin's limits (a padding, a correlation
+#: pyramid, a flow teacher's minimum size) to be what fails
+SMALL_GRID = 8
+
+
 def checked_gradient_paths(objective: nn.Module, model: nn.Module, clip: Clip, trainable: tuple[str, ...],
                            loc: str) -> GradientPaths:
     """:func:`trace_gradient_paths` on ``clip``, then :func:`check_gradient_paths`: the stage's objective runs on its
@@ -85,18 +90,19 @@ def checked_gradient_paths(objective: nn.Module, model: nn.Module, clip: Clip, t
 
     Raises:
         RecipeError: a term reaches no trainable module.
-        FilterkitError: the objective does not run on the clip (a plugin's own limit on the frame size: a padding
-            wider than the state grid, a flow too small for its teacher), said at the stage with the frame size.
+        FilterkitError: the objective does not run on the clip and its state grid is smaller than
+            :data:`SMALL_GRID` cells on a side, where plugins meet their limits (a padding wider than the grid, a
+            flow teacher's minimum size): said at the stage with the frame size. Any other error is raised as it is.
     """
     try:
         paths = trace_gradient_paths(objective, model, clip)
-    except FilterkitError:
-        raise
     except Exception as error:  # torch's, OpenCV's or a plugin's own error on frames this small
         (H, W), stride = clip.images.shape[-2:], model.stride
-        raise FilterkitError(f"{loc}: the stage does not run on its clips of {H}x{W} frames (a state grid of "
-                             f"{H // stride}x{W // stride}; their size is the dataset's, data.dataset.args.size): "
-                             f"{type(error).__name__}: {error}") from error
+        if isinstance(error, FilterkitError | torch.OutOfMemoryError) or min(H, W) // stride >= SMALL_GRID:
+            raise
+        raise FilterkitError(f"{loc}: the stage does not run on its clips of {H}x{W} frames, a state grid of "
+                             f"{H // stride}x{W // stride} cells: {type(error).__name__}: {error} (larger frames: "
+                             "the dataset's size, data.dataset.args.size for filterkit's)") from error
     check_gradient_paths(paths, trainable, loc)
     return paths
 

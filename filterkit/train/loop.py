@@ -253,8 +253,8 @@ def run_stage(run: Run, model: nn.Module, index: int, resume_from: dict | None =
                 stats = train_steps(run, model, stage, progress)
         except DataError as exc:
             raise DataError(f"{exc}\n(`filterkit train RECIPE --resume` goes on from the stage's last checkpoint in "
-                            f"{folder} once the file is fixed; `filterkit recipe check --all-data RECIPE` lists every "
-                            "clip that cannot be used)") from exc
+                            f"{folder} once the data are fixed; `filterkit recipe check --all-data RECIPE` reads every "
+                            "clip)") from exc
         wall, steps = stats["wall_s"], spec.steps - stage.start
         summary = {"stage": spec.name, "index": index + 1, "steps": spec.steps, "start_step": stage.start,
                    "wall_s": stats["total_wall_s"], "run_wall_s": wall,

@@ -15,6 +15,7 @@ from collections.abc import Iterator
 import torch
 from torch import nn
 
+from filterkit.data.augment import crop_clip
 from filterkit.data.sample import Clip, collate_clips
 from filterkit.errors import DataError, FilterkitError, RecipeError, RecipeIssue
 from filterkit.filter.build import build_teacher
@@ -103,12 +104,23 @@ def _check_teacher_data(run: Run, index: int, teacher: nn.Module | None, first: 
         raise RecipeError([RecipeIssue(None, None, f"stages.{index}.flow_teacher", missing)])
 
 
+#: the largest ``(H, W)`` of the clip each stage's objective is run on before training (a centre crop of the first
+#: training clip): what is checked does not depend on the size, and Cityscapes' 1024x2048 frames would take tens of
+#: GiB on a CPU, where ``filterkit recipe check`` runs
+CHECK_SIZE = (128, 256)
+
+
 def _check_objective(run: Run, model: nn.Module, index: int, teacher: nn.Module | None, first: Clip) -> None:
-    """The stage's objective on its first training clip, as the stage runs it at its start: the filter runs on the
-    data's frames, its parts return what their interfaces promise, and every loss term reaches a module the stage
-    trains (:func:`~filterkit.train.gradient_paths.checked_gradient_paths`)."""
+    """The stage's objective on its first training clip, as the stage runs it at its start, cropped to at most
+    :data:`CHECK_SIZE`: the filter runs on the data's frames, its parts return what their interfaces promise, and
+    every loss term reaches a module the stage trains (:func:`~filterkit.train.gradient_paths.checked_gradient_paths`;
+    a size too small for a plugin is found on the frames as they are, where they are no larger)."""
     spec, loc = run.recipe.stages[index], f"stages.{index}"
     _, freezing = fit_stage_to_run(run, model, index)
+    (H, W), stride = first.images.shape[-2:], model.stride
+    h, w = (max(stride, min(n, most) // stride * stride) for n, most in zip((H, W), CHECK_SIZE))
+    if (h, w) != (H, W):
+        first = crop_clip(first, (H - h) // 2, (W - w) // 2, h, w)
     device = next(model.parameters()).device
     objective = StageObjective(model, spec, None if teacher is None else teacher.to(device), loc)
     checked_gradient_paths(objective, model, collate_clips([first]).to(device), freezing.trainable, loc)

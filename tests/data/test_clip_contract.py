@@ -96,7 +96,6 @@ def test_class_ids_outside_the_models_classes_are_named():
         check_class_ids(torch.tensor([-1, 0]), 5, "seq")
 
 
-
 def test_a_clip_that_cannot_be_read_is_named_by_its_index():
     class Broken(torch.utils.data.Dataset):
         def __len__(self):

@@ -69,20 +69,25 @@ def test_an_error_of_a_component_a_plugin_builds_says_where_it_was_built():
         "raft\n(in model.flow_head, when plugin 'pixels' of group 'filterkit.flow_heads' was built)")
 
 
-def test_a_backbone_without_its_feature_info_is_named_at_its_field(recipe):
+def registry_declaring(feature_info):
+    """The default registry, but for the backbones it builds, which declare ``feature_info``."""
     from filterkit.registry import default_registry
 
-    class NoInfo:
+    class Declaring:
         def build(self, group, name, args, **context):
             built = default_registry().build(group, name, args, **context)
             if group == "backbones":
-                built.feature_info = None
+                built.feature_info = feature_info
             return built
 
+    return Declaring()
+
+
+def test_a_backbone_without_its_feature_info_is_named_at_its_field(recipe):
     with pytest.raises(PluginLoadError, match=rf"model.backbone: plugin '{recipe.model.backbone.name}' of group "
                                               r"'filterkit.backbones': backbone \w+ declares feature_info None, "
                                               r"expected a filterkit.filter.FeatureInfo"):
-        build_filter(recipe.model, NoInfo())
+        build_filter(recipe.model, registry_declaring(None))
 
 
 def test_an_attribute_the_interface_declares_is_required(recipe):
@@ -261,17 +266,8 @@ def test_every_intermediate_is_a_field_of_the_step_outputs():
     (FeatureInfo(channels=16, stride=8, skip_channels=8, skip_strides=4), "with one stride per skip channel count"),
 ])
 def test_a_feature_info_of_no_sizes_is_the_backbones_error(recipe, info, match):
-    from filterkit.registry import default_registry
-
-    class Declares:
-        def build(self, group, name, args, **context):
-            built = default_registry().build(group, name, args, **context)
-            if group == "backbones":
-                built.feature_info = info
-            return built
-
     with pytest.raises(PluginLoadError, match=rf"^model.backbone: plugin '{recipe.model.backbone.name}' .* {match}"):
-        build_filter(recipe.model, Declares())
+        build_filter(recipe.model, registry_declaring(info))
 
 
 class HalfTeacher(FlowTeacher):

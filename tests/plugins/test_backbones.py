@@ -47,7 +47,8 @@ def test_the_paper_encoders_declare_the_paper_shapes():
     assert abs(sum(p.numel() for p in hrnet.parameters()) - 9.56e6) < 0.01e6
     with pytest.raises(ValueError, match="multiples of 32, the stride of HRNet's coarsest branch, got 136x264"):
         hrnet(torch.rand(1, 3, 136, 264))  # divisible by its stride 4, not by 32
-    with pytest.raises(ValidationError, match="expected a timm HRNet"):
+    with pytest.raises(ValueError, match="^plugin 'hrnetv2' of group 'filterkit.backbones': its arguments do not "
+                                         "validate: model: Value error, expected a timm HRNet"):
         build("backbones", "hrnetv2", {"model": "resnet18"})
 
 

@@ -43,13 +43,14 @@ def test_lite_raft_at_a_coarser_flow_stride_returns_the_state_grid():
     head = raft.update_block.flow_head.conv2
     torch.nn.init.zeros_(head.weight)
     torch.nn.init.constant_(head.bias, 0.5)
+    shared = raft.corr_block.corr_pyramid
     flow = raft(torch.rand(1, 12, 16, 24), torch.rand(1, 12, 16, 24))
     # 3 x 0.5 px at stride 8 is 3 px at stride 4
     assert flow.shape == (1, 2, 16, 24) and torch.allclose(flow, torch.full_like(flow, 3.0))
     assert raft(torch.rand(1, 12, 17, 33), torch.rand(1, 12, 17, 33)).shape == (1, 2, 17, 33)  # an odd grid
-    # the shared block is never written (torchvision's placeholder): nothing is held between calls, and two threads
-    # running one model do not overwrite each other's pyramid
-    assert len(raft.corr_block.corr_pyramid) == 1 and raft.corr_block.corr_pyramid[0].dim() == 0
+    # the shared block is never written: nothing is held between calls, and two threads running one model do not
+    # overwrite each other's pyramid
+    assert raft.corr_block.corr_pyramid is shared
     with pytest.raises(ValueError, match="flow_stride 6 must be a multiple"):
         build("flow_heads", "lite_raft", {"flow_stride": 6}, feature_info=FeatureInfo(12, 4))
 

@@ -58,11 +58,49 @@ def test_a_later_stage_that_would_train_nothing_is_found_before_the_first_stage_
 def test_frames_too_small_for_a_plugin_are_an_error_naming_the_size_before_training(tiny_recipe, tmp_path):
     path = tiny_recipe(data={"dataset": {"name": "synthetic", "args": {
         "size": [8, 8], "sequences": {"train": 2, "val": 1, "test": 0}, "frames_per_sequence": 12}}})
-    with pytest.raises(FilterkitError, match=r"^stages\.0: the stage does not run on its clips of 8x8 frames \(a "
-                                             r"state grid of 1x1; their size is the dataset's, "
-                                             r"data.dataset.args.size\): RuntimeError: "):
+    with pytest.raises(FilterkitError, match=r"^stages\.0: the stage does not run on its clips of 8x8 frames, a "
+                                             r"state grid of 1x1 cells: RuntimeError: .* \(larger frames: the "
+                                             r"dataset's size, data.dataset.args.size for filterkit's\)$"):
         train(load_recipe(path), path)
     assert not (tmp_path / "out").exists()
+    real = objectives.TERMS["segmentation"]  # on frames of a usual size, a defect is raised as it is
+
+    def defect(r):
+        raise KeyError("logits_ego")
+
+    objectives.TERMS["segmentation"] = defect
+    try:
+        with pytest.raises(KeyError, match="logits_ego"):
+            train(load_recipe(tiny_recipe("usual.yaml")), tiny_recipe("usual.yaml"))
+    finally:
+        objectives.TERMS["segmentation"] = real
+
+
+def test_the_checks_before_training_leave_the_model_and_the_random_streams_as_they_were(tiny_recipe, tmp_path):
+    from filterkit.train.distributed import Distributed
+    from filterkit.train.run import Run
+
+    path = tiny_recipe(data={"dataset": {"name": "synthetic", "args": {
+        "size": [160, 320], "sequences": {"train": 2, "val": 1, "test": 0}, "frames_per_sequence": 12}}})
+    recipe = load_recipe(path)
+    model = build_model(recipe, torch.device("cpu"))
+    weights = {k: v.clone() for k, v in model.state_dict().items()}  # BatchNorm's statistics too
+    rng = torch.get_rng_state()
+    seen = []
+    real = objectives.StageObjective.forward
+
+    def noting_the_size(self, clip):
+        seen.append(tuple(clip.images.shape[-2:]))
+        return real(self, clip)
+
+    objectives.StageObjective.forward = noting_the_size
+    try:
+        check_stages(Run(recipe, "", "", tmp_path / "out", Distributed()), model, list(range(len(recipe.stages))))
+    finally:
+        objectives.StageObjective.forward = real
+    assert seen == [(128, 256)] * len(recipe.stages)  # each stage's first clip, cropped to CHECK_SIZE
+    assert all(torch.equal(v, model.state_dict()[k]) for k, v in weights.items())
+    assert torch.equal(rng, torch.get_rng_state())
 
 
 def test_a_later_stages_mistake_is_found_before_the_first_stage_trains(tiny_recipe, tmp_path):
@@ -236,7 +274,7 @@ def test_frames_of_a_size_the_filter_cannot_run_on_are_found_before_the_first_st
     assert not (tmp_path / "out" / load_recipe(path).stages[0].name).exists()
 
 
-def test_labels_beyond_the_models_classes_are_refused_at_the_first_step(tiny_recipe, tmp_path):
+def test_labels_beyond_the_models_classes_are_refused_before_the_first_step(tiny_recipe, tmp_path):
     path = tiny_recipe(model={"num_classes": 5})  # the synthetic scenes are labelled with all 19 train ids
     recipe = load_recipe(path)
     with pytest.raises(DataError, match=r"the labels of .* hold class ids \[5, .*outside the \[0, 5\) of "
@@ -254,6 +292,6 @@ def test_a_clip_broken_beyond_the_first_is_an_error_at_its_step_that_says_how_to
         train(load_recipe(path), path, stage=1)
     text = str(error.value)
     assert re.match(rf"stage 1 '{stage.name}' \(stages.0: frames .*\) on data.train_split 'train' of data.dataset "
-                    rf"'frames': clip \d+: cannot decode image \(corrupt or not an image\): .*frame_9.png\n\(`filterkit "
-                    r"train RECIPE --resume` goes on from the stage's last checkpoint in .* once the file is fixed; "
-                    r"`filterkit recipe check --all-data RECIPE` lists every clip that cannot be used\)$", text), text
+                    r"'frames': clip \d+: cannot decode image \(corrupt or not an image\): .*frame_9.png\n"
+                    r"\(`filterkit train RECIPE --resume` goes on from the stage's last checkpoint in .* once the data are fixed; "
+                    r"`filterkit recipe check --all-data RECIPE` reads every clip\)$", text), text
