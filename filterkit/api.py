@@ -220,8 +220,8 @@ class OnlineFilter:
             except DataError as exc:
                 raise OnlineInputError(str(exc)) from None
             (H, W), cx, cy = size, float(K[0, 0, 2]), float(K[0, 1, 2])
-            if self.state is None and (abs(cx - (W - 1) / 2) > W / 4 or abs(cy - (H - 1) / 2) > H / 4):
-                warnings.warn(f"intrinsics: the principal point ({cx:g}, {cy:g}) lies more than a quarter of the "
+            if self.state is None and (abs(cx - (W - 1) / 2) > W / 5 or abs(cy - (H - 1) / 2) > H / 5):
+                warnings.warn(f"intrinsics: the principal point ({cx:g}, {cy:g}) lies more than a fifth of the "
                               f"{H}x{W} frame from its centre: are they those of another frame size? (in pixels of "
                               "the frames given, scaled with them)", stacklevel=4)  # the caller of step()
         return K.to(self.device)

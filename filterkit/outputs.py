@@ -14,7 +14,7 @@ import socket
 import sys
 import time
 from collections.abc import Callable
-from contextlib import AbstractContextManager, nullcontext
+from contextlib import AbstractContextManager, nullcontext, redirect_stdout
 from pathlib import Path
 from typing import BinaryIO
 
@@ -28,6 +28,13 @@ from filterkit.errors import FilterkitError
 STALE_AFTER_S = 3600.0
 #: The file in a training output folder whose lock its writer holds.
 LOCK_NAME = ".writer.lock"
+
+
+def plugin_prints_to_stderr(active: bool = True) -> AbstractContextManager:
+    """While active, what is printed to Python's stdout (a plugin's prints when it is imported or built) goes to
+    stderr, so that a command's stdout is its JSON or YAML alone; output of C code to the process's stdout is not
+    caught."""
+    return redirect_stdout(sys.stderr) if active else nullcontext()
 
 
 def output_folder(path: str | Path, what: str) -> Path:

@@ -286,12 +286,13 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
     torch.testing.assert_close(online.step(bgr[..., ::-1]).logits, reference.step(bgr[..., ::-1].copy()).logits,
                                rtol=0, atol=0)
     online.reset()
-    for twice in ((2 * fx, 2 * fy, 2 * cx, 2 * cy), (2 * fx, 2 * fy, W - 0.5, H - 0.5)):  # of frames twice the size
+    # the cameras of frames twice and half the size, off the centre or centred
+    for other in ((2 * fx, 2 * fy, 2 * cx, 2 * cy), (2 * fx, 2 * fy, W - 0.5, H - 0.5), (fx / 2, fy / 2, W / 4, H / 4)):
         online.reset()
-        with pytest.warns(UserWarning, match=rf"the principal point \({twice[2]:g}, {twice[3]:g}\) lies more than a "
-                                             rf"quarter of the {H}x{W} frame from its centre: are they those of "
+        with pytest.warns(UserWarning, match=rf"the principal point \({other[2]:g}, {other[3]:g}\) lies more than a "
+                                             rf"fifth of the {H}x{W} frame from its centre: are they those of "
                                              r"another frame size\?") as warned:
-            online.step(frame, K=twice)
+            online.step(frame, K=other)
         assert warned[0].filename == __file__  # said at the caller's line
     assert not any(p.requires_grad for p in online.model.parameters())  # a step outside no_grad builds no graph
     small = load(workspace["filter"], intrinsics=(fx, fy, cx, cy), device="cpu")

@@ -86,6 +86,13 @@ def test_a_key_given_twice_a_file_not_utf8_and_a_missing_parent_are_located(tmp_
                                             "  - {<<: [{steps: 2}, {steps: 3}], name: b, steps: 4}\n")
     stages = read_yaml(merged)["stages"]
     assert stages[0]["optimizer"] == {"name": "adam", "lr": 2.0e-4} and stages[1] == {"steps": 4, "name": "b"}
+    assert dict(read_yaml(write(tmp_path, "distinct.yaml", "m: {1: a, '1': b}\n"))["m"]) == {1: "a", "1": "b"}
+    for text, line, field in [("m: {yes: a, true: b}\n", 1, "m.True"),  # one key as YAML reads them
+                              ("m:\n  <<: {a: 1, a: 2}\n", 2, "m.a")]:  # within a merged mapping
+        path = write(tmp_path, "same.yaml", text)
+        with pytest.raises(RecipeError) as info:
+            read_yaml(path)
+        assert str(info.value.issues[0]).startswith(f"{path}:{line}: {field}: is given twice in one mapping")
     path = tmp_path / "latin1.yaml"
     path.write_bytes("seed: 1  # caf\u00e9\n".encode("latin-1"))
     [issue] = issues_of(path, registry)

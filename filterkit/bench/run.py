@@ -36,6 +36,7 @@ from filterkit.errors import FilterkitError
 from filterkit.filter.build import build_filter
 from filterkit.filter.frame_size import frame_size_problem
 from filterkit.filter.summary import count_parameters, parameters_text
+from filterkit.outputs import plugin_prints_to_stderr
 from filterkit.recipe import load_recipe
 from filterkit.train.distributed import pick_device
 from filterkit.train.start_checks import stage_teacher
@@ -218,9 +219,10 @@ def format_table(result: dict[str, Any]) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    """``filterkit bench``: prints the tables (or JSON)."""
-    result = bench(args.recipe, device=args.device, size=args.size, repeats=args.repeats, warmup=args.warmup,
-                   compile=args.compile, training=not args.no_training, train_batch=args.train_batch,
-                   threads=args.threads)
+    """``filterkit bench``: prints the tables (or JSON; what the plugins print then goes to stderr)."""
+    with plugin_prints_to_stderr(args.json):
+        result = bench(args.recipe, device=args.device, size=args.size, repeats=args.repeats, warmup=args.warmup,
+                       compile=args.compile, training=not args.no_training, train_batch=args.train_batch,
+                       threads=args.threads)
     print(json.dumps(result, indent=2, allow_nan=False) if args.json else format_table(result))
     return 0

@@ -53,7 +53,8 @@ def training_step(model: nn.Module, stage: BaseModel, index: int, size: tuple[in
             stage's ``batch_size``).
 
     Returns:
-        The step, to be called once or more (each a step of the same batch).
+        The step, to be called once or more (each a step of the same batch), before the model is frozen for another
+        stage: the freezing is this stage's while no other step is prepared.
 
     Raises:
         RecipeError: one clip and a trainable module with BatchNorm.

@@ -3,11 +3,10 @@ in a ``filterkit.*`` group that does not exist."""
 
 from __future__ import annotations
 
-import contextlib
 import difflib
 import json
-import sys
 
+from filterkit.outputs import plugin_prints_to_stderr
 from filterkit.registry import GROUP_PREFIX, GROUPS, Registry, default_registry
 
 
@@ -75,7 +74,7 @@ def run_plugins(as_json: bool = False, load: bool = True, registry: Registry | N
     """Prints the plugin table; exit status 1 when a plugin is broken, two distributions claim one name, or an entry
     point is in a group that does not exist. With ``as_json`` what the plugins print while they are imported goes to
     stderr, so that stdout is the JSON alone."""
-    with contextlib.redirect_stdout(sys.stderr) if as_json else contextlib.nullcontext():
+    with plugin_prints_to_stderr(as_json):
         table = plugin_table(registry or default_registry(), load=load)
     if as_json:
         print(json.dumps(table, indent=2))

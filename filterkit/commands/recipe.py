@@ -28,22 +28,29 @@ def check(path: str | Path, data: bool = True, all_data: bool = False) -> int:
     errors raise RecipeError or FilterkitError, exit 2. With ``all_data`` it then reads every clip of each split and
     frames the stages read (:mod:`filterkit.train.data_scan`) and exits 2 with every clip that cannot be read
     listed."""
+    import torch  # and the plugins: only once the recipe validates
+
     from filterkit.eval.run import evaluation_sequences
-    from filterkit.filter.build import build_filter, build_teacher  # torch and the plugins: once the recipe validates
+    from filterkit.filter.build import build_filter, build_teacher
     from filterkit.train import checkpoint
     from filterkit.train.data_scan import read_every_clip
     from filterkit.train.distributed import Distributed
-    from filterkit.train.start_checks import check_stages
     from filterkit.train.run import Run
+    from filterkit.train.start_checks import CPU_CHECK_PIXELS, check_stages
 
     recipe = load_recipe(path)
     try:
-        model = build_filter(recipe.model)
+        # the stages' objectives run on a GPU where there is one (and the recipe allows it), as training runs them
+        gpu = torch.cuda.is_available() and recipe.device != "cpu"
+        model = build_filter(recipe.model).to("cuda" if gpu else "cpu")
         text = dump_recipe(recipe)
         run = Run(recipe, text, checkpoint.recipe_hash(text), Path(recipe.output.dir), Distributed())
         stopped = None  # with all_data, a broken clip found by the checks: every clip is read and listed
         try:
-            check_stages(run, model, list(range(len(recipe.stages))), data)
+            notes = check_stages(run, model, list(range(len(recipe.stages))), data,
+                                 max_pixels=None if gpu else CPU_CHECK_PIXELS)
+            for note in notes:
+                print(f"{path}: note: {note}")
         except DataError as exc:
             if not all_data:
                 raise
@@ -76,6 +83,10 @@ def check(path: str | Path, data: bool = True, all_data: bool = False) -> int:
 
 
 def show(path: str | Path) -> int:
-    """Prints the resolved recipe as YAML."""
-    print(dump_recipe(load_recipe(path)), end="")
+    """Prints the resolved recipe as YAML (what the plugins print when they are imported goes to stderr)."""
+    from filterkit.outputs import plugin_prints_to_stderr
+
+    with plugin_prints_to_stderr():
+        text = dump_recipe(load_recipe(path))
+    print(text, end="")
     return 0

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
-import sys
 from pathlib import Path
 
+from filterkit.outputs import plugin_prints_to_stderr
 from filterkit.recipe import load_recipe
 
 
@@ -17,7 +16,7 @@ def run_summary(path: str | Path, as_json: bool = False, paper: str | None = Non
     from filterkit.filter.build import build_filter
     from filterkit.filter.summary import PAPER_PARAMETERS, format_parameters, module_parameters
 
-    with contextlib.redirect_stdout(sys.stderr) if as_json else contextlib.nullcontext():
+    with plugin_prints_to_stderr(as_json):
         counts = module_parameters(build_filter(load_recipe(path).model))
     reference = PAPER_PARAMETERS[paper] if paper else None
     if as_json:

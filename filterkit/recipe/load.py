@@ -72,7 +72,8 @@ def _locate(node: yaml.Node, data: Any, loader: yaml.SafeLoader, path: Path) -> 
 MERGE_TAG = "tag:yaml.org,2002:merge"
 
 
-def _check_unique_keys(node: yaml.Node, path: Path, loc: str = "", seen: set[int] | None = None) -> None:
+def _check_unique_keys(node: yaml.Node, loader: yaml.SafeLoader, path: Path, loc: str = "",
+                       seen: set[int] | None = None) -> None:
     """That no mapping of the YAML tree gives a key twice, which YAML resolves silently to the last (a second
     ``stages:`` would drop the first). Merge keys (``<<: *anchor``), whose keys a mapping may override, are no
     duplicates; read before the tree is constructed, which rewrites the merges in place."""
@@ -83,18 +84,20 @@ def _check_unique_keys(node: yaml.Node, path: Path, loc: str = "", seen: set[int
     if isinstance(node, yaml.MappingNode):
         lines: dict[Any, int] = {}
         for key_node, value_node in node.value:
-            if key_node.tag == MERGE_TAG:
+            if key_node.tag == MERGE_TAG:  # its mappings are checked, not their keys against this one's
+                _check_unique_keys(value_node, loader, path, loc, seen)
                 continue
-            key = key_node.value if isinstance(key_node, yaml.ScalarNode) else id(key_node)
+            # the key as YAML reads it: yes and true are one key, 1 and "1" two
+            key = loader.construct_object(key_node) if isinstance(key_node, yaml.ScalarNode) else id(key_node)
             field = f"{loc}.{key}" if loc else str(key)
             if key in lines:
                 raise RecipeError([RecipeIssue(path, key_node.start_mark.line + 1, field,
                                                f"is given twice in one mapping (first at line {lines[key]})")])
             lines[key] = key_node.start_mark.line + 1
-            _check_unique_keys(value_node, path, field, seen)
+            _check_unique_keys(value_node, loader, path, field, seen)
     elif isinstance(node, yaml.SequenceNode):
         for i, item in enumerate(node.value):
-            _check_unique_keys(item, path, f"{loc}.{i}", seen)
+            _check_unique_keys(item, loader, path, f"{loc}.{i}", seen)
 
 
 def read_yaml(path: Path) -> Any:
@@ -114,7 +117,7 @@ def read_yaml(path: Path) -> Any:
     try:
         node = loader.get_single_node()
         if node is not None:
-            _check_unique_keys(node, path)
+            _check_unique_keys(node, loader, path)
         data = loader.construct_document(node) if node is not None else None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)

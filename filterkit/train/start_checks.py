@@ -15,7 +15,6 @@ from collections.abc import Iterator
 import torch
 from torch import nn
 
-from filterkit.data.augment import crop_clip
 from filterkit.data.sample import Clip, collate_clips
 from filterkit.errors import DataError, FilterkitError, RecipeError, RecipeIssue
 from filterkit.filter.build import build_teacher
@@ -104,29 +103,30 @@ def _check_teacher_data(run: Run, index: int, teacher: nn.Module | None, first: 
         raise RecipeError([RecipeIssue(None, None, f"stages.{index}.flow_teacher", missing)])
 
 
-#: the largest ``(H, W)`` of the clip each stage's objective is run on before training (a centre crop of the first
-#: training clip): what is checked does not depend on the size, and Cityscapes' 1024x2048 frames would take tens of
-#: GiB on a CPU, where ``filterkit recipe check`` runs
-CHECK_SIZE = (128, 256)
+#: the most pixels a frame may have for ``filterkit recipe check`` to run a stage's objective on the CPU: one clip of
+#: Cityscapes' 1024x2048 frames, forward and backward, would take tens of GiB there (training runs it on its device)
+CPU_CHECK_PIXELS = 256 * 512
 
 
-def _check_objective(run: Run, model: nn.Module, index: int, teacher: nn.Module | None, first: Clip) -> None:
-    """The stage's objective on its first training clip, as the stage runs it at its start, cropped to at most
-    :data:`CHECK_SIZE`: the filter runs on the data's frames, its parts return what their interfaces promise, and
-    every loss term reaches a module the stage trains (:func:`~filterkit.train.gradient_paths.checked_gradient_paths`;
-    a size too small for a plugin is found on the frames as they are, where they are no larger)."""
+def _check_objective(run: Run, model: nn.Module, index: int, teacher: nn.Module | None, first: Clip,
+                     max_pixels: int | None) -> str | None:
+    """The stage's objective on its first training clip, as the stage runs it at its start: the filter runs on the
+    data's frames, its parts return what their interfaces promise, and every loss term reaches a module the stage
+    trains (:func:`~filterkit.train.gradient_paths.checked_gradient_paths`). Returns a note instead where the frames
+    have more than ``max_pixels`` pixels."""
     spec, loc = run.recipe.stages[index], f"stages.{index}"
+    (H, W), device = first.images.shape[-2:], next(model.parameters()).device
+    if max_pixels is not None and H * W > max_pixels:
+        return (f"stage {index + 1} {spec.name!r}: its objective is not run on frames of {H}x{W} on the {device.type} "
+                "(training runs it on its device before stage 1)")
     _, freezing = fit_stage_to_run(run, model, index)
-    (H, W), stride = first.images.shape[-2:], model.stride
-    h, w = (max(stride, min(n, most) // stride * stride) for n, most in zip((H, W), CHECK_SIZE))
-    if (h, w) != (H, W):
-        first = crop_clip(first, (H - h) // 2, (W - w) // 2, h, w)
-    device = next(model.parameters()).device
     objective = StageObjective(model, spec, None if teacher is None else teacher.to(device), loc)
     checked_gradient_paths(objective, model, collate_clips([first]).to(device), freezing.trainable, loc)
+    return None
 
 
-def check_stages(run: Run, model: nn.Module, indices: list[int], data: bool = True) -> None:
+def check_stages(run: Run, model: nn.Module, indices: list[int], data: bool = True,
+                 max_pixels: int | None = None) -> list[str]:
     """The checks of every stage of a run before the first trains, so that a later stage's mistake is not found
     hours into the run (each stage freezes the model again when it starts): those that need no data (frames and
     terms, trainable modules, batch size and BatchNorm, the flow teacher built), for every stage, their mistakes said
@@ -134,8 +134,12 @@ def check_stages(run: Run, model: nn.Module, indices: list[int], data: bool = Tr
     first training and validation clips read and their height and width are multiples of the filter's stride,
     that a flow teacher which reads the clips' ground truth finds it in the first training clip, and that the
     stage's objective runs on that clip with every loss term reaching a module the stage trains (one forward and
-    backward pass of one clip per stage; the stages share their files, so the first stage whose data fail says what
-    the later ones would).
+    backward pass of one clip per stage, on the model's device, left out with a note for frames of more than
+    ``max_pixels`` pixels; the stages share their files, so the first stage whose data fail says what the later ones
+    would).
+
+    Returns:
+        The notes of the stages whose objective was not run.
 
     Raises:
         RecipeError: a stage's frames, loss terms, trainable modules or batch size do not fit, its flow teacher
@@ -149,6 +153,7 @@ def check_stages(run: Run, model: nn.Module, indices: list[int], data: bool = Tr
     """
     errors: list[FilterkitError] = []
     teachers: dict[int, nn.Module | None] = {}
+    notes: list[str] = []
     for index in indices:
         try:
             fit_stage_to_run(run, model, index)
@@ -164,4 +169,6 @@ def check_stages(run: Run, model: nn.Module, indices: list[int], data: bool = Tr
         first = _check_training_data(run, model, index)
         _check_validation_data(run, model, index)
         _check_teacher_data(run, index, teachers[index], first)
-        _check_objective(run, model, index, teachers[index], first)
+        note = _check_objective(run, model, index, teachers[index], first, max_pixels)
+        notes += [note] if note else []
+    return notes

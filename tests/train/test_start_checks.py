@@ -94,11 +94,16 @@ def test_the_checks_before_training_leave_the_model_and_the_random_streams_as_th
         return real(self, clip)
 
     objectives.StageObjective.forward = noting_the_size
+    run, indices = Run(recipe, "", "", tmp_path / "out", Distributed()), list(range(len(recipe.stages)))
     try:
-        check_stages(Run(recipe, "", "", tmp_path / "out", Distributed()), model, list(range(len(recipe.stages))))
+        assert check_stages(run, model, indices) == []
+        # recipe check on a CPU leaves out frames of more pixels than it allows, with a note
+        notes = check_stages(run, model, indices, max_pixels=128 * 256)
     finally:
         objectives.StageObjective.forward = real
-    assert seen == [(128, 256)] * len(recipe.stages)  # each stage's first clip, cropped to CHECK_SIZE
+    assert seen == [(160, 320)] * len(recipe.stages)  # each stage's first clip, as it is
+    assert notes[0] == (f"stage 1 '{recipe.stages[0].name}': its objective is not run on frames of 160x320 on the "
+                        "cpu (training runs it on its device before stage 1)") and len(notes) == len(indices)
     assert all(torch.equal(v, model.state_dict()[k]) for k, v in weights.items())
     assert torch.equal(rng, torch.get_rng_state())
 
@@ -293,5 +298,6 @@ def test_a_clip_broken_beyond_the_first_is_an_error_at_its_step_that_says_how_to
     text = str(error.value)
     assert re.match(rf"stage 1 '{stage.name}' \(stages.0: frames .*\) on data.train_split 'train' of data.dataset "
                     r"'frames': clip \d+: cannot decode image \(corrupt or not an image\): .*frame_9.png\n"
-                    r"\(`filterkit train RECIPE --resume` goes on from the stage's last checkpoint in .* once the data are fixed; "
+                    r"\(`filterkit train RECIPE --resume` goes on from the stage's last checkpoint in .* once the data "
+                    r"are fixed; "
                     r"`filterkit recipe check --all-data RECIPE` reads every clip\)$", text), text
