@@ -17,6 +17,7 @@ Setting ``FILTERKIT_DISABLE_PLUGIN_AUTOLOAD=1`` keeps only filterkit's own plugi
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from functools import cache
@@ -217,6 +218,8 @@ class Registry:
             raise PluginLoadError(self._errors[key])
         if key not in self._loaded:
             try:
+                if not ENTRY_TARGET.fullmatch(entry.target):
+                    raise PluginLoadError(f"its value {entry.target!r} is not of the form 'package.module:Class'")
                 self._loaded[key] = _validated(entry, self._eps[entry].load())
             except (Exception, SystemExit) as exc:  # a broken plugin is a reported row, never a crash of the others
                 reason = exc.args[0] if isinstance(exc, PluginLoadError) else f"{type(exc).__name__}: {exc}"
@@ -260,6 +263,11 @@ def _conflict(claims: list[PluginEntry]) -> PluginConflict:
         f"{'; '.join(c.target for c in claims)}. A plugin package registers names of its own: rename the entry point "
         f"in the package that reuses it (filterkit's own names are listed by `filterkit plugins`), or uninstall one."
     )
+
+
+#: what an entry point's value names: ``package.module:Class``, maybe with extras (``importlib.metadata``'s object
+#: reference)
+ENTRY_TARGET = re.compile(r"[\w.]+\s*:\s*[\w.]+(\s*\[[^\]]*\])?")
 
 
 def _validated(entry: PluginEntry, obj: object) -> type:

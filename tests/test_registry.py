@@ -61,6 +61,15 @@ def test_broken_plugin_is_reported_and_others_still_load(acme):
     assert registry.load_error("backbones", "widget") is None
 
 
+def test_an_entry_point_that_names_no_class_says_what_it_should_name(tmp_path, on_sys_path):
+    write_distribution(tmp_path, "half-plugins", {"filterkit.backbones": {"half": "acme_mod:"}})
+    on_sys_path(tmp_path)
+    with pytest.raises(PluginLoadError, match=r"cannot load plugin half = 'acme_mod:' \(distribution 'half-plugins', "
+                                              r"group 'filterkit.backbones'\): its value 'acme_mod:' is not of the "
+                                              r"form 'package.module:Class'$"):
+        Registry().get("backbones", "half")
+
+
 def test_a_plugin_that_exits_at_import_is_a_load_error_not_the_end(acme):
     with pytest.raises(PluginLoadError, match=r"acme-plugins.*SystemExit: acme_quits: no licence server"):
         Registry().get("backbones", "quits")
