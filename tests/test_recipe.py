@@ -6,7 +6,7 @@ import textwrap
 
 import pytest
 
-from filterkit.errors import RecipeError
+from filterkit.errors import PluginLoadError, RecipeError
 from filterkit.recipe import dump_recipe, load_recipe
 from filterkit.registry import Registry
 from tests.conftest import TOY_RECIPE as VALID
@@ -232,3 +232,30 @@ def test_photometric_strides_include_full_resolution_and_need_the_photometric_te
     misplaced = "losses: {residual_flow: 1.0}\n    photometric_loss: {strides: [1, 2]}"
     [issue] = issues_of(write(tmp_path, "r.yaml", VALID.replace("losses: {residual_flow: 1.0}", misplaced)), registry)
     assert "stages.1: " in issue and "photometric_loss.strides sets the scales of the photometric loss term" in issue
+
+
+def test_a_plugin_validator_that_raises_a_defect_is_named_with_its_place(tmp_path, toy_plugins, on_sys_path):
+    from tests.conftest import write_distribution
+
+    write_distribution(tmp_path / "dist", "picky-plugins", {"filterkit.backbones": {"picky": "picky_components:Picky"}},
+                       {"picky_components": """
+                           from pydantic import field_validator
+
+                           from filterkit.registry import PluginArgs
+
+                           class Picky:
+                               class Args(PluginArgs):
+                                   depth: int = 2
+
+                                   @field_validator("depth")
+                                   @classmethod
+                                   def known(cls, depth):
+                                       return {1: 1, 2: 2}[depth]  # a KeyError for 3: a defect, not a ValueError
+                       """})
+    on_sys_path(tmp_path / "dist")
+    path = write(tmp_path, "r.yaml", VALID.replace("name: toy_backbone\n    args:\n      depth: 10",
+                                                   "name: picky\n    args:\n      depth: 3"))
+    with pytest.raises(PluginLoadError, match=rf"^{path}: validating the recipe raised KeyError: 3, in "
+                                              r".*picky_components.py:\d+ \(known\); a plugin's validator says a "
+                                              r"wrong argument with a ValueError$"):
+        load_recipe(path, Registry())

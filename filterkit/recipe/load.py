@@ -12,13 +12,14 @@ Each value remembers the file and line it came from, so a validation error reads
 
 from __future__ import annotations
 
+import traceback
 from pathlib import Path
 from typing import Any
 
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from filterkit.errors import RecipeError, RecipeIssue, close_matches
+from filterkit.errors import FilterkitError, PluginLoadError, RecipeError, RecipeIssue, close_matches
 from filterkit.recipe.schema import KINDS, StageSpec, recipe_model
 from filterkit.registry import Registry, default_registry
 
@@ -310,6 +311,8 @@ def validate_recipe(data: Any, source: Path, registry: Registry | None = None) -
 
     Raises:
         RecipeError: every problem at once, each with its field path (and line, where ``data`` has it).
+        PluginLoadError: a plugin's own validator raised something else than pydantic turns into a problem of the
+            field (a ``KeyError``: a defect of the plugin, whose validators raise ``ValueError``), with its module.
     """
     registry = registry or default_registry()
     plain = _plain(data)
@@ -317,6 +320,13 @@ def validate_recipe(data: Any, source: Path, registry: Registry | None = None) -
         return recipe_model(registry, named_components(plain)).model_validate(plain)
     except ValidationError as exc:
         raise RecipeError([_issue(e, data, source, registry) for e in exc.errors()]) from None
+    except FilterkitError:
+        raise
+    except Exception as exc:
+        frame = traceback.extract_tb(exc.__traceback__)[-1]
+        raise PluginLoadError(f"{source}: validating the recipe raised {type(exc).__name__}: {exc}, in "
+                              f"{frame.filename}:{frame.lineno} ({frame.name}); a plugin's validator says a wrong "
+                              "argument with a ValueError") from exc
 
 
 def dump_recipe(recipe: BaseModel) -> str:
