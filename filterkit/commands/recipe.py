@@ -56,12 +56,7 @@ def check(path: str | Path, data: bool = True, all_data: bool = False) -> int:
                 raise
             stopped = exc
         if recipe.eval.flow_teacher is not None:
-            try:
-                build_teacher(recipe.eval.flow_teacher, "eval.flow_teacher")
-            except FilterkitError as exc:
-                if str(exc).startswith("eval"):
-                    raise
-                raise FilterkitError(f"eval: {exc}") from exc
+            build_teacher(recipe.eval.flow_teacher, "eval.flow_teacher")
         if data:
             try:
                 evaluation_sequences(recipe)

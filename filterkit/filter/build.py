@@ -93,9 +93,16 @@ def build_teacher(component: Any, where: str, registry: Registry | None = None) 
 
     Raises:
         PluginLoadError: the plugin cannot be loaded or built, or is no ``FlowTeacher``.
-        FilterkitError: the plugin's own error (e.g. a missing weights file), with a note of ``where``.
+        FilterkitError: the plugin's own error (e.g. a missing weights file), said at the section that holds
+            ``where`` (``stages.N``, ``eval``).
     """
-    teacher = _build(registry or default_registry(), "flow_teachers", where, component, FlowTeacher)
+    section = where.rpartition(".")[0]
+    try:
+        teacher = _build(registry or default_registry(), "flow_teachers", where, component, FlowTeacher)
+    except FilterkitError as exc:
+        if str(exc).startswith(section):
+            raise
+        raise FilterkitError(f"{section}: {exc}") from exc
     return teacher.eval().requires_grad_(False)
 
 

@@ -35,13 +35,7 @@ def stage_teacher(spec, device: torch.device, loc: str) -> nn.Module | None:
     """
     if spec.flow_teacher is None:
         return None
-    try:
-        teacher = build_teacher(spec.flow_teacher, f"{loc}.flow_teacher")
-    except FilterkitError as exc:
-        if str(exc).startswith(loc):
-            raise
-        raise FilterkitError(f"{loc}: {exc}") from exc
-    return teacher.to(device)
+    return build_teacher(spec.flow_teacher, f"{loc}.flow_teacher").to(device)
 
 
 def fit_stage_to_run(run: Run, model: nn.Module, index: int) -> tuple[int, Freezing]:
