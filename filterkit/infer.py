@@ -183,9 +183,6 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
         print(f"infer: the frames run at {frames.args.size[0]}x{frames.args.size[1]}, their size as stored (to a "
               f"multiple of the stride); the filter trained at {trained[0]}x{trained[1]} (--size "
               f"{trained[0]}x{trained[1]} runs them at that size)")
-    if frames.video is not None and frames.video.num_frames < frames.video.reported_frames:
-        print(f"infer: {input} holds {frames.video.num_frames} frames that decode, its container reports "
-              f"{frames.video.reported_frames}; all {frames.video.num_frames} are filtered")
     online = OnlineFilter(model, recipe, decode_stages=True)
     out = output_folder(out, "--out")
     video_path = out / "panels.mp4"

@@ -257,11 +257,19 @@ class Registry:
 
 def _conflict(claims: list[PluginEntry]) -> PluginConflict:
     first = claims[0]
+    where = f"the name {first.name!r} in group '{GROUP_PREFIX}{first.group}'"
+    targets = "; ".join(c.target for c in claims)
+    if len({c.distribution for c in claims}) == 1:  # importlib.metadata reads one copy of a distribution
+        return PluginConflict(
+            f"{where} is registered {len(claims)} times by {first.distribution!r}, as {targets}: a package names "
+            f"each of its plugins once in a group; remove the others from its entry points (the "
+            f"[project.entry-points.\"{GROUP_PREFIX}{first.group}\"] table of its pyproject.toml) and install it "
+            f"again.")
     dists = " and ".join(repr(c.distribution) for c in claims)
     return PluginConflict(
-        f"the name {first.name!r} in group '{GROUP_PREFIX}{first.group}' is registered by {dists}: "
-        f"{'; '.join(c.target for c in claims)}. A plugin package registers names of its own: rename the entry point "
-        f"in the package that reuses it (filterkit's own names are listed by `filterkit plugins`), or uninstall one."
+        f"{where} is registered by {dists}: {targets}. A plugin package registers names of its own: rename the entry "
+        f"point in the package that reuses it (filterkit's own names are listed by `filterkit plugins`), or uninstall "
+        f"one."
     )
 
 

@@ -25,6 +25,7 @@ from filterkit.eval.report import add_shared_class_tc, shared_class_tc, shared_c
 from filterkit.eval.flows import SequenceFlows, moving_pixels, tc_teacher
 from filterkit.eval.meters import ModelMeters
 from filterkit.eval.run import main
+from filterkit.geometry import backward_warp
 from filterkit.metrics import DepthMetrics, MeanIoU, RelativePoseError, TemporalConsistency, relative_poses
 from filterkit.recipe import load_recipe
 from filterkit.registry import build
@@ -146,9 +147,32 @@ def test_every_model_and_reference_is_reported(evaluated):
     # off the movers, so the residual flow's error against it there is its own length
     assert flow["zero"]["epe_static"] > 0.01 and flow["zero"]["moving_pixels"] == flow["moving_pixels"] > 0
     # the misalignment is scored only where it is defined (the point of x_{t-1} in view and warped into the image),
-    # the object motion everywhere
+    # the object motion where the point is in view
     assert flow["moving_pixels"] <= flow["object_motion"]["moving_pixels"]
     assert flow["static_pixels"] < flow["object_motion"]["static_pixels"]
+    recipe = load_recipe(evaluated["recipe"])
+    dataset = build_dataset(recipe.data, "val", recipe.eval.frames, 0, augment=False)
+    teacher = build("flow_teachers", "ground_truth", {"kind": "flow"})
+    in_view = 0
+    for i in range(len(dataset)):
+        clip = collate_clips([dataset[i]])
+        for t in range(1, clip.images.shape[1]):
+            true = teacher(clip.images[:, t - 1], clip.images[:, t], clip=clip, pair=(t - 1, t))
+            in_view += int(backward_warp(true, true)[1].sum())
+    assert flow["object_motion"]["moving_pixels"] + flow["object_motion"]["static_pixels"] == in_view
+
+
+def test_the_object_motion_is_scored_where_the_pixels_source_is_in_view():
+    """A 1x4 frame whose scene moved 1 px to the right: pixel 0 came from outside, where no motion is true."""
+    true = torch.zeros(1, 2, 1, 4)
+    true[:, 0] = -1.0
+    meters = ModelMeters(num_classes=2, min_depth=0.1, max_depth=80.0)
+    flows = SequenceFlows([None, None], [None, None], [None, true], [None, torch.zeros_like(true)],
+                          [None, torch.zeros(1, 1, 1, 4, dtype=torch.bool)])
+    out = SimpleNamespace(residual_flow=torch.zeros_like(true), ego_warped=torch.zeros(1, 3, 1, 4),
+                          warp_depth=torch.full((1, 1, 1, 4), 10.0), pose=torch.eye(4)[None])
+    meters._flow(out, flows, 1, None, torch.eye(3)[None])
+    assert meters.object_motion.compute()["static_pixels"] == 3
 
 
 def test_files_are_written(evaluated):
@@ -179,6 +203,13 @@ def test_tc_with_ground_truth_the_data_lack_is_refused_at_its_field(evaluated):
     with pytest.raises(RecipeError, match=r"eval.flow_teacher: flow teacher ground_truth \(flow\) needs clips with "
                                           r"ground-truth flow; this dataset gives none \(use opencv_dis or raft\)"):
         tc_teacher(spec, dataclasses.replace(clip, flow=None))  # a video of one's own
+    for given, field in ((spec, "eval.flow_teacher"), (None, "eval.tc_occlusion_mask")):
+        with pytest.raises(RecipeError, match=rf"{field}: the occlusion mask's forward-backward check needs the flow "
+                                              r"of each direction estimated on its own; the ground_truth teacher .*"
+                                              r"set eval.flow_teacher to opencv_dis or raft"):
+            tc_teacher(given, clip, occlusion_mask=True)
+    dis = SimpleNamespace(name="opencv_dis", args={})
+    assert tc_teacher(dis, clip, occlusion_mask=True)[1] == "opencv_dis"
 
 
 def test_labels_on_the_first_frame_only_are_noted(evaluated, tmp_path):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import threading
 import warnings
 from concurrent.futures import ThreadPoolExecutor
@@ -106,7 +107,7 @@ def test_frames_of_another_size_than_the_filter_trained_at_are_run_as_stored_wit
     assert "infer: the frames run" not in capsys.readouterr().out
 
 
-def test_a_video_shorter_than_its_container_reports_is_filtered_to_its_end(workspace, tmp_path, monkeypatch, capsys):
+def test_a_video_shorter_than_its_container_reports_is_filtered_to_its_end(workspace, tmp_path, monkeypatch):
     video_path = tmp_path / "drive.avi"
     writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
     for image in workspace["images"]:
@@ -120,12 +121,12 @@ def test_a_video_shorter_than_its_container_reports_is_filtered_to_its_end(works
 
     monkeypatch.setattr(VideoFile, "__init__", overestimated)
     K = workspace["K"]
-    summary = infer(workspace["filter"], video_path, tmp_path / "out", progress=False,
-                    intrinsics=(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])))
+    with pytest.warns(UserWarning, match=f"{re.escape(str(video_path))} holds {FRAMES} frames that decode, its "
+                                         f"container reports {FRAMES + 2} .*: the dataset reads the {FRAMES}"):
+        summary = infer(workspace["filter"], video_path, tmp_path / "out", progress=False,
+                        intrinsics=(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])))
     assert summary["frames"] == FRAMES
     assert len(list((tmp_path / "out" / "seg").iterdir())) == FRAMES
-    assert (f"infer: {video_path} holds {FRAMES} frames that decode, its container reports {FRAMES + 2}; all "
-            f"{FRAMES} are filtered") in capsys.readouterr().out
     with pytest.raises(VideoEnded, match=f"frame {FRAMES + 1} of video file"):  # training still refuses it
         VideoFile(video_path).read([FRAMES + 1])
 

@@ -150,6 +150,19 @@ def test_two_distributions_claiming_one_name_is_an_error_naming_both(acme, tmp_p
     assert registry.get("backbones", "resnet18x").__name__ == "Widget"  # the rest keeps working
 
 
+def test_one_distribution_naming_a_plugin_twice_is_told_to_name_it_once(tmp_path, on_sys_path):
+    root = write_distribution(tmp_path, "acme-plugins", {"filterkit.backbones": {"widget": "acme_a:Widget"}},
+                              {"acme_a": COMPONENTS, "acme_b": COMPONENTS})
+    points = root / "acme_plugins-0.1.dist-info" / "entry_points.txt"
+    points.write_text(points.read_text() + "widget = acme_b:Widget\n")
+    on_sys_path(root)
+    with pytest.raises(PluginConflict, match=r"^the name 'widget' in group 'filterkit.backbones' is registered 2 "
+                                             r"times by 'acme-plugins', as acme_a:Widget; acme_b:Widget: a package "
+                                             r"names each of its plugins once in a group; .*"
+                                             r"\[project.entry-points.\"filterkit.backbones\"\]"):
+        Registry().get("backbones", "widget")
+
+
 def test_disable_autoload_keeps_first_party_only(acme, monkeypatch):
     monkeypatch.setenv("FILTERKIT_DISABLE_PLUGIN_AUTOLOAD", "1")
     registry = Registry()

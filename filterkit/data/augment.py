@@ -224,11 +224,14 @@ def prepare_clip(clip: Clip, *, hood_crop: int, size: tuple[int, int] | None, au
         generator: source of the augmentation's random choices (see :func:`item_generator`).
 
     Raises:
-        DataError: ``hood_crop`` leaves no rows of the clip's frames.
+        DataError: ``hood_crop`` drops more than half the rows of the clip's frames (a hood is a strip at the
+            bottom of the frame, not most of it).
     """
     H, W = clip.images.shape[-2:]
-    if hood_crop >= H:
-        raise DataError(f"hood_crop={hood_crop} leaves no rows of the {H}x{W} frames of {clip.sequence}")
+    if 2 * hood_crop > H:
+        raise DataError(f"hood_crop={hood_crop} drops more than half the rows of the {H}x{W} frames of sequence "
+                        f"{clip.sequence!r}: it counts the bottom rows of the files as stored that the ego-vehicle's "
+                        f"hood covers, at most {H // 2} here")
     if hood_crop:
         clip = crop_clip(clip, 0, 0, H - hood_crop, W)
     if augmentation is not None:

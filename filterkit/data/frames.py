@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import re
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
@@ -141,6 +142,30 @@ def _shared_size(stamps: tuple[tuple[str, int, int], ...]) -> tuple[int, int] | 
     return None if first is None else (first[1][1], first[1][0])
 
 
+def numbering_gap(frames: list[Path]) -> str | None:
+    """Where the numbers that end the frames' names, in order, skip a multiple of their usual step (frames dropped
+    from a recording), as a sentence; None when they do not, when not every name ends in a number, or when no step
+    occurs twice.
+
+    The usual step is the most common difference between neighbours (``frame_000010`` to ``frame_000020``: 10), so
+    names numbered by time stamps, whose differences vary, are not taken for gaps.
+    """
+    numbers = [re.search(r"(\d+)$", frame.stem) for frame in frames]
+    if len(frames) < 3 or not all(numbers):
+        return None
+    values = [int(n.group(1)) for n in numbers]
+    steps = [b - a for a, b in zip(values, values[1:])]
+    usual = max(sorted(set(steps)), key=steps.count)
+    if usual <= 0 or steps.count(usual) < 2:
+        return None
+    gaps = [i for i, d in enumerate(steps) if d > usual and d % usual == 0]
+    if not gaps:
+        return None
+    first = gaps[0]
+    return (f"{len(gaps)} gap(s) in the numbers of the frames' names, the first from {frames[first].name} to "
+            f"{frames[first + 1].name} (they step by {usual} elsewhere)")
+
+
 class FramesDataset(RecordedClips):
     """Clips of one video given as a folder of frames or a video file.
 
@@ -155,6 +180,9 @@ class FramesDataset(RecordedClips):
     Raises:
         DataError: the frames, the intrinsics or the labels folder cannot be found or read, or the video is
             shorter than a clip (the message names the path).
+
+    Warns:
+        UserWarning: fewer frames of a video file decode than its container reports.
     """
 
     Args = FramesArgs
@@ -168,6 +196,10 @@ class FramesDataset(RecordedClips):
         self.frame_paths = [] if self.video else self._find_frames()
         self.stored_size = self.video.size if self.video else _one_size(self.frame_paths)  # (H, W) or None
         self.num_frames = self.video.count_decodable() if self.video else len(self.frame_paths)
+        if self.video and self.num_frames < self.video.reported_frames:
+            warnings.warn(f"{args.path} holds {self.num_frames} frames that decode, its container reports "
+                          f"{self.video.reported_frames} (a cut file, or a count the container estimates): the "
+                          f"dataset reads the {self.num_frames}", stacklevel=2)
         self.K = self._read_intrinsics()
         self.label_paths = self._find_labels()
         lo, hi = min(self.offsets), max(self.offsets)
@@ -211,6 +243,10 @@ class FramesDataset(RecordedClips):
         if twice:  # one frame in two formats would be filtered twice, and its label and outputs are named by stem
             raise DataError(f"the frames folder {folder} holds {len(twice)} frame name(s) in more than one file, e.g. "
                             f"{' and '.join(twice[0])}: keep one file per frame")
+        gap = numbering_gap(frames)
+        if gap:
+            warnings.warn(f"the frames folder {folder}: {gap}; the filter takes the frames as consecutive, so it sees "
+                          "the camera and the objects move farther at a gap", stacklevel=3)
         return frames
 
     def frame_stem(self, frame: int) -> str:

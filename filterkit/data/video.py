@@ -16,6 +16,11 @@ from filterkit.errors import DataError, VideoEnded
 #: Captures a forked process inherited, kept referenced for its lifetime so that no destructor releases them.
 _INHERITED_CAPTURES: list[cv2.VideoCapture] = []
 
+#: OpenCV's FFmpeg log level (an ``av_log`` level, read at a process's first capture). FFmpeg's own lines about a
+#: damaged stream ("[mjpeg @ 0x...] overread 8") name no file; the errors of :class:`VideoFile` do, so it is quiet
+#: (-8) unless the environment sets it (24 shows FFmpeg's warnings).
+FFMPEG_LOG_LEVEL = "OPENCV_FFMPEG_LOGLEVEL"
+
 
 class VideoFile:
     """Access to the frames of a video file through OpenCV (FFmpeg backend), fastest in order.
@@ -58,6 +63,7 @@ class VideoFile:
             self._capture, self._owner = None, os.getpid()
 
     def _open(self) -> cv2.VideoCapture:
+        os.environ.setdefault(FFMPEG_LOG_LEVEL, "-8")
         capture = cv2.VideoCapture(str(self.path))
         if not capture.isOpened():
             raise DataError(f"cannot open video file (corrupt or unsupported codec): {self.path}")

@@ -54,26 +54,35 @@ def has_flow_ground_truth(clip: Clip) -> bool:
     return clip.flow is not None and clip.residual_flow is not None and clip.moving is not None
 
 
-def tc_teacher(spec: BaseModel | None, clip: Clip) -> tuple[nn.Module, str]:
+def tc_teacher(spec: BaseModel | None, clip: Clip, occlusion_mask: bool = False) -> tuple[nn.Module, str]:
     """The flow teacher of temporal consistency and its description.
 
     Args:
         spec: the recipe's ``eval.flow_teacher``, or None (ground truth when ``clip`` has it, else OpenCV DIS).
         clip: the first evaluation clip.
+        occlusion_mask: the recipe's ``eval.tc_occlusion_mask``.
 
     Raises:
         RecipeError: the teacher is ``ground_truth`` of the residual flow only (TC needs the whole flow), or needs
-            ground truth the clips do not have.
+            ground truth the clips do not have; or it is ``ground_truth`` with the occlusion mask, whose
+            forward-backward check needs the flows of the two directions estimated each on its own, where
+            ``ground_truth`` inverts the forward flow for the backward one, so that the check flags no pixel.
     """
     if spec is None:
         name, args = (GROUND_TRUTH, {"kind": "flow"}) if has_flow_ground_truth(clip) else (FALLBACK, {})
-        teacher = build("flow_teachers", name, args).eval()
     else:
-        name = spec.name
-        if name == GROUND_TRUTH and getattr(spec.args, "kind", "flow") != "flow":
+        name, args = spec.name, spec.args
+        if name == GROUND_TRUTH and getattr(args, "kind", "flow") != "flow":
             raise RecipeError([RecipeIssue(None, None, "eval.flow_teacher.args.kind",
                                            "temporal consistency needs the whole optical flow: set kind: flow")])
-        teacher = build_teacher(spec, "eval.flow_teacher")
+    if name == GROUND_TRUTH and occlusion_mask:
+        where = "eval.flow_teacher" if spec is not None else "eval.tc_occlusion_mask"
+        raise RecipeError([RecipeIssue(None, None, where, (
+            "the occlusion mask's forward-backward check needs the flow of each direction estimated on its own; the "
+            "ground_truth teacher (TC's default on clips with ground-truth flow) inverts the forward flow for the "
+            "backward one, which passes the check at every pixel: set eval.flow_teacher to opencv_dis or raft, or "
+            "turn tc_occlusion_mask off"))])
+    teacher = build("flow_teachers", name, args).eval() if spec is None else build_teacher(spec, "eval.flow_teacher")
     missing = missing_ground_truth(teacher, clip)
     if missing:
         raise RecipeError([RecipeIssue(None, None, "eval.flow_teacher", missing)])

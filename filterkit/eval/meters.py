@@ -156,8 +156,9 @@ class ModelMeters:
         pred = resize_flow(out.residual_flow.float(), tuple(target.shape[-2:])).cpu()
         self.flow_kind = "residual_flow" if out.ego_warped is not None else "optical_flow"
         displacement = torch.zeros_like(target)  # flow-only: the flow from x_{t-1} itself
-        if out.ego_warped is not None:
-            self.object_motion.update(pred, flows.gt_residual[t].cpu(), moving)
+        if out.ego_warped is not None:  # the true object motion, defined where the pixel's source is in view
+            in_view = flow_into_warped(target, displacement)[1].cpu() > 0  # no displacement: the source is x_{t-1}
+            self.object_motion.update(pred, flows.gt_residual[t].cpu(), moving, in_view)
             depth = out.warp_depth if out.warp_depth is not None else previous_depth  # the depth that moved x^_t
             displacement = rigid_flow(depth.float(), out.pose.float(), K)
         target, valid = flow_into_warped(target, displacement)  # scored where the pixel's source is in view

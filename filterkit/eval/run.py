@@ -175,7 +175,7 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
         log(f"eval: the labelled frame is the first of its sequence (eval.frames {spec.frames}), where a filter has "
             "no history yet, so mIoU scores no filtering: give eval.frames offsets before the labelled one")
     try:
-        teacher, teacher_name = tc_teacher(spec.flow_teacher, first)
+        teacher, teacher_name = tc_teacher(spec.flow_teacher, first, spec.tc_occlusion_mask)
     except RecipeError as exc:
         raise exc.located(recipe_path) from None
     teacher = teacher.to(dev)

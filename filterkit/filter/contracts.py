@@ -74,15 +74,17 @@ def check_features(encoder: nn.Module, features: object, images: Tensor) -> Feat
 
 
 def check_pose(head: nn.Module, outputs: object, like: Tensor) -> tuple[Tensor, Tensor]:
-    """``(vec, camera)`` of a pose head if ``vec`` is ``(B, 6)`` and the camera state a tensor of batch ``B``."""
+    """``(vec, camera)`` of a pose head if ``vec`` is ``(B, 6)`` and the camera state a tensor of batch ``B`` (any
+    other dimensions), both on the device and of a dtype ``_check_tensor`` allows."""
     part = _name(head, "pose_head")
     if not (isinstance(outputs, tuple) and len(outputs) == 2):
         raise PluginOutputError(f"{part} returned a {type(outputs).__name__}, expected (pose vector, camera state)")
     vec, camera = outputs
     _check_tensor(part, "the pose vector", vec, (like.shape[0], 6), like)
-    if not isinstance(camera, Tensor) or camera.shape[0] != like.shape[0]:
+    if not isinstance(camera, Tensor) or camera.dim() == 0 or camera.shape[0] != like.shape[0]:
         raise PluginOutputError(f"{part} returned a camera state of {getattr(camera, 'shape', type(camera).__name__)}"
                                 f", expected a tensor of batch {like.shape[0]}")
+    _check_tensor(part, "the camera state", camera, tuple(camera.shape), like)
     return vec, camera
 
 

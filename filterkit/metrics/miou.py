@@ -99,7 +99,16 @@ class MeanIoU:
         Args:
             pred: ``(B, H, W)`` integer predicted classes (e.g. ``logits.argmax(1)``).
             target: ``(B, H, W)`` integer ground-truth classes, ``ignore_index`` where unlabelled.
+
+        Raises:
+            ValueError: ``pred`` holds an id outside ``[0, K)``: a prediction names a class at every pixel, and a
+                labelled pixel left without one would be missed by :func:`confusion_matrix`, not counted against
+                its class as the Cityscapes benchmark counts it.
         """
+        outside = pred[(pred < 0) | (pred >= self.num_classes)].unique()
+        if outside.numel():
+            raise ValueError(f"pred holds class ids {outside[:5].tolist()} outside [0, {self.num_classes}): mIoU "
+                             "needs a class at every pixel (e.g. logits.argmax(1))")
         self.confusion += confusion_matrix(pred, target, self.num_classes, self.ignore_index)
 
     def compute(self) -> dict[str, float | list[float | None]]:

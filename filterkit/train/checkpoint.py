@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 import yaml
-from torch import nn
+from torch import Tensor, nn
 
 from filterkit.errors import CheckpointError
 from filterkit.outputs import write_atomic
@@ -156,29 +156,33 @@ def check_compatible(model: nn.Module, checkpoint: dict[str, Any]) -> None:
         CheckpointError: naming each paper module with missing, unexpected or differently shaped tensors, the
             checkpoint's path, stage and recipe hash.
     """
-    own = model.state_dict()
-    theirs = checkpoint["model"]
+    own, theirs = model.state_dict(), checkpoint["model"]
     ours_p, theirs_p = module_prefixes(model), checkpoint["module_prefixes"]
     problems: dict[str, list[str]] = {}
-    for key in own.keys() - theirs.keys():
-        problems.setdefault(_owner(key, ours_p), []).append(f"{key!r} missing from the checkpoint")
-    for key in theirs.keys() - own.keys():
-        problems.setdefault(_owner(key, theirs_p), []).append(f"{key!r} not in this model")
-    for key in own.keys() & theirs.keys():
-        if tuple(own[key].shape) != tuple(theirs[key].shape):
-            problems.setdefault(_owner(key, ours_p), []).append(
-                f"{key!r} has shape {tuple(theirs[key].shape)} in the checkpoint, {tuple(own[key].shape)} here")
-    for found in problems.values():
-        found.sort()
+    for key, problem in _tensor_misfits(own, theirs):
+        problems.setdefault(_owner(key, ours_p if key in own else theirs_p), []).append(problem)
     for paper in set(theirs_p) ^ set(ours_p):
         where = "the checkpoint" if paper in theirs_p else "this model"
         problems.setdefault(paper, []).insert(0, f"present only in {where}")
     if problems:
-        lines = [f"  {m}: {len(p)} problem(s), e.g. {'; '.join(p[:2])}" for m, p in sorted(problems.items())]
         raise CheckpointError(
             f"{checkpoint.get('path', 'checkpoint')} (stage {checkpoint['stage']!r}, recipe "
             f"{checkpoint['recipe_hash'][:12]}) does not fit this model; mismatching paper modules: "
-            f"{', '.join(sorted(problems))}\n" + "\n".join(lines))
+            f"{', '.join(sorted(problems))}\n" + _problem_lines(problems))
+
+
+def _tensor_misfits(own: dict[str, Tensor], theirs: dict[str, Tensor]) -> list[tuple[str, str]]:
+    """``(key, problem)`` for each tensor of a model's state ``own`` that the checkpoint's state ``theirs`` lacks,
+    has of another shape, or has and the model lacks, sorted by key."""
+    found = [(k, f"{k!r} missing from the checkpoint") for k in own.keys() - theirs.keys()]
+    found += [(k, f"{k!r} not in this model") for k in theirs.keys() - own.keys()]
+    found += [(k, f"{k!r} has shape {tuple(theirs[k].shape)} in the checkpoint, {tuple(own[k].shape)} here")
+              for k in own.keys() & theirs.keys() if tuple(own[k].shape) != tuple(theirs[k].shape)]
+    return sorted(found)
+
+
+def _problem_lines(problems: dict[str, list[str]]) -> str:
+    return "\n".join(f"  {m}: {len(p)} problem(s), e.g. {'; '.join(p[:2])}" for m, p in sorted(problems.items()))
 
 
 def load_weights(model: nn.Module, path: str | Path) -> dict[str, Any]:
@@ -232,19 +236,18 @@ def load_trained_modules(model: nn.Module, path: str | Path) -> list[str]:
     checkpoint.setdefault("path", str(path))
     own, theirs = model.state_dict(), checkpoint["model"]
     ours_p, theirs_p = module_prefixes(model), checkpoint["module_prefixes"]
-    loaded, problems = [], []
+    loaded, problems = [], {}
     for paper in trained_modules(checkpoint):
         if paper not in ours_p:
             continue
-        mine = {k for k in own if _owner(k, ours_p) == paper}
-        given = {k for k in theirs if _owner(k, theirs_p) == paper}
-        misfit = mine ^ given or {k for k in mine if own[k].shape != theirs[k].shape}
-        if misfit:
-            problems.append(f"{paper} (e.g. {min(misfit)!r})")
+        misfits = _tensor_misfits({k: v for k, v in own.items() if _owner(k, ours_p) == paper},
+                                  {k: v for k, v in theirs.items() if _owner(k, theirs_p) == paper})
+        if misfits:
+            problems[paper] = [problem for _, problem in misfits]
         loaded.append(paper)
     if problems:
         raise CheckpointError(f"{path} (stage {checkpoint['stage']!r}): the trained modules do not fit this model: "
-                              + "; ".join(problems))
+                              f"{', '.join(sorted(problems))}\n" + _problem_lines(problems))
     state = {k: v for k, v in theirs.items() if _owner(k, theirs_p) in loaded}
     model.load_state_dict({**own, **state})
     return loaded

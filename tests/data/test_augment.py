@@ -151,8 +151,11 @@ def test_prepare_clip_drops_the_hood_without_touching_K_then_resizes():
     torch.testing.assert_close(clip.K, intrinsics_matrix(FX, FY, CX, CY))
     resized = prepare_clip(make_clip(), hood_crop=8, size=(12, 32), augmentation=None, generator=torch.Generator())
     torch.testing.assert_close(resized.K, intrinsics_matrix(20.0, 18.0, 14.75, 6.75))
-    with pytest.raises(DataError, match="hood_crop=32 leaves no rows"):
-        prepare_clip(make_clip(), hood_crop=32, size=None, augmentation=None, generator=torch.Generator())
+    half = prepare_clip(make_clip(), hood_crop=16, size=None, augmentation=None, generator=torch.Generator())
+    assert half.images.shape == (T, 3, 16, 64)
+    with pytest.raises(DataError, match=r"hood_crop=17 drops more than half the rows of the 32x64 frames of "
+                                        r"sequence '\w*'.* at most 16 here"):
+        prepare_clip(make_clip(), hood_crop=17, size=None, augmentation=None, generator=torch.Generator())
 
 
 def test_augment_args_reject_bad_crop_scale():

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
 import pickle
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -13,10 +16,10 @@ import pydantic
 import pytest
 import torch
 
-from filterkit.data.frames import FramesArgs, FramesDataset
+from filterkit.data.frames import FramesArgs, FramesDataset, numbering_gap
 from filterkit.data.calibration import intrinsics_matrix, read_camera_json, read_kitti_intrinsics
 from filterkit.data.io import read_image
-from filterkit.data.video import VideoFile
+from filterkit.data.video import FFMPEG_LOG_LEVEL, VideoFile
 from filterkit.errors import DataError, VideoEnded
 
 H, W = 32, 64
@@ -215,12 +218,27 @@ def test_a_truncated_video_is_as_long_as_the_frames_it_holds(tmp_path):
     cut = tmp_path / "cut.avi"
     cut.write_bytes(whole.read_bytes()[: int(0.6 * whole.stat().st_size)])
     assert len(VideoFile(cut)) == 20
-    data = frames(cut, offsets=(0, 1), intrinsics=INTRINSICS)
+    with pytest.warns(UserWarning, match=r"cut.avi holds \d+ frames that decode, its container reports 20 "):
+        data = frames(cut, offsets=(0, 1), intrinsics=INTRINSICS)
     assert 1 < data.num_frames < 20 and len(data) == data.num_frames - 1
     assert [data[i].frame_ids.tolist() for i in range(len(data))] == [[i, i + 1] for i in range(len(data))]
     with pytest.raises(VideoEnded):  # where the container's count would have taken a clip
         VideoFile(cut).read([data.num_frames - 1, data.num_frames])
     assert frames(whole, offsets=(0, 1), intrinsics=INTRINSICS).num_frames == 20
+
+
+def test_ffmpeg_says_nothing_of_a_cut_video_unless_asked(tmp_path):
+    """FFmpeg's lines about the damaged stream name no file; VideoFile's errors do."""
+    whole = make_video(tmp_path / "whole.avi", 20)
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(whole.read_bytes()[: int(0.6 * whole.stat().st_size)])
+    count = f"from filterkit.data.video import VideoFile; print(VideoFile({str(cut)!r}).count_decodable())"
+    env = {k: v for k, v in os.environ.items() if k != FFMPEG_LOG_LEVEL}
+    quiet = subprocess.run([sys.executable, "-c", count], capture_output=True, text=True, env=env, check=True)
+    loud = subprocess.run([sys.executable, "-c", count], capture_output=True, text=True, check=True,
+                          env={**env, FFMPEG_LOG_LEVEL: "24"})
+    assert 1 < int(quiet.stdout) < 20 and quiet.stdout == loud.stdout.splitlines(keepends=True)[-1]
+    assert quiet.stderr == "" and "FFMPEG" in loud.stdout + loud.stderr
 
 
 def test_a_jpeg_frame_is_read_as_stored_whatever_its_exif_orientation(tmp_path):
@@ -313,3 +331,25 @@ def test_intrinsics_of_another_size_than_a_videos_frames_are_refused(tmp_path):
                                         rf"{re.escape(str(tmp_path / 'camera.json'))}"):
         frames(video)
     assert frames(video, intrinsics=INTRINSICS).stored_size == (H, W)
+
+
+@pytest.mark.parametrize("numbers, gap", [
+    ([0, 1, 2, 3], None),
+    ([0, 1, 2, 5, 6, 9], "2 gap(s) in the numbers of the frames' names, the first from f_2.png to f_5.png (they step "
+                         "by 1 elsewhere)"),
+    ([10, 20, 30, 50], "1 gap(s) in the numbers of the frames' names, the first from f_30.png to f_50.png (they step "
+                       "by 10 elsewhere)"),
+    ([1000, 1033, 1067, 1100, 1133], None),  # time stamps in milliseconds at 30 Hz
+    ([0, 1, 3], None),  # no step occurs twice
+    ([4], None),
+])
+def test_a_gap_in_the_frames_numbering_is_found(numbers, gap):
+    assert numbering_gap([Path(f"f_{n}.png") for n in numbers]) == gap
+    assert numbering_gap([Path("a.png"), Path("b.png"), Path("c_3.png")]) is None
+
+
+def test_a_frames_folder_with_dropped_frames_warns(tmp_path):
+    folder = make_folder(tmp_path / "video", n=6)
+    (folder / "frame_3.png").unlink()
+    with pytest.warns(UserWarning, match=r"frames folder .*video: 1 gap\(s\) .* from frame_2.png to frame_4.png"):
+        assert len(frames(folder, intrinsics=INTRINSICS)) == 5

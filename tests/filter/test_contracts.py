@@ -149,6 +149,14 @@ def test_heads_and_predict_steps_return_what_their_interfaces_promise(model):
     with pytest.raises(PluginOutputError, match=r"pose_head \w+ returned the pose vector of shape \(1, 5\), "
                                                 r"expected \(1, 6\)"):
         two_steps(model)
+    model.pose_head.forward = lambda *a: (pose(*a)[0], pose(*a)[1].double())
+    with pytest.raises(PluginOutputError, match=r"pose_head \w+ returned the camera state as torch.float64, "
+                                                r"expected torch.float32"):
+        two_steps(model)
+    model.pose_head.forward = lambda *a: (pose(*a)[0], pose(*a)[1][0, 0, 0, 0])
+    with pytest.raises(PluginOutputError, match=r"pose_head \w+ returned a camera state of torch.Size\(\[\]\), "
+                                                r"expected a tensor of batch 1"):
+        two_steps(model)
     model.pose_head.forward = pose
     model.residual_flow_decoder.forward = lambda *a: torch.cat([flow(*a), flow(*a)[:, :1]], 1)
     with pytest.raises(PluginOutputError, match=r"flow_head \w+ returned the flow of shape \(1, 3, \d+, \d+\), "

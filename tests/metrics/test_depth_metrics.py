@@ -22,6 +22,14 @@ def test_prediction_right_up_to_scale_is_perfect_after_median_scaling():
     assert result["scale_median"] == pytest.approx(0.5)
 
 
+def test_each_image_of_a_batch_is_median_scaled_on_its_own():
+    meter = DepthMetrics(max_depth=80.0)
+    meter.update(torch.cat([2.0 * GT, 5.0 * GT]), torch.cat([GT, GT]))  # one scale for both would err on each
+    result = meter.compute()
+    assert result["abs_rel"] == pytest.approx(0.0, abs=1e-12) and result["delta1"] == 1.0
+    assert result["images"] == 2 and result["scale_median"] == pytest.approx(0.35)
+
+
 def test_scale_spread_is_relative_to_the_median_scale():
     # per-image scale factors 1, 2 and 3 (each image predicted at 1, 1/2 and 1/3 of the truth): median 2, and the
     # spread of 1/2, 1 and 3/2 is sqrt(1/6) whatever the model's own scale

@@ -40,6 +40,17 @@ def test_out_of_range_predictions_are_not_counted():
     assert confusion.sum() == 1
 
 
+def test_a_class_only_predicted_counts_with_an_iou_of_zero():
+    meter = MeanIoU(num_classes=3)
+    meter.update(torch.tensor([[[0, 1]]]), torch.tensor([[[0, 0]]]))  # class 1 is never in the labels
+    assert meter.compute()["iou"] == [0.5, 0.0, None] and meter.compute()["miou"] == pytest.approx(0.25)
+
+
+def test_a_prediction_without_a_class_is_refused_by_the_meter():
+    with pytest.raises(ValueError, match=r"pred holds class ids \[-1, 255\] outside \[0, 2\): mIoU needs a class"):
+        MeanIoU(num_classes=2).update(torch.tensor([[[0, 255, -1, 1]]]), torch.tensor([[[0, 0, 0, 1]]]))
+
+
 def test_reset_and_empty():
     meter = MeanIoU(num_classes=3)
     meter.update(PRED, TARGET)

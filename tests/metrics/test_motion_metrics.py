@@ -46,6 +46,16 @@ def test_rotation_error_in_degrees():
     assert r_err.item() == pytest.approx(10.0, abs=1e-4)
 
 
+@pytest.mark.parametrize("angle", [1e-4, 0.01, 90.0, 179.0, 180.0])
+def test_rotation_angle_is_exact_from_a_frames_error_to_a_half_turn(angle):
+    """A rotation about a skew axis, in float64: acos((tr R - 1) / 2) would lose the small angles' digits."""
+    axis = torch.tensor([1.0, 2.0, 2.0], dtype=torch.float64) / 3.0
+    K = torch.tensor([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    theta = math.radians(angle)
+    R = torch.eye(3, dtype=torch.float64) + math.sin(theta) * K + (1.0 - math.cos(theta)) * K @ K  # Rodrigues
+    assert rotation_angle_deg(R).item() == pytest.approx(angle, rel=1e-9)
+
+
 def test_trivial_baseline_on_a_turning_clip_by_hand():
     gt = torch.stack([pose((0.0, 0.0, 1.0), 4.0), pose((0.0, 0.0, 3.0), -8.0)])[None]
     meter = RelativePoseError()

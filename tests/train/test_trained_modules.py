@@ -48,5 +48,7 @@ def test_per_frame_model_gets_exactly_the_trained_modules(stage1, tmp_path):
 
 def test_a_trained_module_that_does_not_fit_is_an_error(stage1, tmp_path):
     model = _derived(tmp_path, "model:\n  depth_head: {args: {channels: [16, 16, 8, 8, 4]}}\n")
-    with pytest.raises(CheckpointError, match="trained modules do not fit this model: depth_decoder"):
+    with pytest.raises(CheckpointError, match=r"trained modules do not fit this model: depth_decoder\n  "
+                                              r"depth_decoder: 5 problem\(s\), e.g. '[\w.]+' has shape \(8,\) in "
+                                              r"the checkpoint, \(4,\) here"):
         load_trained_modules(model, stage1)
