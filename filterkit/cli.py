@@ -160,13 +160,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _rank() -> str:
+    """``rank R: `` in a process of a ``torchrun`` job of several, each of which says its own errors; else empty."""
+    return f"rank {os.environ.get('RANK', '0')}: " if int(os.environ.get("WORLD_SIZE", "1")) > 1 else ""
+
+
+def _tell_torchrun(exc: BaseException) -> None:
+    """Writes the error to the file ``torchrun`` gives each process (``TORCHELASTIC_ERROR_FILE``), so that its summary
+    of the failed processes says it, with the time it was raised."""
+    if os.environ.get("TORCHELASTIC_ERROR_FILE"):
+        from torch.distributed.elastic.multiprocessing.errors import ErrorHandler
+
+        ErrorHandler().record_exception(exc)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``filterkit`` console script; user errors exit 2 without a traceback."""
+    """Entry point of the ``filterkit`` console script; user errors exit 2 without a traceback. In a ``torchrun``
+    job an error names its process's rank, on a line of its own, and goes to ``torchrun``'s summary too (any other
+    exception as well, with its traceback: the other processes then stop in a collective operation)."""
     args = build_parser().parse_args(argv)
     try:
         return int(args.handler(args) or 0)
     except FilterkitError as exc:
-        print(f"error: {exc.user_message()}", file=sys.stderr)
+        rank = _rank()
+        line = f"error: {rank}{exc.user_message()}"
+        print(f"\n{line}" if rank else line, file=sys.stderr)  # not after another process's progress bar
+        _tell_torchrun(exc)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
@@ -174,6 +193,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # the reader went away, e.g. `filterkit plugins | head`
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error when Python flushes
         return 141
+    except Exception as exc:  # a defect, or another process's failure seen in a collective operation
+        _tell_torchrun(exc)
+        raise
 
 
 if __name__ == "__main__":

@@ -107,6 +107,11 @@ class PluginArgsError(PluginLoadError, ValueError):
     (a ``ValueError`` too, as pydantic's ``ValidationError`` is)."""
 
 
+class FrameSizeError(FilterkitError, ValueError):
+    """Frames of a size a component does not run on (a correlation pyramid deeper than its grid allows): raised by a
+    plugin for its own limit, said by filterkit with the stage or the command and the frame size."""
+
+
 class PluginConflict(FilterkitError):
     """Two distributions register the same name in the same entry-point group."""
 

@@ -57,7 +57,7 @@ def output_folder(path: str | Path, what: str) -> Path:
     return path
 
 
-def hold_folder(folder: Path) -> AbstractContextManager:
+def hold_folder(folder: Path, processes: list[tuple[int, str]] | None = None) -> AbstractContextManager:
     """Takes the folder's writer lock, an exclusive POSIX record lock (``lockf``) on ``folder/.writer.lock``, for as
     long as the returned file stays open: a second run that would train into the same folder (a resume started while
     a killed launcher's workers still run, the same command in two shells) is refused instead of writing checkpoints
@@ -65,9 +65,14 @@ def hold_folder(folder: Path) -> AbstractContextManager:
     a record lock is not inherited by the processes it forks (DataLoader workers), so a killed run leaves no lock
     held. Where the platform (not POSIX) or the file system cannot lock, nothing is held and the run goes on.
 
+    Args:
+        folder: the output folder.
+        processes: ``(pid, host)`` of every process of the run, rank by rank (a ``torchrun`` job's), written into the
+            file for the message of a run refused; None: this process alone.
+
     Raises:
-        FilterkitError: another process holds the lock (the message names it, as it wrote itself into the file), or
-            the lock file cannot be opened.
+        FilterkitError: another process holds the lock (the message names the processes of its run, as it wrote
+            them into the file), or the lock file cannot be opened.
     """
     try:
         import fcntl
@@ -85,15 +90,20 @@ def hold_folder(folder: Path) -> AbstractContextManager:
         holder = handle.read().strip() or "a process"
         handle.close()
         raise FilterkitError(f"{folder} is being written by another run ({holder}): stop it first (under torchrun "
-                             "its worker processes too, which a killed launcher leaves running) or choose another "
-                             "--output") from None
+                             "every one of its worker processes, which a killed launcher leaves running) or choose "
+                             "another --output") from None
     except OSError as exc:  # ENOLCK, ENOSYS, EOPNOTSUPP: a file system without locks
         handle.close()
         print(f"note: {folder} cannot be locked ({exc}), so nothing keeps a second run from writing into it",
               file=sys.stderr)
         return nullcontext()
+    processes = processes or [(os.getpid(), socket.gethostname())]
     handle.truncate(0)
-    handle.write(f"process {os.getpid()} on {socket.gethostname()}\n")
+    if len(processes) == 1:
+        handle.write(f"process {processes[0][0]} on {processes[0][1]}\n")
+    else:
+        handle.write(f"the {len(processes)} processes of a torchrun job: "
+                     + ", ".join(f"{pid} on {host} (rank {rank})" for rank, (pid, host) in enumerate(processes)) + "\n")
     handle.flush()
     return handle
 

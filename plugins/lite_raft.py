@@ -27,6 +27,7 @@ from torchvision.models.optical_flow.raft import (
     UpdateBlock,
 )
 
+from filterkit.errors import FrameSizeError
 from filterkit.filter.interfaces import FeatureInfo
 from filterkit.filter.interfaces import FlowHead as FlowHeadInterface
 from filterkit.geometry import resize_flow
@@ -125,14 +126,15 @@ def refine(raft: RAFT, fmap1: Tensor, fmap2: Tensor, context: Tensor, iterations
         ``(B, 2, h, w)`` flow in pixels of the grid.
 
     Raises:
-        ValueError: the grid is too small for the correlation pyramid.
+        FrameSizeError: the grid is too small for the correlation pyramid.
     """
     B, _, h, w = fmap1.shape
     side = 2 * 2 ** (raft.corr_block.num_levels - 1)
     if min(h, w) < side:
-        raise ValueError(f"flow_head {name}: a {h}x{w} grid is too small for corr_levels={raft.corr_block.num_levels} "
-                         f"(each level halves it and the coarsest needs >= 2 px per side, so >= {side} px); use fewer "
-                         "corr_levels or larger frames")
+        levels = raft.corr_block.num_levels
+        raise FrameSizeError(f"flow_head {name}: a {h}x{w} grid is too small for corr_levels={levels} (each level "
+                             f"halves it and the coarsest needs >= 2 px per side, so >= {side} px); use fewer "
+                             "corr_levels or larger frames")
     # a block of this call's own (it holds no weights): the pyramid kept on the shared block would be another
     # thread's, and held on after the call (GiBs at Cityscapes size)
     corr_block = CorrBlock(num_levels=raft.corr_block.num_levels, radius=raft.corr_block.radius)

@@ -144,6 +144,24 @@ def test_user_errors_exit_2_with_a_message_before_any_work(tmp_path, capsys):
         assert message in capsys.readouterr().err, argv
 
 
+def test_a_process_of_a_torchrun_job_names_its_rank_and_tells_torchrun(tmp_path, capsys, monkeypatch):
+    error_file = tmp_path / "error.json"
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("RANK", "1")
+    monkeypatch.setenv("TORCHELASTIC_ERROR_FILE", str(error_file))
+    missing = tmp_path / "no.yaml"
+    assert main(["recipe", "check", str(missing)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("\nerror: rank 1: ") and str(missing) in err
+    told = json.loads(error_file.read_text())["message"]
+    assert str(missing) in told["message"] and int(told["extraInfo"]["timestamp"]) > 0
+    error_file.unlink()
+    monkeypatch.setattr("filterkit.commands.recipe.check", lambda *a, **k: 1 / 0)  # a defect keeps its traceback
+    with pytest.raises(ZeroDivisionError):
+        main(["recipe", "check", str(missing)])
+    assert json.loads(error_file.read_text())["message"]["message"].startswith("ZeroDivisionError")
+
+
 def test_a_closed_pipe_ends_the_listing_quietly():
     env = dict(os.environ, PYTHONPATH=str(REPO))
     done = subprocess.run(f"{sys.executable} -m filterkit plugins | true", shell=True, capture_output=True,

@@ -32,7 +32,7 @@ from filterkit.bench.timing import (
 )
 from filterkit.bench.train_step import random_clip, training_step
 from filterkit.environment import cpu_name
-from filterkit.errors import FilterkitError
+from filterkit.errors import FilterkitError, FrameSizeError
 from filterkit.filter.build import build_filter
 from filterkit.filter.frame_size import frame_size_problem
 from filterkit.filter.summary import count_parameters, parameters_text
@@ -131,9 +131,9 @@ def _bench(recipe: BaseModel, source: str | None, *, device: str, size: tuple[in
             phase("compiling")
             run()  # compiles: the memory of inference, not of Dynamo and Inductor
         inference_memory = peak_memory(run, dev)  # before the allocator holds the memory of the timed runs
-    except FilterkitError:  # a plugin's broken contract says so itself
-        raise
     except (RuntimeError, ValueError) as error:  # a padding wider than a state grid of one row, a pyramid too deep
+        if isinstance(error, FilterkitError) and not isinstance(error, FrameSizeError):
+            raise  # a plugin's broken contract says so itself
         raise FilterkitError(f"--size {H}x{W}: the filter does not run on frames of this size (a state grid of "
                              f"{H // model.stride}x{W // model.stride}): {error}") from None
     timer = ModuleTimer(timed_modules(model, [s.name for s in recipe.model.predict]), sync)  # the compiled ones

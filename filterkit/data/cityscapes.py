@@ -204,6 +204,10 @@ class CityscapesSequences(RecordedClips):
                 if path.name.startswith(".") or path.parent.name.startswith((".", "__")):
                     continue  # macOS's "._" resource forks and "__MACOSX" folders of an unzipped copy
                 match = _STEM.match(path.name)
+                if match and match["city"] != path.parent.name:
+                    raise DataError(f"{path}: a file of the city {match['city']!r} in the folder "
+                                    f"{path.parent.name!r}; Cityscapes keeps each city's files in a folder of its "
+                                    f"name, in every package ({kind}/{self.split}/{match['city']}/): rename the folder")
                 if match:
                     snippets.add(Snippet(match["city"], int(match["seq"]), int(match["frame"])))
         if not snippets:
@@ -242,10 +246,17 @@ class CityscapesSequences(RecordedClips):
         return anchors
 
     def _check_files(self) -> None:
+        """Every file the items need, and a snippet for every frame on disk.
+
+        Raises:
+            DataError: listing every problem found (a missing frame, camera file or annotation per snippet, a
+                recording whose frames no snippet holds), so that a broken download is repaired in one pass.
+        """
         on_disk: dict[str, set[str]] = {}
         needed: dict[Snippet, set[int]] = {}
         for snippet, anchor in self.items:
             needed.setdefault(snippet, set()).update(anchor + o for o in self.offsets)
+        problems = []
         for snippet, frames in needed.items():
             city = self._folder("leftImg8bit_sequence", snippet.city)
             if snippet.city not in on_disk:
@@ -253,41 +264,51 @@ class CityscapesSequences(RecordedClips):
             present = {f for f in snippet.frames if self.frame_path(snippet, f).name in on_disk[snippet.city]}
             missing = sorted(frames - present)
             if missing:
-                raise DataError(
+                problems.append(
                     f"missing frame {self.frame_path(snippet, missing[0])}: snippet {snippet.name} has "
                     f"{len(present)} of its {SNIPPET_LENGTH} frames on disk, the clips with offsets {self.offsets} "
                     f"(anchors={self.args.anchors!r}) need frames {min(frames)}..{max(frames)}"
+                    + ("" if city.is_dir() else f"; there is no folder {city}")
                 )
             if not self.camera_path(snippet).is_file():
-                raise DataError(f"missing camera file of snippet {snippet.name}: {self.camera_path(snippet)}")
-            self._check_labels(snippet)
-        self._check_every_frame_has_its_snippet(on_disk)
+                problems.append(f"missing camera file of snippet {snippet.name}: {self.camera_path(snippet)}")
+            problems += self._missing_labels(snippet)
+        problems += self._frames_without_snippet(on_disk)
+        if len(problems) == 1:
+            raise DataError(problems[0])
+        if problems:
+            raise DataError(f"{len(problems)} problems with the files of split {self.split!r}:\n  "
+                            + "\n  ".join(problems))
 
-    def _check_every_frame_has_its_snippet(self, on_disk: dict[str, set[str]]) -> None:
+    def _frames_without_snippet(self, on_disk: dict[str, set[str]]) -> list[str]:
         """A snippet is found by its camera file (or its annotation): frames on disk that no snippet found holds
-        are a snippet whose files are missing, which would otherwise be left out of the split without a word.
-        ``on_disk``: the file names of the cities already listed."""
+        are a snippet whose files are missing, which would otherwise be left out of the split without a word. One
+        problem per recording (city and sequence) with such frames; ``on_disk``: the file names of the cities
+        already listed."""
         covered: dict[tuple[str, int], list[range]] = {}
         for snippet in self.snippets:
             covered.setdefault((snippet.city, snippet.seq), []).append(snippet.frames)
-        folder = self._folder("leftImg8bit_sequence")
+        folder, problems, told = self._folder("leftImg8bit_sequence"), [], set()
         for city in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith((".", "__"))):
             for name in sorted(on_disk[city.name] if city.name in on_disk else os.listdir(city)):
                 match = _STEM.match(name)
                 if name.startswith(".") or not match or not name.endswith("_leftImg8bit.png"):
                     continue
                 frame, recording = int(match["frame"]), (match["city"], int(match["seq"]))
-                if not any(frame in frames for frames in covered.get(recording, [])):
+                if recording not in told and not any(frame in frames for frames in covered.get(recording, [])):
+                    told.add(recording)
                     looked = "its camera file" if self.args.labels == "none" else "its camera file or its annotation"
-                    raise DataError(f"frame {city / name} belongs to no snippet of split {self.split!r}: {looked} "
+                    problems.append(f"frame {city / name} belongs to no snippet of split {self.split!r}: {looked} "
                                     f"is missing ({self._folder('camera', match['city'])}/"
                                     f"{match['city']}_{match['seq']}_<annotated frame>_camera.json)")
+        return problems
 
-    def _check_labels(self, snippet: Snippet) -> None:
+    def _missing_labels(self, snippet: Snippet) -> list[str]:
         if self.args.labels == "none":
-            return
+            return []
         kinds = ("labelIds",) if self.args.labels == "labelIds" else ("labelTrainIds", "labelIds")
         candidates = [self.label_path(snippet, kind) for kind in kinds]
         if not any(path.is_file() for path in candidates):
-            raise DataError(f"missing annotation of snippet {snippet.name} (labels={self.args.labels!r}): "
-                            f"{' or '.join(str(path) for path in candidates)}")
+            return [f"missing annotation of snippet {snippet.name} (labels={self.args.labels!r}): "
+                    f"{' or '.join(str(path) for path in candidates)}"]
+        return []

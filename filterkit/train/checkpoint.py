@@ -56,19 +56,21 @@ def module_prefixes(model: nn.Module) -> dict[str, str]:
 
 
 def rng_state() -> dict[str, Any]:
-    """The state of every random number generator the training step draws from (python, numpy, torch, CUDA)."""
+    """The state of every random number generator the training step draws from (python, numpy, torch, and CUDA's
+    of this process's GPU, ``cuda:LOCAL_RANK``: a node may show another process fewer GPUs when it resumes)."""
     np_state = np.random.get_state(legacy=False)
     return {
         "python": random.getstate(),
         "numpy": {"key": torch.from_numpy(np_state["state"]["key"].astype(np.int64)), "pos": np_state["state"]["pos"],
                   "has_gauss": np_state["has_gauss"], "gauss": np_state["gauss"]},
         "torch": torch.get_rng_state(),
-        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() and torch.cuda.is_initialized() else [],
+        "cuda": [torch.cuda.get_rng_state()] if torch.cuda.is_available() and torch.cuda.is_initialized() else [],
     }
 
 
 def set_rng_state(state: dict[str, Any]) -> None:
-    """Restores what :func:`rng_state` returned."""
+    """Restores what :func:`rng_state` returned (CUDA's on this process's GPU; a state of every GPU of its node, as
+    checkpoints before held, gives it that GPU's)."""
     version, internal, gauss = state["python"]
     random.setstate((version, tuple(internal), gauss))
     n = state["numpy"]
@@ -76,8 +78,11 @@ def set_rng_state(state: dict[str, Any]) -> None:
                                                                "pos": n["pos"]},
                          "has_gauss": n["has_gauss"], "gauss": n["gauss"]})
     torch.set_rng_state(state["torch"])
-    if state["cuda"] and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
+    cuda = state["cuda"]
+    if cuda and torch.cuda.is_available():
+        mine = cuda[0] if len(cuda) == 1 else dict(enumerate(cuda)).get(torch.cuda.current_device())
+        if mine is not None:
+            torch.cuda.set_rng_state(mine)
 
 
 def save_atomic(payload: dict[str, Any], path: Path) -> Path:
@@ -101,7 +106,9 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
         raise CheckpointError(f"{path}: not a checkpoint: no file torch.save wrote, or one holding objects other "
                               f"than tensors and plain values ({found.group(1) if found else exc})") from exc
     except Exception as exc:  # torch raises RuntimeError, EOFError... for a damaged file
-        raise CheckpointError(f"{path}: cannot read checkpoint ({type(exc).__name__}: {exc})") from exc
+        size = path.stat().st_size if path.is_file() else 0
+        raise CheckpointError(f"{path}: cannot read checkpoint: cut short or corrupt ({size} bytes; "
+                              f"{type(exc).__name__}: {exc})") from exc
     missing = [k for k in REQUIRED if not isinstance(payload, dict) or k not in payload]
     if missing or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a {FORMAT} file (missing {', '.join(missing) or 'format tag'})")

@@ -98,7 +98,7 @@ class StageSampler(Sampler):
 
     Args:
         sampler: this rank's :class:`DistributedSampler` (``set_epoch`` reshuffles it).
-        start: position in the stream (steps done times the per-rank batch).
+        start: position in the stream (the clips the steps done took).
     """
 
     def __init__(self, sampler: DistributedSampler, start: int = 0):
@@ -136,15 +136,16 @@ def check_frame_size(clip: Clip, stride: int) -> Clip:
     return clip
 
 
-def stage_batches(dataset: Dataset, sampler: DistributedSampler, batch_size: int, start_step: int,
+def stage_batches(dataset: Dataset, sampler: DistributedSampler, batch_size: int, start_clip: int,
                   num_workers: int, seed: int, pin_memory: bool = False) -> Iterator[Clip]:
-    """Endless batches of one rank from step ``start_step`` on.
+    """Endless batches of one rank from clip ``start_clip`` of its stream on.
 
     Args:
         dataset: the stage's training dataset.
         sampler: this rank's sampler.
         batch_size: clips per rank and step.
-        start_step: the steps already done (a resumed run continues the stream there).
+        start_clip: the clips of the rank's stream the steps done took (a resumed run continues the stream there,
+            :func:`~filterkit.train.run.clips_taken`).
         num_workers: DataLoader workers (the recipe's ``data.num_workers``).
         seed: seeds the workers' RNGs, so that they do not draw from the global generator.
         pin_memory: pin host memory (GPU training).
@@ -153,7 +154,7 @@ def stage_batches(dataset: Dataset, sampler: DistributedSampler, batch_size: int
         DataError: the dataset has fewer clips per rank than one batch.
     """
     check_enough_clips(dataset, sampler, batch_size)
-    loader = DataLoader(EpochItems(dataset), batch_size=batch_size, sampler=StageSampler(sampler, start_step *
-                        batch_size), num_workers=num_workers, collate_fn=collate_clips, pin_memory=pin_memory,
+    loader = DataLoader(EpochItems(dataset), batch_size=batch_size, sampler=StageSampler(sampler, start_clip),
+                        num_workers=num_workers, collate_fn=collate_clips, pin_memory=pin_memory,
                         generator=torch.Generator().manual_seed(seed), persistent_workers=False)
     return iter(loader)

@@ -16,6 +16,8 @@ Without ``--resume``, a stage whose folder already holds checkpoints is an error
 from __future__ import annotations
 
 import json
+import os
+import socket
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
@@ -216,10 +218,11 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
     """The loop of :func:`train` over the selected stages (its arguments and return value)."""
     ctx = run.ctx
     say = print if ctx.is_main else lambda _: None
+    processes = dist.gather_objects((os.getpid(), socket.gethostname()), ctx)  # named in the folder's lock
     with ExitStack() as held:
         existed = ctx.is_main and run.output.is_dir()
         if existed:  # before the checks, which a run writing into the folder need not wait for
-            held.enter_context(hold_folder(run.output))
+            held.enter_context(hold_folder(run.output, processes))
         used = [i for i in indices if _has_checkpoints(run.stage_folder(i))]
         if used and not resume:  # before anything is written, so that the run's recipe.yaml stays its own
             raise CheckpointError(f"{run.stage_folder(used[0])} already holds checkpoints of stage {used[0] + 1}; "
@@ -227,7 +230,7 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
         model = build_model(recipe, ctx.device)
         check_stages(run, model, indices)
         if ctx.is_main and not existed:  # only once the checks passed: a recipe that cannot train leaves nothing
-            held.enter_context(hold_folder(output_folder(run.output, "output.dir")))
+            held.enter_context(hold_folder(output_folder(run.output, "output.dir"), processes))
         return _train_checked_stages(run, model, recipe, indices, resume, init, say)
 
 

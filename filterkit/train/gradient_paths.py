@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from filterkit.data.sample import Clip
-from filterkit.errors import FilterkitError, RecipeError, RecipeIssue
+from filterkit.errors import FilterkitError, FrameSizeError, RecipeError, RecipeIssue
 
 
 def first_clips(clip: Clip, n: int = 1) -> Clip:
@@ -90,15 +90,18 @@ def checked_gradient_paths(objective: nn.Module, model: nn.Module, clip: Clip, t
 
     Raises:
         RecipeError: a term reaches no trainable module.
-        FilterkitError: the objective does not run on the clip and its state grid is smaller than
-            :data:`SMALL_GRID` cells on a side, where plugins meet their limits (a padding wider than the grid, a
-            flow teacher's minimum size): said at the stage with the frame size. Any other error is raised as it is.
+        FilterkitError: the objective does not run on the clip because a part raised a
+            :class:`~filterkit.errors.FrameSizeError`, or its state grid is smaller than :data:`SMALL_GRID` cells on
+            a side, where plugins meet their limits (a padding wider than the grid, a flow teacher's minimum size):
+            said at the stage with the frame size. Any other error is raised as it is.
     """
     try:
         paths = trace_gradient_paths(objective, model, clip)
     except Exception as error:  # torch's, OpenCV's or a plugin's own error on frames this small
         (H, W), stride = clip.images.shape[-2:], model.stride
-        if isinstance(error, FilterkitError | torch.OutOfMemoryError) or min(H, W) // stride >= SMALL_GRID:
+        small = min(H, W) // stride < SMALL_GRID
+        if not isinstance(error, FrameSizeError) and (isinstance(error, FilterkitError | torch.OutOfMemoryError)
+                                                      or not small):
             raise
         raise FilterkitError(f"{loc}: the stage does not run on its clips of {H}x{W} frames, a state grid of "
                              f"{H // stride}x{W // stride} cells: {type(error).__name__}: {error} (larger frames: "

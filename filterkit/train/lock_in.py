@@ -71,5 +71,5 @@ class LockInWatch:
         smoothness = self.meter.mean(ctx)["smoothness"]
         if not smoothness >= self.spec.min_smoothness:
             raise NotLockedIn(f"after step {done} the inverse depth is flat (smoothness {smoothness:.3g}, the mean "
-                              f"of its last {WINDOW} steps, below lock_in.min_smoothness "
+                              f"of its last {min(WINDOW, done)} steps, below lock_in.min_smoothness "
                               f"{self.spec.min_smoothness:g}): depth and pose did not lock in", wall_s)

@@ -35,7 +35,16 @@ from filterkit.train.gradient_paths import checked_gradient_paths
 from filterkit.train.lock_in import LockInWatch, stage_data_seed
 from filterkit.train.objectives import StageObjective
 from filterkit.train.progress import StageProgress, TermMeter, last_logged
-from filterkit.train.run import Run, Tally, restore_rng, restore_stage, restored_meters, save_stage, seed_stage
+from filterkit.train.run import (
+    Run,
+    Tally,
+    clips_taken,
+    restore_rng,
+    restore_stage,
+    restored_meters,
+    save_stage,
+    seed_stage,
+)
 from filterkit.train.stages import (
     Freezing,
     active_terms,
@@ -107,7 +116,8 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     data_seed = stage_data_seed(recipe.seed, index, tally.attempt)
     with named_stage_data(run, index):
         dataset = run.dataset(recipe.data.train_split, spec.frames, augment=True)
-        batches = stage_batches(dataset, dist.sampler(dataset, ctx, seed=data_seed), per_rank, start,
+        taken = 0 if resume_from is None else clips_taken(resume_from, index, ctx.world_size, per_rank)
+        batches = stage_batches(dataset, dist.sampler(dataset, ctx, seed=data_seed), per_rank, taken,
                                 recipe.data.num_workers, data_seed, pin_memory=ctx.device.type == "cuda")
     first = next(batches)
     paths = checked_gradient_paths(objective, model, first.to(ctx.device), freezing.trainable, loc)

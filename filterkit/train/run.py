@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import yaml
 from torch import nn
 from torch.utils.data import Dataset
 
@@ -150,6 +151,17 @@ def restore_stage(model: nn.Module, optimizer, scheduler, payload: dict, run: Ru
     for group, hyper, base, factor in zip(optimizer.param_groups, recipe_groups, base_lrs, scheduler.lr_lambdas):
         group.update(hyper, lr=base * factor(scheduler.last_epoch))
     return int(payload["step"])
+
+
+def clips_taken(payload: dict, index: int, world_size: int, per_rank: int) -> int:
+    """How many clips of this rank's stream the steps of a checkpoint of stage ``index`` took, where the stage
+    resumes its stream: its step times the batch per process of the recipe that trained it (the recipe may give the
+    resumed stage another batch), or times ``per_rank``, this run's, where the number of processes changed (the
+    streams are then others) or the checkpoint stores no recipe."""
+    step, trained = int(payload["step"]), payload.get("recipe")
+    if trained is None or payload.get("world_size", world_size) != world_size:
+        return step * per_rank
+    return step * (int(yaml.safe_load(trained)["stages"][index]["batch_size"]) // world_size)
 
 
 def restored_meters(payload: dict, run: Run) -> dict[str, Any]:

@@ -230,6 +230,36 @@ def test_missing_frame_names_the_path(tmp_path):
         dataset(root, (-1, 0))
 
 
+def test_every_missing_file_of_a_split_is_listed_at_once(tmp_path):
+    root = make_tree(tmp_path)
+    frame = root / "leftImg8bit_sequence/train/aachen/aachen_000000_000018_leftImg8bit.png"
+    camera = root / "camera/train/aachen/aachen_000001_000019_camera.json"
+    label = root / "gtFine/train/frankfurt/frankfurt_000000_000294_gtFine_labelTrainIds.png"
+    for path in (frame, camera, label, label.with_name(label.name.replace("TrainIds", "Ids"))):
+        path.unlink()
+    with pytest.raises(DataError, match=rf"^3 problems with the files of split 'train':\n  missing frame "
+                                        rf"{re.escape(str(frame))}: .*\n  missing camera file of snippet "
+                                        rf"aachen_000001_000019: {re.escape(str(camera))}\n  missing annotation of "
+                                        rf"snippet frankfurt_000000_000294 .*{re.escape(str(label))} or .*$"):
+        dataset(root, (-1, 0))
+
+
+@pytest.mark.parametrize("package", ["camera", "gtFine"])
+def test_a_city_folder_named_otherwise_than_its_files_says_so(tmp_path, package):
+    root = make_tree(tmp_path, snippets=SNIPPETS[:1])
+    (root / package / "train" / "aachen").rename(root / package / "train" / "Aachen")
+    with pytest.raises(DataError, match=rf"{package}/train/Aachen/aachen_000000_000019_\w+.(json|png): a file of "
+                                        rf"the city 'aachen' in the folder 'Aachen'; .*\({package}/train/aachen/\): "
+                                        r"rename the folder"):
+        dataset(root, (0,))
+    (root / package / "train" / "Aachen").rename(root / package / "train" / "aachen")
+    frames = root / "leftImg8bit_sequence" / "train"
+    (frames / "aachen").rename(frames / "Aachen")
+    with pytest.raises(DataError, match=rf"has 0 of its 30 frames on disk, .*; there is no folder "
+                                        rf"{re.escape(str(frames / 'aachen'))}$"):
+        dataset(root, (0,))
+
+
 def test_snippet_shorter_than_the_clip_names_the_path(tmp_path):
     root = make_tree(tmp_path, frames=range(16, 24), snippets=SNIPPETS[:1])
     first_missing = root / "leftImg8bit_sequence/train/aachen/aachen_000000_000014_leftImg8bit.png"

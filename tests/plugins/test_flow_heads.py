@@ -8,7 +8,7 @@ import pickle
 import pytest
 import torch
 
-from filterkit.errors import RecipeError
+from filterkit.errors import FrameSizeError, RecipeError
 from filterkit.filter.interfaces import FeatureInfo
 from filterkit.recipe import load_recipe
 from filterkit.registry import build, get
@@ -57,7 +57,7 @@ def test_lite_raft_at_a_coarser_flow_stride_returns_the_state_grid():
 
 def test_every_pyramid_level_keeps_two_pixels():
     raft = build("flow_heads", "lite_raft", {**SMALL, "corr_levels": 4}, feature_info=FeatureInfo(12, 8))
-    with pytest.raises(ValueError, match=r"a 12x24 grid is too small for corr_levels=4 .* >= 16 px"):
+    with pytest.raises(FrameSizeError, match=r"a 12x24 grid is too small for corr_levels=4 .* >= 16 px"):
         raft(torch.rand(1, 12, 12, 24), torch.rand(1, 12, 12, 24))
     assert torch.isfinite(raft(torch.rand(1, 12, 16, 16), torch.rand(1, 12, 16, 16))).all()
 

@@ -16,7 +16,7 @@ import torch
 from filterkit.errors import CheckpointError, RecipeError
 from filterkit.recipe.schema import StageSpec
 from filterkit.train import checkpoint as ckpt
-from filterkit.train.run import check_steps_left, restore_stage
+from filterkit.train.run import check_steps_left, clips_taken, restore_stage
 from filterkit.train.stages import build_optimizer, build_scheduler
 
 
@@ -67,7 +67,8 @@ def test_truncated_newest_is_skipped(tmp_path, two_module_filter):
     found = ckpt.find_resumable(folder, log=seen.append)
     assert found["step"] == 2 and found["path"].endswith("step_0000002.pt")
     assert len(seen) == 1 and "step_0000004.pt: cannot read checkpoint" in seen[0]
-    with pytest.raises(CheckpointError, match="step_0000004.pt: cannot read checkpoint"):
+    with pytest.raises(CheckpointError, match=rf"step_0000004.pt: cannot read checkpoint: cut short or corrupt "
+                                              rf"\({newest.stat().st_size} bytes; "):
         ckpt.read_checkpoint(newest)
 
 
@@ -160,6 +161,20 @@ def test_rng_state_survives_weights_only(tmp_path):
     assert (float(torch.rand(1)), float(np.random.rand())) == draws
 
 
+@pytest.mark.parametrize("saved, device, restored", [
+    (["mine"], 3, "mine"),  # this process's GPU, whichever its index
+    (["gpu0", "gpu1", "gpu2"], 1, "gpu1"),  # a state of every GPU of the node: this process's
+    (["gpu0", "gpu1"], 3, None),  # ... which holds none of a GPU it did not show
+])
+def test_cuda_rng_state_is_this_process_gpus(monkeypatch, saved, device, restored):
+    set_on = []
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "current_device", lambda: device)
+    monkeypatch.setattr(torch.cuda, "set_rng_state", lambda state: set_on.append(state))
+    ckpt.set_rng_state({**ckpt.rng_state(), "cuda": saved})
+    assert set_on == ([restored] if restored else [])
+
+
 def test_a_resumed_stage_keeps_adams_moments_and_takes_the_recipes_rates(two_module_filter):
     """A stage resumed after its recipe changed continues the checkpoint's optimisation with the recipe's learning
     rate and weight decay, at the schedule's position."""
@@ -191,3 +206,15 @@ def test_a_resumed_stage_keeps_adams_moments_and_takes_the_recipes_rates(two_mod
     with pytest.raises(RecipeError, match=r"stages.0.steps: is 2, but step_3.pt is at step 3: give at least 3 steps"):
         check_steps_left(shorter, 0, saved)
     check_steps_left(run, 0, saved)
+
+
+def test_a_resumed_stream_continues_at_the_clips_its_steps_took_whatever_the_batch_now():
+    trained = {"step": 6, "world_size": 2, "recipe": "stages:\n  - {name: a, batch_size: 2}\n"
+                                                       "  - {name: b, batch_size: 4}\n"}
+    assert clips_taken(trained, 1, world_size=2, per_rank=2) == 12  # 6 steps of 2 clips a process
+    assert clips_taken(trained, 1, world_size=2, per_rank=4) == 12  # the batch doubled: not 24, clips 12-23 unseen
+    assert clips_taken(trained, 1, world_size=2, per_rank=1) == 12  # halved: not 6, clips 6-11 not seen twice
+    assert clips_taken(trained, 0, world_size=2, per_rank=1) == 6
+    assert clips_taken(trained, 1, world_size=4, per_rank=3) == 18  # other processes: other streams, this batch
+    assert clips_taken({"step": 6}, 1, world_size=1, per_rank=3) == 18
+

@@ -32,6 +32,8 @@ def test_the_check_averages_the_window_before_its_step():
                                           rf"the mean of its last {WINDOW} steps, below lock_in.min_smoothness 0.01\)"):
         watched([0.02] * 10 + [0.01] * (WINDOW // 2) + [0.0] * (WINDOW // 2), step=10 + WINDOW, min_smoothness=0.01)
     watched([0.0] * 5, step=10, min_smoothness=0.01)  # not there yet
+    with pytest.raises(NotLockedIn, match=r"after step 4 .*\(smoothness 0.0025, the mean of its last 4 steps"):
+        watched([0.01, 0.0, 0.0, 0.0], step=4, min_smoothness=0.01)  # a check before a whole window
 
 
 def test_the_first_attempt_keeps_the_order_of_clips_and_each_restart_draws_another():

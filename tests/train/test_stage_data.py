@@ -58,7 +58,7 @@ def test_two_ranks_split_each_global_batch():
 def test_batches_carry_the_epoch_to_the_dataset():
     data = Numbered(3)
     sampler = DistributedSampler(data, num_replicas=1, rank=0, shuffle=False, drop_last=True)
-    batches = stage_batches(data, sampler, batch_size=2, start_step=1, num_workers=0, seed=0)
+    batches = stage_batches(data, sampler, batch_size=2, start_clip=2, num_workers=0, seed=0)
     ids = [next(batches).frame_ids[:, 0].tolist() for _ in range(2)]
     assert ids == [[200, 1], [101, 201]]  # item 2 of epoch 0, then items 0, 1, 2 of epoch 1
     assert EpochItems(data)[(5, 1)].frame_ids.item() == 105
@@ -78,7 +78,7 @@ def test_too_few_clips_for_a_batch():
     data = Numbered(3)
     sampler = DistributedSampler(data, num_replicas=1, rank=0, drop_last=True)
     with pytest.raises(DataError, match="the training data has 3 clips, 3 per process: fewer than the 4 clips"):
-        stage_batches(data, sampler, batch_size=4, start_step=0, num_workers=0, seed=0)
+        stage_batches(data, sampler, batch_size=4, start_clip=0, num_workers=0, seed=0)
 
 
 def test_consecutive_stages_with_equal_frames_share_a_dataset(tiny_recipe, make_run):

@@ -13,7 +13,7 @@ import torch
 from PIL import Image
 
 from filterkit.data.synthetic import write_dataset
-from filterkit.errors import DataError, FilterkitError, RecipeError
+from filterkit.errors import DataError, FilterkitError, FrameSizeError, RecipeError
 from filterkit.recipe.load import load_recipe
 from filterkit.train import objectives
 from filterkit.train.checkpoint import save_atomic
@@ -68,9 +68,17 @@ def test_frames_too_small_for_a_plugin_are_an_error_naming_the_size_before_train
     def defect(r):
         raise KeyError("logits_ego")
 
-    objectives.TERMS["segmentation"] = defect
+    def limit(r):
+        raise FrameSizeError("flow_head lite_raft: a 4x8 grid is too small for corr_levels=4")
+
     try:
+        objectives.TERMS["segmentation"] = defect
         with pytest.raises(KeyError, match="logits_ego"):
+            train(load_recipe(tiny_recipe("usual.yaml")), tiny_recipe("usual.yaml"))
+        objectives.TERMS["segmentation"] = limit  # a plugin's own limit on the size is said at the stage
+        with pytest.raises(FilterkitError, match=r"^stages\.0: the stage does not run on its clips of \d+x\d+ "
+                                                 r"frames, .*: FrameSizeError: flow_head lite_raft: a 4x8 grid is too "
+                                                 r"small for corr_levels=4 \(larger frames"):
             train(load_recipe(tiny_recipe("usual.yaml")), tiny_recipe("usual.yaml"))
     finally:
         objectives.TERMS["segmentation"] = real
