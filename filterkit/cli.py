@@ -167,11 +167,16 @@ def _rank() -> str:
 
 def _tell_torchrun(exc: BaseException) -> None:
     """Writes the error to the file ``torchrun`` gives each process (``TORCHELASTIC_ERROR_FILE``), so that its summary
-    of the failed processes says it, with the time it was raised."""
+    of the failed processes says it, with the time it was raised (a filterkit error as its message says it); a file
+    that cannot be written leaves the error as it is."""
     if os.environ.get("TORCHELASTIC_ERROR_FILE"):
         from torch.distributed.elastic.multiprocessing.errors import ErrorHandler
 
-        ErrorHandler().record_exception(exc)
+        told = FilterkitError(exc.user_message()) if isinstance(exc, FilterkitError) else exc
+        try:
+            ErrorHandler().record_exception(told)
+        except OSError as unwritten:
+            print(f"note: torchrun's error file cannot be written: {unwritten}", file=sys.stderr)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

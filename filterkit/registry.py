@@ -100,10 +100,14 @@ class PluginEntry:
         return f"{self.name} = {self.target!r} (distribution {self.distribution!r}, group '{GROUP_PREFIX}{self.group}')"
 
 
+#: the distribution of an entry point whose package metadata names none
+UNKNOWN_DISTRIBUTION = "<unknown distribution>"
+
+
 def _distribution_name(ep: metadata.EntryPoint) -> str:
     dist = getattr(ep, "dist", None)
     name = dist.metadata["Name"] if dist is not None else None  # None too where its METADATA has no Name
-    return name if name else "<unknown distribution>"
+    return name if name else UNKNOWN_DISTRIBUTION
 
 
 class Registry:
@@ -259,7 +263,8 @@ def _conflict(claims: list[PluginEntry]) -> PluginConflict:
     first = claims[0]
     where = f"the name {first.name!r} in group '{GROUP_PREFIX}{first.group}'"
     targets = "; ".join(c.target for c in claims)
-    if len({c.distribution for c in claims}) == 1:  # importlib.metadata reads one copy of a distribution
+    one = {c.distribution for c in claims} == {first.distribution} and first.distribution != UNKNOWN_DISTRIBUTION
+    if one:  # importlib.metadata reads one copy of a distribution: one package names the plugin twice
         return PluginConflict(
             f"{where} is registered {len(claims)} times by {first.distribution!r}, as {targets}: a package names "
             f"each of its plugins once in a group; remove the others from its entry points (the "

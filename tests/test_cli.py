@@ -154,7 +154,9 @@ def test_a_process_of_a_torchrun_job_names_its_rank_and_tells_torchrun(tmp_path,
     err = capsys.readouterr().err
     assert err.startswith("\nerror: rank 1: ") and str(missing) in err
     told = json.loads(error_file.read_text())["message"]
-    assert str(missing) in told["message"] and int(told["extraInfo"]["timestamp"]) > 0
+    said = err.removeprefix("\nerror: rank 1: ").rstrip()
+    assert told["message"] == f"FilterkitError: {said}"
+    assert int(told["extraInfo"]["timestamp"]) > 0
     error_file.unlink()
     monkeypatch.setattr("filterkit.commands.recipe.check", lambda *a, **k: 1 / 0)  # a defect keeps its traceback
     with pytest.raises(ZeroDivisionError):

@@ -289,7 +289,8 @@ class CityscapesSequences(RecordedClips):
         for snippet in self.snippets:
             covered.setdefault((snippet.city, snippet.seq), []).append(snippet.frames)
         folder, problems, told = self._folder("leftImg8bit_sequence"), [], set()
-        for city in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith((".", "__"))):
+        cities = folder.iterdir() if folder.is_dir() else ()  # no frames at all: each snippet's are missing
+        for city in sorted(p for p in cities if p.is_dir() and not p.name.startswith((".", "__"))):
             for name in sorted(on_disk[city.name] if city.name in on_disk else os.listdir(city)):
                 match = _STEM.match(name)
                 if name.startswith(".") or not match or not name.endswith("_leftImg8bit.png"):

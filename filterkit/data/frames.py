@@ -19,6 +19,7 @@ from __future__ import annotations
 import functools
 import re
 import warnings
+from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
@@ -155,8 +156,9 @@ def numbering_gap(frames: list[Path]) -> str | None:
         return None
     values = [int(n.group(1)) for n in numbers]
     steps = [b - a for a, b in zip(values, values[1:])]
-    usual = max(sorted(set(steps)), key=steps.count)
-    if usual <= 0 or steps.count(usual) < 2:
+    counts = Counter(steps)
+    usual = max(sorted(counts), key=counts.__getitem__)
+    if usual <= 0 or counts[usual] < 2:
         return None
     gaps = [i for i, d in enumerate(steps) if d > usual and d % usual == 0]
     if not gaps:

@@ -55,22 +55,24 @@ def module_prefixes(model: nn.Module) -> dict[str, str]:
     return {paper: names[id(m)] for paper, m in model.paper_modules().items()}
 
 
-def rng_state() -> dict[str, Any]:
-    """The state of every random number generator the training step draws from (python, numpy, torch, and CUDA's
-    of this process's GPU, ``cuda:LOCAL_RANK``: a node may show another process fewer GPUs when it resumes)."""
+def rng_state(device: torch.device | None = None) -> dict[str, Any]:
+    """The state of every random number generator the training step draws from: python's, numpy's, torch's and,
+    for a process that trains on a GPU (``device``), that GPU's (a node may show another process fewer GPUs when it
+    resumes)."""
     np_state = np.random.get_state(legacy=False)
+    on_gpu = device is not None and device.type == "cuda"
     return {
         "python": random.getstate(),
         "numpy": {"key": torch.from_numpy(np_state["state"]["key"].astype(np.int64)), "pos": np_state["state"]["pos"],
                   "has_gauss": np_state["has_gauss"], "gauss": np_state["gauss"]},
         "torch": torch.get_rng_state(),
-        "cuda": [torch.cuda.get_rng_state()] if torch.cuda.is_available() and torch.cuda.is_initialized() else [],
+        "cuda": [torch.cuda.get_rng_state(device)] if on_gpu else [],
     }
 
 
-def set_rng_state(state: dict[str, Any]) -> None:
-    """Restores what :func:`rng_state` returned (CUDA's on this process's GPU; a state of every GPU of its node, as
-    checkpoints before held, gives it that GPU's)."""
+def set_rng_state(state: dict[str, Any], device: torch.device | None = None) -> None:
+    """Restores what :func:`rng_state` returned, the GPU's state on ``device`` (a state of every GPU of the node,
+    as older checkpoints hold, gives it the entry of that GPU's index)."""
     version, internal, gauss = state["python"]
     random.setstate((version, tuple(internal), gauss))
     n = state["numpy"]
@@ -79,10 +81,10 @@ def set_rng_state(state: dict[str, Any]) -> None:
                          "has_gauss": n["has_gauss"], "gauss": n["gauss"]})
     torch.set_rng_state(state["torch"])
     cuda = state["cuda"]
-    if cuda and torch.cuda.is_available():
-        mine = cuda[0] if len(cuda) == 1 else dict(enumerate(cuda)).get(torch.cuda.current_device())
+    if cuda and device is not None and device.type == "cuda":
+        mine = cuda[0] if len(cuda) == 1 else dict(enumerate(cuda)).get(device.index or 0)
         if mine is not None:
-            torch.cuda.set_rng_state(mine)
+            torch.cuda.set_rng_state(mine, device)
 
 
 def save_atomic(payload: dict[str, Any], path: Path) -> Path:
@@ -105,8 +107,10 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
         found = re.search(r"WeightsUnpickler error:\s*(.+?)(?:\.\s|\n|$)", str(exc))
         raise CheckpointError(f"{path}: not a checkpoint: no file torch.save wrote, or one holding objects other "
                               f"than tensors and plain values ({found.group(1) if found else exc})") from exc
+    except (IsADirectoryError, PermissionError) as exc:
+        raise CheckpointError(f"{path}: cannot read checkpoint ({type(exc).__name__}: {exc})") from None
     except Exception as exc:  # torch raises RuntimeError, EOFError... for a damaged file
-        size = path.stat().st_size if path.is_file() else 0
+        size = path.stat().st_size
         raise CheckpointError(f"{path}: cannot read checkpoint: cut short or corrupt ({size} bytes; "
                               f"{type(exc).__name__}: {exc})") from exc
     missing = [k for k in REQUIRED if not isinstance(payload, dict) or k not in payload]

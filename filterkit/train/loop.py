@@ -17,7 +17,7 @@ import json
 import math
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import torch
@@ -68,9 +68,10 @@ class Stage:
         freezing: what trains.
         optimizer, scheduler: built from the spec (restored when resumed).
         objective: the loss terms as a module; ``trainer`` is the same, DDP-wrapped when several processes train.
-        batches: this rank's batches from the first step to run on.
+        batches: this rank's batches from the first step to run on, ``per_rank`` clips each.
         start: steps already done.
-        tally: how many of them were skipped (a non-finite loss with ``on_nonfinite: skip``), and their wall time.
+        tally: how many of them were skipped (a non-finite loss with ``on_nonfinite: skip``), their wall time and
+            the clips of this rank's stream they took.
         meters: the running sums of the loss terms at ``start`` (:meth:`~filterkit.train.progress.TermMeter.state`,
             by meter: ``log``, ``lock_in``), empty for a stage that starts at its first step.
     """
@@ -83,6 +84,7 @@ class Stage:
     objective: StageObjective
     trainer: nn.Module
     batches: Iterator[Clip]
+    per_rank: int
     start: int
     tally: Tally
     meters: dict[str, Any]
@@ -107,7 +109,7 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     start, tally = 0, spent
     if resume_from is not None:
         start = restore_stage(model, optimizer, scheduler, resume_from, run, index)
-        tally = Tally.of(resume_from)
+        tally = replace(Tally.of(resume_from), clips=clips_taken(resume_from, index, ctx.world_size, per_rank))
         if start < spec.steps:  # else trained to its end: the engine said it validates it
             write(f"resuming stage {index + 1} {spec.name!r} at step {start} from {resume_from['path']}")
     else:
@@ -116,8 +118,7 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
     data_seed = stage_data_seed(recipe.seed, index, tally.attempt)
     with named_stage_data(run, index):
         dataset = run.dataset(recipe.data.train_split, spec.frames, augment=True)
-        taken = 0 if resume_from is None else clips_taken(resume_from, index, ctx.world_size, per_rank)
-        batches = stage_batches(dataset, dist.sampler(dataset, ctx, seed=data_seed), per_rank, taken,
+        batches = stage_batches(dataset, dist.sampler(dataset, ctx, seed=data_seed), per_rank, tally.clips,
                                 recipe.data.num_workers, data_seed, pin_memory=ctx.device.type == "cuda")
     first = next(batches)
     paths = checked_gradient_paths(objective, model, first.to(ctx.device), freezing.trainable, loc)
@@ -129,7 +130,7 @@ def set_up_stage(run: Run, model: nn.Module, index: int, resume_from: dict | Non
         restore_rng(resume_from, run, index, write)
     meters = restored_meters(resume_from, run) if resume_from is not None else {}
     return Stage(index, spec, freezing, optimizer, scheduler, objective, trainer,
-                 itertools.chain([first], batches), start, tally, meters)
+                 itertools.chain([first], batches), per_rank, start, tally, meters)
 
 
 def _nonfinite(stage: Stage, step: int, terms: dict[str, torch.Tensor], ctx: dist.Distributed) -> FilterkitError:
@@ -197,7 +198,8 @@ def train_steps(run: Run, model: nn.Module, stage: Stage, progress: StageProgres
             tick, logged = now, done
         watch.check(done, ctx, stage.tally.wall_s + time.perf_counter() - began)
         if done % out.checkpoint_every == 0 or done == spec.steps:
-            tally = Tally(skipped, stage.tally.wall_s + time.perf_counter() - began, stage.tally.attempt)
+            tally = Tally(skipped, stage.tally.wall_s + time.perf_counter() - began, stage.tally.attempt,
+                          stage.tally.clips + (done - stage.start) * stage.per_rank)
             save_stage(run, model, stage.index, done, tally, stage.optimizer, stage.scheduler,
                        {"log": meter.state(), "lock_in": watch.meter.state()})
     for term in sorted(silent if stage.start < spec.steps else ()):

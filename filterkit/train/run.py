@@ -65,17 +65,20 @@ class Run:
 @dataclass(frozen=True)
 class Tally:
     """What a stage's steps so far add up to, over every run that trained them: the steps a non-finite loss
-    skipped, the training wall time (seconds, of earlier attempts too) and the attempt they belong to (0 unless a
-    lock-in check restarted the stage, :mod:`filterkit.train.lock_in`)."""
+    skipped, the training wall time (seconds, of earlier attempts too), the attempt they belong to (0 unless a
+    lock-in check restarted the stage, :mod:`filterkit.train.lock_in`) and the clips of each process's stream they
+    took (:func:`clips_taken`)."""
 
     skipped: int = 0
     wall_s: float = 0.0
     attempt: int = 0
+    clips: int = 0
 
     @classmethod
     def of(cls, payload: dict) -> Tally:
         """The tally a checkpoint stored (zeros for one written before it was stored)."""
-        return cls(int(payload.get("skipped", 0)), float(payload.get("wall_s", 0.0)), int(payload.get("attempt", 0)))
+        return cls(int(payload.get("skipped", 0)), float(payload.get("wall_s", 0.0)), int(payload.get("attempt", 0)),
+                   int(payload.get("clips", 0)))
 
 
 def seed_stage(seed: int, index: int, rank: int, attempt: int = 0) -> None:
@@ -92,7 +95,8 @@ def _payload(run: Run, model: nn.Module, index: int, step: int, tally: Tally, op
     spec = run.recipe.stages[index]
     return {
         "format": ckpt.FORMAT, "stage": spec.name, "stage_index": index, "step": step, "steps": spec.steps,
-        "skipped": tally.skipped, "wall_s": tally.wall_s, "attempt": tally.attempt, "complete": step >= spec.steps,
+        "skipped": tally.skipped, "wall_s": tally.wall_s, "attempt": tally.attempt, "clips": tally.clips,
+        "complete": step >= spec.steps,
         "model": model.state_dict(),
         "module_prefixes": ckpt.module_prefixes(model), "optimizer": optimizer.state_dict(),
         "scheduler": scheduler.state_dict(), "rng": rng, "meters": meters,
@@ -108,7 +112,7 @@ def save_stage(run: Run, model: nn.Module, index: int, step: int, tally: Tally, 
     states of every rank. A step checkpoint replaces the oldest of the :data:`KEEP_STEP_CHECKPOINTS` kept;
     ``final.pt``, after the last step, replaces them all.
     """
-    rng = dist.gather_objects(ckpt.rng_state(), run.ctx)  # collectives: every rank takes part
+    rng = dist.gather_objects(ckpt.rng_state(run.ctx.device), run.ctx)  # collectives: every rank takes part
     meters = dist.gather_objects(meters or {}, run.ctx)
     if not run.ctx.is_main:
         return
@@ -154,14 +158,19 @@ def restore_stage(model: nn.Module, optimizer, scheduler, payload: dict, run: Ru
 
 
 def clips_taken(payload: dict, index: int, world_size: int, per_rank: int) -> int:
-    """How many clips of this rank's stream the steps of a checkpoint of stage ``index`` took, where the stage
-    resumes its stream: its step times the batch per process of the recipe that trained it (the recipe may give the
-    resumed stage another batch), or times ``per_rank``, this run's, where the number of processes changed (the
-    streams are then others) or the checkpoint stores no recipe."""
-    step, trained = int(payload["step"]), payload.get("recipe")
-    if trained is None or payload.get("world_size", world_size) != world_size:
+    """How many clips of this process's stream the steps of a checkpoint of stage ``index`` took, where the stage
+    resumes its stream: what the checkpoint counted (each run adds its steps times its batch per process, so the
+    recipe may give the resumed stage another batch), or for a checkpoint that counts none its step times the batch
+    per process of the recipe that wrote it; its step times ``per_rank``, this run's, where the number of processes
+    changed (the streams are then others)."""
+    step = int(payload["step"])
+    if payload.get("world_size", world_size) != world_size:
         return step * per_rank
-    return step * (int(yaml.safe_load(trained)["stages"][index]["batch_size"]) // world_size)
+    if "clips" in payload:
+        return int(payload["clips"])
+    trained = payload.get("recipe")
+    return step * (per_rank if trained is None else
+                   int(yaml.safe_load(trained)["stages"][index]["batch_size"]) // world_size)
 
 
 def restored_meters(payload: dict, run: Run) -> dict[str, Any]:
@@ -175,7 +184,7 @@ def restore_rng(payload: dict, run: Run, index: int, write) -> None:
     """Restores this rank's RNG states of a checkpoint (or reseeds when the number of processes changed)."""
     states = payload["rng"]
     if len(states) == run.ctx.world_size:
-        ckpt.set_rng_state(states[run.ctx.rank])
+        ckpt.set_rng_state(states[run.ctx.rank], run.ctx.device)
         return
     write(f"note: {payload['path']} was written by {len(states)} process(es), this run has {run.ctx.world_size}: "
           "random streams restart (the run continues, but not bitwise as the original would have)")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 from pathlib import Path
 
 import cv2
@@ -242,6 +243,14 @@ def test_every_missing_file_of_a_split_is_listed_at_once(tmp_path):
                                         rf"aachen_000001_000019: {re.escape(str(camera))}\n  missing annotation of "
                                         rf"snippet frankfurt_000000_000294 .*{re.escape(str(label))} or .*$"):
         dataset(root, (-1, 0))
+
+
+def test_a_split_without_its_frames_package_names_the_missing_frames(tmp_path):
+    root = make_tree(tmp_path, snippets=SNIPPETS[:1])
+    shutil.rmtree(root / "leftImg8bit_sequence")
+    with pytest.raises(DataError, match=r"^missing frame .*aachen_000000_000019_leftImg8bit.png: snippet "
+                                        r"aachen_000000_000019 has 0 of its 30 frames on disk, .*; there is no folder"):
+        dataset(root, (0,))
 
 
 @pytest.mark.parametrize("package", ["camera", "gtFine"])

@@ -70,6 +70,8 @@ def test_truncated_newest_is_skipped(tmp_path, two_module_filter):
     with pytest.raises(CheckpointError, match=rf"step_0000004.pt: cannot read checkpoint: cut short or corrupt "
                                               rf"\({newest.stat().st_size} bytes; "):
         ckpt.read_checkpoint(newest)
+    with pytest.raises(CheckpointError, match=r": cannot read checkpoint \(IsADirectoryError: "):
+        ckpt.read_checkpoint(folder)  # no file cut short
 
 
 def test_weights_that_are_not_finite_are_a_corrupt_checkpoint_and_skipped(tmp_path, two_module_filter):
@@ -161,18 +163,21 @@ def test_rng_state_survives_weights_only(tmp_path):
     assert (float(torch.rand(1)), float(np.random.rand())) == draws
 
 
-@pytest.mark.parametrize("saved, device, restored", [
-    (["mine"], 3, "mine"),  # this process's GPU, whichever its index
+@pytest.mark.parametrize("saved, index, restored", [
+    (["mine"], 3, "mine"),  # the state of the GPU this process trains on, whichever its index
     (["gpu0", "gpu1", "gpu2"], 1, "gpu1"),  # a state of every GPU of the node: this process's
     (["gpu0", "gpu1"], 3, None),  # ... which holds none of a GPU it did not show
 ])
-def test_cuda_rng_state_is_this_process_gpus(monkeypatch, saved, device, restored):
+def test_cuda_rng_state_is_that_of_the_gpu_the_process_trains_on(monkeypatch, saved, index, restored):
     set_on = []
-    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
-    monkeypatch.setattr(torch.cuda, "current_device", lambda: device)
-    monkeypatch.setattr(torch.cuda, "set_rng_state", lambda state: set_on.append(state))
-    ckpt.set_rng_state({**ckpt.rng_state(), "cuda": saved})
-    assert set_on == ([restored] if restored else [])
+    monkeypatch.setattr(torch.cuda, "set_rng_state", lambda state, device: set_on.append((state, device)))
+    ckpt.set_rng_state({**ckpt.rng_state(), "cuda": saved}, torch.device("cuda", index))
+    assert set_on == ([(restored, torch.device("cuda", index))] if restored else [])
+    ckpt.set_rng_state({**ckpt.rng_state(), "cuda": saved}, torch.device("cpu"))  # a run on the CPU uses none
+    assert len(set_on) == (1 if restored else 0)
+    monkeypatch.setattr(torch.cuda, "get_rng_state", lambda device: f"state of {device}")
+    assert ckpt.rng_state(torch.device("cuda", index))["cuda"] == [f"state of cuda:{index}"]
+    assert ckpt.rng_state(torch.device("cpu"))["cuda"] == []
 
 
 def test_a_resumed_stage_keeps_adams_moments_and_takes_the_recipes_rates(two_module_filter):
@@ -209,12 +214,11 @@ def test_a_resumed_stage_keeps_adams_moments_and_takes_the_recipes_rates(two_mod
 
 
 def test_a_resumed_stream_continues_at_the_clips_its_steps_took_whatever_the_batch_now():
-    trained = {"step": 6, "world_size": 2, "recipe": "stages:\n  - {name: a, batch_size: 2}\n"
+    counted = {"step": 150, "world_size": 2, "clips": 1000, "recipe": "stages:\n  - {name: a, batch_size: 8}\n"}
+    assert clips_taken(counted, 0, world_size=2, per_rank=4) == 1000  # 100 steps of 8, then 50 of 4, as counted
+    assert clips_taken(counted, 0, world_size=4, per_rank=2) == 300  # other processes: other streams, this batch
+    uncounted = {"step": 6, "world_size": 2, "recipe": "stages:\n  - {name: a, batch_size: 2}\n"
                                                        "  - {name: b, batch_size: 4}\n"}
-    assert clips_taken(trained, 1, world_size=2, per_rank=2) == 12  # 6 steps of 2 clips a process
-    assert clips_taken(trained, 1, world_size=2, per_rank=4) == 12  # the batch doubled: not 24, clips 12-23 unseen
-    assert clips_taken(trained, 1, world_size=2, per_rank=1) == 12  # halved: not 6, clips 6-11 not seen twice
-    assert clips_taken(trained, 0, world_size=2, per_rank=1) == 6
-    assert clips_taken(trained, 1, world_size=4, per_rank=3) == 18  # other processes: other streams, this batch
+    assert clips_taken(uncounted, 1, world_size=2, per_rank=4) == 12  # 6 steps at the batch of the recipe that wrote it
+    assert clips_taken(uncounted, 0, world_size=2, per_rank=4) == 6
     assert clips_taken({"step": 6}, 1, world_size=1, per_rank=3) == 18
-

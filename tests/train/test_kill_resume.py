@@ -94,6 +94,21 @@ def test_sigkill_then_resume_is_bitwise_equal(tiny_recipe, tmp_path):
     assert logged(killed) == logged(reference)
 
 
+def test_a_stage_resumed_with_another_batch_counts_the_clips_its_steps_took(tiny_recipe, tmp_path):
+    """Each run adds its steps times its batch: the stream goes on after them on every later resume."""
+    script = tmp_path / "run_stage.py"
+    script.write_text(SCRIPT)
+    out, stage = tmp_path / "out", "geometry"
+    two = tiny_recipe("two.yaml", steps=6, output={"checkpoint_every": 2})
+    four = tiny_recipe("four.yaml", steps=6, output={"checkpoint_every": 2}, stages=[{"name": stage, "batch_size": 4}])
+    assert run(script, two, out, kill_at=2).returncode == -signal.SIGKILL
+    resumed = run(script, four, out, kill_at=4, resume=True)
+    assert resumed.returncode == -signal.SIGKILL, resumed.stderr[-2000:]
+    assert torch.load(out / stage / "step_0000004.pt", weights_only=True)["clips"] == 2 * 2 + 2 * 4
+    assert run(script, four, out, resume=True).returncode == 0
+    assert final_state(out, stage)["clips"] == 2 * 2 + 4 * 4
+
+
 # Stage 1 whose lock-in check fails once (the first time a marker file is missing): the stage starts again.
 FAILS_ONCE = textwrap.dedent("""
     import pathlib
