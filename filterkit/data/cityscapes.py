@@ -252,6 +252,10 @@ class CityscapesSequences(RecordedClips):
             DataError: listing every problem found (a missing frame, camera file or annotation per snippet, a
                 recording whose frames no snippet holds), so that a broken download is repaired in one pass.
         """
+        frames = self._folder("leftImg8bit_sequence")
+        if not frames.is_dir():
+            raise DataError(f"no frames of split {self.split!r}: {frames} does not exist (the package "
+                            f"leftImg8bit_sequence_trainvaltest unzipped into {self.args.root})")
         on_disk: dict[str, set[str]] = {}
         needed: dict[Snippet, set[int]] = {}
         for snippet, anchor in self.items:
@@ -289,8 +293,7 @@ class CityscapesSequences(RecordedClips):
         for snippet in self.snippets:
             covered.setdefault((snippet.city, snippet.seq), []).append(snippet.frames)
         folder, problems, told = self._folder("leftImg8bit_sequence"), [], set()
-        cities = folder.iterdir() if folder.is_dir() else ()  # no frames at all: each snippet's are missing
-        for city in sorted(p for p in cities if p.is_dir() and not p.name.startswith((".", "__"))):
+        for city in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith((".", "__"))):
             for name in sorted(on_disk[city.name] if city.name in on_disk else os.listdir(city)):
                 match = _STEM.match(name)
                 if name.startswith(".") or not match or not name.endswith("_leftImg8bit.png"):

@@ -4,7 +4,8 @@ A checkpoint is one ``torch.save`` file of plain containers and tensors, so ``to
 reads it without running any pickled code::
 
     {"format": "filterkit-checkpoint/1",
-     "stage": "geometry", "stage_index": 0, "step": 200, "steps": 2000, "skipped": 0, "complete": False,
+     "stage": "geometry", "stage_index": 0, "step": 200, "steps": 2000, "skipped": 0, "clips": 800,
+     "complete": False,
      "model": model.state_dict(), "module_prefixes": {"image_encoder": "encoder", ...},
      "optimizer": ..., "scheduler": ..., "rng": [one RNG state per rank], "world_size": 2,
      "recipe": "<the resolved recipe as YAML>", "recipe_hash": "<sha256 of it>"}
@@ -12,7 +13,8 @@ reads it without running any pickled code::
 It is written atomically (:func:`filterkit.outputs.write_atomic`): a kill at any moment leaves either the previous
 file or the new one, never half of one.
 :func:`find_resumable` still tries every candidate, newest first, and skips files that do not load (a disk that
-filled up, a copy cut short). ``skipped`` counts the steps before ``step`` that a non-finite loss skipped.
+filled up, a copy cut short). ``skipped`` counts the steps before ``step`` that a non-finite loss skipped, ``clips``
+the clips of each process's stream that the steps took (where a resumed stage continues it).
 """
 
 from __future__ import annotations
@@ -107,12 +109,12 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
         found = re.search(r"WeightsUnpickler error:\s*(.+?)(?:\.\s|\n|$)", str(exc))
         raise CheckpointError(f"{path}: not a checkpoint: no file torch.save wrote, or one holding objects other "
                               f"than tensors and plain values ({found.group(1) if found else exc})") from exc
-    except (IsADirectoryError, PermissionError) as exc:
-        raise CheckpointError(f"{path}: cannot read checkpoint ({type(exc).__name__}: {exc})") from None
-    except Exception as exc:  # torch raises RuntimeError, EOFError... for a damaged file
-        size = path.stat().st_size
-        raise CheckpointError(f"{path}: cannot read checkpoint: cut short or corrupt ({size} bytes; "
-                              f"{type(exc).__name__}: {exc})") from exc
+    except Exception as exc:  # torch raises RuntimeError, EOFError, OSError... for a damaged file
+        why = f"{type(exc).__name__}: {exc}"
+        if isinstance(exc, PermissionError) or not path.is_file():  # a folder, a path through a file, a link loop
+            raise CheckpointError(f"{path}: cannot read checkpoint ({why})") from None
+        raise CheckpointError(f"{path}: cannot read checkpoint: cut short or corrupt ({path.stat().st_size} bytes; "
+                              f"{why})") from exc
     missing = [k for k in REQUIRED if not isinstance(payload, dict) or k not in payload]
     if missing or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a {FORMAT} file (missing {', '.join(missing) or 'format tag'})")

@@ -161,16 +161,19 @@ def clips_taken(payload: dict, index: int, world_size: int, per_rank: int) -> in
     """How many clips of this process's stream the steps of a checkpoint of stage ``index`` took, where the stage
     resumes its stream: what the checkpoint counted (each run adds its steps times its batch per process, so the
     recipe may give the resumed stage another batch), or for a checkpoint that counts none its step times the batch
-    per process of the recipe that wrote it; its step times ``per_rank``, this run's, where the number of processes
-    changed (the streams are then others)."""
-    step = int(payload["step"])
-    if payload.get("world_size", world_size) != world_size:
-        return step * per_rank
-    if "clips" in payload:
-        return int(payload["clips"])
+    per process of the recipe that wrote it (``per_rank``, this run's, without a recipe). Where the number of
+    processes changed, the same share of the clips the job took: each process's ``k``-th clip of an epoch is the
+    ``k W + rank``-th of the ``W`` processes' shuffled order (``DistributedSampler``), within an epoch of the same
+    length for every ``W`` that divides the number of clips."""
+    step, trained_world = int(payload["step"]), int(payload.get("world_size", world_size))
     trained = payload.get("recipe")
-    return step * (per_rank if trained is None else
-                   int(yaml.safe_load(trained)["stages"][index]["batch_size"]) // world_size)
+    if "clips" in payload:
+        taken = int(payload["clips"])
+    elif trained is not None:
+        taken = step * (int(yaml.safe_load(trained)["stages"][index]["batch_size"]) // trained_world)
+    else:
+        taken = step * per_rank
+    return taken * trained_world // world_size
 
 
 def restored_meters(payload: dict, run: Run) -> dict[str, Any]:

@@ -245,11 +245,11 @@ def test_every_missing_file_of_a_split_is_listed_at_once(tmp_path):
         dataset(root, (-1, 0))
 
 
-def test_a_split_without_its_frames_package_names_the_missing_frames(tmp_path):
+def test_a_split_without_its_frames_package_says_so_once(tmp_path):
     root = make_tree(tmp_path, snippets=SNIPPETS[:1])
     shutil.rmtree(root / "leftImg8bit_sequence")
-    with pytest.raises(DataError, match=r"^missing frame .*aachen_000000_000019_leftImg8bit.png: snippet "
-                                        r"aachen_000000_000019 has 0 of its 30 frames on disk, .*; there is no folder"):
+    with pytest.raises(DataError, match=rf"^no frames of split 'train': {re.escape(str(root))}/leftImg8bit_sequence/"
+                                        r"train does not exist \(the package leftImg8bit_sequence_trainvaltest "):
         dataset(root, (0,))
 
 

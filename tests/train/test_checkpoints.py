@@ -216,7 +216,8 @@ def test_a_resumed_stage_keeps_adams_moments_and_takes_the_recipes_rates(two_mod
 def test_a_resumed_stream_continues_at_the_clips_its_steps_took_whatever_the_batch_now():
     counted = {"step": 150, "world_size": 2, "clips": 1000, "recipe": "stages:\n  - {name: a, batch_size: 8}\n"}
     assert clips_taken(counted, 0, world_size=2, per_rank=4) == 1000  # 100 steps of 8, then 50 of 4, as counted
-    assert clips_taken(counted, 0, world_size=4, per_rank=2) == 300  # other processes: other streams, this batch
+    assert clips_taken(counted, 0, world_size=4, per_rank=2) == 500  # 2000 of the job's clips, over 4 processes
+    assert clips_taken(counted, 0, world_size=1, per_rank=8) == 2000
     uncounted = {"step": 6, "world_size": 2, "recipe": "stages:\n  - {name: a, batch_size: 2}\n"
                                                        "  - {name: b, batch_size: 4}\n"}
     assert clips_taken(uncounted, 1, world_size=2, per_rank=4) == 12  # 6 steps at the batch of the recipe that wrote it
