@@ -140,8 +140,9 @@ def as_frame(frame: Tensor | np.ndarray) -> Tensor:
     if isinstance(frame, np.ndarray):
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8 or 0 in frame.shape:
             raise OnlineInputError(f"frame: expected an (H, W, 3) uint8 RGB array, got {frame.shape} {frame.dtype}")
-        # a copy: the array may be read-only, or a view with negative strides (frame[..., ::-1], BGR to RGB)
-        return torch.from_numpy(np.ascontiguousarray(frame)).permute(2, 0, 1)[None].float() / 255.0
+        # a copy: the array may be read-only (np.asarray of a PIL image), or a view with negative strides
+        # (frame[..., ::-1], BGR to RGB)
+        return torch.from_numpy(np.array(frame, order="C")).permute(2, 0, 1)[None].float() / 255.0
     if not isinstance(frame, Tensor):
         raise OnlineInputError(f"frame: expected a torch tensor or a numpy array, got {type(frame).__name__}")
     if frame.shape[-3:-2] != (3,) or frame.dim() not in (3, 4) or frame.shape[:-3] not in ((), (1,)) \

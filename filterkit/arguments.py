@@ -100,6 +100,8 @@ def add_infer_arguments(parser: argparse.ArgumentParser) -> None:
                         help="resize the frames (default: their size floored to the filter's stride)")
     parser.add_argument("--device", choices=DEVICES, default="auto")
     parser.add_argument("--fps", type=positive_float, default=10.0, help="frame rate of panels.mp4")
+    parser.add_argument("--recipe", type=Path, help="build this recipe's filter from the modules the checkpoint "
+                        "trained, e.g. recipes/synthetic/per_frame.yaml for a stage-1 checkpoint (default: its own)")
 
 
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:

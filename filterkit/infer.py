@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from PIL import Image
 from tqdm import tqdm
 
-from filterkit.api import OnlineFilter, load_model, needs_intrinsics
+from filterkit.api import OnlineFilter, load_model, needs_intrinsics, untrained_modules
 from filterkit.data.frames import FramesArgs, FramesDataset, camera_json_places, default_camera_json
 from filterkit.data.calibration import check_intrinsics, intrinsics_matrix
 from filterkit.data.labels import CLASS_NAMES
@@ -36,6 +36,7 @@ from filterkit.filter.frame_size import frame_size_problem
 from filterkit.filter.state import StepOutputs
 from filterkit.geometry import resize_flow
 from filterkit.outputs import output_folder
+from filterkit.recipe import load_recipe
 from filterkit.viz import (
     colorize_depth,
     colorize_flow,
@@ -140,7 +141,7 @@ def write_frame(out: Path, name: str, image: torch.Tensor, K: torch.Tensor, step
 
 def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, float, float, float] | None = None,
           point_clouds: bool = False, size: tuple[int, int] | None = None, device: str = "auto", fps: float = 10.0,
-          progress: bool = True) -> dict[str, object]:
+          progress: bool = True, recipe: Path | None = None) -> dict[str, object]:
     """Runs a trained filter online over a video file or a folder of frames and writes its outputs (module doc).
 
     Args:
@@ -155,6 +156,9 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
         device: ``auto`` or a torch device (:func:`filterkit.api.online_device`).
         fps: frame rate of ``panels.mp4``.
         progress: show a progress bar.
+        recipe: build this recipe's filter and give it the modules the checkpoint has trained (the per-frame model
+            of a stage-1 checkpoint, ``recipes/synthetic/per_frame.yaml``); None: the checkpoint's own recipe, with
+            a note naming the modules no stage up to the checkpoint's has trained.
 
     Returns:
         ``{"frames": n, "size": [H, W], "out": str, "video": str}``.
@@ -172,7 +176,12 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
     if earlier:
         raise FilterkitError(f"--out {out}: holds the outputs of an earlier infer ({', '.join(earlier)}), which this "
                              "run's would mix with; give another folder or remove them")
-    model, recipe, _ = load_model(checkpoint, device)
+    own = recipe is None
+    model, recipe, payload = load_model(checkpoint, device, None if own else load_recipe(recipe))
+    untrained = untrained_modules(model, payload) if own else []
+    if untrained:
+        print(f"infer: {checkpoint}: no stage up to {payload['stage']!r} trained the filter's {', '.join(untrained)}, "
+              "which run as initialised (--recipe gives the recipe of the model it is, e.g. the per-frame one)")
     if point_clouds and model.depth_decoder is None:
         raise CheckpointError(f"{checkpoint}: its filter has no depth decoder, so there is no depth to lift into the "
                               "point clouds asked for")
@@ -223,7 +232,7 @@ def infer(checkpoint: Path, input: Path, out: Path, *, intrinsics: tuple[float, 
 def main(args: argparse.Namespace) -> int:
     """``filterkit infer``: prints where the outputs are."""
     summary = infer(args.checkpoint, args.input, args.out, intrinsics=args.intrinsics, point_clouds=args.point_cloud,
-                    size=args.size, device=args.device, fps=args.fps)
+                    size=args.size, device=args.device, fps=args.fps, recipe=args.recipe)
     print(f"infer: {summary['frames']} frames of {summary['size'][0]}x{summary['size'][1]} -> {summary['out']} "
           f"(video {summary['video']})")
     return 0

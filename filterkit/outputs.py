@@ -37,17 +37,24 @@ def plugin_prints_to_stderr(active: bool = True) -> AbstractContextManager:
     return redirect_stdout(sys.stderr) if active else nullcontext()
 
 
-def output_folder(path: str | Path, what: str) -> Path:
+def output_folder(path: str | Path, what: str, create: bool = True) -> Path:
     """Creates the folder ``path`` (and its parents) if missing and returns it.
 
     Args:
         path: the folder.
         what: how the caller names it in messages, e.g. ``--out``.
+        create: False to check only that it is or can be a folder (for a command that checks its arguments before
+            it writes anything).
 
     Raises:
         FilterkitError: ``path`` (or a parent) is a file, or the folder cannot be created.
     """
     path = Path(path)
+    if not create:
+        existing = next(p for p in (path, *path.parents) if p.exists())  # the root exists
+        if not existing.is_dir():
+            raise FilterkitError(f"{what} {path}: exists and is not a folder")
+        return path
     try:
         path.mkdir(parents=True, exist_ok=True)
     except (FileExistsError, NotADirectoryError):

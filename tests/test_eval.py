@@ -300,6 +300,17 @@ def test_a_flow_only_model_is_scored_where_the_true_flow_has_a_source():
     assert result["epe_static"] == pytest.approx(2.0)
 
 
+def test_arguments_that_cannot_evaluate_leave_no_output_folder(evaluated, tmp_path):
+    for problem in ({"names": ["a", "b"]}, {"split": "tset"}):
+        with pytest.raises(FilterkitError):
+            evaluate(evaluated["recipe"], [evaluated["filter"]], out=tmp_path / "e", device="cpu", progress=False,
+                     log=lambda _: None, **problem)
+        assert not (tmp_path / "e").exists()
+    (tmp_path / "file").write_text("")
+    with pytest.raises(FilterkitError, match="--out .*file/e: exists and is not a folder"):
+        evaluate(evaluated["recipe"], [tmp_path / "missing.pt"], out=tmp_path / "file" / "e", device="cpu")
+
+
 def test_model_names_from_run_folders(tmp_path):
     paths = [tmp_path / "mcds_vss" / "temporal" / "final.pt", tmp_path / "per_frame" / "geometry" / "final.pt",
              tmp_path / "step_0000100.pt"]

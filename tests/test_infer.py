@@ -286,6 +286,13 @@ def test_the_online_filter_refuses_what_it_cannot_filter(workspace):
     online.reset(), reference.reset()
     torch.testing.assert_close(online.step(bgr[..., ::-1]).logits, reference.step(bgr[..., ::-1].copy()).logits,
                                rtol=0, atol=0)
+    rgb = bgr[..., ::-1].copy()
+    rgb.flags.writeable = False  # as np.asarray of a PIL image gives it
+    online.reset(), reference.reset()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # torch warns of a read-only array it is given
+        torch.testing.assert_close(online.step(rgb).logits, reference.step(bgr[..., ::-1].copy()).logits,
+                                   rtol=0, atol=0)
     online.reset()
     # the cameras of frames twice and half the size, off the centre or centred
     for other in ((2 * fx, 2 * fy, 2 * cx, 2 * cy), (2 * fx, 2 * fy, W - 0.5, H - 0.5), (fx / 2, fy / 2, W / 4, H / 4)):
@@ -351,6 +358,19 @@ def test_argument_parsers(capsys):
     with pytest.raises(SystemExit):  # argparse prints the parser's message, not "invalid parse_size value"
         parser.parse_args(["frames", "--checkpoint", "c.pt", "--out", "o", "--size", "12"])
     assert "argument --size: expected HxW (e.g. 256x512), got '12'" in capsys.readouterr().err
+
+
+def test_modules_no_stage_trained_are_noted_unless_the_recipe_of_the_model_is_given(workspace, tmp_path, capsys):
+    K = workspace["K"]
+    intrinsics = (float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
+    infer(workspace["filter"], workspace["frames"], tmp_path / "own", intrinsics=intrinsics, progress=False)
+    assert (f"infer: {workspace['filter']}: no stage up to 'random' trained the filter's feature_fusion, "
+            "residual_flow_decoder, which run as initialised (--recipe gives") in capsys.readouterr().out
+    per_frame = write_recipe(tmp_path, "per_frame", model=PER_FRAME)
+    summary = infer(workspace["filter"], workspace["frames"], tmp_path / "pf", intrinsics=intrinsics, progress=False,
+                    recipe=per_frame)
+    assert summary["frames"] == FRAMES and "no stage up to" not in capsys.readouterr().out
+    assert not (tmp_path / "pf" / "update_gate").exists() and (tmp_path / "own" / "update_gate").exists()
 
 
 def test_command_line(workspace, tmp_path, capsys):

@@ -143,7 +143,7 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
     recipe_path = recipe if isinstance(recipe, str | Path) else None
     recipe = load_recipe(recipe) if recipe_path is not None else recipe
     spec, split = recipe.eval, split or recipe.eval.split
-    out = output_folder(out if out is not None else Path(recipe.output.dir) / "eval", "--out")
+    out = output_folder(out if out is not None else Path(recipe.output.dir) / "eval", "--out", create=False)
     checkpoints = [Path(c) for c in checkpoints]
     names = names or model_names(checkpoints)
     if len(names) != len(checkpoints) or len({_file_part(n) for n in names}) != len(names):
@@ -187,6 +187,7 @@ def evaluate(recipe: BaseModel | str | Path, checkpoints: list[Path], *, split: 
             log("eval: no 'ground_truth' flow teacher is registered; the residual flow is not scored")
     prior = training_layout_prior(recipe, layout_frames) if first.depth is not None else None
     references = References(prior, *depth_range)
+    out = output_folder(out, "--out")  # once the arguments, models and data are known to evaluate
     frames, tc_scored = 0, []
     for i in tqdm(range(count), desc=f"eval {split}", unit="sequence", disable=not progress):
         clip = (first if i == 0 else collate_clips([dataset[i]])).to(dev)

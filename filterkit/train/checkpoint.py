@@ -113,6 +113,11 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
         why = f"{type(exc).__name__}: {exc}"
         if isinstance(exc, PermissionError) or not path.is_file():  # a folder, a path through a file, a link loop
             raise CheckpointError(f"{path}: cannot read checkpoint ({why})") from None
+        with open(path, "rb") as file:
+            start = file.read(4)
+        if not start.startswith((b"PK", b"\x80")):  # torch.save writes a zip archive (a pickle before torch 1.6)
+            raise CheckpointError(f"{path}: not a checkpoint: no file torch.save wrote (it begins with {start!r}; a "
+                                  "recipe, or another file?)") from None
         raise CheckpointError(f"{path}: cannot read checkpoint: cut short or corrupt ({path.stat().st_size} bytes; "
                               f"{why})") from exc
     missing = [k for k in REQUIRED if not isinstance(payload, dict) or k not in payload]

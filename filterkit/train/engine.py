@@ -241,6 +241,9 @@ def _train_checked_stages(run: Run, model: nn.Module, recipe: Any, indices: list
     summaries: dict[str, Any] = {}
     in_memory: int | None = None
     payloads = _checked_starts(run, indices, resume, init, say)
+    started = indices[0] if payloads[indices[0]] is None else None
+    if started is not None:  # an --init that does not fit, or a previous stage not trained, before anything is written
+        _first_weights(run, model, started, None, init)
     if ctx.is_main:  # once the checkpoints it resumes are known to be of this recipe
         write_text_atomic(run.output / "recipe.yaml", run.recipe_yaml)
     for index in indices:
@@ -255,7 +258,7 @@ def _train_checked_stages(run: Run, model: nn.Module, recipe: Any, indices: list
             say(f"stage {index + 1} {name!r}: finished in an earlier run that stopped before its summary; "
                 "validating it")
         stage_init = init if index == indices[0] else None
-        if payload is None:
+        if payload is None and index != started:
             _first_weights(run, model, index, in_memory, stage_init)
         summaries[name] = _run_until_locked_in(run, model, index, payload, stage_init)
         in_memory = index

@@ -1,6 +1,6 @@
-# A tiny MCDS-VSS for tests and smoke runs: every module of the synthetic recipe, a few thousand parameters each
-# (resnet10t up to its stride-8 stage, 16-channel state), 64x128 frames (8x16 state grid: 2 correlation levels),
-# a few steps per stage.
+# A tiny MCDS-VSS for tests and smoke runs: every module of the synthetic recipe, narrowed (resnet10t up to its
+# stride-8 stage, 16-channel state; under 0.4M parameters a module, `filterkit summary`), 64x128 frames (8x16 state
+# grid: 2 correlation levels), a few steps per stage.
 extends: mcds_vss.yaml
 
 model:

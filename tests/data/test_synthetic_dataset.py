@@ -168,6 +168,12 @@ def test_synth_refuses_what_no_split_or_stage_can_use(tmp_path):
         with pytest.raises(ValueError, match=match):
             write_dataset(tmp_path, **{"sequences": 2, "frames": 2, "size": (32, 64), "seed": 0, **bad})
     assert not any(tmp_path.iterdir())  # refused before anything is written
+    write_dataset(tmp_path, sequences=2, frames=3, size=(32, 64), seed=0)
+    with pytest.raises(ValueError, match=r"out: .* already holds the sequence folder\(s\) 0000001 of these seeds: "
+                                         r"remove them, or write to another --out or from another --seed"):
+        write_dataset(tmp_path, sequences=1, frames=2, size=(32, 64), seed=1)
+    assert len(list((tmp_path / "0000001" / "rgb").iterdir())) == 3  # the earlier scene as it was
+    write_dataset(tmp_path, sequences=1, frames=2, size=(32, 64), seed=2)  # other seeds beside them
 
 
 def test_bad_arguments_say_what_was_expected():

@@ -72,6 +72,11 @@ def test_truncated_newest_is_skipped(tmp_path, two_module_filter):
         ckpt.read_checkpoint(newest)
     with pytest.raises(CheckpointError, match=r": cannot read checkpoint \(IsADirectoryError: "):
         ckpt.read_checkpoint(folder)  # no file cut short
+    recipe = folder / "recipe.yaml"
+    recipe.write_text("seed: 0\nstages: []\n")
+    with pytest.raises(CheckpointError, match=r"recipe.yaml: not a checkpoint: no file torch.save wrote \(it begins "
+                                              r"with b'seed'; a recipe, or another file\?\)"):
+        ckpt.read_checkpoint(recipe)
 
 
 def test_weights_that_are_not_finite_are_a_corrupt_checkpoint_and_skipped(tmp_path, two_module_filter):

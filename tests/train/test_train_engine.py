@@ -82,6 +82,7 @@ def test_a_later_stage_needs_the_previous_final(tiny_recipe, tmp_path):
                                               rf" of stage 1 '{recipe.stages[0].name}', .*final.pt, which does not "
                                               r"exist; run that stage first \(filterkit train RECIPE --stage 1\)"):
         train(recipe, path, stage=2)
+    assert not (tmp_path / "out" / "recipe.yaml").exists()  # a run that cannot start writes nothing
 
 
 def test_weights_do_not_load_into_another_recipes_model(tiny_recipe, tmp_path):

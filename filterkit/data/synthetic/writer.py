@@ -34,8 +34,8 @@ def write_dataset(out: Path, sequences: int, frames: int, size: tuple[int, int],
         The rate at which frames were rendered and written (frames/s), which is also printed.
 
     Raises:
-        ValueError: ``sequences`` below 1, ``frames`` below 2 (no stage trains on single frames), or seeds outside
-            the three splits' ``[0, 3000000)``.
+        ValueError: ``sequences`` below 1, ``frames`` below 2 (no stage trains on single frames), seeds outside
+            the three splits' ``[0, 3000000)``, or a sequence folder of these seeds already in ``out``.
     """
     if sequences < 1:
         raise ValueError(f"sequences: expected at least 1, got {sequences}")
@@ -45,6 +45,11 @@ def write_dataset(out: Path, sequences: int, frames: int, size: tuple[int, int],
         raise ValueError(f"seed: the seeds {seed} .. {seed + sequences - 1} must lie in [0, "
                          f"{len(SPLIT_SEEDS) * SPLIT_SIZE}), the seeds of the splits {', '.join(SPLIT_SEEDS)}")
     out = Path(out)
+    written = [name for name in (f"{seed + i:07d}" for i in range(sequences)) if (out / name).exists()]
+    if written:  # another length or size would leave the old scene's frames beside the new one's
+        raise ValueError(f"out: {out} already holds the sequence folder(s) {', '.join(written[:3])}"
+                         f"{', ...' if len(written) > 3 else ''} of these seeds: remove them, or write to another "
+                         "--out or from another --seed")
     out.mkdir(parents=True, exist_ok=True)
     (out / "README.txt").write_text(README)
     K = cityscapes_intrinsics(size)
