@@ -64,7 +64,7 @@ def test_recipe_check_and_show_a_valid_recipe(toy_plugins, tmp_path, capsys, mon
      ":3: stages.1.trainable: residual_flow_decoder not in this model"),  # at the line of the field
     ("stages:\n  - {name: geometry, batch_size: 1}\n", ":3: stages.0.batch_size: gives 1 clip per process"),
     ("eval:\n  flow_teacher: {name: raft, args: {model: raft_small, weights: no/such.pth}}\n",
-     ": eval: flow_teacher.args.weights: RAFT weights file 'no/such.pth' does not exist"),
+     ":2: eval: flow_teacher.args.weights: RAFT weights file 'no/such.pth' does not exist"),  # at its section's line
 ])
 def test_recipe_check_runs_the_checks_training_runs_before_its_first_step(override, expected, tmp_path, capsys):
     """What training would refuse before its first step, without reading data: check says so, exit 2."""
@@ -242,5 +242,5 @@ def test_recipe_check_says_the_mistakes_of_every_stage_at_once(tmp_path, capsys)
     assert main(["recipe", "check", "--no-data", str(path)]) == 2
     err = capsys.readouterr().err.splitlines()
     assert err[0].startswith(f"error: {path}:3: stages.0.batch_size: gives 1 clip per process")
-    assert err[1].startswith(f"{path}: stages.1: flow_teacher.args.weights: RAFT weights file 'no/such.pth' does "
+    assert err[1].startswith(f"{path}:4: stages.1: flow_teacher.args.weights: RAFT weights file 'no/such.pth' does "
                              "not exist")

@@ -8,7 +8,7 @@ import torch
 from pydantic import BaseModel
 from torch import Tensor, nn
 
-from filterkit.errors import FilterkitError, PluginLoadError
+from filterkit.errors import FilterkitError, PluginLoadError, RecipeError, RecipeIssue
 from filterkit.filter.contracts import PluginOutputError, check_feature_info
 from filterkit.filter.fuse import Fusion
 from filterkit.filter.interfaces import DepthHead, FlowHead, FlowTeacher, ImageEncoder, PoseHead, SegmentationHead
@@ -93,16 +93,19 @@ def build_teacher(component: Any, where: str, registry: Registry | None = None) 
 
     Raises:
         PluginLoadError: the plugin cannot be loaded or built, or is no ``FlowTeacher``.
-        FilterkitError: the plugin's own error (e.g. a missing weights file), said at the section that holds
-            ``where`` (``stages.N``, ``eval``).
+        RecipeError: the plugin's own error (e.g. a missing weights file), said at the section that holds ``where``
+            (``stages.N``, ``eval``), whose line in the recipe a caller that knows the file gives it
+            (:meth:`~filterkit.errors.RecipeError.located`).
     """
     section = where.rpartition(".")[0]
     try:
         teacher = _build(registry or default_registry(), "flow_teachers", where, component, FlowTeacher)
+    except RecipeError:
+        raise
     except FilterkitError as exc:
-        if str(exc).startswith(section):
+        if exc.user_message().startswith(section):  # said at its field already
             raise
-        raise FilterkitError(f"{section}: {exc}") from exc
+        raise RecipeError([RecipeIssue(None, None, section, exc.user_message())]) from exc
     return teacher.eval().requires_grad_(False)
 
 
