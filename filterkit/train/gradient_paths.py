@@ -99,9 +99,9 @@ def checked_gradient_paths(objective: nn.Module, model: nn.Module, clip: Clip, t
         paths = trace_gradient_paths(objective, model, clip)
     except Exception as error:  # torch's, OpenCV's or a plugin's own error on frames this small
         (H, W), stride = clip.images.shape[-2:], model.stride
-        small = min(H, W) // stride < SMALL_GRID
-        if not isinstance(error, FrameSizeError) and (isinstance(error, FilterkitError | torch.OutOfMemoryError)
-                                                      or not small):
+        plugin_limit = min(H, W) // stride < SMALL_GRID and not isinstance(error, FilterkitError |
+                                                                            torch.OutOfMemoryError)
+        if not (isinstance(error, FrameSizeError) or plugin_limit):
             raise
         raise FilterkitError(f"{loc}: the stage does not run on its clips of {H}x{W} frames, a state grid of "
                              f"{H // stride}x{W // stride} cells: {type(error).__name__}: {error} (larger frames: "
