@@ -220,18 +220,37 @@ def _train_stages(run: Run, recipe: Any, indices: list[int], resume: bool, init:
     say = print if ctx.is_main else lambda _: None
     processes = dist.gather_objects((os.getpid(), socket.gethostname()), ctx)  # named in the folder's lock
     with ExitStack() as held:
-        existed = ctx.is_main and run.output.is_dir()
+        existed = dist.any_rank(ctx.is_main and run.output.is_dir(), ctx)  # rank 0's answer on every rank
         if existed:  # before the checks, which a run writing into the folder need not wait for
-            held.enter_context(hold_folder(run.output, processes))
+            _hold_output(run, held, processes)
         used = [i for i in indices if _has_checkpoints(run.stage_folder(i))]
         if used and not resume:  # before anything is written, so that the run's recipe.yaml stays its own
             raise CheckpointError(f"{run.stage_folder(used[0])} already holds checkpoints of stage {used[0] + 1}; "
                                   "pass --resume to continue it, or choose another --output")
         model = build_model(recipe, ctx.device)
         check_stages(run, model, indices)
-        if ctx.is_main and not existed:  # only once the checks passed: a recipe that cannot train leaves nothing
-            held.enter_context(hold_folder(output_folder(run.output, "output.dir"), processes))
+        if not existed:  # only once the checks passed: a recipe that cannot train leaves nothing
+            _hold_output(run, held, processes)
         return _train_checked_stages(run, model, recipe, indices, resume, init, say)
+
+
+def _hold_output(run: Run, held: ExitStack, processes: list[tuple[int, str]]) -> None:
+    """Rank 0 creates the output folder if needed and takes its writer lock (:func:`~filterkit.outputs.hold_folder`)
+    for as long as ``held`` lasts; every rank calls it, and stops when rank 0 cannot, instead of waiting for it in
+    the next collective operation.
+
+    Raises:
+        FilterkitError: the folder cannot be created, or another run holds it (on rank 0 that error itself).
+    """
+    refused = None
+    if run.ctx.is_main:
+        try:
+            held.enter_context(hold_folder(output_folder(run.output, "output.dir"), processes))
+        except FilterkitError as exc:
+            refused = exc
+    if dist.any_rank(refused is not None, run.ctx):
+        raise refused or FilterkitError(f"{run.output}: rank 0 cannot write into the output folder (its error says "
+                                        "why)")
 
 
 def _train_checked_stages(run: Run, model: nn.Module, recipe: Any, indices: list[int], resume: bool,
