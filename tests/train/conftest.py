@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -38,6 +43,22 @@ def one_thread():
 @pytest.fixture
 def two_module_filter() -> type[TwoModuleFilter]:
     return TwoModuleFilter
+
+
+@contextmanager
+def folder_held_elsewhere(folder: Path) -> Iterator[subprocess.Popen]:
+    """Another process holding ``folder``'s writer lock (``filterkit.outputs.hold_folder``) until it is killed, as
+    the context ends."""
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from pathlib import Path; "
+                               "from filterkit.outputs import hold_folder; lock = hold_folder(Path(sys.argv[1])); "
+                               "print('held', flush=True); time.sleep(600)", str(folder)],
+                              env={**os.environ, "PYTHONPATH": str(REPO)}, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline() == "held\n"
+        yield holder
+    finally:
+        holder.kill()
+        holder.wait()
 
 
 @pytest.fixture

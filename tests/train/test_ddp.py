@@ -16,6 +16,7 @@ from filterkit.errors import FilterkitError
 from filterkit.recipe.load import load_recipe
 from filterkit.train.distributed import pick_device
 from filterkit.train.engine import train
+from tests.train.conftest import folder_held_elsewhere
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -118,18 +119,10 @@ def test_a_loss_not_finite_on_one_rank_stops_every_rank_and_names_it(tiny_recipe
 def test_a_folder_another_run_holds_stops_every_rank_at_once(tiny_recipe, tmp_path):
     out = tmp_path / "held"
     out.mkdir()
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from pathlib import Path; "
-                               "from filterkit.outputs import hold_folder; lock = hold_folder(Path(sys.argv[1])); "
-                               "print('held', flush=True); time.sleep(600)", str(out)],
-                              env={**os.environ, "PYTHONPATH": REPO}, stdout=subprocess.PIPE, text=True)
-    try:
-        assert holder.stdout.readline() == "held\n"
-        script = tmp_path / "train.py"
-        script.write_text("import sys\nfrom filterkit.cli import main\nsys.exit(main(sys.argv[1:]))\n")
-        done = torchrun(script, "train", str(tiny_recipe()), "--output", str(out))  # before: rank 1 waited on
-    finally:
-        holder.kill()
-        holder.wait()
+    script = tmp_path / "train.py"
+    script.write_text("import sys\nfrom filterkit.cli import main\nsys.exit(main(sys.argv[1:]))\n")
+    with folder_held_elsewhere(out) as holder:
+        done = torchrun(script, "train", str(tiny_recipe()), "--output", str(out))
     output = done.stdout + done.stderr
     assert done.returncode != 0
     assert f"error: rank 0: {out} is being written by another run (process {holder.pid} on " in output, output[-3000:]

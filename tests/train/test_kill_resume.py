@@ -16,6 +16,7 @@ import torch
 from filterkit.errors import FilterkitError
 from filterkit.recipe.load import load_recipe
 from filterkit.train import engine
+from tests.train.conftest import folder_held_elsewhere
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -169,19 +170,11 @@ def test_a_second_run_into_a_folder_that_a_run_is_writing_is_refused_and_a_kille
     recipe_path = tiny_recipe(steps=1)
     out = tmp_path / "out"
     out.mkdir()
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from pathlib import Path; "
-                               "from filterkit.outputs import hold_folder; lock = hold_folder(Path(sys.argv[1])); "
-                               "print('held', flush=True); time.sleep(600)", str(out)],
-                              env={**os.environ, "PYTHONPATH": REPO}, stdout=subprocess.PIPE, text=True)
-    try:
-        assert holder.stdout.readline() == "held\n"
+    with folder_held_elsewhere(out) as holder:
         with pytest.raises(FilterkitError) as refused:
             engine.train(load_recipe(recipe_path), recipe_path)
         assert str(refused.value).startswith(f"{out} is being written by another run (process {holder.pid} on ")
         assert not (out / "recipe.yaml").exists()  # refused before anything is written
-    finally:
-        holder.send_signal(signal.SIGKILL)
-        holder.wait()
     assert engine.train(load_recipe(recipe_path), recipe_path)["output"] == str(out)  # the kill freed the lock
 
 
